@@ -1,0 +1,25 @@
+from glob import glob
+
+from setuptools import setup
+
+PACKAGE = "tissue_sim"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=[PACKAGE],
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
+        ('share/' + PACKAGE, ['package.xml']),
+        ('share/' + PACKAGE + '/config', glob('config/*.yaml')),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    description="The deformable sheet world and its simulator node",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            'tissue-sim = tissue_sim.sim_node:main',
+        ],
+    },
+)

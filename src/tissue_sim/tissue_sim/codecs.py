@@ -1,0 +1,202 @@
+"""Message codecs: numpy arrays <-> common_interfaces messages, with strict input checks.
+
+No ``rclpy`` here, only message classes, so codecs are unit-tested without a ROS graph.
+Decoders raise ``MessageError`` with a reason a human can act on.
+"""
+from __future__ import annotations
+
+import array
+from dataclasses import dataclass, field
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Point32, PolygonStamped, PoseStamped
+from nav_msgs.msg import Path
+from sensor_msgs.msg import PointCloud2, PointField
+from std_msgs.msg import Header
+
+from .exposure import Target
+from .grid import COLS, DTYPE, NUM_VERTICES, ROWS
+from .observation import Observation
+
+
+class MessageError(ValueError):
+    """A message that cannot be used; the text says why."""
+
+
+def stamp_to_ns(stamp: Time) -> int:
+    """A header stamp as integer nanoseconds: the key that pairs messages of one step."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def ns_to_stamp(ns: int) -> Time:
+    return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+
+
+def _header(stamp: Time, frame_id: str) -> Header:
+    return Header(stamp=stamp, frame_id=frame_id)
+
+
+def _bytes_of(values: np.ndarray) -> array.array:
+    data = array.array("B")
+    data.frombytes(memoryview(np.ascontiguousarray(values)).cast("B"))
+    return data
+
+
+def _xyz_fields() -> list[PointField]:
+    return [PointField(name=n, offset=4 * i, datatype=PointField.FLOAT32, count=1)
+            for i, n in enumerate("xyz")]
+
+
+_OBS_DTYPE = np.dtype({"names": ["x", "y", "z", "vertex_index"],
+                       "formats": ["<f4", "<f4", "<f4", "<u4"],
+                       "offsets": [0, 4, 8, 12], "itemsize": 16})
+
+
+def _observation_fields() -> list[PointField]:
+    return _xyz_fields() + [PointField(name="vertex_index", offset=12,
+                                       datatype=PointField.UINT32, count=1)]
+
+
+def encode_observation(obs: Observation, stamp: Time, frame_id: str) -> PointCloud2:
+    """Observed vertices as an unorganised cloud: x, y, z (=0) FLOAT32 and vertex_index UINT32."""
+    m = obs.indices.shape[0]
+    rec = np.zeros(m, dtype=_OBS_DTYPE)
+    rec["x"], rec["y"] = obs.points[:, 0], obs.points[:, 1]
+    rec["vertex_index"] = obs.indices
+    return PointCloud2(header=_header(stamp, frame_id), height=1, width=m, fields=_observation_fields(),
+                       is_bigendian=False, point_step=16, row_step=16 * m,
+                       data=_bytes_of(rec), is_dense=True)
+
+
+def encode_mesh(state: np.ndarray, stamp: Time, frame_id: str) -> PointCloud2:
+    """A full mesh as an organised ROWS x COLS cloud (row-major like the grid), x, y, z FLOAT32."""
+    xyz = np.zeros((ROWS, COLS, 3), dtype="<f4")
+    xyz[..., :2] = state
+    return PointCloud2(header=_header(stamp, frame_id), height=ROWS, width=COLS,
+                       fields=_xyz_fields(), is_bigendian=False, point_step=12,
+                       row_step=12 * COLS, data=_bytes_of(xyz), is_dense=True)
+
+
+_NUMPY_OF_DATATYPE = {PointField.INT8: "i1", PointField.UINT8: "u1", PointField.INT16: "i2",
+                      PointField.UINT16: "u2", PointField.INT32: "i4", PointField.UINT32: "u4",
+                      PointField.FLOAT32: "f4", PointField.FLOAT64: "f8"}
+
+
+def _records(msg: PointCloud2, required: dict[str, int]) -> np.ndarray:
+    """View a cloud's data as records with the required fields; MessageError if it can't."""
+    if msg.is_bigendian:
+        raise MessageError("big-endian clouds are not supported")
+    fields = {f.name: f for f in msg.fields}
+    for name, datatype in required.items():
+        f = fields.get(name)
+        if f is None:
+            raise MessageError(f"missing field {name!r} (has: {sorted(fields) or 'none'})")
+        if f.datatype != datatype or f.count != 1:
+            raise MessageError(f"field {name!r} has datatype {f.datatype} x{f.count}, "
+                               f"expected {datatype} x1")
+    n = int(msg.width) * int(msg.height)
+    if n == 0:
+        raise MessageError("cloud has no points")
+    step = int(msg.point_step)
+    need = max(fields[name].offset + 4 for name in required)
+    if step < need:
+        raise MessageError(f"point_step {step} too small for its fields")
+    if int(msg.row_step) != step * int(msg.width) or len(msg.data) != int(msg.row_step) * int(msg.height):
+        raise MessageError(f"data length {len(msg.data)} does not match "
+                           f"{msg.height} x {msg.width} points of {step} bytes")
+    dtype = np.dtype({"names": list(required),
+                      "formats": ["<" + _NUMPY_OF_DATATYPE[required[k]] for k in required],
+                      "offsets": [fields[k].offset for k in required], "itemsize": step})
+    return np.frombuffer(memoryview(msg.data), dtype=dtype, count=n)
+
+
+@dataclass(frozen=True)
+class DecodedObservation:
+    """An observation reduced to its valid points, with what was removed and why."""
+
+    observation: Observation
+    dropped: list[str] = field(default_factory=list)
+
+
+def decode_observation(msg: PointCloud2) -> DecodedObservation:
+    """Read an observation cloud.
+
+    Whole-cloud faults (missing x/y/vertex_index, other datatypes, big-endian, no points, more
+    points than vertices, inconsistent sizes) raise ``MessageError``. Point faults (non-finite
+    coordinates, index >= NUM_VERTICES, a repeated index: the first occurrence is kept) drop
+    those points and are listed in ``dropped``; if no point survives, ``MessageError``.
+    """
+    n = int(msg.width) * int(msg.height)
+    if n > NUM_VERTICES:
+        raise MessageError(f"cloud has {n} points, more than the {NUM_VERTICES} vertices")
+    rec = _records(msg, {"x": PointField.FLOAT32, "y": PointField.FLOAT32,
+                         "vertex_index": PointField.UINT32})
+    points = np.stack([rec["x"], rec["y"]], axis=1).astype(DTYPE)
+    indices = rec["vertex_index"].astype(np.int64)
+    dropped = []
+    keep = np.isfinite(points).all(axis=1)
+    if not keep.all():
+        dropped.append(f"{int((~keep).sum())} non-finite point(s)")
+    in_range = indices < NUM_VERTICES
+    if not in_range.all():
+        dropped.append(f"{int((~in_range).sum())} vertex_index >= {NUM_VERTICES}")
+    keep &= in_range
+    first = np.zeros(n, dtype=bool)
+    first[np.unique(indices, return_index=True)[1]] = True
+    if not first.all():
+        dropped.append(f"{int((~first).sum())} repeated vertex_index")
+    keep &= first
+    if not keep.any():
+        raise MessageError("no valid point left: " + ", ".join(dropped))
+    obs = Observation(indices=indices[keep].astype(np.uint32), points=points[keep])
+    return DecodedObservation(observation=obs, dropped=dropped)
+
+
+def decode_mesh(msg: PointCloud2) -> np.ndarray:
+    """Read an organised ROWS x COLS mesh cloud into a (ROWS, COLS, 2) float32 array."""
+    if (int(msg.height), int(msg.width)) != (ROWS, COLS):
+        raise MessageError(f"mesh must be organised {ROWS}x{COLS}, got {msg.height}x{msg.width}")
+    rec = _records(msg, {"x": PointField.FLOAT32, "y": PointField.FLOAT32})
+    state = np.stack([rec["x"], rec["y"]], axis=1).astype(DTYPE).reshape(ROWS, COLS, 2)
+    if not np.isfinite(state).all():
+        raise MessageError("mesh has non-finite coordinates")
+    return state
+
+
+def _pose(point: np.ndarray, stamp: Time, frame_id: str) -> PoseStamped:
+    pose = PoseStamped(header=_header(stamp, frame_id))
+    pose.pose.position.x, pose.pose.position.y = float(point[0]), float(point[1])
+    pose.pose.orientation.w = 1.0
+    return pose
+
+
+def encode_pull(grasp: np.ndarray, release: np.ndarray, stamp: Time, frame_id: str) -> Path:
+    """A pull as a two-pose path: grasp point, then release point (grasp + displacement)."""
+    return Path(header=_header(stamp, frame_id),
+                poses=[_pose(grasp, stamp, frame_id), _pose(release, stamp, frame_id)])
+
+
+def decode_pull(msg: Path) -> tuple[np.ndarray, np.ndarray]:
+    """The (grasp, release) points of a pull path: its first and last poses."""
+    if len(msg.poses) < 2:
+        raise MessageError(f"a pull needs at least two poses, got {len(msg.poses)}")
+    first, last = msg.poses[0].pose.position, msg.poses[-1].pose.position
+    grasp = np.array([first.x, first.y], dtype=np.float64)
+    release = np.array([last.x, last.y], dtype=np.float64)
+    if not (np.isfinite(grasp).all() and np.isfinite(release).all()):
+        raise MessageError("pull has non-finite coordinates")
+    return grasp, release
+
+
+def encode_target(target: Target, stamp: Time, frame_id: str) -> PolygonStamped:
+    msg = PolygonStamped(header=_header(stamp, frame_id))
+    msg.polygon.points = [Point32(x=float(x), y=float(y), z=0.0) for x, y in target.corners()]
+    return msg
+
+
+def decode_target(msg: PolygonStamped) -> Target:
+    try:
+        return Target.from_corners(np.array([[p.x, p.y] for p in msg.polygon.points]))
+    except ValueError as err:
+        raise MessageError(str(err)) from None

@@ -1,0 +1,55 @@
+"""The wire contract: topic and service names, frame, QoS profiles, and the node entry helper.
+
+Every node imports its names and QoS from here; ``docs/interfaces.md`` documents each message.
+This is ROS plumbing (it imports ``rclpy``); the message codecs live in ``codecs``.
+"""
+from __future__ import annotations
+
+import signal
+from collections.abc import Callable
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
+                       qos_profile_sensor_data)
+
+FRAME_ID = "tissue"
+
+OBSERVATION_TOPIC = "/tissue/observation"
+MESH_TRUE_TOPIC = "/tissue/mesh_true"
+MESH_ESTIMATE_TOPIC = "/tissue/mesh_estimate"
+PULL_COMMAND_TOPIC = "/tissue/pull_command"
+TARGET_TOPIC = "/tissue/target"
+MARKERS_TOPIC = "/tissue/markers"
+RESET_SERVICE = "/tissue/reset"
+
+RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+"""Publishers of the loop's topics: reliable, so both reliable and best-effort readers match."""
+
+SENSOR_DATA = qos_profile_sensor_data
+"""Subscribers to observations: best effort, so a best-effort real sensor matches too."""
+
+LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                     reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+"""The target: late joiners receive the last one."""
+
+
+def spin_node(make_node: Callable[[], Node], args: list[str] | None = None) -> None:
+    """Run one node in its own process until Ctrl-C, SIGTERM or shutdown; always clean up."""
+    rclpy.init(args=args)
+    # SIGTERM ends the spin like Ctrl-C does, so the finally block runs and files are closed.
+    signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
+    node = None
+    try:
+        node = make_node()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()

@@ -1,0 +1,134 @@
+"""Named scenarios: where the target lies and how random initial states are drawn.
+
+``paper`` reproduces the paper's setting: the target straddles the flat sheet's free edge
+(the flat sheet covers about 27% of it), initial states are a small rigid shift plus 2-5
+random pulls anywhere. Good pulls there hardly depend on the exact state.
+
+``beyond_edge`` puts the target just beyond the flat sheet's free edge; it is covered only
+where random pulls on the upper half of the sheet pushed the sheet over it, so which vertices
+moved decides the right pull and estimation quality decides the outcome.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .exposure import Target
+from .grid import COLS, DTYPE, NUM_VERTICES, PINNED_ROW, REFERENCE, ROWS
+from .physics import HOLD_WEIGHT, Relaxation, pull_weights, relax
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A target placement and the random initial-state generator that goes with it."""
+
+    name: str
+    target: Target
+    shift_x: tuple[float, float]
+    """Range of the initial rigid shift in x."""
+    shift_y: tuple[float, float]
+    """Range of the initial rigid shift in y."""
+    init_pulls: tuple[int, int]
+    """Inclusive range of the number of random initial pulls."""
+    init_min_grasp_row: int
+    """Initial pulls grasp rows >= this."""
+    init_patch_radius: float
+    init_max_displacement: float
+    """Initial pull displacements are uniform in a disc of this radius."""
+    alpha_range: tuple[float, float] = (0.15, 0.35)
+    steps_range: tuple[int, int] = (5, 15)
+
+
+SCENARIOS: dict[str, Scenario] = {
+    "paper": Scenario(
+        name="paper",
+        target=Target(0.35, 0.65, 0.96, 1.11),
+        shift_x=(-0.05, 0.05), shift_y=(-0.15, 0.05),
+        init_pulls=(2, 5), init_min_grasp_row=0,
+        init_patch_radius=0.10, init_max_displacement=0.25),
+    "beyond_edge": Scenario(
+        name="beyond_edge",
+        target=Target(0.35, 0.65, 1.005, 1.155),
+        shift_x=(0.0, 0.0), shift_y=(0.0, 0.0),
+        init_pulls=(2, 5), init_min_grasp_row=17,
+        init_patch_radius=0.115, init_max_displacement=0.25),
+}
+
+
+def get_scenario(name: str) -> Scenario:
+    """Look a scenario up by name, with an error that lists the known ones."""
+    try:
+        return SCENARIOS[name]
+    except KeyError:
+        raise ValueError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}") from None
+
+
+@dataclass(frozen=True)
+class RandomStates:
+    """A batch of random initial states with the relaxation parameters of their episodes."""
+
+    states: np.ndarray  # (N, ROWS, COLS, 2) float32
+    alpha: np.ndarray  # (N,)
+    steps: np.ndarray  # (N,)
+
+    def relaxation(self, k: int) -> Relaxation:
+        return Relaxation(alpha=float(self.alpha[k]), steps=int(self.steps[k]))
+
+
+def sample_states(scenario: Scenario, rng: np.random.Generator, count: int) -> RandomStates:
+    """Draw ``count`` random initial states, vectorised over the batch.
+
+    Each state gets its episode's alpha ~ U(alpha_range) and steps uniform in steps_range, used
+    both to relax its initial pulls and, in the simulator, for every later pull.
+    """
+    n = int(count)
+    alpha = rng.uniform(*scenario.alpha_range, size=n).astype(DTYPE)
+    steps = rng.integers(scenario.steps_range[0], scenario.steps_range[1] + 1, size=n)
+    shift = np.stack([rng.uniform(*scenario.shift_x, size=n), rng.uniform(*scenario.shift_y, size=n)], 1)
+    num_pulls = rng.integers(scenario.init_pulls[0], scenario.init_pulls[1] + 1, size=n)
+    u = np.broadcast_to(shift.astype(DTYPE)[:, None, None, :], (n, ROWS, COLS, 2)).copy()
+    first_vertex = scenario.init_min_grasp_row * COLS
+    for p in range(scenario.init_pulls[1]):
+        grasp = rng.integers(first_vertex, NUM_VERTICES, size=n)
+        radius = scenario.init_max_displacement * np.sqrt(rng.uniform(size=n))
+        angle = rng.uniform(0.0, 2.0 * np.pi, size=n)
+        disp = (radius[:, None] * np.stack([np.cos(angle), np.sin(angle)], 1)).astype(DTYPE)
+        active = p < num_pulls
+        disp[~active] = 0.0
+        weights = pull_weights(grasp, scenario.init_patch_radius)
+        u += weights[..., None] * disp[:, None, None, :]
+        held = weights > HOLD_WEIGHT
+        held[:, PINNED_ROW, :] = True
+        relax(u, held, alpha, np.where(active, steps, 0))
+    return RandomStates(states=(u + REFERENCE).astype(DTYPE), alpha=alpha, steps=steps)
+
+
+# Seed streams: each random draw has its own stream, keyed by (seed, episode, step).
+_STREAM_EPISODE = 1
+_STREAM_OBSERVATION = 2
+
+
+def episode_rng(seed: int, episode: int) -> np.random.Generator:
+    """The generator of episode ``episode``'s initial state: the same for every run."""
+    return np.random.default_rng([_STREAM_EPISODE, int(seed), int(episode)])
+
+
+def observation_rng(seed: int, episode: int, step: int) -> np.random.Generator:
+    """The generator of the observation after ``step`` pulls of an episode."""
+    return np.random.default_rng([_STREAM_OBSERVATION, int(seed), int(episode), int(step)])
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One episode's initial state and its (hidden) relaxation parameters."""
+
+    index: int
+    state: np.ndarray
+    relaxation: Relaxation
+
+
+def make_episode(scenario: Scenario, seed: int, index: int) -> Episode:
+    """Episode ``index`` for ``seed``: the same state run after run."""
+    drawn = sample_states(scenario, episode_rng(seed, index), 1)
+    return Episode(index=int(index), state=drawn.states[0], relaxation=drawn.relaxation(0))

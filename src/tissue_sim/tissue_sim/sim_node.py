@@ -1,0 +1,99 @@
+"""``tissue-sim``: the simulator node, a thin ROS shell around ``SheetWorld``."""
+from __future__ import annotations
+
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from sensor_msgs.msg import PointCloud2
+from nav_msgs.msg import Path
+from geometry_msgs.msg import PolygonStamped
+from std_srvs.srv import Trigger
+
+from . import interfaces as ifc
+from .codecs import (MessageError, decode_pull, encode_mesh, encode_observation, encode_target,
+                     ns_to_stamp, stamp_to_ns)
+from .observation import NOISE_STD, NUM_OBSERVED
+from .physics import MAX_PULL_DISPLACEMENT
+from .scenarios import get_scenario
+from .world import GRASP_TOLERANCE, PullBudgetSpent, PullRejected, SheetWorld, Step
+
+
+class SimNode(Node):
+    """Publishes observations and the true mesh after each reset and applied pull."""
+
+    def __init__(self) -> None:
+        super().__init__("tissue_sim")
+        p = self._param
+        scenario = get_scenario(p("scenario", "paper", "target placement: paper | beyond_edge"))
+        self.world = SheetWorld(
+            scenario,
+            seed=p("seed", 0, "episode k is the same state for the same seed"),
+            num_observed=p("num_observed", NUM_OBSERVED, "vertices observed per step"),
+            noise_std=p("noise_std", NOISE_STD, "std of the Gaussian noise on observed coordinates"),
+            pulls_per_episode=p("pulls_per_episode", 0,
+                                "pulls accepted per episode, 0 = unlimited; later ones are ignored"),
+            first_episode=p("first_episode", 0, "index of the episode the first reset starts"),
+            grasp_tolerance=p("grasp_tolerance", GRASP_TOLERANCE,
+                              "max distance from a grasp point to the nearest true vertex"),
+            max_displacement=p("max_displacement", MAX_PULL_DISPLACEMENT,
+                               "longest pull accepted"))
+        self.frame_id = p("frame_id", ifc.FRAME_ID, "frame of every published message")
+        self._obs_pub = self.create_publisher(PointCloud2, ifc.OBSERVATION_TOPIC, ifc.RELIABLE)
+        self._mesh_pub = self.create_publisher(PointCloud2, ifc.MESH_TRUE_TOPIC, ifc.RELIABLE)
+        target_pub = self.create_publisher(PolygonStamped, ifc.TARGET_TOPIC, ifc.LATCHED)
+        self.create_subscription(Path, ifc.PULL_COMMAND_TOPIC, self._on_pull, ifc.RELIABLE)
+        self.create_service(Trigger, ifc.RESET_SERVICE, self._on_reset)
+        self._latest_ns: int | None = None
+        target_pub.publish(encode_target(scenario.target, self.get_clock().now().to_msg(),
+                                         self.frame_id))
+        self.get_logger().info(f"scenario {scenario.name}, seed {self.world.seed}; "
+                               f"waiting for {ifc.RESET_SERVICE}")
+
+    def _param(self, name: str, default, description: str):
+        return self.declare_parameter(
+            name, default, ParameterDescriptor(description=description)).value
+
+    def _publish(self, step: Step) -> None:
+        now = self.get_clock().now().nanoseconds
+        # Stamps identify steps, so they must be unique even if the clock has not moved.
+        if self._latest_ns is not None and now <= self._latest_ns:
+            now = self._latest_ns + 1
+        self._latest_ns = now
+        stamp = ns_to_stamp(now)
+        self._obs_pub.publish(encode_observation(step.observation, stamp, self.frame_id))
+        self._mesh_pub.publish(encode_mesh(step.state, stamp, self.frame_id))
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        step = self.world.reset()
+        self._publish(step)
+        response.success = True
+        response.message = (f"episode={step.episode} seed={self.world.seed} "
+                            f"scenario={self.world.scenario.name} "
+                            f"pulls_per_episode={self.world.pulls_per_episode}")
+        return response
+
+    def _on_pull(self, msg: Path) -> None:
+        stamp = stamp_to_ns(msg.header.stamp)
+        if stamp != self._latest_ns:
+            self.get_logger().warning(f"dropping stale pull: stamp {stamp} is not the latest "
+                                      f"observation's {self._latest_ns}")
+            return
+        try:
+            grasp, release = decode_pull(msg)
+            step = self.world.apply_pull(grasp, release)
+        except PullBudgetSpent as err:
+            # The planner answers an episode's last observation too; that pull is not applied.
+            self.get_logger().debug(f"ignored pull: {err}")
+            return
+        except (MessageError, PullRejected) as err:
+            self.get_logger().warning(f"rejected pull: {err}",
+                                      throttle_duration_sec=1.0)
+            return
+        self._publish(step)
+
+
+def main(args: list[str] | None = None) -> None:
+    ifc.spin_node(SimNode, args)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,105 @@
+"""The simulated world as a plain class: episodes, observations and pulls, with no ROS.
+
+The simulator node is a thin shell around ``SheetWorld``; the in-process episode loop uses the
+same class, so both paths produce the same states and observations.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .observation import NOISE_STD, NUM_OBSERVED, Observation, observe
+from .physics import MAX_PULL_DISPLACEMENT, nearest_vertex, pull
+from .scenarios import Episode, Scenario, make_episode, observation_rng
+
+GRASP_TOLERANCE = 0.05
+"""A grasp point farther than this from every vertex of the true sheet is off the sheet."""
+
+
+class PullRejected(ValueError):
+    """A pull the world refuses; the state is unchanged. The text says why."""
+
+
+class PullBudgetSpent(PullRejected):
+    """The episode already had its ``pulls_per_episode`` pulls: expected after the last step."""
+
+
+@dataclass(frozen=True)
+class Step:
+    """What the world shows after a reset or a pull."""
+
+    episode: int
+    step: int
+    """Pulls applied so far in this episode."""
+    state: np.ndarray
+    observation: Observation
+
+
+class SheetWorld:
+    """Episodes of one scenario, determined by ``seed``; observations drawn per (episode, step)."""
+
+    def __init__(self, scenario: Scenario, seed: int, num_observed: int = NUM_OBSERVED,
+                 noise_std: float = NOISE_STD, pulls_per_episode: int = 0,
+                 first_episode: int = 0, grasp_tolerance: float = GRASP_TOLERANCE,
+                 max_displacement: float = MAX_PULL_DISPLACEMENT) -> None:
+        self.scenario = scenario
+        self.seed = int(seed)
+        self.num_observed = int(num_observed)
+        self.noise_std = float(noise_std)
+        self.pulls_per_episode = int(pulls_per_episode)
+        self.grasp_tolerance = float(grasp_tolerance)
+        self.max_displacement = float(max_displacement)
+        self._next_episode = int(first_episode)
+        self._episode: Episode | None = None
+        self._state: np.ndarray | None = None
+        self._step = 0
+
+    @property
+    def started(self) -> bool:
+        return self._episode is not None
+
+    def reset(self) -> Step:
+        """Start the next episode."""
+        self._episode = make_episode(self.scenario, self.seed, self._next_episode)
+        self._next_episode += 1
+        self._state = self._episode.state.copy()
+        self._step = 0
+        return self._current()
+
+    def _current(self) -> Step:
+        assert self._episode is not None and self._state is not None
+        rng = observation_rng(self.seed, self._episode.index, self._step)
+        obs = observe(self._state, rng, self.num_observed, self.noise_std)
+        return Step(self._episode.index, self._step, self._state.copy(), obs)
+
+    def check_pull(self, grasp_point: np.ndarray, release_point: np.ndarray) -> tuple[int, np.ndarray]:
+        """The grasped vertex and displacement of a pull, or ``PullRejected``."""
+        if self._episode is None or self._state is None:
+            raise PullRejected("no episode yet: call reset first")
+        if self.pulls_per_episode and self._step >= self.pulls_per_episode:
+            raise PullBudgetSpent(f"episode {self._episode.index} already had its "
+                               f"{self.pulls_per_episode} pull(s)")
+        grasp_point = np.asarray(grasp_point, dtype=np.float64)
+        displacement = np.asarray(release_point, dtype=np.float64) - grasp_point
+        if not (np.isfinite(grasp_point).all() and np.isfinite(displacement).all()):
+            raise PullRejected("non-finite pull")
+        length = float(np.hypot(*displacement))
+        if length > self.max_displacement:
+            raise PullRejected(f"displacement {length:.3f} exceeds the maximum "
+                               f"{self.max_displacement:.3f}")
+        vertex, distance = nearest_vertex(self._state, grasp_point)
+        if distance > self.grasp_tolerance:
+            raise PullRejected(f"grasp point ({grasp_point[0]:.3f}, {grasp_point[1]:.3f}) is off "
+                               f"the sheet: {distance:.3f} from the nearest vertex")
+        return vertex, displacement
+
+    def apply_pull(self, grasp_point: np.ndarray, release_point: np.ndarray) -> Step:
+        """Grasp the true vertex nearest ``grasp_point`` and move it toward ``release_point``."""
+        vertex, displacement = self.check_pull(grasp_point, release_point)
+        assert self._episode is not None
+        # A zero displacement is the planner's "nothing helps" answer: the gripper stays idle.
+        if displacement.any():
+            self._state = pull(self._state, vertex, displacement, self._episode.relaxation)
+        self._step += 1
+        return self._current()

@@ -1,0 +1,127 @@
+"""Message codecs (round trips and strict rejection) and the SheetWorld's pull handling."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from nav_msgs.msg import Path
+from sensor_msgs.msg import PointField
+
+from tissue_sim.codecs import (MessageError, decode_mesh, decode_observation, decode_pull,
+                               decode_target, encode_mesh, encode_observation, encode_pull,
+                               encode_target, ns_to_stamp, stamp_to_ns)
+from tissue_sim.grid import REFERENCE, vertex_index
+from tissue_sim.observation import Observation
+from tissue_sim.scenarios import get_scenario
+from tissue_sim.world import PullBudgetSpent, PullRejected, SheetWorld
+
+STAMP = ns_to_stamp(1_234_567_890_123)
+
+
+def _obs(n=5):
+    idx = np.arange(n, dtype=np.uint32) * 7
+    return Observation(indices=idx, points=REFERENCE.reshape(-1, 2)[idx] + 0.01)
+
+
+def test_stamp_round_trip():
+    assert stamp_to_ns(STAMP) == 1_234_567_890_123
+
+
+def test_observation_round_trip():
+    obs = _obs()
+    msg = encode_observation(obs, STAMP, "tissue")
+    assert (msg.height, msg.width, msg.point_step, msg.is_bigendian) == (1, 5, 16, False)
+    assert [f.name for f in msg.fields] == ["x", "y", "z", "vertex_index"]
+    dec = decode_observation(msg)
+    np.testing.assert_array_equal(dec.observation.indices, obs.indices)
+    np.testing.assert_array_equal(dec.observation.points, obs.points)
+    assert dec.dropped == []
+
+
+def test_mesh_round_trip():
+    state = REFERENCE + np.float32(0.01)
+    msg = encode_mesh(state, STAMP, "tissue")
+    assert (msg.height, msg.width) == (30, 30)
+    np.testing.assert_array_equal(decode_mesh(msg), state)
+
+
+def _corrupt(mutate):
+    msg = encode_observation(_obs(), STAMP, "tissue")
+    mutate(msg)
+    return msg
+
+
+@pytest.mark.parametrize("mutate, reason", [
+    (lambda m: setattr(m, "fields", [f for f in m.fields if f.name != "vertex_index"]), "missing field 'vertex_index'"),
+    (lambda m: setattr(m, "fields", [f for f in m.fields if f.name != "x"]), "missing field 'x'"),
+    (lambda m: setattr(m.fields[0], "datatype", PointField.FLOAT64), "datatype"),
+    (lambda m: setattr(m, "is_bigendian", True), "big-endian"),
+    (lambda m: (setattr(m, "width", 0), setattr(m, "row_step", 0), setattr(m, "data", [])), "no points"),
+    (lambda m: setattr(m, "width", 901), "more than the 900"),
+    (lambda m: setattr(m, "data", m.data[:-3]), "data length"),
+])
+def test_bad_observation_clouds_are_rejected_with_a_reason(mutate, reason):
+    with pytest.raises(MessageError, match=reason):
+        decode_observation(_corrupt(mutate))
+
+
+def test_bad_points_are_dropped_and_named():
+    obs = _obs(6)
+    pts = obs.points.copy()
+    pts[1, 0] = np.nan
+    pts[2, 1] = np.inf
+    idx = obs.indices.copy()
+    idx[3] = 950
+    idx[5] = idx[0]
+    dec = decode_observation(encode_observation(Observation(idx, pts), STAMP, "tissue"))
+    np.testing.assert_array_equal(dec.observation.indices, [idx[0], idx[4]])
+    text = "; ".join(dec.dropped)
+    assert "2 non-finite" in text and "vertex_index >= 900" in text and "repeated" in text
+    all_bad = obs.points.copy()
+    all_bad[:] = np.nan
+    with pytest.raises(MessageError, match="no valid point"):
+        decode_observation(encode_observation(Observation(obs.indices, all_bad), STAMP, "tissue"))
+
+
+def test_pull_and_target_round_trip():
+    msg = encode_pull(np.array([0.5, 0.9]), np.array([0.55, 1.0]), STAMP, "tissue")
+    g, r = decode_pull(msg)
+    np.testing.assert_allclose(g, [0.5, 0.9])
+    np.testing.assert_allclose(r, [0.55, 1.0])
+    with pytest.raises(MessageError, match="two poses"):
+        decode_pull(Path())
+    target = get_scenario("paper").target
+    assert decode_target(encode_target(target, STAMP, "tissue")) == target
+
+
+def _world(**kw):
+    return SheetWorld(get_scenario("paper"), seed=4, **kw)
+
+
+def test_world_rejects_bad_pulls_and_keeps_state():
+    world = _world()
+    with pytest.raises(PullRejected, match="reset"):
+        world.check_pull(np.zeros(2), np.zeros(2))
+    step = world.reset()
+    grasp = step.state.reshape(-1, 2)[vertex_index(28, 15)]
+    for release, why in [((np.nan, 0.0), "non-finite"), (grasp + [0.4, 0.0], "exceeds")]:
+        with pytest.raises(PullRejected, match=why):
+            world.apply_pull(grasp, np.array(release))
+    with pytest.raises(PullRejected, match="off the sheet"):
+        world.apply_pull(np.array([3.0, 3.0]), np.array([3.0, 3.1]))
+    after = world.apply_pull(grasp, grasp)  # zero displacement: a valid no-op pull
+    assert after.step == 1
+    np.testing.assert_array_equal(after.state, step.state)
+
+
+def test_world_pull_budget_and_determinism():
+    world = _world(pulls_per_episode=1)
+    first = world.reset()
+    grasp = first.state.reshape(-1, 2)[vertex_index(29, 15)]
+    second = world.apply_pull(grasp, grasp + [0.0, 0.1])
+    assert second.step == 1 and not np.array_equal(second.state, first.state)
+    with pytest.raises(PullBudgetSpent):
+        world.apply_pull(grasp, grasp)
+    again = _world(pulls_per_episode=1).reset()
+    np.testing.assert_array_equal(again.observation.indices, first.observation.indices)
+    np.testing.assert_array_equal(again.observation.points, first.observation.points)
+    assert world.reset().episode == 1

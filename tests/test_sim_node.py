@@ -1,0 +1,61 @@
+"""tissue-sim as a process over DDS: reset, observation, true mesh, pulls good and bad."""
+from __future__ import annotations
+
+import numpy as np
+from geometry_msgs.msg import PolygonStamped
+from nav_msgs.msg import Path
+from sensor_msgs.msg import PointCloud2
+from std_srvs.srv import Trigger
+
+from tissue_sim import interfaces as ifc
+from tissue_sim.codecs import (decode_mesh, decode_observation, decode_target, encode_pull,
+                               stamp_to_ns)
+from tissue_sim.grid import vertex_index
+from tissue_sim.scenarios import get_scenario
+
+
+def test_sim_node_over_dds(start_node, client):
+    sim = start_node("tissue-sim", "--ros-args", "-p", "seed:=3", "-p", "scenario:=paper")
+    observations, meshes, targets = [], [], []
+    node = client.node
+    # A best-effort (sensor-data) subscriber must receive observations too.
+    node.create_subscription(PointCloud2, ifc.OBSERVATION_TOPIC, observations.append, ifc.SENSOR_DATA)
+    node.create_subscription(PointCloud2, ifc.MESH_TRUE_TOPIC, meshes.append, ifc.RELIABLE)
+    node.create_subscription(PolygonStamped, ifc.TARGET_TOPIC, targets.append, ifc.LATCHED)
+    pulls = node.create_publisher(Path, ifc.PULL_COMMAND_TOPIC, ifc.RELIABLE)
+
+    resp = client.call(Trigger, ifc.RESET_SERVICE)
+    assert resp.success and "episode=0" in resp.message
+    client.spin_until(lambda: observations and meshes and targets, 20, "first observation")
+    obs = decode_observation(observations[-1]).observation
+    assert obs.indices.shape == (40,)
+    assert observations[-1].header.frame_id == "tissue"
+    mesh_msg = meshes[-1]
+    assert (mesh_msg.height, mesh_msg.width) == (30, 30)
+    assert stamp_to_ns(mesh_msg.header.stamp) == stamp_to_ns(observations[-1].header.stamp)
+    assert decode_target(targets[-1]) == get_scenario("paper").target
+    state = decode_mesh(mesh_msg)
+    stamp = mesh_msg.header.stamp
+
+    # Bad pulls: the node logs and stays alive, and publishes nothing new.
+    grasp = state.reshape(-1, 2)[vertex_index(28, 15)]
+    bad = [encode_pull(grasp, grasp + [1.0, 0.0], stamp, "tissue"),
+           encode_pull(np.array([5.0, 5.0]), np.array([5.0, 5.1]), stamp, "tissue"),
+           encode_pull(grasp, np.array([np.nan, 0.0]), stamp, "tissue"),
+           Path(header=mesh_msg.header)]
+    for msg in bad:
+        pulls.publish(msg)
+    client.spin_for(1.0)
+    assert sim.alive() and len(meshes) == 1
+
+    # A good pull changes the mesh; the stale stamp is then refused.
+    pulls.publish(encode_pull(grasp, grasp + [0.0, 0.12], stamp, "tissue"))
+    client.spin_until(lambda: len(meshes) >= 2 and len(observations) >= 2, 20, "mesh after pull")
+    moved = decode_mesh(meshes[-1])
+    assert np.abs(moved - state).max() > 0.05
+    pulls.publish(encode_pull(grasp, grasp + [0.0, 0.12], stamp, "tissue"))
+    client.spin_for(1.0)
+    assert len(meshes) == 2 and sim.alive()
+    log = sim.log()
+    assert "exceeds the maximum" in log or "rejected pull" in log
+    assert "stale pull" in log
