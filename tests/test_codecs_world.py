@@ -106,10 +106,14 @@ def test_world_rejects_bad_pulls_and_keeps_state():
     for release, why in [((np.nan, 0.0), "non-finite"), (grasp + [0.4, 0.0], "exceeds")]:
         with pytest.raises(PullRejected, match=why):
             world.apply_pull(grasp, np.array(release))
-    with pytest.raises(PullRejected, match="off the sheet"):
-        world.apply_pull(np.array([3.0, 3.0]), np.array([3.0, 3.1]))
+    assert world.reset().step == 0 and world.reset().episode == 2
+    world = _world()
+    step = world.reset()
+    missed = world.apply_pull(np.array([3.0, 3.0]), np.array([3.0, 3.1]))
+    assert "off the sheet" in missed.missed_grasp and missed.step == 1
+    np.testing.assert_array_equal(missed.state, step.state)
     after = world.apply_pull(grasp, grasp)  # zero displacement: a valid no-op pull
-    assert after.step == 1
+    assert after.step == 2 and after.missed_grasp is None
     np.testing.assert_array_equal(after.state, step.state)
 
 

@@ -40,7 +40,6 @@ def test_sim_node_over_dds(start_node, client):
     # Bad pulls: the node logs and stays alive, and publishes nothing new.
     grasp = state.reshape(-1, 2)[vertex_index(28, 15)]
     bad = [encode_pull(grasp, grasp + [1.0, 0.0], stamp, "tissue"),
-           encode_pull(np.array([5.0, 5.0]), np.array([5.0, 5.1]), stamp, "tissue"),
            encode_pull(grasp, np.array([np.nan, 0.0]), stamp, "tissue"),
            Path(header=mesh_msg.header)]
     for msg in bad:
@@ -57,5 +56,12 @@ def test_sim_node_over_dds(start_node, client):
     client.spin_for(1.0)
     assert len(meshes) == 2 and sim.alive()
     log = sim.log()
-    assert "exceeds the maximum" in log or "rejected pull" in log
+    assert "exceeds the maximum" in log and "non-finite" in log and "two poses" in log
     assert "stale pull" in log
+
+    # A grasp off the sheet is a missed grasp: the step counts, the sheet stays as it was.
+    stamp = meshes[-1].header.stamp
+    pulls.publish(encode_pull(np.array([5.0, 5.0]), np.array([5.0, 5.1]), stamp, "tissue"))
+    client.spin_until(lambda: len(meshes) >= 3, 20, "mesh after a missed grasp")
+    np.testing.assert_array_equal(decode_mesh(meshes[-1]), moved)
+    assert "missed grasp" in sim.log()

@@ -66,7 +66,7 @@ class SimNode(Node):
         step = self.world.reset()
         self._publish(step)
         response.success = True
-        response.message = (f"episode={step.episode} seed={self.world.seed} "
+        response.message = (f"episode={step.episode} stamp={self._latest_ns} seed={self.world.seed} "
                             f"scenario={self.world.scenario.name} "
                             f"pulls_per_episode={self.world.pulls_per_episode}")
         return response
@@ -85,9 +85,11 @@ class SimNode(Node):
             self.get_logger().debug(f"ignored pull: {err}")
             return
         except (MessageError, PullRejected) as err:
-            self.get_logger().warning(f"rejected pull: {err}",
-                                      throttle_duration_sec=1.0)
+            # Commands are few and each rejection matters, so these are not rate-limited.
+            self.get_logger().warning(f"rejected pull: {err}")
             return
+        if step.missed_grasp:
+            self.get_logger().warning(f"missed grasp, sheet unchanged: {step.missed_grasp}")
         self._publish(step)
 
 

@@ -34,6 +34,8 @@ class Step:
     """Pulls applied so far in this episode."""
     state: np.ndarray
     observation: Observation
+    missed_grasp: str | None = None
+    """Why the last pull grasped nothing (its grasp point was off the sheet), else None."""
 
 
 class SheetWorld:
@@ -73,13 +75,14 @@ class SheetWorld:
         obs = observe(self._state, rng, self.num_observed, self.noise_std)
         return Step(self._episode.index, self._step, self._state.copy(), obs)
 
-    def check_pull(self, grasp_point: np.ndarray, release_point: np.ndarray) -> tuple[int, np.ndarray]:
-        """The grasped vertex and displacement of a pull, or ``PullRejected``."""
+    def check_pull(self, grasp_point: np.ndarray, release_point: np.ndarray) -> tuple[int | None, np.ndarray]:
+        """The grasped vertex (None: the grasp point is off the sheet) and the displacement of a
+        pull, or ``PullRejected`` for a pull that cannot be executed at all."""
         if self._episode is None or self._state is None:
             raise PullRejected("no episode yet: call reset first")
         if self.pulls_per_episode and self._step >= self.pulls_per_episode:
             raise PullBudgetSpent(f"episode {self._episode.index} already had its "
-                               f"{self.pulls_per_episode} pull(s)")
+                                  f"{self.pulls_per_episode} pull(s)")
         grasp_point = np.asarray(grasp_point, dtype=np.float64)
         displacement = np.asarray(release_point, dtype=np.float64) - grasp_point
         if not (np.isfinite(grasp_point).all() and np.isfinite(displacement).all()):
@@ -90,16 +93,27 @@ class SheetWorld:
                                f"{self.max_displacement:.3f}")
         vertex, distance = nearest_vertex(self._state, grasp_point)
         if distance > self.grasp_tolerance:
-            raise PullRejected(f"grasp point ({grasp_point[0]:.3f}, {grasp_point[1]:.3f}) is off "
-                               f"the sheet: {distance:.3f} from the nearest vertex")
+            return None, displacement
         return vertex, displacement
 
     def apply_pull(self, grasp_point: np.ndarray, release_point: np.ndarray) -> Step:
-        """Grasp the true vertex nearest ``grasp_point`` and move it toward ``release_point``."""
+        """Grasp the true vertex nearest ``grasp_point`` and move it toward ``release_point``.
+
+        A grasp point off the sheet (farther than ``grasp_tolerance`` from every vertex) is a
+        missed grasp, as a real gripper closing on nothing: the sheet stays as it is but the step
+        counts, so an estimator that misplaces the sheet loses the step instead of stalling the
+        episode. ``Step.missed_grasp`` says so.
+        """
         vertex, displacement = self.check_pull(grasp_point, release_point)
-        assert self._episode is not None
-        # A zero displacement is the planner's "nothing helps" answer: the gripper stays idle.
-        if displacement.any():
+        assert self._episode is not None and self._state is not None
+        missed = None
+        if vertex is None:
+            _, distance = nearest_vertex(self._state, grasp_point)
+            missed = (f"grasp point ({grasp_point[0]:.3f}, {grasp_point[1]:.3f}) is off the sheet: "
+                      f"{distance:.3f} from the nearest vertex")
+        elif displacement.any():
+            # A zero displacement is the planner's "nothing helps" answer: the gripper stays idle.
             self._state = pull(self._state, vertex, displacement, self._episode.relaxation)
         self._step += 1
-        return self._current()
+        step = self._current()
+        return Step(step.episode, step.step, step.state, step.observation, missed)
