@@ -49,11 +49,12 @@ def _pump(stream, prefix: str) -> None:
 
 
 def run_graph(params: dict[str, Any], output: Path, quiet: bool = False,
-              env: dict[str, str] | None = None) -> int:
+              env: dict[str, str] | None = None, runner_output: int | None = None) -> int:
     """Run one graph to completion; returns the runner's exit code.
 
-    The runner's own output (its progress bar) goes straight to the terminal; the others' lines
-    are prefixed with their role, or dropped when ``quiet``.
+    The runner's own output (its progress bar) goes straight to the terminal (or to the file
+    descriptor ``runner_output``); the others' lines are prefixed with their role, or dropped
+    when ``quiet``.
     """
     output = Path(output)
     output.mkdir(parents=True, exist_ok=True)
@@ -66,7 +67,8 @@ def run_graph(params: dict[str, Any], output: Path, quiet: bool = False,
         for role, (exe, _) in NODES.items():
             cmd = [_executable(exe), "--ros-args", "--params-file", str(params_file)]
             if role == "runner":
-                procs[role] = subprocess.Popen(cmd, start_new_session=True, env=child_env)
+                procs[role] = subprocess.Popen(cmd, start_new_session=True, env=child_env,
+                                               stdout=runner_output, stderr=runner_output)
                 continue
             procs[role] = subprocess.Popen(
                 cmd, stdout=subprocess.DEVNULL if quiet else subprocess.PIPE,

@@ -1,0 +1,163 @@
+"""``tissue-experiment``: the paper's study through the ROS graph, then the report.
+
+For each scenario (``paper``, then ``beyond_edge``) and on the same seeded episodes: estimators
+oracle, learned, pca_map and naive, single- and two-step, 200 candidates; and the oracle with
+500, 1,000 and 2,000 candidates (single step). Each condition is one run of the graph (sim,
+estimator, planner and runner processes) with its bag and metrics under
+``bags/<run>/<scenario>/<condition>/``; the report is ``bags/<run>/report.md``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import threading
+import time
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+
+from tqdm import tqdm
+
+from .graph import load_params, run_graph
+
+METHODS = ("oracle", "learned", "pca_map", "naive")
+BUDGETS = (500, 1000, 2000)
+DEFAULT_CANDIDATES = 200
+SCENARIO_ORDER = ("paper", "beyond_edge")
+
+
+@dataclass(frozen=True)
+class Condition:
+    name: str
+    method: str
+    steps: int
+    num_candidates: int
+
+
+def conditions() -> list[Condition]:
+    """The study's conditions, in the order they run."""
+    main = [Condition(f"{m}_{s}step", m, s, DEFAULT_CANDIDATES) for s in (1, 2) for m in METHODS]
+    budget = [Condition(f"oracle_1step_{n}cand", "oracle", 1, n) for n in BUDGETS]
+    return main + budget
+
+
+def machine() -> str:
+    model = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    mem = ""
+    try:
+        kb = int(Path("/proc/meminfo").read_text().split()[1])
+        mem = f", {kb / 2**20:.0f} GiB"
+    except (OSError, ValueError, IndexError):
+        pass
+    return f"{os.cpu_count()} cores, {model}{mem}, {platform.system()} {platform.release()}"
+
+
+def _condition_params(base: dict, scenario: str, seed: int, episodes: int, c: Condition) -> dict:
+    params = json.loads(json.dumps(base))  # deep copy of plain YAML data
+    run = params.setdefault("tissue_runner", {}).setdefault("ros__parameters", {})
+    run.update(episodes=episodes, steps=c.steps, seed=seed, scenario=scenario, progress=False)
+    params.setdefault("tissue_estimator", {}).setdefault("ros__parameters", {})["method"] = c.method
+    params.setdefault("tissue_planner", {}).setdefault("ros__parameters", {})["num_candidates"] = c.num_candidates
+    return params
+
+
+def _completed(folder: Path) -> int:
+    try:
+        return len(json.loads((folder / "metrics.json").read_text())["episode_records"])
+    except (OSError, ValueError, KeyError):
+        return 0
+
+
+def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str],
+                   jobs: int = 1, params_file: Path | None = None) -> dict:
+    """Run every condition of every scenario; returns the experiment record (experiment.json)."""
+    base = load_params(params_file)
+    plan = [(s, c) for s in scenarios for c in conditions()]
+    record = {"seed": seed, "episodes": episodes, "scenarios": scenarios,
+              "conditions": {s: [c.name for c in conditions()] for s in scenarios},
+              "elapsed_s": {}, "exit_codes": {}, "machine": machine(),
+              "started": datetime.now().isoformat(timespec="seconds"), "jobs": jobs}
+    run_dir.mkdir(parents=True, exist_ok=True)
+    # Each concurrent graph gets its own DDS domain so their topics never mix.
+    base_domain = int(os.environ.get("ROS_DOMAIN_ID", "0"))
+    queue = list(plan)
+    lock = threading.Lock()
+    active: dict[str, Path] = {}
+    finished: list[int] = [0]  # episodes of finished conditions
+
+    def worker(slot: int) -> None:
+        env = {"ROS_DOMAIN_ID": str((base_domain + slot) % 101),
+               "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+        while True:
+            with lock:
+                if not queue:
+                    return
+                scenario, c = queue.pop(0)
+                key = f"{scenario}/{c.name}"
+                folder = run_dir / scenario / c.name
+                active[key] = folder
+            start = time.monotonic()
+            with open(run_dir / "runner.log", "ab") as log:
+                code = run_graph(_condition_params(base, scenario, seed, episodes, c), folder,
+                                 quiet=True, env=env, runner_output=log.fileno())
+            with lock:
+                record["elapsed_s"][key] = round(time.monotonic() - start, 1)
+                record["exit_codes"][key] = code
+                del active[key]
+                finished[0] += _completed(folder)
+
+    start = time.monotonic()
+    threads = [threading.Thread(target=worker, args=(slot,), daemon=True) for slot in range(jobs)]
+    for t in threads:
+        t.start()
+    with tqdm(total=len(plan) * episodes, unit="ep", desc="experiment", dynamic_ncols=True) as bar:
+        while any(t.is_alive() for t in threads):
+            with lock:
+                done = finished[0] + sum(_completed(f) for f in active.values())
+                bar.set_postfix_str(", ".join(active) or "", refresh=False)
+            bar.update(done - bar.n)
+            time.sleep(0.5)
+        bar.update(finished[0] - bar.n)
+    record["total_elapsed_s"] = round(time.monotonic() - start, 1)
+    (run_dir / "experiment.json").write_text(json.dumps(record, indent=1))
+    return record
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--episodes", type=int, default=200)
+    parser.add_argument("--quick", action="store_true", help="a short run: 10 episodes")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--scenarios", nargs="+", default=list(SCENARIO_ORDER), choices=SCENARIO_ORDER)
+    parser.add_argument("--run", help="run name (default: experiment-<time>)")
+    parser.add_argument("--root", type=Path, default=Path("bags"), help="where run folders go")
+    parser.add_argument("--jobs", type=int, default=2, help="conditions run concurrently")
+    parser.add_argument("--params", type=Path, help="graph params YAML (default: the shipped one)")
+    args = parser.parse_args(argv)
+    episodes = 10 if args.quick else args.episodes
+    run_dir = args.root / (args.run or f"experiment-{datetime.now():%Y%m%d-%H%M%S}")
+    if run_dir.exists() and any(run_dir.iterdir()):
+        parser.error(f"{run_dir} exists and is not empty; choose another --run")
+    record = run_experiment(run_dir, episodes, args.seed, args.scenarios, args.jobs, args.params)
+    from .report import build_report
+
+    build_report(run_dir)
+    failed = {k: v for k, v in record["exit_codes"].items() if v != 0}
+    print(f"report: {run_dir / 'report.md'} ({record['total_elapsed_s']:.0f} s)")
+    if failed:
+        print(f"conditions with failed episodes or errors: {failed}")
+        raise SystemExit(1)
+
+
+if __name__ == "__main__":
+    main()

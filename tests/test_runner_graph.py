@@ -1,0 +1,141 @@
+"""The closed loop through the ROS graph: tissue-graph runs, bags, metrics, failure handling."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from rosbags.highlevel import AnyReader
+
+from tissue_runner.metrics import load_metrics
+from tissue_runner.recorder import TYPESTORE
+from tissue_sim.codecs import stamp_to_ns
+from tissue_sim.exposure import exposure
+from tissue_sim.grid import COLS, ROWS
+from tissue_sim.scenarios import get_scenario
+
+from conftest import executable
+
+EPISODES, STEPS = 3, 2
+
+
+def read_bag(bag: Path) -> dict[str, list]:
+    """Deserialised messages per topic, in recorded order."""
+    out: dict[str, list] = {}
+    with AnyReader([bag], default_typestore=TYPESTORE) as reader:
+        for conn, _, data in reader.messages():
+            out.setdefault(conn.topic, []).append(reader.deserialize(data, conn.msgtype))
+    return out
+
+
+def mesh_of(msg) -> np.ndarray:
+    data = np.frombuffer(bytes(msg.data), dtype="<f4").reshape(ROWS, COLS, 3)
+    return data[..., :2].copy()
+
+
+@pytest.fixture(scope="module")
+def graph_run(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("graph") / "run"
+    cmd = [executable("tissue-graph"), "--episodes", str(EPISODES), "--steps", str(STEPS),
+           "--method", "learned", "--seed", "5", "--output", str(out), "--quiet"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return out
+
+
+def test_metrics_list_every_episode_and_exposure(graph_run):
+    info, records = load_metrics(graph_run / "metrics.json")
+    assert info.method == "learned" and info.num_candidates == 200 and info.steps == STEPS
+    assert [r.index for r in records] == list(range(EPISODES))
+    for r in records:
+        assert r.failed is None and len(r.exposures) == STEPS + 1 and len(r.stamps) == STEPS + 1
+    data = json.loads((graph_run / "metrics.json").read_text())
+    improvements = [r.exposures[-1] - r.exposures[0] for r in records]
+    assert data["mean_improvement"] == pytest.approx(np.mean(improvements))
+    assert data["success_rate"] == pytest.approx(np.mean(np.array(improvements) > 0.05))
+
+
+def test_bag_opens_and_matches_metrics(graph_run):
+    bag = graph_run / "bag"
+    assert (bag / "metadata.yaml").exists()
+    msgs = read_bag(bag)
+    meshes = EPISODES * (STEPS + 1)
+    assert len(msgs["/tissue/mesh_true"]) == meshes
+    assert len(msgs["/tissue/observation"]) == meshes
+    assert len(msgs["/tissue/mesh_estimate"]) == meshes
+    assert EPISODES * STEPS <= len(msgs["/tissue/pull_command"]) <= meshes
+    assert len(msgs["/tissue/target"]) == 1
+    assert len(msgs["/tissue/markers"]) >= EPISODES * STEPS
+    # Exposures recomputed from the bag's true meshes equal metrics.json's.
+    _, records = load_metrics(graph_run / "metrics.json")
+    target = get_scenario("paper").target
+    by_stamp = {stamp_to_ns(m.header.stamp): mesh_of(m) for m in msgs["/tissue/mesh_true"]}
+    for r in records:
+        assert [exposure(by_stamp[s], target) for s in r.stamps] == r.exposures
+    # The same file through the mcap reader.
+    mcap_files = list(bag.glob("*.mcap"))
+    assert len(mcap_files) == 1
+    with open(mcap_files[0], "rb") as f:
+        summary = make_reader(f).get_summary()
+    counts = {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}
+    assert counts["/tissue/mesh_true"] == meshes
+
+
+def test_graph_equals_in_process_loop(graph_run):
+    from tissue_estimator.estimators import make_estimator
+    from tissue_planner.planner import Planner, PlannerConfig
+    from tissue_runner.inprocess import run_inprocess
+
+    _, records = load_metrics(graph_run / "metrics.json")
+    scenario = get_scenario("paper")
+    local = run_inprocess("paper", seed=5, episodes=EPISODES, steps=STEPS,
+                          estimator=make_estimator("learned", "paper"),
+                          planner=Planner(scenario.target, PlannerConfig(num_candidates=200, seed=0)))
+    assert [r.exposures for r in local] == [r.exposures for r in records]
+
+
+def _wait_for(predicate, timeout, what):
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.1)
+
+
+def _completed(metrics: Path) -> int:
+    try:
+        return json.loads(metrics.read_text())["episodes_completed"]
+    except (FileNotFoundError, json.JSONDecodeError):
+        return 0
+
+
+def test_killed_estimator_is_reported_and_the_bag_survives(start_node, tmp_path):
+    out = tmp_path / "run"
+    sim = start_node("tissue-sim", "--ros-args", "-p", "pulls_per_episode:=1", "-p", "seed:=2")
+    est = start_node("tissue-estimator", "--ros-args", "-p", "method:=oracle")
+    plan = start_node("tissue-planner", "--ros-args", "-p", "num_candidates:=50")
+    runner = start_node("tissue-runner", "--ros-args", "-p", "episodes:=100", "-p", "steps:=1",
+                        "-p", "seed:=2", "-p", f"output:={out}", "-p", "step_timeout:=1.5",
+                        "-p", "max_consecutive_failures:=2", "-p", "progress:=false")
+    _wait_for(lambda: _completed(out / "metrics.json") >= 3, 60, "three episodes")
+    est.stop(signal.SIGKILL)
+    runner.proc.wait(timeout=30)
+    assert runner.proc.returncode == 1, runner.log()
+    info, records = load_metrics(out / "metrics.json")
+    done = [r for r in records if r.failed is None]
+    failed = [r for r in records if r.failed is not None]
+    assert len(done) >= 3 and len(failed) == 2
+    assert "/tissue/mesh_estimate silent" in failed[0].failed
+    assert "/tissue/mesh_estimate silent" in runner.log()
+    msgs = read_bag(out / "bag")
+    stamps = {stamp_to_ns(m.header.stamp) for m in msgs["/tissue/mesh_true"]}
+    for r in done:  # nothing recorded before the failure is lost
+        assert set(r.stamps) <= stamps
+    assert sim.alive() and plan.alive()

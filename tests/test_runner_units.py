@@ -1,0 +1,74 @@
+"""Pure runner pieces: metrics, the bag recorder, markers and the graph's parameter merge."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rclpy.serialization import deserialize_message, serialize_message
+from rosbags.highlevel import AnyReader
+from sensor_msgs.msg import PointCloud2
+
+from tissue_runner.graph import consistent, load_params
+from tissue_runner.markers import step_markers
+from tissue_runner.metrics import EpisodeRecord, RunInfo, load_metrics, summarise, write_metrics
+from tissue_runner.recorder import TYPESTORE, BagRecorder
+from tissue_sim.codecs import decode_mesh, encode_mesh, ns_to_stamp
+from tissue_sim.grid import REFERENCE
+from tissue_sim.scenarios import get_scenario
+
+
+def test_summary_of_known_records(tmp_path: Path):
+    records = [EpisodeRecord(0, [0.5, 0.7], [1, 2]), EpisodeRecord(1, [1.0, 1.0], [3, 4]),
+               EpisodeRecord(2, [0.8, 0.83], [5, 6]), EpisodeRecord(3, [0.6], [7], failed="x silent")]
+    s = summarise(records)
+    assert s["episodes_completed"] == 3 and s["episodes_failed"] == 1
+    assert s["mean_improvement"] == pytest.approx((0.2 + 0.0 + 0.03) / 3)
+    assert s["success_rate"] == pytest.approx(1 / 3)
+    assert s["fully_exposed_share"] == pytest.approx(1 / 3)
+    assert s["improvable_episodes"] == 2
+    info = RunInfo("paper", "oracle", 200, 1, 0, 4)
+    write_metrics(tmp_path / "metrics.json", info, records)
+    info2, back = load_metrics(tmp_path / "metrics.json")
+    assert info2 == info and back == records
+
+
+def test_recorder_writes_a_bag_that_reads_back(tmp_path: Path):
+    bag = tmp_path / "bag"
+    rec = BagRecorder(bag, {"/tissue/mesh_true": "sensor_msgs/msg/PointCloud2"})
+    state = REFERENCE + np.float32(0.01)
+    data = serialize_message(encode_mesh(state, ns_to_stamp(42), "tissue"))
+    rec.write("/tissue/mesh_true", 1000, data)
+    rec.write("/tissue/mesh_true", 2000, data)
+    rec.close()
+    rec.close()  # idempotent
+    assert (bag / "metadata.yaml").exists()
+    with AnyReader([bag], default_typestore=TYPESTORE) as reader:
+        got = [(t, bytes(d)) for _, t, d in reader.messages()]
+    assert [t for t, _ in got] == [1000, 2000]
+    np.testing.assert_array_equal(decode_mesh(deserialize_message(got[0][1], PointCloud2)), state)
+    with pytest.raises(FileExistsError):
+        BagRecorder(bag, {})
+
+
+def test_markers_layout():
+    target = get_scenario("paper").target
+    grasp, release = np.array([0.5, 0.9]), np.array([0.5, 1.0])
+    arr = step_markers(ns_to_stamp(5), "tissue", target, REFERENCE, None, (grasp, release))
+    by_ns = {m.ns: m for m in arr.markers}
+    assert set(by_ns) == {"target", "mesh_true", "mesh_estimate", "pull"}
+    assert len(by_ns["mesh_true"].points) == 2 * (2 * 30 * 29)
+    assert by_ns["mesh_estimate"].action == by_ns["mesh_estimate"].DELETE
+    assert len(by_ns["target"].points) == 5 and by_ns["pull"].points[1].y == pytest.approx(1.0)
+    assert all(m.header.frame_id == "tissue" for m in arr.markers)
+
+
+def test_graph_params_agree_across_nodes(tmp_path: Path):
+    params = load_params()
+    params["tissue_runner"]["ros__parameters"].update(steps=2, seed=9, scenario="beyond_edge")
+    merged = consistent(params, tmp_path)
+    sim = merged["tissue_sim"]["ros__parameters"]
+    assert (sim["seed"], sim["scenario"], sim["pulls_per_episode"]) == (9, "beyond_edge", 2)
+    assert merged["tissue_estimator"]["ros__parameters"]["scenario"] == "beyond_edge"
+    assert merged["tissue_runner"]["ros__parameters"]["output"] == str(tmp_path)
+    assert params["tissue_sim"]["ros__parameters"].get("pulls_per_episode") is None  # input untouched
