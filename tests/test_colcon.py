@@ -1,0 +1,36 @@
+"""The workspace builds with colcon (ament_python) and installs every entry point."""
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from conftest import REPO
+
+ENTRY_POINTS = {"tissue_sim": ["tissue-sim"], "tissue_estimator": ["tissue-estimator", "tissue-train"],
+                "tissue_planner": ["tissue-planner"],
+                "tissue_runner": ["tissue-runner", "tissue-graph", "tissue-replay", "tissue-experiment"]}
+
+
+def test_colcon_build_installs_every_package(tmp_path: Path):
+    colcon = Path(sys.executable).parent / "colcon"
+    if not colcon.exists():
+        pytest.fail("colcon is not installed in the venv (requirements.txt pins it)")
+    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}:{os.environ['PATH']}"}
+    proc = subprocess.run(
+        [str(colcon), "build", "--build-base", str(tmp_path / "build"),
+         "--install-base", str(tmp_path / "install"), "--event-handlers", "console_direct-"],
+        cwd=REPO / "ros_ws", env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    for package, scripts in ENTRY_POINTS.items():
+        prefix = tmp_path / "install" / package
+        assert (prefix / "share" / package / "package.xml").exists()
+        assert (prefix / "share" / "ament_index" / "resource_index" / "packages" / package).exists()
+        for script in scripts:
+            assert (prefix / "lib" / package / script).exists(), f"{package}: {script} missing"
+    assert (tmp_path / "install" / "tissue_sim" / "share" / "tissue_sim" / "config" / "sim.yaml").exists()
+    shutil.rmtree(tmp_path / "build", ignore_errors=True)
