@@ -78,12 +78,15 @@ def _completed(folder: Path) -> int:
 
 
 def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str],
-                   jobs: int = 1, params_file: Path | None = None) -> dict:
-    """Run every condition of every scenario; returns the experiment record (experiment.json)."""
+                   jobs: int = 1, params_file: Path | None = None,
+                   only: list[str] | None = None) -> dict:
+    """Run every condition (or those named in ``only``) of every scenario; returns the
+    experiment record, also written to experiment.json."""
     base = load_params(params_file)
-    plan = [(s, c) for s in scenarios for c in conditions()]
+    chosen = [c for c in conditions() if only is None or c.name in only]
+    plan = [(s, c) for s in scenarios for c in chosen]
     record = {"seed": seed, "episodes": episodes, "scenarios": scenarios,
-              "conditions": {s: [c.name for c in conditions()] for s in scenarios},
+              "conditions": {s: [c.name for c in chosen] for s in scenarios},
               "elapsed_s": {}, "exit_codes": {}, "machine": machine(),
               "started": datetime.now().isoformat(timespec="seconds"), "jobs": jobs}
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -143,12 +146,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--root", type=Path, default=Path("bags"), help="where run folders go")
     parser.add_argument("--jobs", type=int, default=2, help="conditions run concurrently")
     parser.add_argument("--params", type=Path, help="graph params YAML (default: the shipped one)")
+    parser.add_argument("--conditions", nargs="+", choices=[c.name for c in conditions()],
+                        help="run only these conditions (default: all)")
     args = parser.parse_args(argv)
     episodes = 10 if args.quick else args.episodes
     run_dir = args.root / (args.run or f"experiment-{datetime.now():%Y%m%d-%H%M%S}")
     if run_dir.exists() and any(run_dir.iterdir()):
         parser.error(f"{run_dir} exists and is not empty; choose another --run")
-    record = run_experiment(run_dir, episodes, args.seed, args.scenarios, args.jobs, args.params)
+    record = run_experiment(run_dir, episodes, args.seed, args.scenarios, args.jobs, args.params,
+                            args.conditions)
     from .report import build_report
 
     build_report(run_dir)
