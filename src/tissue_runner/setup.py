@@ -24,6 +24,7 @@ setup(
             'tissue-graph = tissue_runner.graph:main',
             'tissue-replay = tissue_runner.replay:main',
             'tissue-experiment = tissue_runner.experiment:main',
+            'tissue-report = tissue_runner.report:main',
         ],
     },
 )

@@ -16,11 +16,11 @@ from pathlib import Path
 
 from rosbags.highlevel import AnyReader
 
-from .recorder import TYPESTORE, BagRecorder
+from tissue_sim.topics import MESH_ESTIMATE_TOPIC as MESH_ESTIMATE
+from tissue_sim.topics import MESH_TRUE_TOPIC as MESH_TRUE
+from tissue_sim.topics import OBSERVATION_TOPIC as OBSERVATION
 
-OBSERVATION = "/tissue/observation"
-MESH_TRUE = "/tissue/mesh_true"
-MESH_ESTIMATE = "/tissue/mesh_estimate"
+from .recorder import TYPESTORE, BagRecorder
 
 
 def message_class(type_name: str) -> type:

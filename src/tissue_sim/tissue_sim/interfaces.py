@@ -1,7 +1,8 @@
-"""The wire contract: topic and service names, frame, QoS profiles, and the node entry helper.
+"""The wire contract's ROS side: QoS profiles and the node entry helper, plus the names.
 
 Every node imports its names and QoS from here; ``docs/interfaces.md`` documents each message.
-This is ROS plumbing (it imports ``rclpy``); the message codecs live in ``codecs``.
+This is ROS plumbing (it imports ``rclpy``); the names themselves live in the rclpy-free
+``topics`` (for offline tools) and the message codecs in ``codecs``.
 """
 from __future__ import annotations
 
@@ -14,15 +15,8 @@ from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
                        qos_profile_sensor_data)
 
-FRAME_ID = "tissue"
-
-OBSERVATION_TOPIC = "/tissue/observation"
-MESH_TRUE_TOPIC = "/tissue/mesh_true"
-MESH_ESTIMATE_TOPIC = "/tissue/mesh_estimate"
-PULL_COMMAND_TOPIC = "/tissue/pull_command"
-TARGET_TOPIC = "/tissue/target"
-MARKERS_TOPIC = "/tissue/markers"
-RESET_SERVICE = "/tissue/reset"
+from .topics import (FRAME_ID, MARKERS_TOPIC, MESH_ESTIMATE_TOPIC, MESH_TRUE_TOPIC,  # noqa: F401
+                     OBSERVATION_TOPIC, PULL_COMMAND_TOPIC, RESET_SERVICE, TARGET_TOPIC)
 
 RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                       reliability=ReliabilityPolicy.RELIABLE,
