@@ -9,10 +9,18 @@ tissue's material coordinates). Then vertices with ``w > HOLD_WEIGHT`` (the grip
 and the pinned row are held while the others relax for ``steps`` Jacobi steps of
 ``u <- u + alpha * (mean of 4-neighbours of u - u)`` on the displacement ``u = x - REFERENCE``.
 The pinned row never moves.
+
+With the held set fixed by ``g``, relaxation is linear, so a pull's result is
+``R_g(state - REFERENCE) + d * R_g(w_g)`` (``R_g`` the relaxation that holds g's patch).
+``LinearPulls`` uses this for many pulls of one state: ``R_g(w_g)`` is precomputed once
+per relaxation for every grasp vertex (``patch_responses``) and ``R_g(state)`` is relaxed once
+per distinct grasp vertex, not per pull. It equals ``pull_batch`` within float32 rounding;
+``pull_batch`` (what the simulator runs) keeps the direct computation.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -39,7 +47,15 @@ NOMINAL_RELAXATION = Relaxation(alpha=0.25, steps=10)
 
 _NOT_PINNED = np.ones((ROWS, COLS), dtype=DTYPE)
 _NOT_PINNED[PINNED_ROW, :] = 0.0
-_INV_NEIGHBOURS = (1.0 / NEIGHBOUR_COUNT)[..., None].astype(DTYPE)
+_INV_NEIGHBOURS = (1.0 / NEIGHBOUR_COUNT).astype(DTYPE)
+
+# Relaxation runs on fields padded by one zero vertex on every side and flattened, so each
+# neighbour of every vertex is one contiguous shifted slice of the same buffer (contiguous
+# float32 loops, no per-axis bookkeeping), in chunks that keep a chunk's buffers in L2 cache.
+_PADDED_COLS = COLS + 2
+_PADDED_SIZE = (ROWS + 2) * _PADDED_COLS
+_RELAX_CHUNK = 32
+"""Fields relaxed together: 32 fields x 2 coordinates x 4 buffers is about 1 MB."""
 
 
 def pull_weights(grasp_vertices: np.ndarray, radius: float | np.ndarray = PULL_RADIUS) -> np.ndarray:
@@ -55,6 +71,54 @@ def pull_weights(grasp_vertices: np.ndarray, radius: float | np.ndarray = PULL_R
     return (np.exp(-r2 / (2.0 * radius**2)) * _NOT_PINNED).astype(DTYPE)
 
 
+def _held(weights: np.ndarray) -> np.ndarray:
+    """The vertices a pull holds: its patch (w > HOLD_WEIGHT) and the pinned row."""
+    held = weights > HOLD_WEIGHT
+    held[:, PINNED_ROW, :] = True
+    return held
+
+
+def _relax_fields(fields: np.ndarray, free: np.ndarray, alpha: np.ndarray, steps: np.ndarray) -> None:
+    """Relax planar fields in place: fields (B, C, ROWS, COLS) float32 (C coordinates sharing one
+    held set), free (B, ROWS, COLS) float32 (1 = free), alpha (B,) float32, steps (B,) int.
+
+    Element for element the same float32 operations, in the same order, as the textbook step
+    ``u <- (1 - a) u + (a / n) * (((up + down) + left) + right)`` (a = alpha on free vertices
+    that still step, else 0): results do not depend on the batch or its chunking.
+    """
+    batch, channels = fields.shape[:2]
+    for start in range(0, batch, _RELAX_CHUNK):
+        chunk = slice(start, min(start + _RELAX_CHUNK, batch))
+        n = chunk.stop - chunk.start
+        chunk_steps = steps[chunk]
+        total = int(chunk_steps.max(initial=0))
+        if total == 0:
+            continue
+        padded = np.zeros((n, channels, ROWS + 2, _PADDED_COLS), dtype=DTYPE)
+        padded[:, :, 1:-1, 1:-1] = fields[chunk]
+        flat = padded.reshape(-1)
+        sums = np.zeros_like(padded)
+        inner = sums.reshape(-1)[_PADDED_COLS:-_PADDED_COLS]
+        up, down = flat[:-2 * _PADDED_COLS], flat[2 * _PADDED_COLS:]
+        left = flat[_PADDED_COLS - 1:-_PADDED_COLS - 1]
+        right = flat[_PADDED_COLS + 1:flat.size - _PADDED_COLS + 1]
+        # gain and keep are 0 on the padding, so it stays 0 (its neighbour sums are discarded).
+        gain = np.zeros((n, 1, ROWS + 2, _PADDED_COLS), dtype=DTYPE)
+        keep = np.zeros_like(gain)
+        for k in range(total):
+            if k == 0 or (chunk_steps == k).any():  # the set of fields still stepping changed
+                scaled = free[chunk] * (alpha[chunk] * (chunk_steps > k)).astype(DTYPE)[:, None, None]
+                gain[:, 0, 1:-1, 1:-1] = scaled * _INV_NEIGHBOURS
+                keep[:, 0, 1:-1, 1:-1] = 1.0 - scaled
+            np.add(up, down, out=inner)
+            inner += left
+            inner += right
+            sums *= gain
+            padded *= keep
+            padded += sums
+        fields[chunk] = padded[:, :, 1:-1, 1:-1]
+
+
 def relax(displacement: np.ndarray, held: np.ndarray, alpha: np.ndarray | float,
           steps: np.ndarray | int) -> np.ndarray:
     """Relax a batch of displacement fields in place and return it.
@@ -64,29 +128,12 @@ def relax(displacement: np.ndarray, held: np.ndarray, alpha: np.ndarray | float,
         the caller).
     alpha, steps: scalars or one value per batch element; element b takes ``steps[b]`` steps.
     """
-    u = displacement
-    batch = u.shape[0]
+    batch = displacement.shape[0]
     alpha = np.broadcast_to(np.asarray(alpha, dtype=DTYPE), (batch,))
     steps = np.broadcast_to(np.asarray(steps, dtype=np.intp), (batch,))
-    free = (~held).astype(DTYPE)[..., None]
-    total_steps = int(steps.max(initial=0))
-    uniform_steps = bool((steps == total_steps).all())
-    neighbour_sum = np.empty_like(u)
-    for k in range(total_steps):
-        if k == 0 or not uniform_steps:
-            # u <- keep * u + gain * neighbour_sum, the Jacobi step with free/active folded in.
-            scaled = free * (alpha * (steps > k)).astype(DTYPE)[:, None, None, None]
-            gain = scaled * _INV_NEIGHBOURS
-            keep = 1.0 - scaled
-        neighbour_sum[:, 1:] = u[:, :-1]
-        neighbour_sum[:, 0] = 0.0
-        neighbour_sum[:, :-1] += u[:, 1:]
-        neighbour_sum[:, :, 1:] += u[:, :, :-1]
-        neighbour_sum[:, :, :-1] += u[:, :, 1:]
-        neighbour_sum *= gain
-        u *= keep
-        u += neighbour_sum
-    return u
+    free = (~held).astype(DTYPE)
+    _relax_fields(np.moveaxis(displacement, -1, 1), free, alpha, steps)
+    return displacement
 
 
 def pull_batch(state: np.ndarray, grasp_vertices: np.ndarray, displacements: np.ndarray,
@@ -98,12 +145,15 @@ def pull_batch(state: np.ndarray, grasp_vertices: np.ndarray, displacements: np.
     state = np.asarray(state, dtype=DTYPE)
     disp = np.asarray(displacements, dtype=DTYPE).reshape(-1, 2)
     weights = pull_weights(grasp_vertices, radius)
-    u = (state - REFERENCE)[None] + weights[..., None] * disp[:, None, None, :]
-    held = weights > HOLD_WEIGHT
-    held[:, PINNED_ROW, :] = True
-    relax(u, held, relaxation.alpha, relaxation.steps)
-    u += REFERENCE
-    return u
+    batch = weights.shape[0]
+    # Planar (B, 2, ROWS, COLS) so every loop runs over whole contiguous fields.
+    offset = np.moveaxis(state - REFERENCE, -1, 0)
+    u = offset[None] + weights[:, None] * disp[:, :, None, None]
+    _relax_fields(u, (~_held(weights)).astype(DTYPE),
+                  np.full(batch, relaxation.alpha, dtype=DTYPE), np.full(batch, relaxation.steps))
+    out = np.empty((batch, ROWS, COLS, 2), dtype=DTYPE)
+    np.add(np.moveaxis(u, 1, -1), REFERENCE, out=out)
+    return out
 
 
 def pull(state: np.ndarray, grasp_vertex: int, displacement: np.ndarray, relaxation: Relaxation,
@@ -111,6 +161,79 @@ def pull(state: np.ndarray, grasp_vertex: int, displacement: np.ndarray, relaxat
     """Apply one pull to one state; returns the new (ROWS, COLS, 2) state."""
     return pull_batch(state, np.array([grasp_vertex]), np.asarray(displacement)[None], relaxation,
                       radius)[0]
+
+
+@lru_cache(maxsize=8)
+def _free_masks(radius: float) -> np.ndarray:
+    """(NUM_VERTICES, ROWS, COLS) float32: 1 where a pull grasping that vertex lets go."""
+    free = (~_held(pull_weights(np.arange(NUM_VERTICES), radius))).astype(DTYPE)
+    free.setflags(write=False)
+    return free
+
+
+@lru_cache(maxsize=8)
+def patch_responses(relaxation: Relaxation, radius: float = PULL_RADIUS) -> np.ndarray:
+    """``R_g(w_g)`` for every grasp vertex g: (NUM_VERTICES, ROWS, COLS) float32, read-only.
+
+    A pull (g, d) of any state adds ``d * patch_responses(...)[g]`` to ``R_g(state - REFERENCE)``.
+    Cached per (relaxation, radius): about 20 ms once.
+    """
+    weights = pull_weights(np.arange(NUM_VERTICES), radius)
+    fields = weights[:, None].copy()
+    _relax_fields(fields, _free_masks(radius), np.full(NUM_VERTICES, relaxation.alpha, dtype=DTYPE),
+                  np.full(NUM_VERTICES, relaxation.steps))
+    response = fields[:, 0]
+    response.setflags(write=False)
+    return response
+
+
+def relaxed_offsets(state: np.ndarray, grasp_vertices: np.ndarray, relaxation: Relaxation,
+                    radius: float = PULL_RADIUS) -> np.ndarray:
+    """``R_g(state - REFERENCE)`` for each grasp vertex g: (G, 2, ROWS, COLS) float32, planar.
+
+    The part of a pull's result that does not depend on its displacement.
+    """
+    grasp = np.asarray(grasp_vertices, dtype=np.intp).reshape(-1)
+    offset = np.moveaxis(np.asarray(state, dtype=DTYPE) - REFERENCE, -1, 0)
+    fields = np.broadcast_to(offset, (grasp.size, *offset.shape)).copy()
+    _relax_fields(fields, _free_masks(radius)[grasp], np.full(grasp.size, relaxation.alpha, dtype=DTYPE),
+                  np.full(grasp.size, relaxation.steps))
+    return fields
+
+
+_REFERENCE_PLANAR = np.ascontiguousarray(np.moveaxis(REFERENCE, -1, 0))
+
+
+class LinearPulls:
+    """Many pulls of one state, by linearity: ``R_g(state - REFERENCE)`` is relaxed once per
+    distinct grasp vertex here, and each pull's result is that plus ``d * R_g(w_g)``
+    (``patch_responses``). Equal to ``pull_batch`` within float32 rounding.
+    """
+
+    def __init__(self, state: np.ndarray, grasp_vertices: np.ndarray, relaxation: Relaxation,
+                 radius: float = PULL_RADIUS) -> None:
+        self.grasp_vertices = np.asarray(grasp_vertices, dtype=np.intp).reshape(-1)
+        distinct, self._which = np.unique(self.grasp_vertices, return_inverse=True)
+        self._offsets = relaxed_offsets(state, distinct, relaxation, radius)
+        self._responses = patch_responses(relaxation, radius)
+
+    def states(self, displacements: np.ndarray, index: slice = slice(None),
+               planar: bool = False, out: np.ndarray | None = None) -> np.ndarray:
+        """States after the pulls ``grasp_vertices[index]`` with ``displacements`` (one per
+        pull of ``index``): (n, ROWS, COLS, 2), or with ``planar`` (n, 2, ROWS, COLS), written
+        to ``out`` if given (planar only)."""
+        disp = np.asarray(displacements, dtype=DTYPE).reshape(-1, 2)
+        out = np.take(self._offsets, self._which[index], axis=0, out=out)
+        out += disp[:, :, None, None] * self._responses[self.grasp_vertices[index]][:, None]
+        out += _REFERENCE_PLANAR
+        return out if planar else np.ascontiguousarray(np.moveaxis(out, 1, -1))
+
+
+def pull_batch_linear(state: np.ndarray, grasp_vertices: np.ndarray, displacements: np.ndarray,
+                      relaxation: Relaxation, radius: float = PULL_RADIUS) -> np.ndarray:
+    """``pull_batch`` by linearity (``LinearPulls``), equal to it within float32 rounding: one
+    relaxation per distinct grasp vertex instead of one per pull."""
+    return LinearPulls(state, grasp_vertices, relaxation, radius).states(displacements)
 
 
 def nearest_vertex(state: np.ndarray, point: np.ndarray) -> tuple[int, float]:

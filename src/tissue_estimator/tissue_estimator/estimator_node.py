@@ -1,0 +1,153 @@
+"""``tissue-estimator``: the estimator node, a thin ROS shell around ``estimators``.
+
+Subscribes ``/tissue/observation`` (sensor-data QoS, so a best-effort sensor works unchanged),
+answers each usable observation with ``/tissue/mesh_estimate`` carrying the observation's stamp.
+The ``oracle`` method also reads ``/tissue/mesh_true`` and answers when both halves of a step
+(observation and true mesh, same stamp) have arrived, in either order.
+
+Bad clouds never stop the node: see ``tissue_sim.codecs.decode_observation`` for what is dropped
+whole and what is reduced to its valid points; each fault is logged as a warning rate-limited
+per kind of fault, so a burst of different faults still names every one.
+"""
+from __future__ import annotations
+
+import re
+import time
+from collections import OrderedDict
+from collections.abc import Callable
+
+import numpy as np
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from sensor_msgs.msg import PointCloud2
+
+from tissue_sim import interfaces as ifc
+from tissue_sim.codecs import MessageError, decode_mesh, decode_observation, encode_mesh, stamp_to_ns
+from tissue_sim.observation import NOISE_STD, Observation
+
+from .estimators import METHODS, make_estimator
+
+PENDING_STEPS = 16
+"""Oracle: how many unmatched observations / true meshes are kept waiting for their partner."""
+
+
+class RateLimiter:
+    """At most one message per ``period`` seconds per key; counts what it held back."""
+
+    def __init__(self, period: float = 1.0, clock: Callable[[], float] = time.monotonic) -> None:
+        self.period, self.clock = period, clock
+        self._last: dict[str, float] = {}
+        self._held: dict[str, int] = {}
+
+    def admit(self, key: str) -> int | None:
+        """None if the message must be held back, else how many were held back before it."""
+        now = self.clock()
+        last = self._last.get(key)
+        if last is not None and now - last < self.period:
+            self._held[key] = self._held.get(key, 0) + 1
+            return None
+        self._last[key] = now
+        return self._held.pop(key, 0)
+
+
+def fault_kind(reason: str) -> str:
+    """Group fault messages that differ only in their numbers (one rate limit per kind)."""
+    return re.sub(r"\d+", "#", reason)
+
+
+class EstimatorNode(Node):
+    """Estimates the full mesh from each observation with the configured method."""
+
+    def __init__(self) -> None:
+        super().__init__("tissue_estimator")
+        p = self._param
+        method = p("method", "learned", "estimator: " + " | ".join(METHODS))
+        scenario = p("scenario", "paper", "state distribution, picks the shipped model: "
+                                          "paper | beyond_edge")
+        model_path = p("model_path", "", "model file for learned / pca_map; empty = the model "
+                                         "shipped for the scenario")
+        noise_std = p("noise_std", NOISE_STD, "observation noise std that pca_map assumes")
+        self.frame_id = p("frame_id", ifc.FRAME_ID, "frame of the published estimate")
+        try:
+            self.estimator = make_estimator(method, scenario, model_path or None, noise_std)
+        except (FileNotFoundError, ValueError) as err:
+            # Start-up errors end the process (non-zero) with the reason, e.g. the model file.
+            self.get_logger().fatal(f"cannot start: {err}")
+            raise SystemExit(1) from None
+        self._warnings = RateLimiter(1.0)
+        self._pub = self.create_publisher(PointCloud2, ifc.MESH_ESTIMATE_TOPIC, ifc.RELIABLE)
+        self.create_subscription(PointCloud2, ifc.OBSERVATION_TOPIC, self._on_observation,
+                                 ifc.SENSOR_DATA)
+        self._waiting_obs: OrderedDict[int, PointCloud2] = OrderedDict()
+        self._waiting_mesh: OrderedDict[int, np.ndarray] = OrderedDict()
+        if self.estimator.needs_true_mesh:
+            self.create_subscription(PointCloud2, ifc.MESH_TRUE_TOPIC, self._on_true_mesh,
+                                     ifc.RELIABLE)
+        source = "" if method in ("naive", "oracle") else f", model {model_path or 'shipped'}"
+        self.get_logger().info(f"method {method}, scenario {scenario}{source}; "
+                               f"answering {ifc.OBSERVATION_TOPIC}")
+
+    def _param(self, name: str, default, description: str):
+        return self.declare_parameter(
+            name, default, ParameterDescriptor(description=description)).value
+
+    def _warn(self, reason: str) -> None:
+        held = self._warnings.admit(fault_kind(reason))
+        if held is not None:
+            more = f" (+{held} similar held back)" if held else ""
+            self.get_logger().warning(reason + more)
+
+    def _on_observation(self, msg: PointCloud2) -> None:
+        try:
+            decoded = decode_observation(msg)
+        except MessageError as err:
+            self._warn(f"dropped observation cloud: {err}")
+            return
+        if decoded.dropped:
+            self._warn(f"observation: dropped {', '.join(decoded.dropped)}; "
+                       f"using the {decoded.observation.indices.size} valid point(s)")
+        if not self.estimator.needs_true_mesh:
+            self._answer(msg, decoded.observation, None)
+            return
+        stamp = stamp_to_ns(msg.header.stamp)
+        mesh = self._waiting_mesh.pop(stamp, None)
+        if mesh is not None:
+            self._answer(msg, decoded.observation, mesh)
+        else:
+            _remember(self._waiting_obs, stamp, (msg, decoded.observation))
+
+    def _on_true_mesh(self, msg: PointCloud2) -> None:
+        try:
+            mesh = decode_mesh(msg)
+        except MessageError as err:
+            self._warn(f"dropped true mesh: {err}")
+            return
+        stamp = stamp_to_ns(msg.header.stamp)
+        waiting = self._waiting_obs.pop(stamp, None)
+        if waiting is not None:
+            self._answer(waiting[0], waiting[1], mesh)
+        else:
+            _remember(self._waiting_mesh, stamp, mesh)
+
+    def _answer(self, msg: PointCloud2, observation: Observation, true_mesh: np.ndarray | None) -> None:
+        try:
+            mesh = self.estimator.estimate(observation, true_mesh)
+        except (ValueError, np.linalg.LinAlgError) as err:
+            self._warn(f"no estimate for this observation: {err}")
+            return
+        self._pub.publish(encode_mesh(mesh, msg.header.stamp, self.frame_id))
+
+
+def _remember(waiting: OrderedDict, stamp: int, value) -> None:
+    """Keep the latest PENDING_STEPS unmatched halves of a step; older ones are dropped."""
+    waiting[stamp] = value
+    while len(waiting) > PENDING_STEPS:
+        waiting.popitem(last=False)
+
+
+def main(args: list[str] | None = None) -> None:
+    ifc.spin_node(EstimatorNode, args)
+
+
+if __name__ == "__main__":
+    main()

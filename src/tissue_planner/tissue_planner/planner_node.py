@@ -1,0 +1,105 @@
+"""``tissue-planner``: the planner node, a thin ROS shell around ``Planner``.
+
+Subscribes ``/tissue/target`` (latched) and ``/tissue/mesh_estimate``; answers each estimate
+with one ``/tissue/pull_command`` carrying the estimate's stamp. Until the target has arrived,
+estimates are dropped with a rate-limited warning; so are malformed meshes.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+from geometry_msgs.msg import PolygonStamped
+from nav_msgs.msg import Path
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from sensor_msgs.msg import PointCloud2
+
+from tissue_sim import interfaces as ifc
+from tissue_sim.codecs import MessageError, decode_mesh, decode_target, encode_pull, stamp_to_ns
+from tissue_sim.exposure import Target
+
+from .planner import PROPOSALS, Planner, PlannerConfig
+
+_WARN_PERIOD = 2.0
+"""Seconds between repeats of one kind of warning."""
+
+
+class PlannerNode(Node):
+    """Plans one pull per mesh estimate."""
+
+    def __init__(self) -> None:
+        super().__init__("tissue_planner")
+        p = self._param
+        defaults = PlannerConfig()
+        # Every field but the relaxation (nominal by design) and the raster (the simulator's).
+        self.config = PlannerConfig(
+            num_candidates=p("num_candidates", defaults.num_candidates, "candidate pulls per plan"),
+            seed=p("seed", defaults.seed, "seed of the candidate generator (mixed with a digest of "
+                   "the mesh, so a plan is a pure function of the mesh)"),
+            proposal=p("proposal", defaults.proposal,
+                       "candidate distribution: " + " | ".join(PROPOSALS)),
+            min_displacement=p("min_displacement", defaults.min_displacement,
+                               "shortest candidate displacement"),
+            max_displacement=p("max_displacement", defaults.max_displacement,
+                               "longest candidate displacement (<= the simulator's 0.30)"),
+            displacements_per_grasp=p("displacements_per_grasp", defaults.displacements_per_grasp,
+                                      "candidates per drawn grasp vertex"),
+            grasp_spread=p("grasp_spread", defaults.grasp_spread,
+                           "target_weighted: falloff of grasp weight with distance to the target"),
+            uniform_share=p("uniform_share", defaults.uniform_share,
+                            "target_weighted: probability spread uniformly over free vertices"))
+        self.frame_id = p("frame_id", ifc.FRAME_ID, "frame of the published pull commands")
+        self.planner: Planner | None = None
+        self._pull_pub = self.create_publisher(Path, ifc.PULL_COMMAND_TOPIC, ifc.RELIABLE)
+        self.create_subscription(PolygonStamped, ifc.TARGET_TOPIC, self._on_target, ifc.LATCHED)
+        self.create_subscription(PointCloud2, ifc.MESH_ESTIMATE_TOPIC, self._on_estimate,
+                                 ifc.RELIABLE)
+        fields = ", ".join(f"{f.name}={getattr(self.config, f.name)}"
+                           for f in dataclasses.fields(self.config)
+                           if f.name not in ("relaxation", "raster"))
+        self.get_logger().info(f"planner {fields}; waiting for {ifc.TARGET_TOPIC}")
+
+    def _param(self, name: str, default, description: str):
+        return self.declare_parameter(
+            name, default, ParameterDescriptor(description=description)).value
+
+    def _on_target(self, msg: PolygonStamped) -> None:
+        try:
+            target = decode_target(msg)
+        except MessageError as err:
+            self.get_logger().warning(f"dropping target: {err}", throttle_duration_sec=_WARN_PERIOD)
+            return
+        if self.planner is None or self.planner.target != target:
+            self.planner = Planner(target, self.config)
+            self.get_logger().info(f"target {_describe(target)}")
+
+    def _on_estimate(self, msg: PointCloud2) -> None:
+        if self.planner is None:
+            self.get_logger().warning(f"no target yet on {ifc.TARGET_TOPIC}: dropping estimate",
+                                      throttle_duration_sec=_WARN_PERIOD)
+            return
+        try:
+            mesh = decode_mesh(msg)
+        except MessageError as err:
+            self.get_logger().warning(f"dropping estimate: {err}",
+                                      throttle_duration_sec=_WARN_PERIOD)
+            return
+        plan = self.planner.plan(mesh)
+        self._pull_pub.publish(encode_pull(plan.grasp_point, plan.release_point, msg.header.stamp,
+                                           self.frame_id))
+        self.get_logger().debug(
+            f"stamp {stamp_to_ns(msg.header.stamp)}: "
+            + ("no-op" if plan.is_noop else f"grasp vertex {plan.grasp_vertex}")
+            + f", exposure {plan.current_exposure:.3f} -> {plan.predicted_exposure:.3f}")
+
+
+def _describe(target: Target) -> str:
+    return f"x [{target.x_min:.3f}, {target.x_max:.3f}], y [{target.y_min:.3f}, {target.y_max:.3f}]"
+
+
+def main(args: list[str] | None = None) -> None:
+    ifc.spin_node(PlannerNode, args)
+
+
+if __name__ == "__main__":
+    main()

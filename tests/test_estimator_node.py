@@ -1,0 +1,221 @@
+"""tissue-estimator as a process over DDS, next to tissue-sim: every method answers every
+observation with its stamp, malformed clouds are named and survived, a bad model stops start-up.
+
+The catalogue of malformed clouds is also checked without DDS (the reason each one is refused).
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from sensor_msgs.msg import PointCloud2, PointField
+from std_srvs.srv import Trigger
+
+from tissue_estimator.estimator_node import RateLimiter, fault_kind
+from tissue_estimator.estimators import METHODS, default_model_path
+from tissue_sim import interfaces as ifc
+from tissue_sim.codecs import (MessageError, decode_mesh, decode_observation, encode_observation,
+                               ns_to_stamp, stamp_to_ns)
+from tissue_sim.grid import REFERENCE
+from tissue_sim.observation import Observation
+
+
+def _good(n: int = 8, stamp_ns: int = 1) -> PointCloud2:
+    idx = (np.arange(n, dtype=np.uint32) * 37) % 900
+    obs = Observation(indices=idx, points=REFERENCE.reshape(-1, 2)[idx] + np.float32(0.01))
+    return encode_observation(obs, ns_to_stamp(stamp_ns), "tissue")
+
+
+def _mutated(change, n: int = 8) -> PointCloud2:
+    msg = _good(n)
+    change(msg)
+    return msg
+
+
+def _points(change) -> PointCloud2:
+    """A cloud whose points (not layout) are bad: edit indices / coordinates, then encode."""
+    msg = _good()
+    obs = decode_observation(msg).observation
+    idx, pts = obs.indices.copy(), obs.points.copy()
+    change(idx, pts)
+    return encode_observation(Observation(indices=idx, points=pts), msg.header.stamp, "tissue")
+
+
+def _set(name: str, value):
+    return lambda msg: setattr(msg, name, value)
+
+
+def _drop_field(name: str):
+    return lambda msg: setattr(msg, "fields", [f for f in msg.fields if f.name != name])
+
+
+def _empty(msg: PointCloud2) -> None:
+    msg.width, msg.row_step, msg.data = 0, 0, []
+
+
+def _too_many() -> PointCloud2:
+    """901 points: more than there are vertices (the encoder does not check, a sender might not)."""
+    idx = (np.arange(901) % 900).astype(np.uint32)
+    obs = Observation(indices=idx, points=np.zeros((901, 2), np.float32))
+    return encode_observation(obs, ns_to_stamp(1), "tissue")
+
+
+def _float64_xy() -> PointCloud2:
+    """Hand-built: x, y as FLOAT64 (a legal PointCloud2, the wrong datatype for us)."""
+    rec = np.zeros(4, dtype=[("x", "<f8"), ("y", "<f8"), ("vertex_index", "<u4")])
+    rec["vertex_index"] = [1, 2, 3, 4]
+    fields = [PointField(name="x", offset=0, datatype=PointField.FLOAT64, count=1),
+              PointField(name="y", offset=8, datatype=PointField.FLOAT64, count=1),
+              PointField(name="vertex_index", offset=16, datatype=PointField.UINT32, count=1)]
+    return PointCloud2(height=1, width=4, fields=fields, is_bigendian=False, point_step=20,
+                       row_step=80, data=rec.tobytes(), is_dense=True)
+
+
+# Whole-cloud faults: dropped, the warning names the reason.
+DROPPED = {
+    "no x": (lambda: _mutated(_drop_field("x")), "missing field 'x'"),
+    "no y": (lambda: _mutated(_drop_field("y")), "missing field 'y'"),
+    "no vertex_index": (lambda: _mutated(_drop_field("vertex_index")), "missing field 'vertex_index'"),
+    "float64 coordinates": (_float64_xy, "field 'x' has datatype 8"),
+    "big-endian": (lambda: _mutated(_set("is_bigendian", True)), "big-endian"),
+    "no points": (lambda: _mutated(_empty), "no points"),
+    "more points than vertices": (_too_many, "more than the 900 vertices"),
+    "short data": (lambda: _mutated(lambda m: setattr(m, "data", m.data[:-3])), "data length"),
+    "only NaN": (lambda: _points(lambda i, p: p.fill(np.nan)), "no valid point left"),
+}
+# Point faults: those points dropped, the rest used.
+REDUCED = {
+    "NaN coordinate": (lambda: _points(lambda i, p: p.__setitem__((1, 0), np.nan)), "1 non-finite"),
+    "infinite coordinate": (lambda: _points(lambda i, p: p.__setitem__((2, 1), np.inf)), "1 non-finite"),
+    "index >= 900": (lambda: _points(lambda i, p: i.__setitem__(3, 900)), "vertex_index >= 900"),
+    "repeated index": (lambda: _points(lambda i, p: i.__setitem__(4, i[0])), "1 repeated vertex_index"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(DROPPED))
+def test_malformed_clouds_are_dropped_with_the_documented_reason(name):
+    build, reason = DROPPED[name]
+    with pytest.raises(MessageError, match=reason):
+        decode_observation(build())
+
+
+@pytest.mark.parametrize("name", sorted(REDUCED))
+def test_bad_points_reduce_the_cloud_to_its_valid_part(name):
+    build, reason = REDUCED[name]
+    decoded = decode_observation(build())
+    assert decoded.observation.indices.size == 7 and reason in ", ".join(decoded.dropped)
+
+
+def test_rate_limiter_admits_one_message_per_period_per_kind():
+    now = [0.0]
+    limiter = RateLimiter(1.0, clock=lambda: now[0])
+    assert limiter.admit("a") == 0
+    assert limiter.admit("a") is None and limiter.admit("a") is None
+    assert limiter.admit("b") == 0  # another kind of fault is not held back
+    now[0] = 1.5
+    assert limiter.admit("a") == 2  # says how many were held back
+    assert fault_kind("cloud has 901 points") == fault_kind("cloud has 950 points")
+
+
+# ---- over DDS -------------------------------------------------------------------------------
+# Several tissue-estimator processes share one executable name, hence one stdout log file in the
+# start_node fixture; each gets its own ROS_LOG_DIR and the test reads the ROS log files instead.
+
+def _start_estimator(start_node, log_dir, *params: str):
+    return start_node("tissue-estimator", "--ros-args", *params, env={"ROS_LOG_DIR": str(log_dir)})
+
+
+def _ros_log(log_dir) -> str:
+    return "".join(p.read_text(errors="replace") for p in sorted(log_dir.glob("*.log")))
+
+
+
+def _estimate_topic(method: str) -> str:
+    return f"/test/estimate_{method}"
+
+
+def test_every_method_answers_every_observation_and_survives_malformed_clouds(
+        start_node, client, tmp_path):
+    sim = start_node("tissue-sim", "--ros-args", "-p", "seed:=5", "-p", "scenario:=beyond_edge")
+    nodes = {m: _start_estimator(start_node, tmp_path / m, "-p", f"method:={m}",
+                                 "-p", "scenario:=beyond_edge", "-r", f"__node:=estimator_{m}",
+                                 "-r", f"{ifc.MESH_ESTIMATE_TOPIC}:={_estimate_topic(m)}")
+             for m in METHODS}
+    observations: list[PointCloud2] = []
+    truths: list[PointCloud2] = []
+    estimates: dict[str, list[PointCloud2]] = {m: [] for m in METHODS}
+    node = client.node
+    node.create_subscription(PointCloud2, ifc.OBSERVATION_TOPIC, observations.append, ifc.RELIABLE)
+    node.create_subscription(PointCloud2, ifc.MESH_TRUE_TOPIC, truths.append, ifc.RELIABLE)
+    for m in METHODS:
+        node.create_subscription(PointCloud2, _estimate_topic(m), estimates[m].append, ifc.RELIABLE)
+    bad_pub = node.create_publisher(PointCloud2, ifc.OBSERVATION_TOPIC, ifc.RELIABLE)
+
+    # Wait until every estimator has joined the graph (subscribed to observations).
+    client.spin_until(lambda: bad_pub.get_subscription_count() >= len(METHODS), 30,
+                      "every estimator subscribed")
+    client.spin_until(lambda: all(node.count_publishers(_estimate_topic(m)) for m in METHODS), 30,
+                      "every estimator publishing")
+
+    def reset_and_collect() -> int:
+        before = len(observations)
+        assert client.call(Trigger, ifc.RESET_SERVICE).success
+        client.spin_until(lambda: len(observations) > before, 20, "observation")
+        stamp = stamp_to_ns(observations[-1].header.stamp)
+        client.spin_until(lambda: all(any(stamp_to_ns(e.header.stamp) == stamp for e in estimates[m])
+                                      for m in METHODS), 20, f"an estimate from every method for {stamp}")
+        return stamp
+
+    stamps = [reset_and_collect() for _ in range(3)]
+    for m in METHODS:
+        got = [stamp_to_ns(e.header.stamp) for e in estimates[m]]
+        assert got == stamps, m  # exactly one estimate per observation, in order
+        msg = estimates[m][-1]
+        assert (msg.height, msg.width, msg.header.frame_id) == (30, 30, "tissue")
+        assert [(f.name, f.datatype) for f in msg.fields] == [("x", 7), ("y", 7), ("z", 7)]
+    truth = decode_mesh(next(t for t in truths if stamp_to_ns(t.header.stamp) == stamps[-1]))
+    np.testing.assert_array_equal(decode_mesh(estimates["oracle"][-1]), truth)
+    for m in ("learned", "pca_map"):
+        assert np.sqrt(((decode_mesh(estimates[m][-1]) - truth) ** 2).sum(-1).mean()) < 0.1
+
+    # A burst of malformed clouds: whole-cloud faults get no answer, reduced clouds do.
+    counts = {m: len(estimates[m]) for m in METHODS}
+    for k, (build, _) in enumerate([*DROPPED.values(), *REDUCED.values()]):
+        msg = build()
+        msg.header.stamp = ns_to_stamp(1_000 + k)
+        bad_pub.publish(msg)
+        client.spin_for(0.03)  # keep the best-effort readers' 5-deep queues from overflowing
+    client.spin_until(lambda: len(estimates["naive"]) >= counts["naive"] + len(REDUCED), 10,
+                      "answers to the reduced clouds")
+    client.spin_for(0.5)
+    for m in ("learned", "naive", "pca_map"):
+        assert len(estimates[m]) == counts[m] + len(REDUCED), m
+    assert len(estimates["oracle"]) == counts["oracle"]  # no true mesh has those stamps
+
+    stamps.append(reset_and_collect())  # still answers good observations afterwards
+    assert sim.alive() and all(n.alive() for n in nodes.values())
+    for m, proc in nodes.items():
+        assert proc.stop() == 0, m  # a clean exit also flushes the ROS log file
+        log = _ros_log(tmp_path / m)
+        for _, reason in DROPPED.values():
+            assert reason in log, (m, reason)
+        for _, reason in REDUCED.values():
+            assert reason in log, (m, reason)
+
+
+def test_missing_or_corrupt_model_stops_start_up_naming_the_file(start_node, tmp_path):
+    corrupt = tmp_path / "corrupt.safetensors"
+    corrupt.write_bytes(default_model_path("paper").read_bytes()[:1000])
+    procs = {name: _start_estimator(start_node, tmp_path / name, "-p", "method:=learned",
+                                    "-p", f"model_path:={path}")
+             for name, path in [("missing", tmp_path / "missing.safetensors"), ("corrupt", corrupt)]}
+    bad_method = _start_estimator(start_node, tmp_path / "guess", "-p", "method:=guess")
+    deadline = time.monotonic() + 30
+    while any(p.alive() for p in [*procs.values(), bad_method]) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    for name, proc in procs.items():
+        assert proc.proc.returncode not in (None, 0), name
+        assert f"{name}.safetensors" in _ros_log(tmp_path / name), name
+    assert bad_method.proc.returncode not in (None, 0)
+    assert "unknown method 'guess'" in _ros_log(tmp_path / "guess")
