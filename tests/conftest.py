@@ -36,7 +36,8 @@ class NodeProcess:
     def __init__(self, name: str, args: list[str], log_dir: Path,
                  env: dict[str, str] | None = None) -> None:
         self.name = name
-        self.log_path = log_dir / f"{name}.log"
+        existing = len(list(log_dir.glob(f"{name}*.log")))
+        self.log_path = log_dir / f"{name}-{existing}.log"  # one log per process
         self._log = open(self.log_path, "wb")
         self.proc = subprocess.Popen([executable(name), *args], stdout=self._log,
                                      stderr=subprocess.STDOUT, start_new_session=True,
@@ -46,7 +47,8 @@ class NodeProcess:
         return self.proc.poll() is None
 
     def log(self) -> str:
-        self._log.flush()
+        if not self._log.closed:
+            self._log.flush()
         return self.log_path.read_text(errors="replace")
 
     def stop(self, sig: int = signal.SIGINT, timeout: float = 10.0) -> int:

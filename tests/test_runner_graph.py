@@ -139,3 +139,21 @@ def test_killed_estimator_is_reported_and_the_bag_survives(start_node, tmp_path)
     for r in done:  # nothing recorded before the failure is lost
         assert set(r.stamps) <= stamps
     assert sim.alive() and plan.alive()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_runner_closes_its_bag_on_signals(start_node, tmp_path, sig):
+    out = tmp_path / "run"
+    start_node("tissue-sim", "--ros-args", "-p", "pulls_per_episode:=1")
+    start_node("tissue-estimator", "--ros-args", "-p", "method:=naive")
+    start_node("tissue-planner", "--ros-args", "-p", "num_candidates:=50")
+    runner = start_node("tissue-runner", "--ros-args", "-p", "episodes:=1000", "-p", "steps:=1",
+                        "-p", f"output:={out}", "-p", "progress:=false")
+    _wait_for(lambda: _completed(out / "metrics.json") >= 2, 60, "two episodes")
+    runner.stop(sig)
+    assert runner.proc.returncode == 130, runner.log()
+    assert (out / "bag" / "metadata.yaml").exists()
+    _, records = load_metrics(out / "metrics.json")
+    msgs = read_bag(out / "bag")
+    stamps = {stamp_to_ns(m.header.stamp) for m in msgs["/tissue/mesh_true"]}
+    assert len(records) >= 2 and all(set(r.stamps) <= stamps for r in records if r.failed is None)

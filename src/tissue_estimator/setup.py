@@ -9,7 +9,6 @@ setup(
     version="0.1.0",
     packages=[PACKAGE],
     package_data={PACKAGE: ['models/*.safetensors']},
-    include_package_data=True,
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),

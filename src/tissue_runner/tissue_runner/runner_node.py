@@ -271,11 +271,9 @@ class RunnerNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    import signal
     import sys
 
-    rclpy.init(args=args)
-    signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
+    rclpy.init(args=args)  # its handlers make SIGINT and SIGTERM shut the context down
     node = None
     code = 1
     try:
@@ -283,6 +281,10 @@ def main(args: list[str] | None = None) -> None:
         code = node.run()
     except (KeyboardInterrupt, ExternalShutdownException, Interrupted):
         code = 130
+    except Exception:
+        if node is None or rclpy.ok(context=node.context):
+            raise
+        code = 130  # a signal shut the context down in the middle of a call (e.g. a publish)
     finally:
         if node is not None:
             node.destroy_node()  # closes the bag: metadata.yaml is always written

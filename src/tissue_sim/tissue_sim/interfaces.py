@@ -6,7 +6,6 @@ This is ROS plumbing (it imports ``rclpy``); the names themselves live in the rc
 """
 from __future__ import annotations
 
-import signal
 from collections.abc import Callable
 
 import rclpy
@@ -34,9 +33,9 @@ LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
 
 def spin_node(make_node: Callable[[], Node], args: list[str] | None = None) -> None:
     """Run one node in its own process until Ctrl-C, SIGTERM or shutdown; always clean up."""
+    # rclpy.init's own handlers turn SIGINT and SIGTERM into a context shutdown that wakes the
+    # executor, so the spin ends and the finally block runs (files closed) even when idle.
     rclpy.init(args=args)
-    # SIGTERM ends the spin like Ctrl-C does, so the finally block runs and files are closed.
-    signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
     node = None
     try:
         node = make_node()
