@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from tissue_planner.planner import NOOP_VERTEX, PROPOSALS, Planner, PlannerConfig
-from tissue_sim.exposure import exposure, exposure_batch
+from tissue_sim.exposure import Target, exposure, exposure_batch
 from tissue_sim.grid import NUM_VERTICES, PINNED_ROW, REFERENCE, ROWS, COLS
 from tissue_sim.physics import NOMINAL_RELAXATION, pull, pull_batch
 from tissue_sim.scenarios import get_scenario, make_episode
@@ -123,7 +123,7 @@ def test_no_candidate_better_gives_the_no_op():
     np.testing.assert_array_equal(plan.grasp_point, flat.reshape(-1, 2)[NOOP_VERTEX])
     np.testing.assert_array_equal(plan.displacement, [0.0, 0.0])
     # Fully covered deep inside the sheet: no pull of <= 0.25 uncovers any of it.
-    deep = Planner(get_scenario("paper").target.__class__(0.4, 0.6, 0.3, 0.5)).plan(flat)
+    deep = Planner(Target(0.4, 0.6, 0.3, 0.5)).plan(flat)
     assert deep.is_noop and deep.current_exposure == 0.0
 
 

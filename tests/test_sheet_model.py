@@ -4,10 +4,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tissue_sim.exposure import Raster, Target, exposure, exposure_batch
-from tissue_sim.grid import COLS, NUM_VERTICES, REFERENCE, ROWS, TRIANGLES, vertex_index
+from tissue_sim.exposure import (Raster, Target, exposure, exposure_batch, exposure_batch_pixelwise,
+                                 exposure_batch_planar)
+from tissue_sim.grid import (COLS, NEIGHBOUR_COUNT, NUM_VERTICES, PINNED_ROW, REFERENCE, ROWS,
+                             TRIANGLES, vertex_index)
 from tissue_sim.observation import observe
-from tissue_sim.physics import (NOMINAL_RELAXATION, Relaxation, pull, pull_batch, pull_weights)
+from tissue_sim.physics import (HOLD_WEIGHT, NOMINAL_RELAXATION, LinearPulls, Relaxation,
+                                patch_responses, pull, pull_batch, pull_batch_linear, pull_weights,
+                                relax)
 from tissue_sim.scenarios import SCENARIOS, get_scenario, make_episode, sample_states
 
 FINE = Raster(600, 600)
@@ -139,3 +143,112 @@ def test_relaxation_parameters_matter():
     a = pull(ep.state, g, d, Relaxation(0.15, 5))
     b = pull(ep.state, g, d, Relaxation(0.35, 15))
     assert np.abs(a - b).max() > 1e-3
+
+
+# --- fast paths against straightforward references --------------------------------------------
+
+
+def reference_relax(u: np.ndarray, held: np.ndarray, alpha, steps) -> np.ndarray:
+    """Textbook Jacobi relaxation, one field at a time (what ``physics.relax`` must equal)."""
+    u = np.array(u, dtype=np.float32)
+    for b in range(u.shape[0]):
+        a = np.float32(np.broadcast_to(alpha, u.shape[:1])[b])
+        for _ in range(int(np.broadcast_to(steps, u.shape[:1])[b])):
+            nsum = np.zeros_like(u[b])
+            nsum[1:] = u[b, :-1]
+            nsum[:-1] += u[b, 1:]
+            nsum[:, 1:] += u[b, :, :-1]
+            nsum[:, :-1] += u[b, :, 1:]
+            scaled = (~held[b]).astype(np.float32) * a
+            gain = scaled * (np.float32(1.0) / NEIGHBOUR_COUNT)
+            u[b] = u[b] * (np.float32(1.0) - scaled)[..., None] + nsum * gain[..., None]
+    return u
+
+
+def test_relax_equals_the_reference_bit_for_bit():
+    rng = np.random.default_rng(3)
+    n = 40  # more than one relaxation chunk
+    u = rng.normal(0.0, 0.1, (n, ROWS, COLS, 2)).astype(np.float32)
+    held = rng.random((n, ROWS, COLS)) < 0.1
+    held[:, PINNED_ROW] = True
+    alpha = rng.uniform(0.15, 0.35, n).astype(np.float32)
+    steps = rng.integers(0, 16, n)  # mixed step counts, some zero
+    np.testing.assert_array_equal(relax(u.copy(), held, alpha, steps),
+                                  reference_relax(u, held, alpha, steps))
+
+
+def test_pull_batch_is_the_patch_pull_then_reference_relaxation():
+    ep = make_episode(get_scenario("paper"), seed=2, index=5)
+    rng = np.random.default_rng(4)
+    grasp = rng.integers(0, NUM_VERTICES, 37)
+    disp = rng.uniform(-0.25, 0.25, (37, 2)).astype(np.float32)
+    w = pull_weights(grasp)
+    u = (ep.state - REFERENCE)[None] + w[..., None] * disp[:, None, None, :]
+    held = w > HOLD_WEIGHT
+    held[:, PINNED_ROW] = True
+    expected = reference_relax(u, held, ep.relaxation.alpha, ep.relaxation.steps) + REFERENCE
+    np.testing.assert_array_equal(pull_batch(ep.state, grasp, disp, ep.relaxation), expected)
+
+
+def test_linear_pulls_equal_pull_batch_within_float32_rounding():
+    rng = np.random.default_rng(5)
+    for name, scenario in SCENARIOS.items():
+        ep = make_episode(scenario, seed=1, index=3)
+        grasp = rng.integers(0, NUM_VERTICES, 300)
+        grasp[::3] = grasp[0]  # shared grasp vertices take the shared-relaxation path
+        disp = rng.uniform(-0.25, 0.25, (300, 2))
+        for relaxation in (NOMINAL_RELAXATION, ep.relaxation):
+            direct = pull_batch(ep.state, grasp, disp, relaxation)
+            linear = pull_batch_linear(ep.state, grasp, disp, relaxation)
+            np.testing.assert_allclose(linear, direct, rtol=0, atol=4e-7, err_msg=name)
+            planar = LinearPulls(ep.state, grasp, relaxation).states(disp, planar=True)
+            np.testing.assert_array_equal(np.moveaxis(planar, 1, -1), linear)
+            # the exposure it predicts differs by at most a boundary pixel, rarely
+            e_direct = exposure_batch(direct, scenario.target)
+            e_linear = exposure_batch(linear, scenario.target)
+            assert np.abs(e_direct - e_linear).max() <= 2 / 4096 and (e_direct != e_linear).mean() < 0.05
+    response = patch_responses(NOMINAL_RELAXATION)
+    assert response.shape == (NUM_VERTICES, ROWS, COLS) and not response.flags.writeable
+    assert (response >= 0).all() and (response <= 1).all()
+
+
+def _quantised(states: np.ndarray, target: Target, per_pixel: int) -> np.ndarray:
+    """States snapped to a lattice of 1/per_pixel pixels, pixel centres included: vertices on
+    pixel centres and edges through them, where rounding decides."""
+    out = states.astype(np.float64).copy()
+    for axis, lo, hi in ((0, target.x_min, target.x_max), (1, target.y_min, target.y_max)):
+        step = (hi - lo) / 64 / per_pixel
+        out[..., axis] = (np.round((out[..., axis] - lo) / step - per_pixel / 2) + per_pixel / 2) * step + lo
+    return out.astype(np.float32)
+
+
+def test_fast_exposure_equals_the_pixelwise_reference_exactly():
+    rng = np.random.default_rng(6)
+    for name, scenario in SCENARIOS.items():
+        t = scenario.target
+        states = sample_states(scenario, rng, 150).states
+        ep = make_episode(scenario, 0, 1)
+        candidates = pull_batch(ep.state, rng.integers(0, NUM_VERTICES, 100),
+                                rng.uniform(-0.25, 0.25, (100, 2)), NOMINAL_RELAXATION)
+        quantised = np.concatenate([_quantised(states[:50], t, q) for q in (1, 4)])
+        collapsed = quantised.copy()
+        collapsed[:, 20:25] = collapsed[:, 20:21]  # zero-area and zero-width triangles
+        collapsed[:, :, 10:12] = collapsed[:, :, 10:11]
+        folded = quantised[:20, rng.permutation(ROWS)]  # rows shuffled: folds everywhere
+        batch = np.concatenate([states, candidates, quantised, collapsed, folded])
+        for raster in (Raster(), Raster(40, 40), Raster(64, 17), Raster(7, 3)):
+            fast = exposure_batch(batch, t, raster)
+            np.testing.assert_array_equal(fast, exposure_batch_pixelwise(batch, t, raster), err_msg=name)
+        planar = np.ascontiguousarray(np.moveaxis(batch, -1, 1))
+        np.testing.assert_array_equal(exposure_batch_planar(planar, t), exposure_batch(batch, t))
+
+
+def test_fast_exposure_of_grid_aligned_targets():
+    # Pixel centres exactly on the flat sheet's grid lines and vertices.
+    flat = np.stack([REFERENCE, REFERENCE * np.float32(0.5), REFERENCE + np.float32(1 / 58)])
+    for raster in (Raster(29, 29), Raster(58, 58), Raster(64, 64)):
+        for k in range(3):
+            x0, y0 = -0.5 / raster.columns + 0.01 * k, -0.5 / raster.rows + 0.013 * k
+            target = Target(x0, x0 + 1.0, y0, y0 + 1.0)
+            np.testing.assert_array_equal(exposure_batch(flat, target, raster),
+                                          exposure_batch_pixelwise(flat, target, raster))

@@ -9,8 +9,9 @@ Proposals (``PlannerConfig.proposal``). Every candidate k is a grasp vertex and 
 drawn from one ``rng.random((N, 3))`` block by inverse CDF: candidate k's displacement from row
 k, its grasp vertex from row ``m * (k // m)``, ``m = displacements_per_grasp``, so candidates
 come in groups of m pulls of one grasp vertex. The first 200 of 2,000 candidates are the 200
-candidates (nested sets). Grouping makes prediction cheaper (one relaxation per distinct grasp
-vertex, ``LinearPulls``) and, measured, costs nothing in improvement.
+candidates (nested sets). Grouping makes prediction 2-3x cheaper (one relaxation per distinct
+grasp vertex, ``LinearPulls``); with ``target_weighted`` it measurably costs nothing in
+improvement, with ``uniform`` it does (BENCHMARKS.md).
 
 - ``uniform``: grasp vertex uniform over the 870 free vertices (the pinned row cannot move).
 - ``target_weighted``: grasp vertex v with probability proportional to
@@ -47,8 +48,8 @@ true sheet, so the simulator finds a vertex within its grasp tolerance."""
 _CHUNK = 256
 """Candidates predicted together: keeps one chunk's states (1.8 MB) in cache."""
 
-_FREE_VERTICES = np.arange(NUM_VERTICES).reshape(ROWS, COLS)[PINNED_ROW + 1:].ravel()
-"""Vertices a pull can move: every row but the pinned one (row 0)."""
+_FREE_VERTICES = np.flatnonzero(np.arange(NUM_VERTICES) // COLS != PINNED_ROW)
+"""Vertices a pull can move: every row but the pinned one."""
 
 
 @dataclass(frozen=True)
@@ -129,8 +130,11 @@ class Planner:
         dx = np.maximum(np.maximum(t.x_min - pos[:, 0], pos[:, 0] - t.x_max), 0.0)
         dy = np.maximum(np.maximum(t.y_min - pos[:, 1], pos[:, 1] - t.y_max), 0.0)
         near = np.exp(-(dx**2 + dy**2) / (2.0 * self.config.grasp_spread**2))
+        total = near.sum()
+        if not total > 0.0:  # the whole sheet far from the target: nothing to prefer
+            return np.full(count, 1.0 / count)
         share = self.config.uniform_share
-        return share / count + (1.0 - share) * near / near.sum()
+        return share / count + (1.0 - share) * near / total
 
     def candidates(self, mesh: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Grasp vertices (N,) and displacements (N, 2) float64 (float32-exact, so the pull the
@@ -159,16 +163,17 @@ class Planner:
         the first chunk, which saves a separate call's fixed cost."""
         pulls = LinearPulls(mesh, grasp_vertices, self.config.relaxation)
         disp = np.asarray(displacements, dtype=DTYPE).reshape(-1, 2)
-        out = np.empty(disp.shape[0] + 1, dtype=np.float64)
-        for start in range(0, disp.shape[0], _CHUNK):
-            chunk = slice(start, min(start + _CHUNK, disp.shape[0]))
-            first = start == 0
-            fields = np.empty((chunk.stop - start + first, 2, ROWS, COLS), dtype=DTYPE)
-            if first:
+        slots = disp.shape[0] + 1  # slot 0: the mesh, slot k: candidate k - 1
+        out = np.empty(slots, dtype=np.float64)
+        for start in range(0, slots, _CHUNK):
+            stop = min(start + _CHUNK, slots)
+            fields = np.empty((stop - start, 2, ROWS, COLS), dtype=DTYPE)
+            if start == 0:
                 fields[0] = np.moveaxis(mesh, -1, 0)
-            pulls.states(disp[chunk], chunk, planar=True, out=fields[first:])
-            out[start + 1 - first:chunk.stop + 1] = exposure_batch_planar(fields, self.target,
-                                                                           self.config.raster)
+            first = max(start, 1)
+            chunk = slice(first - 1, stop - 1)
+            pulls.states(disp[chunk], chunk, planar=True, out=fields[first - start:])
+            out[start:stop] = exposure_batch_planar(fields, self.target, self.config.raster)
         return out
 
     def plan(self, mesh: np.ndarray) -> Plan:

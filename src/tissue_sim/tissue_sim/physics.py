@@ -214,7 +214,9 @@ class LinearPulls:
                  radius: float = PULL_RADIUS) -> None:
         self.grasp_vertices = np.asarray(grasp_vertices, dtype=np.intp).reshape(-1)
         distinct, self._which = np.unique(self.grasp_vertices, return_inverse=True)
-        self._offsets = relaxed_offsets(state, distinct, relaxation, radius)
+        # Positions without the displacement's part, once per distinct grasp vertex.
+        self._bases = relaxed_offsets(state, distinct, relaxation, radius)
+        self._bases += _REFERENCE_PLANAR
         self._responses = patch_responses(relaxation, radius)
 
     def states(self, displacements: np.ndarray, index: slice = slice(None),
@@ -223,9 +225,9 @@ class LinearPulls:
         pull of ``index``): (n, ROWS, COLS, 2), or with ``planar`` (n, 2, ROWS, COLS), written
         to ``out`` if given (planar only)."""
         disp = np.asarray(displacements, dtype=DTYPE).reshape(-1, 2)
-        out = np.take(self._offsets, self._which[index], axis=0, out=out)
-        out += disp[:, :, None, None] * self._responses[self.grasp_vertices[index]][:, None]
-        out += _REFERENCE_PLANAR
+        out = np.multiply(self._responses[self.grasp_vertices[index]][:, None],
+                          disp[:, :, None, None], out=out)
+        out += self._bases[self._which[index]]
         return out if planar else np.ascontiguousarray(np.moveaxis(out, 1, -1))
 
 

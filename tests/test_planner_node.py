@@ -1,0 +1,80 @@
+"""tissue-planner as a process over DDS, with tissue-sim: estimate in, pull out, pull applied."""
+from __future__ import annotations
+
+import numpy as np
+from geometry_msgs.msg import PolygonStamped
+from nav_msgs.msg import Path
+from sensor_msgs.msg import PointCloud2, PointField
+from std_srvs.srv import Trigger
+
+from tissue_planner.planner import Planner, PlannerConfig
+from tissue_sim import interfaces as ifc
+from tissue_sim.codecs import decode_mesh, decode_pull, encode_mesh, ns_to_stamp, stamp_to_ns
+from tissue_sim.scenarios import get_scenario
+
+
+def malformed_meshes(good: PointCloud2) -> list[PointCloud2]:
+    """Estimates the planner must drop: wrong shape, a missing field, short data, NaN."""
+    wrong_shape = encode_mesh(decode_mesh(good), good.header.stamp, "tissue")
+    wrong_shape.height, wrong_shape.width = 1, 900
+    no_y = encode_mesh(decode_mesh(good), good.header.stamp, "tissue")
+    no_y.fields = [f for f in no_y.fields if f.name != "y"]
+    short = encode_mesh(decode_mesh(good), good.header.stamp, "tissue")
+    short.data = short.data[:-12]
+    nan = decode_mesh(good)
+    nan[3, 4, 0] = np.nan
+    wrong_type = encode_mesh(decode_mesh(good), good.header.stamp, "tissue")
+    wrong_type.fields[0].datatype = PointField.FLOAT64
+    return [wrong_shape, no_y, short, encode_mesh(nan, good.header.stamp, "tissue"), wrong_type]
+
+
+def test_planner_node_answers_estimates_and_the_sim_applies_its_pulls(start_node, client):
+    node = client.node
+    meshes, pulls, targets, observations = [], [], [], []
+    node.create_subscription(PointCloud2, ifc.MESH_TRUE_TOPIC, meshes.append, ifc.RELIABLE)
+    node.create_subscription(PointCloud2, ifc.OBSERVATION_TOPIC, observations.append, ifc.RELIABLE)
+    node.create_subscription(Path, ifc.PULL_COMMAND_TOPIC, pulls.append, ifc.RELIABLE)
+    node.create_subscription(PolygonStamped, ifc.TARGET_TOPIC, targets.append, ifc.LATCHED)
+    estimates = node.create_publisher(PointCloud2, ifc.MESH_ESTIMATE_TOPIC, ifc.RELIABLE)
+
+    # Before any target exists the planner drops estimates (with a warning) and stays up.
+    planner = start_node("tissue-planner", "--ros-args", "-p", "seed:=5", "-p", "num_candidates:=300")
+    client.spin_until(lambda: estimates.get_subscription_count() > 0, 30, "planner subscription")
+    flat = encode_mesh(np.zeros((30, 30, 2), np.float32), ns_to_stamp(1), "tissue")
+    estimates.publish(flat)
+    client.spin_for(1.0)
+    assert planner.alive() and not pulls
+    assert "no target yet" in planner.log()
+
+    sim = start_node("tissue-sim", "--ros-args", "-p", "seed:=3", "-p", "scenario:=paper")
+    assert client.call(Trigger, ifc.RESET_SERVICE).success
+    client.spin_until(lambda: meshes and targets and observations, 30, "first true mesh and target")
+    truth = meshes[-1]
+    client.spin_until(lambda: "target x [" in planner.log(), 30, "planner to receive the target")
+
+    # Malformed estimates: dropped with warnings, no pull, the planner survives.
+    for msg in malformed_meshes(truth):
+        estimates.publish(msg)
+    client.spin_for(1.5)
+    assert planner.alive() and not pulls
+    assert planner.log().count("dropping estimate") >= 1
+
+    # The true mesh as the estimate: a pull with the estimate's stamp, identical to the
+    # in-process planner's, which the simulator applies (a new true mesh follows).
+    estimates.publish(truth)
+    client.spin_until(lambda: pulls, 30, "pull command")
+    pull = pulls[-1]
+    assert stamp_to_ns(pull.header.stamp) == stamp_to_ns(truth.header.stamp)
+    assert pull.header.frame_id == "tissue" and len(pull.poses) == 2
+    grasp, release = decode_pull(pull)
+    expected = Planner(get_scenario("paper").target,
+                       PlannerConfig(num_candidates=300, seed=5)).plan(decode_mesh(truth))
+    np.testing.assert_array_equal(grasp, expected.grasp_point)
+    np.testing.assert_array_equal(release, expected.release_point)
+    client.spin_until(lambda: len(meshes) >= 2 and len(observations) >= 2, 30,
+                      "observation and true mesh after the pull")
+    assert stamp_to_ns(observations[-1].header.stamp) > stamp_to_ns(truth.header.stamp)
+    assert stamp_to_ns(meshes[-1].header.stamp) == stamp_to_ns(observations[-1].header.stamp)
+    if not expected.is_noop:
+        assert np.abs(decode_mesh(meshes[-1]) - decode_mesh(truth)).max() > 1e-3
+    assert planner.alive() and sim.alive()
