@@ -157,6 +157,9 @@ def test_every_method_answers_every_observation_and_survives_malformed_clouds(
                       "every estimator subscribed")
     client.spin_until(lambda: all(node.count_publishers(_estimate_topic(m)) for m in METHODS), 30,
                       "every estimator publishing")
+    # The graph view above does not mean the simulator's writer has matched every estimator's
+    # reader yet; give discovery a moment so the first reset's observation reaches them all.
+    client.spin_for(1.0)
 
     def reset_and_collect() -> int:
         before = len(observations)

@@ -31,8 +31,9 @@ def malformed_meshes(good: PointCloud2) -> list[PointCloud2]:
 def test_planner_node_answers_estimates_and_the_sim_applies_its_pulls(start_node, client):
     node = client.node
     meshes, pulls, targets, observations = [], [], [], []
-    node.create_subscription(PointCloud2, ifc.MESH_TRUE_TOPIC, meshes.append, ifc.RELIABLE)
-    node.create_subscription(PointCloud2, ifc.OBSERVATION_TOPIC, observations.append, ifc.RELIABLE)
+    mesh_sub = node.create_subscription(PointCloud2, ifc.MESH_TRUE_TOPIC, meshes.append, ifc.RELIABLE)
+    obs_sub = node.create_subscription(PointCloud2, ifc.OBSERVATION_TOPIC, observations.append,
+                                       ifc.RELIABLE)
     node.create_subscription(Path, ifc.PULL_COMMAND_TOPIC, pulls.append, ifc.RELIABLE)
     node.create_subscription(PolygonStamped, ifc.TARGET_TOPIC, targets.append, ifc.LATCHED)
     estimates = node.create_publisher(PointCloud2, ifc.MESH_ESTIMATE_TOPIC, ifc.RELIABLE)
@@ -47,6 +48,9 @@ def test_planner_node_answers_estimates_and_the_sim_applies_its_pulls(start_node
     assert "no target yet" in planner.log()
 
     sim = start_node("tissue-sim", "--ros-args", "-p", "seed:=3", "-p", "scenario:=paper")
+    # Reset only once the simulator's publishers have matched ours (DDS discovery).
+    client.spin_until(lambda: mesh_sub.get_publisher_count() and obs_sub.get_publisher_count(), 30,
+                      "the simulator's publishers")
     assert client.call(Trigger, ifc.RESET_SERVICE).success
     client.spin_until(lambda: meshes and targets and observations, 30, "first true mesh and target")
     truth = meshes[-1]

@@ -19,10 +19,14 @@ def test_sim_node_over_dds(start_node, client):
     observations, meshes, targets = [], [], []
     node = client.node
     # A best-effort (sensor-data) subscriber must receive observations too.
-    node.create_subscription(PointCloud2, ifc.OBSERVATION_TOPIC, observations.append, ifc.SENSOR_DATA)
-    node.create_subscription(PointCloud2, ifc.MESH_TRUE_TOPIC, meshes.append, ifc.RELIABLE)
+    obs_sub = node.create_subscription(PointCloud2, ifc.OBSERVATION_TOPIC, observations.append,
+                                       ifc.SENSOR_DATA)
+    mesh_sub = node.create_subscription(PointCloud2, ifc.MESH_TRUE_TOPIC, meshes.append, ifc.RELIABLE)
     node.create_subscription(PolygonStamped, ifc.TARGET_TOPIC, targets.append, ifc.LATCHED)
     pulls = node.create_publisher(Path, ifc.PULL_COMMAND_TOPIC, ifc.RELIABLE)
+    # Discovery: reset only once the simulator's publishers and subscriber have matched ours.
+    client.spin_until(lambda: obs_sub.get_publisher_count() and mesh_sub.get_publisher_count()
+                      and pulls.get_subscription_count(), 20, "the simulator's endpoints")
 
     resp = client.call(Trigger, ifc.RESET_SERVICE)
     assert resp.success and "episode=0" in resp.message

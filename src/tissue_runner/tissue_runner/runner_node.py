@@ -79,6 +79,8 @@ class RunnerNode(Node):
         self.method = p("method", "", "estimator method label, if the estimator node cannot be asked")
         self.num_candidates = p("num_candidates", 0, "candidate count label, if the planner cannot be asked")
         self.progress = p("progress", True, "show a progress bar")
+        self.startup_timeout = p("startup_timeout", 30.0,
+                                 "seconds to wait for the other nodes before the first episode")
         if self.on_failure not in ("continue", "stop"):
             raise ValueError(f"on_failure must be continue or stop, got {self.on_failure!r}")
 
@@ -92,8 +94,10 @@ class RunnerNode(Node):
         self._last_seen: dict[str, float] = {}
         self.target: Target | None = None
         self._started = time.monotonic()
-        for topic, (cls, qos) in RECORDED.items():
-            self.create_subscription(cls, topic, self._recording_callback(topic, cls), qos, raw=True)
+        self._subscriptions_by_topic = {
+            topic: self.create_subscription(cls, topic, self._recording_callback(topic, cls), qos,
+                                            raw=True)
+            for topic, (cls, qos) in RECORDED.items()}
         self._reset = self.create_client(Trigger, ifc.RESET_SERVICE)
         self._markers = self.create_publisher(MarkerArray, ifc.MARKERS_TOPIC, ifc.RELIABLE)
         self._executor = SingleThreadedExecutor(context=self.context)
@@ -225,6 +229,19 @@ class RunnerNode(Node):
                                ", ".join(f"{k}={got} (runner expects {want})"
                                          for k, (got, want) in wrong.items()))
 
+    def _wait_for_graph(self, timeout: float) -> None:
+        """Wait until every node's publisher has matched this runner, so the first reset's
+        messages are not published before anyone listens (DDS discovery takes a moment)."""
+        needed = (ifc.OBSERVATION_TOPIC, ifc.MESH_TRUE_TOPIC, ifc.MESH_ESTIMATE_TOPIC,
+                  ifc.PULL_COMMAND_TOPIC)
+        missing = lambda: [t for t in needed  # noqa: E731
+                           if self._subscriptions_by_topic[t].get_publisher_count() == 0]
+        if not self._spin_until(lambda: not missing(), timeout):
+            self.get_logger().warning(f"starting without a publisher on {', '.join(missing())}")
+            return
+        # The other nodes match each other at about the same time; give those pairs a moment.
+        self._spin_until(lambda: False, 1.0)
+
     def run(self) -> int:
         """Run all episodes; returns the process exit code (0: every episode completed)."""
         log = self.get_logger()
@@ -233,6 +250,7 @@ class RunnerNode(Node):
             log.error(f"no simulator: {self._silence(ifc.TARGET_TOPIC)}, "
                       f"{ifc.RESET_SERVICE} ready: {self._reset.service_is_ready()}")
             return 2
+        self._wait_for_graph(self.startup_timeout)
         method = self._ask_parameter(self.estimator_node, "method") or self.method
         candidates = self._ask_parameter(self.planner_node, "num_candidates") or self.num_candidates
         info = RunInfo(scenario=self.scenario, method=str(method), num_candidates=int(candidates),
