@@ -11,13 +11,14 @@ per kind of fault, so a burst of different faults still names every one.
 """
 from __future__ import annotations
 
+from functools import partial
+
 import re
 import time
 from collections import OrderedDict
 from collections.abc import Callable
 
 import numpy as np
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 
@@ -60,7 +61,7 @@ class EstimatorNode(Node):
 
     def __init__(self) -> None:
         super().__init__("tissue_estimator")
-        p = self._param
+        p = partial(ifc.declare, self)
         method = p("method", "learned", "estimator: " + " | ".join(METHODS))
         scenario = p("scenario", "paper", "state distribution, picks the shipped model: "
                                           "paper | beyond_edge")
@@ -87,9 +88,6 @@ class EstimatorNode(Node):
         self.get_logger().info(f"method {method}, scenario {scenario}{source}; "
                                f"answering {ifc.OBSERVATION_TOPIC}")
 
-    def _param(self, name: str, default, description: str):
-        return self.declare_parameter(
-            name, default, ParameterDescriptor(description=description)).value
 
     def _warn(self, reason: str) -> None:
         held = self._warnings.admit(fault_kind(reason))

@@ -6,11 +6,12 @@ estimates are dropped with a rate-limited warning; so are malformed meshes.
 """
 from __future__ import annotations
 
+from functools import partial
+
 import dataclasses
 
 from geometry_msgs.msg import PolygonStamped
 from nav_msgs.msg import Path
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 
@@ -29,7 +30,7 @@ class PlannerNode(Node):
 
     def __init__(self) -> None:
         super().__init__("tissue_planner")
-        p = self._param
+        p = partial(ifc.declare, self)
         defaults = PlannerConfig()
         # Every field but the relaxation (nominal by design) and the raster (the simulator's).
         self.config = PlannerConfig(
@@ -59,9 +60,6 @@ class PlannerNode(Node):
                            if f.name not in ("relaxation", "raster"))
         self.get_logger().info(f"planner {fields}; waiting for {ifc.TARGET_TOPIC}")
 
-    def _param(self, name: str, default, description: str):
-        return self.declare_parameter(
-            name, default, ParameterDescriptor(description=description)).value
 
     def _on_target(self, msg: PolygonStamped) -> None:
         try:

@@ -8,6 +8,8 @@ rewritten after every episode. The bag is closed on normal exit, Ctrl-C and SIGT
 """
 from __future__ import annotations
 
+from functools import partial
+
 import re
 import time
 from collections.abc import Callable
@@ -17,7 +19,7 @@ from pathlib import Path
 import rclpy
 from geometry_msgs.msg import PolygonStamped
 from nav_msgs.msg import Path as PathMsg
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rcl_interfaces.msg import ParameterType
 from rcl_interfaces.srv import GetParameters
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -60,7 +62,7 @@ class RunnerNode(Node):
 
     def __init__(self) -> None:
         super().__init__("tissue_runner")
-        p = self._param
+        p = partial(ifc.declare, self)
         self.episodes = p("episodes", 200, "number of episodes to run")
         self.steps = p("steps", 1, "pulls per episode (the simulator's pulls_per_episode)")
         self.seed = p("seed", 0, "seed the simulator runs with (checked against its reset reply)")
@@ -103,8 +105,6 @@ class RunnerNode(Node):
         self._executor = SingleThreadedExecutor(context=self.context)
         self._executor.add_node(self)
 
-    def _param(self, name: str, default, description: str):
-        return self.declare_parameter(name, default, ParameterDescriptor(description=description)).value
 
     # --- receiving -------------------------------------------------------------------------
     def _recording_callback(self, topic: str, cls: type) -> Callable[[bytes], None]:

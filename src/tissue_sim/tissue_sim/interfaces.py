@@ -9,6 +9,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
@@ -29,6 +30,11 @@ LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                      reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 """The target: late joiners receive the last one."""
+
+
+def declare(node: Node, name: str, default, description: str):
+    """Declare a node parameter with its description and return its value."""
+    return node.declare_parameter(name, default, ParameterDescriptor(description=description)).value
 
 
 def spin_node(make_node: Callable[[], Node], args: list[str] | None = None) -> None:

@@ -1,7 +1,8 @@
 """``tissue-sim``: the simulator node, a thin ROS shell around ``SheetWorld``."""
 from __future__ import annotations
 
-from rcl_interfaces.msg import ParameterDescriptor
+from functools import partial
+
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from nav_msgs.msg import Path
@@ -22,7 +23,7 @@ class SimNode(Node):
 
     def __init__(self) -> None:
         super().__init__("tissue_sim")
-        p = self._param
+        p = partial(ifc.declare, self)
         scenario = get_scenario(p("scenario", "paper", "target placement: paper | beyond_edge"))
         self.world = SheetWorld(
             scenario,
@@ -48,9 +49,6 @@ class SimNode(Node):
         self.get_logger().info(f"scenario {scenario.name}, seed {self.world.seed}; "
                                f"waiting for {ifc.RESET_SERVICE}")
 
-    def _param(self, name: str, default, description: str):
-        return self.declare_parameter(
-            name, default, ParameterDescriptor(description=description)).value
 
     def _publish(self, step: Step) -> None:
         now = self.get_clock().now().nanoseconds
