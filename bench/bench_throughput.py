@@ -43,8 +43,11 @@ def main() -> None:
             wall = time.perf_counter() - start
             _, records = load_metrics(Path(tmp) / "run" / "metrics.json")
         assert code == 0, f"graph run failed with {code}"
+        # Steady state: from the first episode's first true mesh to the last one's (stamps are ns).
+        span = (records[-1].stamps[-1] - records[0].stamps[0]) / 1e9
         results["graph"][f"{steps}step"] = {"wall_s_incl_startup": round(wall, 2),
-                                            "episodes_per_s": round(len(records) / wall, 2)}
+                                            "episodes_per_s": round(len(records) / wall, 2),
+                                            "steady_episodes_per_s": round((len(records) - 1) / span, 2)}
         scenario = get_scenario("paper")
         estimator = make_estimator(args.method, "paper")
         planner = Planner(scenario.target, PlannerConfig(num_candidates=args.candidates))
