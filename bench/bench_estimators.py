@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tissue_estimator.estimators import METHODS, PcaMapEstimator, default_model_path, make_estimator
+from tissue_estimator.estimators import METHODS, LatentEstimator, default_model_path, make_estimator
 from tissue_estimator.model import load_model
 from tissue_estimator.pca import MapSolver
 from tissue_estimator.train import per_vertex_rmse
@@ -63,7 +63,7 @@ def accuracy(scenario: str, truths: np.ndarray, seed: int) -> dict:
     estimators = {m: make_estimator(m, scenario) for m in METHODS}
     rmse = {m: _rmse_of(e, observations, truths) for m, e in estimators.items()}
     # The textbook closed form that trusts the 12 components fully (noise only, no residual).
-    textbook = PcaMapEstimator(MapSolver(pca, NOISE_STD, include_residual=False))
+    textbook = LatentEstimator("pca_map_textbook", MapSolver(pca, NOISE_STD, include_residual=False))
     rmse["pca_map_textbook"] = _rmse_of(textbook, observations, truths)
     rmse["projection_floor"] = round(per_vertex_rmse(pca.reconstruct(pca.project(truths)), truths), 5)
     return {"states": len(truths), "num_observed": NUM_OBSERVED, "noise_std": NOISE_STD,

@@ -80,32 +80,19 @@ class OracleEstimator:
         return mesh
 
 
-class PcaMapEstimator:
-    """Inverse PCA of the MAP latent given the observed vertices and the known noise."""
+class LatentEstimator:
+    """Inverse PCA of a latent inferred from the observation: the MAP latent (``pca_map``) or
+    the MLP's (``learned``, the paper's estimator)."""
 
-    method = "pca_map"
     needs_true_mesh = False
 
-    def __init__(self, solver: MapSolver) -> None:
-        self.solver = solver
+    def __init__(self, method: str, latent_model: MapSolver | LearnedInference) -> None:
+        self.method = method
+        self.latent_model = latent_model
 
     def estimate(self, observation: Observation, true_mesh: np.ndarray | None = None) -> np.ndarray:
-        z = self.solver.latent(_check_indices(observation), observation.points)
-        return self.solver.pca.reconstruct(z)[0]
-
-
-class LearnedEstimator:
-    """The paper's estimator: MLP from the observation to the PCA latent, then inverse PCA."""
-
-    method = "learned"
-    needs_true_mesh = False
-
-    def __init__(self, inference: LearnedInference) -> None:
-        self.inference = inference
-
-    def estimate(self, observation: Observation, true_mesh: np.ndarray | None = None) -> np.ndarray:
-        z = self.inference.latent(_check_indices(observation), observation.points)
-        return self.inference.pca.reconstruct(z)[0]
+        z = self.latent_model.latent(_check_indices(observation), observation.points)
+        return self.latent_model.pca.reconstruct(z)[0]
 
 
 def make_estimator(method: str, scenario: str = "paper", model_path: str | Path | None = None,
@@ -125,5 +112,5 @@ def make_estimator(method: str, scenario: str = "paper", model_path: str | Path 
         return OracleEstimator()
     model = load_model(model_path if model_path else default_model_path(scenario))
     if method == "pca_map":
-        return PcaMapEstimator(MapSolver(model.pca, noise_std))
-    return LearnedEstimator(LearnedInference(model))
+        return LatentEstimator("pca_map", MapSolver(model.pca, noise_std))
+    return LatentEstimator("learned", LearnedInference(model))
