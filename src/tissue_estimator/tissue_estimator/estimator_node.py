@@ -88,7 +88,6 @@ class EstimatorNode(Node):
         self.get_logger().info(f"method {method}, scenario {scenario}{source}; "
                                f"answering {ifc.OBSERVATION_TOPIC}")
 
-
     def _warn(self, reason: str) -> None:
         held = self._warnings.admit(fault_kind(reason))
         if held is not None:

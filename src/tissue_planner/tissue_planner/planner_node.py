@@ -60,7 +60,6 @@ class PlannerNode(Node):
                            if f.name not in ("relaxation", "raster"))
         self.get_logger().info(f"planner {fields}; waiting for {ifc.TARGET_TOPIC}")
 
-
     def _on_target(self, msg: PolygonStamped) -> None:
         try:
             target = decode_target(msg)

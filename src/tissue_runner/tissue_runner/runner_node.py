@@ -105,7 +105,6 @@ class RunnerNode(Node):
         self._executor = SingleThreadedExecutor(context=self.context)
         self._executor.add_node(self)
 
-
     # --- receiving -------------------------------------------------------------------------
     def _recording_callback(self, topic: str, cls: type) -> Callable[[bytes], None]:
         def on_message(data: bytes) -> None:

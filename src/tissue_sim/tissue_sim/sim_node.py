@@ -49,7 +49,6 @@ class SimNode(Node):
         self.get_logger().info(f"scenario {scenario.name}, seed {self.world.seed}; "
                                f"waiting for {ifc.RESET_SERVICE}")
 
-
     def _publish(self, step: Step) -> None:
         now = self.get_clock().now().nanoseconds
         # Stamps identify steps, so they must be unique even if the clock has not moved.
