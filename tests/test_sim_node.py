@@ -13,9 +13,13 @@ from tissue_sim.codecs import (decode_mesh, decode_observation, decode_target, e
 from tissue_sim.grid import vertex_index
 from tissue_sim.scenarios import get_scenario
 
+from conftest import REPO
+
 
 def test_sim_node_over_dds(start_node, client):
-    sim = start_node("tissue-sim", "--ros-args", "-p", "seed:=3", "-p", "scenario:=paper")
+    # The package's params file, with one value overridden on the command line.
+    params = REPO / "src" / "tissue_sim" / "config" / "sim.yaml"
+    sim = start_node("tissue-sim", "--ros-args", "--params-file", str(params), "-p", "seed:=3")
     observations, meshes, targets = [], [], []
     node = client.node
     # A best-effort (sensor-data) subscriber must receive observations too.
@@ -29,7 +33,7 @@ def test_sim_node_over_dds(start_node, client):
                       and pulls.get_subscription_count(), 20, "the simulator's endpoints")
 
     resp = client.call(Trigger, ifc.RESET_SERVICE)
-    assert resp.success and "episode=0" in resp.message
+    assert resp.success and "episode=0" in resp.message and "seed=3" in resp.message
     client.spin_until(lambda: observations and meshes and targets, 20, "first observation")
     obs = decode_observation(observations[-1]).observation
     assert obs.indices.shape == (40,)
