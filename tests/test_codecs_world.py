@@ -82,6 +82,17 @@ def test_bad_points_are_dropped_and_named():
         decode_observation(encode_observation(Observation(obs.indices, all_bad), STAMP, "tissue"))
 
 
+def test_a_repeated_index_keeps_its_first_usable_point():
+    obs = _obs(3)
+    idx = np.array([5, 5, 7], dtype=np.uint32)
+    pts = obs.points.copy()
+    pts[0, 0] = np.nan  # the first copy of vertex 5 is unusable, the second one is fine
+    dec = decode_observation(encode_observation(Observation(idx, pts), STAMP, "tissue"))
+    np.testing.assert_array_equal(dec.observation.indices, [5, 7])
+    np.testing.assert_array_equal(dec.observation.points, pts[1:])
+    assert "repeated" not in "; ".join(dec.dropped)
+
+
 def test_pull_and_target_round_trip():
     msg = encode_pull(np.array([0.5, 0.9]), np.array([0.55, 1.0]), STAMP, "tissue")
     g, r = decode_pull(msg)

@@ -6,7 +6,10 @@ those from the bags.
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -58,3 +61,33 @@ def test_summary_is_recomputable_from_metrics_and_metrics_from_bags(short_run):
     initial = {name: [r.exposures[0] for r in load_metrics(short_run / "beyond_edge" / name / "metrics.json")[1]]
                for name in CONDITIONS}
     assert len({tuple(v) for v in initial.values()}) == 1
+
+
+def _processes_mentioning(text: str) -> list[str]:
+    found = []
+    for proc in Path("/proc").iterdir():
+        try:
+            cmdline = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if text in cmdline:
+            found.append(cmdline)
+    return found
+
+
+def test_interrupting_the_experiment_stops_every_node(tmp_path):
+    run_dir = tmp_path / "interrupted"
+    proc = subprocess.Popen([executable("tissue-experiment"), "--episodes", "500", "--scenarios",
+                             "paper", "--root", str(tmp_path), "--run", "interrupted",
+                             "--conditions", "naive_1step", "oracle_1step"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    metrics = run_dir / "paper" / "naive_1step" / "metrics.json"
+    deadline = time.monotonic() + 60
+    while not (metrics.exists() and json.loads(metrics.read_text())["episode_records"]):
+        assert time.monotonic() < deadline and proc.poll() is None, "no episode ran"
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=60) == 130
+    assert _processes_mentioning(str(run_dir)) == []  # no node of the run is left behind
+    for condition in ("naive_1step", "oracle_1step"):
+        assert (run_dir / "paper" / condition / "bag" / "metadata.yaml").exists()

@@ -70,5 +70,6 @@ def test_graph_params_agree_across_nodes(tmp_path: Path):
     sim = merged["tissue_sim"]["ros__parameters"]
     assert (sim["seed"], sim["scenario"], sim["pulls_per_episode"]) == (9, "beyond_edge", 2)
     assert merged["tissue_estimator"]["ros__parameters"]["scenario"] == "beyond_edge"
+    assert merged["tissue_estimator"]["ros__parameters"]["noise_std"] == sim["noise_std"]
     assert merged["tissue_runner"]["ros__parameters"]["output"] == str(tmp_path)
     assert params["tissue_sim"]["ros__parameters"].get("pulls_per_episode") is None  # input untouched

@@ -12,6 +12,7 @@ import argparse
 import json
 import os
 import platform
+import signal
 import threading
 import time
 from dataclasses import dataclass
@@ -20,7 +21,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from .graph import load_params, run_graph
+from .graph import interrupt_on_signal, load_params, run_graph
 
 METHODS = ("oracle", "learned", "pca_map", "naive")
 BUDGETS = (500, 1000, 2000)
@@ -79,9 +80,11 @@ def _completed(folder: Path) -> int:
 
 def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str],
                    jobs: int = 1, params_file: Path | None = None,
-                   only: list[str] | None = None) -> dict:
+                   only: list[str] | None = None, stop: threading.Event | None = None) -> dict:
     """Run every condition (or those named in ``only``) of every scenario; returns the
-    experiment record, also written to experiment.json."""
+    experiment record, also written to experiment.json. Setting ``stop`` (Ctrl-C) stops the
+    running graphs and starts no more."""
+    stop = stop or threading.Event()
     base = load_params(params_file)
     chosen = [c for c in conditions() if only is None or c.name in only]
     plan = [(s, c) for s in scenarios for c in chosen]
@@ -102,34 +105,47 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
                "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
         while True:
             with lock:
-                if not queue:
+                if not queue or stop.is_set():
                     return
                 scenario, c = queue.pop(0)
                 key = f"{scenario}/{c.name}"
                 folder = run_dir / scenario / c.name
                 active[key] = folder
             start = time.monotonic()
-            with open(run_dir / "runner.log", "ab") as log:
-                code = run_graph(_condition_params(base, scenario, seed, episodes, c), folder,
-                                 quiet=True, env=env, runner_output=log.fileno())
-            with lock:
-                record["elapsed_s"][key] = round(time.monotonic() - start, 1)
-                record["exit_codes"][key] = code
-                del active[key]
-                finished[0] += _completed(folder)
+            code = -1  # stays so if the graph could not even start
+            try:
+                with open(run_dir / "runner.log", "ab") as log:
+                    code = run_graph(_condition_params(base, scenario, seed, episodes, c), folder,
+                                     quiet=True, env=env, runner_output=log.fileno(), stop=stop)
+            except Exception as err:  # noqa: BLE001 - recorded, and the run fails at the end
+                record.setdefault("errors", {})[key] = repr(err)
+            finally:
+                with lock:
+                    record["elapsed_s"][key] = round(time.monotonic() - start, 1)
+                    record["exit_codes"][key] = code
+                    del active[key]
+                    finished[0] += _completed(folder)
 
     start = time.monotonic()
-    threads = [threading.Thread(target=worker, args=(slot,), daemon=True) for slot in range(jobs)]
+    threads = [threading.Thread(target=worker, args=(slot,)) for slot in range(jobs)]
     for t in threads:
         t.start()
-    with tqdm(total=len(plan) * episodes, unit="ep", desc="experiment", dynamic_ncols=True) as bar:
-        while any(t.is_alive() for t in threads):
-            with lock:
-                done = finished[0] + sum(_completed(f) for f in active.values())
-                bar.set_postfix_str(", ".join(active) or "", refresh=False)
-            bar.update(done - bar.n)
-            time.sleep(0.5)
-        bar.update(finished[0] - bar.n)
+    try:
+        with tqdm(total=len(plan) * episodes, unit="ep", desc="experiment", dynamic_ncols=True) as bar:
+            while any(t.is_alive() for t in threads):
+                with lock:
+                    done = finished[0] + sum(_completed(f) for f in active.values())
+                    bar.set_postfix_str(", ".join(active) or "", refresh=False)
+                bar.update(done - bar.n)
+                time.sleep(0.5)
+            bar.update(finished[0] - bar.n)
+    finally:
+        # Ctrl-C: tell the workers, which stop their graphs (every process, bags closed).
+        if any(t.is_alive() for t in threads):
+            stop.set()
+        for t in threads:
+            t.join()
+    record["planned"] = len(plan)
     record["total_elapsed_s"] = round(time.monotonic() - start, 1)
     (run_dir / "experiment.json").write_text(json.dumps(record, indent=1))
     return record
@@ -153,15 +169,20 @@ def main(argv: list[str] | None = None) -> None:
     run_dir = args.root / (args.run or f"experiment-{datetime.now():%Y%m%d-%H%M%S}")
     if run_dir.exists() and any(run_dir.iterdir()):
         parser.error(f"{run_dir} exists and is not empty; choose another --run")
-    record = run_experiment(run_dir, episodes, args.seed, args.scenarios, args.jobs, args.params,
-                            args.conditions)
+    signal.signal(signal.SIGTERM, interrupt_on_signal)
+    try:
+        record = run_experiment(run_dir, episodes, args.seed, args.scenarios, args.jobs,
+                                args.params, args.conditions)
+    except KeyboardInterrupt:
+        print(f"interrupted; what ran is in {run_dir}")
+        raise SystemExit(130) from None
     from .report import build_report
 
     build_report(run_dir)
     failed = {k: v for k, v in record["exit_codes"].items() if v != 0}
     print(f"report: {run_dir / 'report.md'} ({record['total_elapsed_s']:.0f} s)")
-    if failed:
-        print(f"conditions with failed episodes or errors: {failed}")
+    if failed or len(record["exit_codes"]) < record["planned"]:
+        print(f"conditions with failed episodes or errors: {failed} {record.get('errors', '')}")
         raise SystemExit(1)
 
 

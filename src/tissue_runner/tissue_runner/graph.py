@@ -39,6 +39,8 @@ def consistent(params: dict[str, Any], output: Path) -> dict[str, Any]:
     seed = run.setdefault("seed", 0)
     node["sim"].update(seed=seed, scenario=scenario, pulls_per_episode=run.setdefault("steps", 1))
     node["estimator"]["scenario"] = scenario
+    # pca_map must assume the noise the simulator adds.
+    node["estimator"]["noise_std"] = node["sim"].setdefault("noise_std", 0.02)
     return params
 
 
@@ -49,12 +51,13 @@ def _pump(stream, prefix: str) -> None:
 
 
 def run_graph(params: dict[str, Any], output: Path, quiet: bool = False,
-              env: dict[str, str] | None = None, runner_output: int | None = None) -> int:
+              env: dict[str, str] | None = None, runner_output: int | None = None,
+              stop: threading.Event | None = None) -> int:
     """Run one graph to completion; returns the runner's exit code.
 
     The runner's own output (its progress bar) goes straight to the terminal (or to the file
     descriptor ``runner_output``); the others' lines are prefixed with their role, or dropped
-    when ``quiet``.
+    when ``quiet``. Setting ``stop`` ends the run early (all processes stopped, exit code 130).
     """
     output = Path(output)
     output.mkdir(parents=True, exist_ok=True)
@@ -77,15 +80,29 @@ def run_graph(params: dict[str, Any], output: Path, quiet: bool = False,
                 pump = threading.Thread(target=_pump, args=(procs[role].stdout, role), daemon=True)
                 pump.start()
                 pumps.append(pump)
-        return procs["runner"].wait()
+        while procs["runner"].poll() is None:
+            if stop is not None and stop.is_set():
+                return 130
+            try:
+                procs["runner"].wait(timeout=0.5)
+            except subprocess.TimeoutExpired:
+                pass
+        return procs["runner"].returncode
     except KeyboardInterrupt:
         return 130
     finally:
-        # The runner first, so it closes its bag while the others are still up.
-        for role in ("runner", "planner", "estimator", "sim"):
-            _stop(procs.get(role))
-        for pump in pumps:
-            pump.join(timeout=2)
+        # A second Ctrl-C must not cut the clean-up short and leave children running.
+        in_main = threading.current_thread() is threading.main_thread()
+        saved = {sig: signal.signal(sig, signal.SIG_IGN) for sig in (signal.SIGINT, signal.SIGTERM)} if in_main else {}
+        try:
+            # The runner first, so it closes its bag while the others are still up.
+            for role in ("runner", "planner", "estimator", "sim"):
+                _stop(procs.get(role))
+            for pump in pumps:
+                pump.join(timeout=2)
+        finally:
+            for sig, handler in saved.items():
+                signal.signal(sig, handler)
 
 
 def _stop(proc: subprocess.Popen | None, timeout: float = 10.0) -> None:
@@ -101,7 +118,7 @@ def _stop(proc: subprocess.Popen | None, timeout: float = 10.0) -> None:
         pass
 
 
-def _interrupt(*_: object) -> None:
+def interrupt_on_signal(*_: object) -> None:
     # SIGTERM takes the same path as Ctrl-C: every child is stopped, the runner first.
     raise KeyboardInterrupt
 
@@ -128,7 +145,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.num_candidates:
         params.setdefault("tissue_planner", {}).setdefault("ros__parameters", {})["num_candidates"] = args.num_candidates
     output = args.output or Path("bags") / f"graph-{datetime.now():%Y%m%d-%H%M%S}"
-    signal.signal(signal.SIGTERM, _interrupt)
+    signal.signal(signal.SIGTERM, interrupt_on_signal)
     sys.exit(run_graph(params, output, quiet=args.quiet))
 
 

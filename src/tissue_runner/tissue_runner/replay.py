@@ -106,7 +106,11 @@ def estimate_offline(bag: Path, out: Path, method: str, scenario: str,
                 msg = deserialize_message(bytes(data), PointCloud2)
                 key = stamp_to_ns(msg.header.stamp)
                 if conn.topic == MESH_TRUE:
-                    true_meshes[key] = decode_mesh(msg)
+                    try:
+                        true_meshes[key] = decode_mesh(msg)
+                    except MessageError as err:
+                        print(f"skipping true mesh {key}: {err}", file=sys.stderr)
+                        continue
                 else:
                     try:
                         obs = decode_observation(msg).observation

@@ -142,10 +142,13 @@ def decode_observation(msg: PointCloud2) -> DecodedObservation:
     if not in_range.all():
         dropped.append(f"{int((~in_range).sum())} vertex_index >= {NUM_VERTICES}")
     keep &= in_range
+    # Among the usable points, the first occurrence of each index is kept.
+    usable = np.flatnonzero(keep)
     first = np.zeros(n, dtype=bool)
-    first[np.unique(indices, return_index=True)[1]] = True
-    if not first.all():
-        dropped.append(f"{int((~first).sum())} repeated vertex_index")
+    first[usable[np.unique(indices[usable], return_index=True)[1]]] = True
+    repeated = keep & ~first
+    if repeated.any():
+        dropped.append(f"{int(repeated.sum())} repeated vertex_index")
     keep &= first
     if not keep.any():
         raise MessageError("no valid point left: " + ", ".join(dropped))
