@@ -9,6 +9,7 @@ estimator, planner and runner processes) with its bag and metrics under
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import os
 import platform
@@ -63,7 +64,7 @@ def machine() -> str:
 
 
 def _condition_params(base: dict, scenario: str, seed: int, episodes: int, c: Condition) -> dict:
-    params = json.loads(json.dumps(base))  # deep copy of plain YAML data
+    params = copy.deepcopy(base)
     run = params.setdefault("tissue_runner", {}).setdefault("ros__parameters", {})
     run.update(episodes=episodes, steps=c.steps, seed=seed, scenario=scenario, progress=False)
     params.setdefault("tissue_estimator", {}).setdefault("ros__parameters", {})["method"] = c.method

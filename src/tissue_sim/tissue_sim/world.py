@@ -69,15 +69,17 @@ class SheetWorld:
         self._step = 0
         return self._current()
 
-    def _current(self) -> Step:
+    def _current(self, missed_grasp: str | None = None) -> Step:
         assert self._episode is not None and self._state is not None
         rng = observation_rng(self.seed, self._episode.index, self._step)
         obs = observe(self._state, rng, self.num_observed, self.noise_std)
-        return Step(self._episode.index, self._step, self._state.copy(), obs)
+        return Step(self._episode.index, self._step, self._state.copy(), obs, missed_grasp)
 
-    def check_pull(self, grasp_point: np.ndarray, release_point: np.ndarray) -> tuple[int | None, np.ndarray]:
-        """The grasped vertex (None: the grasp point is off the sheet) and the displacement of a
-        pull, or ``PullRejected`` for a pull that cannot be executed at all."""
+    def check_pull(self, grasp_point: np.ndarray,
+                   release_point: np.ndarray) -> tuple[int, float, np.ndarray]:
+        """The true vertex nearest the grasp point, its distance (beyond ``grasp_tolerance``: off
+        the sheet) and the displacement of a pull, or ``PullRejected`` for a pull that cannot be
+        executed at all."""
         if self._episode is None or self._state is None:
             raise PullRejected("no episode yet: call reset first")
         if self.pulls_per_episode and self._step >= self.pulls_per_episode:
@@ -92,9 +94,7 @@ class SheetWorld:
             raise PullRejected(f"displacement {length:.3f} exceeds the maximum "
                                f"{self.max_displacement:.3f}")
         vertex, distance = nearest_vertex(self._state, grasp_point)
-        if distance > self.grasp_tolerance:
-            return None, displacement
-        return vertex, displacement
+        return vertex, distance, displacement
 
     def apply_pull(self, grasp_point: np.ndarray, release_point: np.ndarray) -> Step:
         """Grasp the true vertex nearest ``grasp_point`` and move it toward ``release_point``.
@@ -104,16 +104,14 @@ class SheetWorld:
         counts, so an estimator that misplaces the sheet loses the step instead of stalling the
         episode. ``Step.missed_grasp`` says so.
         """
-        vertex, displacement = self.check_pull(grasp_point, release_point)
+        vertex, distance, displacement = self.check_pull(grasp_point, release_point)
         assert self._episode is not None and self._state is not None
         missed = None
-        if vertex is None:
-            _, distance = nearest_vertex(self._state, grasp_point)
+        if distance > self.grasp_tolerance:
             missed = (f"grasp point ({grasp_point[0]:.3f}, {grasp_point[1]:.3f}) is off the sheet: "
                       f"{distance:.3f} from the nearest vertex")
         elif displacement.any():
             # A zero displacement is the planner's "nothing helps" answer: the gripper stays idle.
             self._state = pull(self._state, vertex, displacement, self._episode.relaxation)
         self._step += 1
-        step = self._current()
-        return Step(step.episode, step.step, step.state, step.observation, missed)
+        return self._current(missed)
