@@ -1,9 +1,17 @@
 """``tissue-estimator``: the estimator node, a thin ROS shell around ``estimators``.
 
 Subscribes ``/tissue/observation`` (sensor-data QoS, so a best-effort sensor works unchanged),
-answers each usable observation with ``/tissue/mesh_estimate`` carrying the observation's stamp.
-The ``oracle`` method also reads ``/tissue/mesh_true`` and answers when both halves of a step
-(observation and true mesh, same stamp) have arrived, in either order.
+answers each usable observation with ``/tissue/mesh_estimate`` carrying the observation's stamp
+and each vertex's covariance (``cov_xx``, ``cov_xy``, ``cov_yy``). The ``oracle`` method also
+reads ``/tissue/mesh_true`` and answers when both halves of a step (observation and true mesh,
+same stamp) have arrived, in either order.
+
+Fusion (``fuse_pulls``, methods that fuse): the node subscribes ``/tissue/pull_executed`` (on a
+real system: remap it to the robot controller's executed-pull topic) and hands every executed
+pull and observation to a ``fusion.FusionTracker``, which conditions an observation that follows
+a pull answering the node's previous estimate on that estimate's posterior pushed through the
+pull, and anything else on the scenario prior. Pulls that answer nothing (stale, another graph's)
+and malformed pulls are logged and ignored.
 
 Bad clouds never stop the node: see ``tissue_sim.codecs.decode_observation`` for what is dropped
 whole and what is reduced to its valid points; each fault is logged as a warning rate-limited
@@ -23,10 +31,15 @@ from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 
 from tissue_sim import interfaces as ifc
-from tissue_sim.codecs import MessageError, decode_mesh, decode_observation, encode_mesh, stamp_to_ns
+from nav_msgs.msg import Path
+from threadpoolctl import threadpool_limits
+
+from tissue_sim.codecs import (MessageError, decode_mesh, decode_observation, decode_pull,
+                               encode_mesh, stamp_to_ns)
 from tissue_sim.observation import NOISE_STD, Observation
 
 from .estimators import METHODS, make_estimator
+from .fusion import FusionTracker
 
 PENDING_STEPS = 16
 """Oracle: how many unmatched observations / true meshes are kept waiting for their partner."""
@@ -62,13 +75,17 @@ class EstimatorNode(Node):
     def __init__(self) -> None:
         super().__init__("tissue_estimator")
         p = partial(ifc.declare, self)
-        method = p("method", "learned", "estimator: " + " | ".join(METHODS))
+        method = p("method", METHODS[0], "estimator: " + " | ".join(METHODS))
         scenario = p("scenario", "paper", "state distribution, picks the shipped model: "
                                           "paper | beyond_edge")
         model_path = p("model_path", "", "model file for learned / pca_map; empty = the model "
                                          "shipped for the scenario")
-        noise_std = p("noise_std", NOISE_STD, "observation noise std that pca_map assumes")
+        noise_std = p("noise_std", NOISE_STD, "observation noise std the closed-form methods assume")
+        fuse = p("fuse_pulls", True, "condition an observation after an executed pull on the "
+                                     "previous posterior pushed through it (gaussian, residual_mlp)")
         self.frame_id = p("frame_id", ifc.FRAME_ID, "frame of the published estimate")
+        # Small BLAS calls per estimate: more threads only contend (10x slower on 2 busy cores).
+        self._blas_limit = threadpool_limits(1)
         try:
             self.estimator = make_estimator(method, scenario, model_path or None, noise_std)
         except (FileNotFoundError, ValueError) as err:
@@ -76,7 +93,12 @@ class EstimatorNode(Node):
             self.get_logger().fatal(f"cannot start: {err}")
             raise SystemExit(1) from None
         self._warnings = RateLimiter(1.0)
+        self.tracker = FusionTracker(self.estimator, fuse)
         self._pub = self.create_publisher(PointCloud2, ifc.MESH_ESTIMATE_TOPIC, ifc.RELIABLE)
+        if self.tracker.fuse:
+            # Created before the observation subscription, so when a pull and the observation
+            # it led to are both waiting, the executor takes the pull first.
+            self.create_subscription(Path, ifc.PULL_EXECUTED_TOPIC, self._on_pull, ifc.RELIABLE)
         self.create_subscription(PointCloud2, ifc.OBSERVATION_TOPIC, self._on_observation,
                                  ifc.SENSOR_DATA)
         self._waiting_obs: OrderedDict[int, PointCloud2] = OrderedDict()
@@ -84,8 +106,9 @@ class EstimatorNode(Node):
         if self.estimator.needs_true_mesh:
             self.create_subscription(PointCloud2, ifc.MESH_TRUE_TOPIC, self._on_true_mesh,
                                      ifc.RELIABLE)
-        source = "" if method in ("naive", "oracle") else f", model {model_path or 'shipped'}"
-        self.get_logger().info(f"method {method}, scenario {scenario}{source}; "
+        source = "" if method == "oracle" else f", model {model_path or 'shipped'}"
+        fusing = f", fusing {ifc.PULL_EXECUTED_TOPIC}" if self.tracker.fuse else ""
+        self.get_logger().info(f"method {method}, scenario {scenario}{source}{fusing}; "
                                f"answering {ifc.OBSERVATION_TOPIC}")
 
     def _warn(self, reason: str) -> None:
@@ -93,6 +116,16 @@ class EstimatorNode(Node):
         if held is not None:
             more = f" (+{held} similar held back)" if held else ""
             self.get_logger().warning(reason + more)
+
+    def _on_pull(self, msg: Path) -> None:
+        try:
+            grasp, release = decode_pull(msg)
+        except MessageError as err:
+            self._warn(f"dropped executed pull: {err}")
+            return
+        ignored = self.tracker.on_pull(stamp_to_ns(msg.header.stamp), grasp, release)
+        if ignored:
+            self._warn(f"not fusing an executed pull: {ignored}")
 
     def _on_observation(self, msg: PointCloud2) -> None:
         try:
@@ -128,11 +161,15 @@ class EstimatorNode(Node):
 
     def _answer(self, msg: PointCloud2, observation: Observation, true_mesh: np.ndarray | None) -> None:
         try:
-            mesh = self.estimator.estimate(observation, true_mesh)
+            result = self.tracker.on_observation(stamp_to_ns(msg.header.stamp), observation,
+                                                 true_mesh)
         except (ValueError, np.linalg.LinAlgError) as err:
             self._warn(f"no estimate for this observation: {err}")
             return
-        self._pub.publish(encode_mesh(mesh, msg.header.stamp, self.frame_id))
+        self._pub.publish(encode_mesh(result.mesh, msg.header.stamp, self.frame_id,
+                                      result.covariance))
+        if self.tracker.fused_last:
+            self.get_logger().debug(f"stamp {stamp_to_ns(msg.header.stamp)}: fused prior")
 
 
 def _remember(waiting: OrderedDict, stamp: int, value) -> None:

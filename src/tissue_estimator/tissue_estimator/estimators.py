@@ -1,19 +1,30 @@
-"""State estimators: observed vertex indices + noisy coordinates -> a full (30, 30, 2) mesh.
+"""State estimators: observed vertex indices + noisy coordinates -> a full (30, 30, 2) mesh and
+each vertex's 2x2 covariance.
 
-One interface (``Estimator``) for the four methods; no ROS here, so the node, the in-process
-episode loop and the benchmarks call the same code.
+One interface (``Estimator``) for every method; no ROS here, so the node, the in-process episode
+loop and the benchmarks call the same code.
 
 - ``naive``: the paper's baseline, observed vertices at their noisy positions, all others at the
   undeformed reference.
 - ``oracle``: the true mesh (needs it: ``needs_true_mesh``).
-- ``pca_map``: the MAP latent under the PCA prior (see ``pca.MapSolver``), then inverse PCA.
-- ``learned``: the paper's method, an MLP to the PCA latent (see ``model``).
+- ``pca_map``: the MAP latent under the PCA-12 prior (see ``pca.MapSolver``), then inverse PCA.
+- ``learned``: the paper's method, an MLP to the PCA-12 latent (see ``model``).
+- ``gaussian``: the exact posterior under the scenario's empirical Gaussian prior of the full
+  state (``gaussian``), with fusion across pulls.
+- ``residual_mlp``: the ``gaussian`` posterior corrected in the full state space by a network
+  over the observed set, with its own uncertainty (``residual``).
 
-``pca_map`` and ``learned`` read the PCA basis from the same model file, so both work in the
-latent space the shipped model was trained in.
+Covariances (``Estimate.covariance``, what goes on the wire): ``oracle`` 0; ``naive`` sigma^2 at
+observed vertices and the prior variance elsewhere; ``pca_map`` and ``learned`` the PCA-12
+posterior covariance of the same observation (the paper's MLP has none of its own);
+``gaussian`` its posterior, calibrated; ``residual_mlp`` its own head.
+
+Fusion: estimators with ``fuses`` accept a ``prior`` belief in ``estimate_full`` and can push a
+posterior through an executed pull (``propagate``); ``fusion.FusionTracker`` decides when.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol, runtime_checkable
 
@@ -23,27 +34,52 @@ from tissue_sim.grid import COLS, DTYPE, NUM_VERTICES, REFERENCE, ROWS
 from tissue_sim.observation import NOISE_STD, Observation
 from tissue_sim.scenarios import get_scenario
 
+from .gaussian import Belief, condition, propagate
+from .gaussian_model import GaussianModel, load_gaussian
 from .model import LearnedInference, load_model
 from .pca import MapSolver
 
-METHODS = ("learned", "naive", "pca_map", "oracle")
+METHODS = ("residual_mlp", "gaussian", "learned", "pca_map", "naive", "oracle")
+"""Every estimator; the first is the node's default."""
 MODELS_DIR = Path(__file__).resolve().parent / "models"
+MODEL_SUFFIX = {"learned": "", "pca_map": "", "gaussian": "_gaussian", "naive": "_gaussian",
+                "residual_mlp": "_residual_mlp"}
+"""Which shipped file a method reads: ``models/<scenario><suffix>.safetensors``."""
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """One estimate: the mesh, each vertex's 2x2 covariance, and (fusing estimators) the
+    posterior belief a later pull can be pushed through."""
+
+    mesh: np.ndarray
+    """(ROWS, COLS, 2) float32."""
+    covariance: np.ndarray
+    """(ROWS, COLS, 3) float32: (xx, xy, yy) per vertex."""
+    belief: Belief | None = None
 
 
 @runtime_checkable
 class Estimator(Protocol):
     method: str
     needs_true_mesh: bool
+    fuses: bool
+
+    def estimate_full(self, observation: Observation, true_mesh: np.ndarray | None = None,
+                      prior: Belief | None = None) -> Estimate:
+        """Mesh and covariances; deterministic in its inputs. ``prior`` (fusing estimators
+        only): the belief to condition instead of the scenario prior."""
+        ...
 
     def estimate(self, observation: Observation,
                  true_mesh: np.ndarray | None = None) -> np.ndarray:
-        """The estimated mesh, (ROWS, COLS, 2) float32; deterministic in its inputs."""
+        """Just the mesh, from the scenario prior, (ROWS, COLS, 2) float32."""
         ...
 
 
-def default_model_path(scenario: str) -> Path:
-    """The model shipped in this package for ``scenario`` (one per state distribution)."""
-    return MODELS_DIR / f"{get_scenario(scenario).name}.safetensors"
+def default_model_path(scenario: str, method: str = "learned") -> Path:
+    """The model shipped in this package for ``scenario`` and ``method``."""
+    return MODELS_DIR / f"{get_scenario(scenario).name}{MODEL_SUFFIX[method]}.safetensors"
 
 
 def _check_indices(observation: Observation) -> np.ndarray:
@@ -53,64 +89,147 @@ def _check_indices(observation: Observation) -> np.ndarray:
     return idx
 
 
-class NaiveEstimator:
+class _MeshOnly:
+    """``estimate`` in terms of ``estimate_full``."""
+
+    fuses = False
+
+    def estimate_full(self, observation: Observation, true_mesh: np.ndarray | None = None,
+                      prior: Belief | None = None) -> Estimate:
+        raise NotImplementedError
+
+    def estimate(self, observation: Observation, true_mesh: np.ndarray | None = None) -> np.ndarray:
+        return self.estimate_full(observation, true_mesh).mesh
+
+
+class NaiveEstimator(_MeshOnly):
     """Observed vertices where they were seen, every other vertex at the reference."""
 
     method = "naive"
     needs_true_mesh = False
 
-    def estimate(self, observation: Observation, true_mesh: np.ndarray | None = None) -> np.ndarray:
+    def __init__(self, prior_variance: np.ndarray, noise_std: float = NOISE_STD) -> None:
+        self.prior_variance = np.asarray(prior_variance, dtype=np.float32).reshape(NUM_VERTICES, 3)
+        self.noise_std = float(noise_std)
+
+    def estimate_full(self, observation: Observation, true_mesh: np.ndarray | None = None,
+                      prior: Belief | None = None) -> Estimate:
+        idx = _check_indices(observation)
         mesh = REFERENCE.reshape(NUM_VERTICES, 2).copy()
-        mesh[_check_indices(observation)] = observation.points
-        return mesh.reshape(ROWS, COLS, 2)
+        mesh[idx] = observation.points
+        cov = self.prior_variance.copy()
+        cov[idx] = (self.noise_std**2, 0.0, self.noise_std**2)
+        return Estimate(mesh.reshape(ROWS, COLS, 2), cov.reshape(ROWS, COLS, 3))
 
 
-class OracleEstimator:
+class OracleEstimator(_MeshOnly):
     """The true state: the upper bound every other estimator is compared with."""
 
     method = "oracle"
     needs_true_mesh = True
 
-    def estimate(self, observation: Observation, true_mesh: np.ndarray | None = None) -> np.ndarray:
+    def estimate_full(self, observation: Observation, true_mesh: np.ndarray | None = None,
+                      prior: Belief | None = None) -> Estimate:
         if true_mesh is None:
             raise ValueError("the oracle estimator needs the true mesh")
         mesh = np.array(true_mesh, dtype=DTYPE, copy=True)
         if mesh.shape != (ROWS, COLS, 2):
             raise ValueError(f"true mesh must have shape ({ROWS}, {COLS}, 2), got {mesh.shape}")
-        return mesh
+        return Estimate(mesh, np.zeros((ROWS, COLS, 3), dtype=DTYPE))
 
 
-class LatentEstimator:
+class LatentEstimator(_MeshOnly):
     """Inverse PCA of a latent inferred from the observation: the MAP latent (``pca_map``) or
-    the MLP's (``learned``, the paper's estimator)."""
+    the MLP's (``learned``, the paper's estimator). Covariance: the PCA-MAP posterior."""
 
     needs_true_mesh = False
 
-    def __init__(self, method: str, latent_model: MapSolver | LearnedInference) -> None:
+    def __init__(self, method: str, latent_model: MapSolver | LearnedInference,
+                 posterior: MapSolver) -> None:
         self.method = method
         self.latent_model = latent_model
+        self.posterior = posterior
+
+    def estimate_full(self, observation: Observation, true_mesh: np.ndarray | None = None,
+                      prior: Belief | None = None) -> Estimate:
+        idx = _check_indices(observation)
+        z = self.latent_model.latent(idx, observation.points)
+        mesh = self.latent_model.pca.reconstruct(z)[0]
+        return Estimate(mesh, self.posterior.vertex_covariances(idx))
+
+
+class GaussianEstimator:
+    """The exact posterior under the scenario's Gaussian prior (``gaussian``), fusing pulls."""
+
+    method = "gaussian"
+    needs_true_mesh = False
+    fuses = True
+
+    def __init__(self, model: GaussianModel, noise_std: float = NOISE_STD) -> None:
+        if not noise_std > 0:
+            raise ValueError(f"noise_std must be > 0, got {noise_std}")
+        self.model = model
+        self.noise_std = float(noise_std)
+        self._prior = model.prior.belief()
+
+    def posterior(self, observation: Observation, prior: Belief | None = None) -> Belief:
+        return condition(self._prior if prior is None else prior, _check_indices(observation),
+                         observation.points, self.noise_std)
+
+    def estimate_full(self, observation: Observation, true_mesh: np.ndarray | None = None,
+                      prior: Belief | None = None) -> Estimate:
+        belief = self.posterior(observation, prior)
+        cov = belief.vertex_covariances() * np.float32(self.model.covariance_scale)
+        return Estimate(belief.mesh(), cov, belief)
 
     def estimate(self, observation: Observation, true_mesh: np.ndarray | None = None) -> np.ndarray:
-        z = self.latent_model.latent(_check_indices(observation), observation.points)
-        return self.latent_model.pca.reconstruct(z)[0]
+        return self.posterior(observation).mesh()
+
+    def propagate(self, belief: Belief, grasp_point: np.ndarray,
+                  release_point: np.ndarray) -> Belief:
+        """The belief after an executed pull: the grasp vertex is the one of the belief's mean
+        nearest the grasp point (the planner's, when it planned on this estimate)."""
+        return propagate_pull(belief, self.model, grasp_point, release_point)
+
+
+def propagate_pull(belief: Belief, model: GaussianModel, grasp_point: np.ndarray,
+                   release_point: np.ndarray) -> Belief:
+    """``gaussian.propagate`` of a pull given as points, with the model's process noise."""
+    grasp = np.asarray(grasp_point, dtype=np.float64)
+    displacement = np.asarray(release_point, dtype=np.float64) - grasp
+    if not displacement.any():
+        return belief  # a no-op pull leaves the sheet, and so the belief, as it is
+    mean = belief.posterior_mean().reshape(NUM_VERTICES, 2)
+    vertex = int(np.argmin(((mean - grasp) ** 2).sum(axis=1)))
+    return propagate(belief, vertex, displacement, model.process_noise)
 
 
 def make_estimator(method: str, scenario: str = "paper", model_path: str | Path | None = None,
                    noise_std: float = NOISE_STD) -> Estimator:
-    """Build an estimator; ``model_path`` defaults to the shipped model for ``scenario``.
+    """Build an estimator; ``model_path`` defaults to the shipped model of ``scenario`` and
+    ``method`` (``default_model_path``).
 
-    ``noise_std`` is the observation noise ``pca_map`` assumes (the learned model was trained at
-    the sigma in its config). A missing or corrupt model file raises FileNotFoundError or
-    ValueError naming the file.
+    ``noise_std`` is the observation noise the closed-form methods assume (the learned models
+    were trained at the sigma in their config). A missing or corrupt model file raises
+    FileNotFoundError or ValueError naming the file.
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; known: {', '.join(METHODS)}")
     get_scenario(scenario)  # an unknown scenario is an error for every method
-    if method == "naive":
-        return NaiveEstimator()
     if method == "oracle":
         return OracleEstimator()
-    model = load_model(model_path if model_path else default_model_path(scenario))
+    path = model_path if model_path else default_model_path(scenario, method)
+    if method == "naive":
+        gaussian = load_gaussian(path).prior.belief()
+        return NaiveEstimator(gaussian.vertex_covariances(), noise_std)
+    if method == "gaussian":
+        return GaussianEstimator(load_gaussian(path), noise_std)
+    if method == "residual_mlp":
+        from .residual import ResidualEstimator, load_residual
+
+        return ResidualEstimator(load_residual(path), noise_std)
+    model = load_model(path)
+    posterior = MapSolver(model.pca, noise_std)
     if method == "pca_map":
-        return LatentEstimator("pca_map", MapSolver(model.pca, noise_std))
-    return LatentEstimator("learned", LearnedInference(model))
+        return LatentEstimator("pca_map", posterior, posterior)
+    return LatentEstimator("learned", LearnedInference(model), posterior)

@@ -103,6 +103,21 @@ class MapSolver:
         rhs = np.einsum("bnk,bn->bk", weighted, residual)
         return np.linalg.solve(normal, rhs[..., None])[..., 0]
 
+    def vertex_covariances(self, indices: np.ndarray) -> np.ndarray:
+        """Each vertex's 2x2 posterior covariance (ROWS, COLS, 3) float32 as (xx, xy, yy):
+        ``W_v P W_v^T`` plus the PCA residual variance, ``P`` the latent posterior covariance
+        given vertices ``indices`` observed (it does not depend on where they were seen)."""
+        idx = np.asarray(indices, dtype=np.intp).reshape(-1)
+        basis = self._basis[idx].reshape(2 * idx.size, -1)
+        weight = self._weight[idx].reshape(-1)
+        normal = (basis * weight[:, None]).T @ basis + self._prior_precision
+        spread = self._basis @ np.linalg.cholesky(np.linalg.inv(normal))  # (V, 2, K)
+        residual = self.pca.residual_variance.reshape(NUM_VERTICES, 2)
+        cov = np.stack([(spread[:, 0] ** 2).sum(-1) + residual[:, 0],
+                        (spread[:, 0] * spread[:, 1]).sum(-1),
+                        (spread[:, 1] ** 2).sum(-1) + residual[:, 1]], axis=-1)
+        return cov.reshape(ROWS, COLS, 3).astype(np.float32)
+
     def latent(self, indices: np.ndarray, points: np.ndarray) -> np.ndarray:
         """MAP latent of one observation: (M,), (M, 2) -> (K,) float64."""
         return self.latent_batch(np.asarray(indices)[None], np.asarray(points)[None])[0]

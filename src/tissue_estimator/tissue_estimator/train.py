@@ -22,7 +22,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 import torch
@@ -219,11 +219,10 @@ def train(config: TrainConfig, progress: bool = True,
     return dataclasses.replace(model, info=info)
 
 
-def _parse(argv: list[str] | None) -> tuple[TrainConfig, Path, bool]:
-    parser = argparse.ArgumentParser(prog="tissue-train", description=__doc__.split("\n")[0],
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    defaults = TrainConfig()
-    for f in dataclasses.fields(TrainConfig):
+def add_config_flags(parser: argparse.ArgumentParser, config_type: type) -> None:
+    """One ``--flag`` per field of a config dataclass, with its default."""
+    defaults = config_type()
+    for f in dataclasses.fields(config_type):
         flag = "--" + f.name.replace("_", "-")
         default = getattr(defaults, f.name)
         if f.name == "scenario":
@@ -232,18 +231,62 @@ def _parse(argv: list[str] | None) -> tuple[TrainConfig, Path, bool]:
             parser.add_argument(flag, default=default, action=argparse.BooleanOptionalAction)
         else:
             parser.add_argument(flag, type=type(default), default=default)
+
+
+MODELS = ("learned", "gaussian", "residual_mlp")
+"""What ``tissue-train --model`` fits: the paper's PCA-12 MLP (default), the gaussian prior, or
+the residual network on top of a gaussian model."""
+
+
+def _config_type(model: str) -> type:
+    if model == "gaussian":
+        from .gaussian_model import GaussianConfig
+
+        return GaussianConfig
+    if model == "residual_mlp":
+        from .residual_train import ResidualConfig
+
+        return ResidualConfig
+    return TrainConfig
+
+
+def _parse(argv: list[str] | None) -> tuple[str, Any, Path, bool]:
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--model", choices=MODELS, default="learned")
+    model = pre.parse_known_args(argv)[0].model
+    parser = argparse.ArgumentParser(prog="tissue-train", description=__doc__.split("\n")[0],
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("--model", choices=MODELS, default="learned",
+                        help="what to fit (the flags below are that model's)")
+    config_type = _config_type(model)
+    add_config_flags(parser, config_type)
     parser.add_argument("--out", type=Path, default=None,
-                        help="model file to write (default: ./<scenario>.safetensors)")
+                        help="model file to write (default: ./<scenario>[_<model>].safetensors)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = vars(parser.parse_args(argv))
-    out = args.pop("out") or Path(f"{args['scenario']}.safetensors")
+    args.pop("model")
+    suffix = "" if model == "learned" else f"_{model}"
+    out = args.pop("out") or Path(f"{args['scenario']}{suffix}.safetensors")
     quiet = args.pop("no_progress")
-    return TrainConfig(**args), out, not quiet
+    return model, config_type(**args), out, not quiet
 
 
 def main(argv: list[str] | None = None) -> None:
-    config, out, progress = _parse(argv)
-    model = train(config, progress=progress)
+    model_name, config, out, progress = _parse(argv)
+    log = lambda line: tqdm.write(line, file=sys.stderr)  # noqa: E731
+    if model_name == "gaussian":
+        from threadpoolctl import threadpool_limits
+
+        from .gaussian_model import fit_gaussian
+
+        with threadpool_limits(1):  # small BLAS calls: threads only contend on 2 cores
+            model = fit_gaussian(config, log=log)
+    elif model_name == "residual_mlp":
+        from .residual_train import train_residual
+
+        model = train_residual(config, progress=progress, log=log)
+    else:
+        model = train(config, progress=progress, log=log)
     model.save(out)
     summary = {k: v for k, v in model.info.items() if k != "history"}
     print(json.dumps({"model": str(out), **summary}))

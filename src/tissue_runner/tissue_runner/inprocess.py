@@ -9,6 +9,7 @@ from __future__ import annotations
 from tqdm import tqdm
 
 from tissue_estimator.estimators import Estimator
+from tissue_estimator.fusion import FusionTracker
 from tissue_planner.planner import Planner
 from tissue_sim.exposure import exposure
 from tissue_sim.observation import NOISE_STD, NUM_OBSERVED
@@ -20,19 +21,30 @@ from .metrics import EpisodeRecord
 
 def run_inprocess(scenario: str, seed: int, episodes: int, steps: int, estimator: Estimator,
                   planner: Planner, num_observed: int = NUM_OBSERVED, noise_std: float = NOISE_STD,
-                  first_episode: int = 0, progress: bool = False) -> list[EpisodeRecord]:
-    """Run ``episodes`` episodes of ``steps`` pulls; exposures as the graph's runner measures them."""
+                  first_episode: int = 0, progress: bool = False,
+                  fuse: bool = True) -> list[EpisodeRecord]:
+    """Run ``episodes`` episodes of ``steps`` pulls; exposures as the graph's runner measures them.
+
+    Fusion as the estimator node does it (``FusionTracker``, ``fuse`` = its ``fuse_pulls``): every
+    executed pull is handed over with the stamp of the observation it answered; stamps here are a
+    step counter, increasing like the simulator's.
+    """
     world = SheetWorld(get_scenario(scenario), seed, num_observed=num_observed, noise_std=noise_std,
                        pulls_per_episode=steps, first_episode=first_episode)
     target = planner.target
+    tracker = FusionTracker(estimator, fuse)
+    stamp = 0
     records = []
     for _ in tqdm(range(episodes), disable=not progress, desc=f"{estimator.method} in-process"):
         step = world.reset()
+        stamp += 1
         record = EpisodeRecord(index=step.episode, exposures=[exposure(step.state, target)])
         for _ in range(steps):
-            estimate = estimator.estimate(step.observation, step.state)
-            plan = planner.plan(estimate)
+            estimate = tracker.on_observation(stamp, step.observation, step.state)
+            plan = planner.plan(estimate.mesh)
             step = world.apply_pull(plan.grasp_point, plan.release_point)
+            tracker.on_pull(stamp, plan.grasp_point, plan.release_point)
+            stamp += 1
             record.exposures.append(exposure(step.state, target))
         records.append(record)
     return records

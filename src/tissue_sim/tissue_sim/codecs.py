@@ -69,13 +69,26 @@ def encode_observation(obs: Observation, stamp: Time, frame_id: str) -> PointClo
                        data=_bytes_of(rec), is_dense=True)
 
 
-def encode_mesh(state: np.ndarray, stamp: Time, frame_id: str) -> PointCloud2:
-    """A full mesh as an organised ROWS x COLS cloud (row-major like the grid), x, y, z FLOAT32."""
-    xyz = np.zeros((ROWS, COLS, 3), dtype="<f4")
-    xyz[..., :2] = state
+COVARIANCE_FIELDS = ("cov_xx", "cov_xy", "cov_yy")
+"""Per-vertex 2x2 covariance of an estimate, FLOAT32 after x, y, z (offsets 12, 16, 20)."""
+
+
+def encode_mesh(state: np.ndarray, stamp: Time, frame_id: str,
+                covariance: np.ndarray | None = None) -> PointCloud2:
+    """A full mesh as an organised ROWS x COLS cloud (row-major like the grid), x, y, z FLOAT32;
+    with ``covariance`` (ROWS, COLS, 3) also cov_xx, cov_xy, cov_yy FLOAT32 after them, so a
+    reader that only knows x, y, z still decodes it."""
+    width = 3 if covariance is None else 6
+    values = np.zeros((ROWS, COLS, width), dtype="<f4")
+    values[..., :2] = state
+    fields = _xyz_fields()
+    if covariance is not None:
+        values[..., 3:] = np.asarray(covariance, dtype=np.float32).reshape(ROWS, COLS, 3)
+        fields += [PointField(name=n, offset=12 + 4 * i, datatype=PointField.FLOAT32, count=1)
+                   for i, n in enumerate(COVARIANCE_FIELDS)]
     return PointCloud2(header=_header(stamp, frame_id), height=ROWS, width=COLS,
-                       fields=_xyz_fields(), is_bigendian=False, point_step=12,
-                       row_step=12 * COLS, data=_bytes_of(xyz), is_dense=True)
+                       fields=fields, is_bigendian=False, point_step=4 * width,
+                       row_step=4 * width * COLS, data=_bytes_of(values), is_dense=True)
 
 
 _NUMPY_OF_DATATYPE = {PointField.INT8: "i1", PointField.UINT8: "u1", PointField.INT16: "i2",
@@ -165,6 +178,29 @@ def decode_mesh(msg: PointCloud2) -> np.ndarray:
     if not np.isfinite(state).all():
         raise MessageError("mesh has non-finite coordinates")
     return state
+
+
+def decode_mesh_covariance(msg: PointCloud2) -> np.ndarray | None:
+    """The per-vertex covariance (ROWS, COLS, 3) float32 (xx, xy, yy) of a mesh cloud, or None
+    when it has no covariance fields (an estimator that publishes x, y, z only). MessageError for
+    partial, non-finite or non-positive-semidefinite covariances."""
+    names = {f.name for f in msg.fields}
+    present = [n for n in COVARIANCE_FIELDS if n in names]
+    if not present:
+        return None
+    if len(present) != len(COVARIANCE_FIELDS):
+        raise MessageError(f"mesh has {present} but not all of {list(COVARIANCE_FIELDS)}")
+    if (int(msg.height), int(msg.width)) != (ROWS, COLS):
+        raise MessageError(f"mesh must be organised {ROWS}x{COLS}, got {msg.height}x{msg.width}")
+    rec = _records(msg, {n: PointField.FLOAT32 for n in COVARIANCE_FIELDS})
+    cov = np.stack([rec[n] for n in COVARIANCE_FIELDS], axis=1).astype(DTYPE).reshape(ROWS, COLS, 3)
+    if not np.isfinite(cov).all():
+        raise MessageError("mesh covariance has non-finite values")
+    xx, xy, yy = cov[..., 0].astype(np.float64), cov[..., 1].astype(np.float64), cov[..., 2]
+    # float32 rounding may leave a tiny negative determinant on a (near-)degenerate vertex.
+    if (xx < 0).any() or (yy < 0).any() or (xx * yy - xy**2 < -1e-6 * (xx * yy + 1e-12)).any():
+        raise MessageError("mesh covariance is not positive semi-definite")
+    return cov
 
 
 def _pose(point: np.ndarray, stamp: Time, frame_id: str) -> PoseStamped:

@@ -16,7 +16,8 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityP
                        qos_profile_sensor_data)
 
 from .topics import (FRAME_ID, MARKERS_TOPIC, MESH_ESTIMATE_TOPIC, MESH_TRUE_TOPIC,  # noqa: F401
-                     OBSERVATION_TOPIC, PULL_COMMAND_TOPIC, RESET_SERVICE, TARGET_TOPIC)
+                     OBSERVATION_TOPIC, PULL_COMMAND_TOPIC, PULL_EXECUTED_TOPIC, RESET_SERVICE,
+                     TARGET_TOPIC)
 
 RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                       reliability=ReliabilityPolicy.RELIABLE,

@@ -244,3 +244,15 @@ def nearest_vertex(state: np.ndarray, point: np.ndarray) -> tuple[int, float]:
     dist2 = ((flat - np.asarray(point, dtype=np.float64)) ** 2).sum(-1)
     k = int(np.argmin(dist2))
     return k, float(np.sqrt(dist2[k]))
+
+
+def relax_held_by(fields: np.ndarray, grasp_vertex: int, relaxation: Relaxation,
+                  radius: float = PULL_RADIUS) -> np.ndarray:
+    """Relax planar displacement fields (B, 2, ROWS, COLS) float32 in place, holding what a pull
+    of ``grasp_vertex`` holds: the linear map ``R_g`` of every pull of that vertex (estimators
+    push a state's mean and covariance factor through it). Returns ``fields``."""
+    batch = fields.shape[0]
+    free = np.broadcast_to(_free_masks(radius)[int(grasp_vertex)], (batch, ROWS, COLS))
+    _relax_fields(fields, free, np.full(batch, relaxation.alpha, dtype=DTYPE),
+                  np.full(batch, relaxation.steps))
+    return fields

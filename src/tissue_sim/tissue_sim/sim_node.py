@@ -40,6 +40,7 @@ class SimNode(Node):
         self.frame_id = p("frame_id", ifc.FRAME_ID, "frame of every published message")
         self._obs_pub = self.create_publisher(PointCloud2, ifc.OBSERVATION_TOPIC, ifc.RELIABLE)
         self._mesh_pub = self.create_publisher(PointCloud2, ifc.MESH_TRUE_TOPIC, ifc.RELIABLE)
+        self._executed_pub = self.create_publisher(Path, ifc.PULL_EXECUTED_TOPIC, ifc.RELIABLE)
         target_pub = self.create_publisher(PolygonStamped, ifc.TARGET_TOPIC, ifc.LATCHED)
         self.create_subscription(Path, ifc.PULL_COMMAND_TOPIC, self._on_pull, ifc.RELIABLE)
         self.create_service(Trigger, ifc.RESET_SERVICE, self._on_reset)
@@ -87,6 +88,9 @@ class SimNode(Node):
             return
         if step.missed_grasp:
             self.get_logger().warning(f"missed grasp, sheet unchanged: {step.missed_grasp}")
+        # What a robot controller reports: the pull it executed (missed grasps too), stamped
+        # with the observation it answered, before the observation it leads to.
+        self._executed_pub.publish(msg)
         self._publish(step)
 
 

@@ -17,6 +17,40 @@ GRASP_TOLERANCE = 0.05
 """A grasp point farther than this from every vertex of the true sheet is off the sheet."""
 
 
+@dataclass(frozen=True)
+class PullOutcome:
+    """What a pull does to a sheet, by the simulator's rule."""
+
+    vertex: int
+    """The true vertex nearest the grasp point: the one the gripper closes on."""
+    distance: float
+    """How far the grasp point is from it."""
+    kind: str
+    """'moved', 'noop' (zero displacement: the gripper stays idle) or 'missed' (off the sheet)."""
+
+    @property
+    def missed(self) -> bool:
+        return self.kind == "missed"
+
+    @property
+    def moves(self) -> bool:
+        return self.kind == "moved"
+
+
+def classify_pull(state: np.ndarray, grasp_point: np.ndarray, release_point: np.ndarray,
+                  grasp_tolerance: float = GRASP_TOLERANCE) -> PullOutcome:
+    """The simulator's rule for a pull on the true ``state``: the gripper closes on the true
+    vertex nearest ``grasp_point``; farther than ``grasp_tolerance`` it closes on nothing."""
+    vertex, distance = nearest_vertex(state, grasp_point)
+    if distance > grasp_tolerance:
+        kind = "missed"
+    elif np.array_equal(np.asarray(grasp_point), np.asarray(release_point)):
+        kind = "noop"
+    else:
+        kind = "moved"
+    return PullOutcome(vertex, distance, kind)
+
+
 class PullRejected(ValueError):
     """A pull the world refuses; the state is unchanged. The text says why."""
 

@@ -1,0 +1,71 @@
+"""States an estimator meets in the loop: initial states and the states after one and two pulls
+the planner chose on an estimate, executed by the simulator's own rule (the true vertex nearest
+the grasp point, a missed grasp beyond the tolerance, the episode's own relaxation). No ROS.
+
+Training (the learned estimator sees step-2 observations), the process-noise measurement of
+fusion and the benchmarks all draw their post-pull states here, so they agree on what "after a
+pull" means.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from tissue_planner.planner import Planner, PlannerConfig
+from tissue_sim.observation import NOISE_STD, NUM_OBSERVED, observe
+from tissue_sim.physics import pull
+from tissue_sim.scenarios import Scenario, sample_states
+from tissue_sim.world import GRASP_TOLERANCE, classify_pull
+
+MeshEstimator = Callable[[np.ndarray, np.ndarray], np.ndarray]
+"""(indices (M,), points (M, 2)) -> estimated (ROWS, COLS, 2) mesh the planner plans on."""
+
+
+@dataclass(frozen=True)
+class Rollouts:
+    """``states[s]`` (N, ROWS, COLS, 2) float32: the true states after ``s`` pulls (s = 0..steps),
+    with the pulls between them as the planner sent them (grasp vertex on the estimate, grasp
+    point, displacement) and whether the world missed the grasp."""
+
+    states: list[np.ndarray]
+    grasp_vertices: list[np.ndarray]
+    grasp_points: list[np.ndarray]
+    displacements: list[np.ndarray]
+    missed: list[np.ndarray]
+
+
+def rollouts(scenario: Scenario, rng: np.random.Generator, count: int, estimate: MeshEstimator,
+             steps: int = 2, num_observed: int = NUM_OBSERVED, noise_std: float = NOISE_STD,
+             planner_config: PlannerConfig = PlannerConfig(),
+             grasp_tolerance: float = GRASP_TOLERANCE) -> Rollouts:
+    """``count`` random initial states and what ``steps`` planner pulls on ``estimate`` make of
+    them. Observations are drawn from ``rng`` (so they differ from any episode's)."""
+    drawn = sample_states(scenario, rng, count)
+    planner = Planner(scenario.target, planner_config)
+    states = [drawn.states.copy()]
+    grasps, points, disps, missed = [], [], [], []
+    for _ in range(steps):
+        current = states[-1]
+        after = current.copy()
+        g = np.empty(count, dtype=np.int64)
+        p = np.empty((count, 2))
+        d = np.empty((count, 2))
+        miss = np.zeros(count, dtype=bool)
+        for k in range(count):
+            obs = observe(current[k], rng, num_observed, noise_std)
+            plan = planner.plan(estimate(obs.indices, obs.points))
+            g[k], p[k], d[k] = plan.grasp_vertex, plan.grasp_point, plan.displacement
+            outcome = classify_pull(current[k], plan.grasp_point, plan.release_point,
+                                    grasp_tolerance)
+            miss[k] = outcome.missed
+            if outcome.moves:
+                after[k] = pull(current[k], outcome.vertex, plan.displacement,
+                                drawn.relaxation(k))
+        states.append(after)
+        grasps.append(g)
+        points.append(p)
+        disps.append(d)
+        missed.append(miss)
+    return Rollouts(states, grasps, points, disps, missed)
