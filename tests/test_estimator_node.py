@@ -15,8 +15,13 @@ from std_srvs.srv import Trigger
 from tissue_estimator.estimator_node import RateLimiter, fault_kind
 from tissue_estimator.estimators import METHODS, default_model_path
 from tissue_sim import interfaces as ifc
-from tissue_sim.codecs import (MessageError, decode_mesh, decode_observation, encode_observation,
-                               ns_to_stamp, stamp_to_ns)
+from nav_msgs.msg import Path
+
+from tissue_estimator.fusion import FusionTracker
+from tissue_estimator.estimators import make_estimator
+from tissue_sim.codecs import (MessageError, decode_mesh, decode_mesh_covariance,
+                               decode_observation, encode_observation, encode_pull, ns_to_stamp,
+                               stamp_to_ns)
 from tissue_sim.grid import REFERENCE
 from tissue_sim.observation import Observation
 
@@ -176,7 +181,10 @@ def test_every_method_answers_every_observation_and_survives_malformed_clouds(
         assert got == stamps, m  # exactly one estimate per observation, in order
         msg = estimates[m][-1]
         assert (msg.height, msg.width, msg.header.frame_id) == (30, 30, "tissue")
-        assert [(f.name, f.datatype) for f in msg.fields] == [("x", 7), ("y", 7), ("z", 7)]
+        assert [(f.name, f.datatype) for f in msg.fields] == [
+            (n, 7) for n in ("x", "y", "z", "cov_xx", "cov_xy", "cov_yy")]
+        cov = decode_mesh_covariance(msg)
+        assert (cov == 0).all() if m == "oracle" else (cov[..., 0] > 0).all()
     truth = decode_mesh(next(t for t in truths if stamp_to_ns(t.header.stamp) == stamps[-1]))
     np.testing.assert_array_equal(decode_mesh(estimates["oracle"][-1]), truth)
     for m in ("learned", "pca_map"):
@@ -222,3 +230,69 @@ def test_missing_or_corrupt_model_stops_start_up_naming_the_file(start_node, tmp
         assert f"{name}.safetensors" in _ros_log(tmp_path / name), name
     assert bad_method.proc.returncode not in (None, 0)
     assert "unknown method 'guess'" in _ros_log(tmp_path / "guess")
+
+
+def test_fusion_over_dds_equals_the_tracker_and_survives_bad_pulls(start_node, client, tmp_path):
+    """The simulator executes a pull and echoes it; a fusing estimator conditions the next
+    observation on the pushed posterior (exactly what FusionTracker gives in process), a
+    non-fusing one on the prior; stale, foreign and malformed pulls are logged and survived."""
+    sim = start_node("tissue-sim", "--ros-args", "-p", "seed:=3", "-p", "scenario:=beyond_edge")
+    nodes = {fuse: _start_estimator(start_node, tmp_path / str(fuse), "-p", "method:=gaussian",
+                                    "-p", "scenario:=beyond_edge", "-p", f"fuse_pulls:={fuse}",
+                                    "-r", f"__node:=estimator_{fuse}",
+                                    "-r", f"{ifc.MESH_ESTIMATE_TOPIC}:=/test/estimate_{fuse}")
+             for fuse in ("true", "false")}
+    node = client.node
+    observations: list[PointCloud2] = []
+    estimates: dict[str, list[PointCloud2]] = {f: [] for f in nodes}
+    node.create_subscription(PointCloud2, ifc.OBSERVATION_TOPIC, observations.append, ifc.RELIABLE)
+    for f in nodes:
+        node.create_subscription(PointCloud2, f"/test/estimate_{f}", estimates[f].append,
+                                 ifc.RELIABLE)
+    commands = node.create_publisher(Path, ifc.PULL_COMMAND_TOPIC, ifc.RELIABLE)
+    fake_executed = node.create_publisher(Path, ifc.PULL_EXECUTED_TOPIC, ifc.RELIABLE)
+    client.spin_until(lambda: fake_executed.get_subscription_count() >= 1
+                      and commands.get_subscription_count() >= 1
+                      and all(node.count_publishers(f"/test/estimate_{f}") for f in nodes), 30,
+                      "simulator and estimators")
+    client.spin_for(1.0)
+
+    def answered(count: int) -> None:
+        client.spin_until(lambda: all(len(estimates[f]) >= count for f in nodes), 20,
+                          f"{count} estimate(s) from both")
+
+    assert client.call(Trigger, ifc.RESET_SERVICE).success
+    answered(1)
+    first = observations[-1]
+    grasp = decode_mesh(estimates["true"][-1])[25, 15].astype(np.float64)
+    release = grasp + np.array([0.02, -0.15])
+    # Pulls that answer nothing: a stale stamp, another graph's, and a malformed one.
+    fake_executed.publish(encode_pull(grasp, release, ns_to_stamp(12345), "tissue"))
+    fake_executed.publish(Path(header=first.header))  # no poses
+    client.spin_for(0.3)
+    commands.publish(encode_pull(grasp, release, first.header.stamp, "tissue"))
+    answered(2)
+    second = observations[-1]
+    assert stamp_to_ns(second.header.stamp) > stamp_to_ns(first.header.stamp)
+    fused, plain = (decode_mesh(estimates[f][-1]) for f in ("true", "false"))
+
+    tracker = FusionTracker(make_estimator("gaussian", "beyond_edge"))
+    tracker.on_observation(1, decode_observation(first).observation)
+    tracker.on_pull(1, grasp, release)
+    want = tracker.on_observation(2, decode_observation(second).observation)
+    assert tracker.fused_last
+    np.testing.assert_array_equal(fused, want.mesh)
+    np.testing.assert_array_equal(decode_mesh_covariance(estimates["true"][-1]), want.covariance)
+    assert not np.array_equal(fused, plain)
+    np.testing.assert_array_equal(
+        plain, make_estimator("gaussian", "beyond_edge").estimate(decode_observation(second).observation))
+
+    # A reset: back to the prior for both.
+    assert client.call(Trigger, ifc.RESET_SERVICE).success
+    answered(3)
+    np.testing.assert_array_equal(decode_mesh(estimates["true"][-1]),
+                                  decode_mesh(estimates["false"][-1]))
+    assert sim.alive() and all(n.alive() for n in nodes.values())
+    assert nodes["true"].stop() == 0
+    log = _ros_log(tmp_path / "true")
+    assert "answers no estimate" in log and "dropped executed pull: a pull needs" in log

@@ -44,7 +44,7 @@ def mesh_of(msg) -> np.ndarray:
 def graph_run(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("graph") / "run"
     cmd = [executable("tissue-graph"), "--episodes", str(EPISODES), "--steps", str(STEPS),
-           "--method", "learned", "--seed", "5", "--output", str(out), "--quiet"]
+           "--method", "gaussian", "--seed", "5", "--output", str(out), "--quiet"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     return out
@@ -52,7 +52,7 @@ def graph_run(tmp_path_factory) -> Path:
 
 def test_metrics_list_every_episode_and_exposure(graph_run):
     info, records = load_metrics(graph_run / "metrics.json")
-    assert info.method == "learned" and info.num_candidates == 200 and info.steps == STEPS
+    assert info.method == "gaussian" and info.num_candidates == 200 and info.steps == STEPS
     assert [r.index for r in records] == list(range(EPISODES))
     for r in records:
         assert r.failed is None and len(r.exposures) == STEPS + 1 and len(r.stamps) == STEPS + 1
@@ -96,7 +96,7 @@ def test_graph_equals_in_process_loop(graph_run):
     _, records = load_metrics(graph_run / "metrics.json")
     scenario = get_scenario("paper")
     local = run_inprocess("paper", seed=5, episodes=EPISODES, steps=STEPS,
-                          estimator=make_estimator("learned", "paper"),
+                          estimator=make_estimator("gaussian", "paper"),
                           planner=Planner(scenario.target, PlannerConfig(num_candidates=200, seed=0)))
     assert [r.exposures for r in local] == [r.exposures for r in records]
 

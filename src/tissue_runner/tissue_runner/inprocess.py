@@ -46,5 +46,8 @@ def run_inprocess(scenario: str, seed: int, episodes: int, steps: int, estimator
             tracker.on_pull(stamp, plan.grasp_point, plan.release_point)
             stamp += 1
             record.exposures.append(exposure(step.state, target))
+        # The graph's estimator answers the last observation too, which takes the last pull's
+        # belief; without this the next episode would start from it.
+        tracker.on_observation(stamp, step.observation, step.state)
         records.append(record)
     return records
