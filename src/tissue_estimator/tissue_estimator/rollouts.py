@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tissue_planner.planner import Planner, PlannerConfig
-from tissue_sim.observation import NOISE_STD, NUM_OBSERVED, observe
+from tissue_sim.observation import NOISE_STD, NUM_OBSERVED, Observation, observe
 from tissue_sim.physics import pull
 from tissue_sim.scenarios import Scenario, sample_states
 from tissue_sim.world import GRASP_TOLERANCE, classify_pull
@@ -26,10 +26,11 @@ MeshEstimator = Callable[[np.ndarray, np.ndarray], np.ndarray]
 @dataclass(frozen=True)
 class Rollouts:
     """``states[s]`` (N, ROWS, COLS, 2) float32: the true states after ``s`` pulls (s = 0..steps),
-    with the pulls between them as the planner sent them (grasp vertex on the estimate, grasp
-    point, displacement) and whether the world missed the grasp."""
+    with the observations the pulls were planned from, the pulls as the planner sent them (grasp
+    vertex on the estimate, grasp point, displacement) and whether the world missed the grasp."""
 
     states: list[np.ndarray]
+    observations: list[list[Observation]]
     grasp_vertices: list[np.ndarray]
     grasp_points: list[np.ndarray]
     displacements: list[np.ndarray]
@@ -45,7 +46,7 @@ def rollouts(scenario: Scenario, rng: np.random.Generator, count: int, estimate:
     drawn = sample_states(scenario, rng, count)
     planner = Planner(scenario.target, planner_config)
     states = [drawn.states.copy()]
-    grasps, points, disps, missed = [], [], [], []
+    grasps, points, disps, missed, seen = [], [], [], [], []
     for _ in range(steps):
         current = states[-1]
         after = current.copy()
@@ -53,8 +54,10 @@ def rollouts(scenario: Scenario, rng: np.random.Generator, count: int, estimate:
         p = np.empty((count, 2))
         d = np.empty((count, 2))
         miss = np.zeros(count, dtype=bool)
+        seen.append([])
         for k in range(count):
             obs = observe(current[k], rng, num_observed, noise_std)
+            seen[-1].append(obs)
             plan = planner.plan(estimate(obs.indices, obs.points))
             g[k], p[k], d[k] = plan.grasp_vertex, plan.grasp_point, plan.displacement
             outcome = classify_pull(current[k], plan.grasp_point, plan.release_point,
@@ -68,4 +71,4 @@ def rollouts(scenario: Scenario, rng: np.random.Generator, count: int, estimate:
         points.append(p)
         disps.append(d)
         missed.append(miss)
-    return Rollouts(states, grasps, points, disps, missed)
+    return Rollouts(states, seen, grasps, points, disps, missed)
