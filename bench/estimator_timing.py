@@ -125,7 +125,7 @@ def latency_node(methods: list[str], observations: list[Observation], truths: np
                     obs_pub.publish(msg)
                     if method == "oracle":
                         mesh_pub.publish(truth_msg)
-                    if not spin_until(lambda: stamp_ns in received, 2.0):
+                    if not spin_until(lambda key=stamp_ns: key in received, 2.0):
                         lost += 1
                         continue
                     if r >= 20:  # the first round trips warm up DDS and the node

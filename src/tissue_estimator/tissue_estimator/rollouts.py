@@ -39,14 +39,15 @@ class Rollouts:
 
 def rollouts(scenario: Scenario, rng: np.random.Generator, count: int, estimate: MeshEstimator,
              steps: int = 2, num_observed: int = NUM_OBSERVED, noise_std: float = NOISE_STD,
-             planner_config: PlannerConfig = PlannerConfig(),
+             planner_config: PlannerConfig | None = None,
              grasp_tolerance: float = GRASP_TOLERANCE) -> Rollouts:
     """``count`` random initial states and what ``steps`` planner pulls on ``estimate`` make of
     them. Observations are drawn from ``rng`` (so they differ from any episode's)."""
     drawn = sample_states(scenario, rng, count)
-    planner = Planner(scenario.target, planner_config)
+    planner = Planner(scenario.target, planner_config or PlannerConfig())
     states = [drawn.states.copy()]
-    grasps, points, disps, missed, seen = [], [], [], [], []
+    grasps, points, disps, missed = [], [], [], []
+    seen: list[list[Observation]] = []
     for _ in range(steps):
         current = states[-1]
         after = current.copy()
