@@ -1,10 +1,16 @@
 #!/usr/bin/env bash
 # Create .venv (Python 3.11) and install the pinned requirements and the project's packages.
+# Quiet by design: pip prints only errors (-qq also hides warnings about this machine's own
+# pip configuration), so a fresh set-up shows a few lines.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3.11}
+export PIP_DISABLE_PIP_VERSION_CHECK=1
 if [ ! -x .venv/bin/python ]; then
+  echo "setup: creating .venv with $("$PY" --version)"
   "$PY" -m venv .venv
 fi
-.venv/bin/python -m pip install -q --upgrade pip
-.venv/bin/python -m pip install -q -r requirements.txt
+echo "setup: installing requirements.txt into .venv"
+.venv/bin/python -m pip install -qq --upgrade pip
+.venv/bin/python -m pip install -qq -r requirements.txt
+echo "setup: done ($(.venv/bin/python -m pip list --format=freeze 2>/dev/null | wc -l) packages; executables in .venv/bin)"

@@ -8,8 +8,8 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=[PACKAGE],
+    package_dir={"": "."},
     package_data={PACKAGE: ['config/*.yaml', 'config/*.json']},
-    include_package_data=True,
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
