@@ -11,6 +11,8 @@ import pytest
 from rclpy.serialization import serialize_message
 from scipy import stats
 
+from fixtures import make_report_golden
+
 from tissue_runner import report
 from tissue_runner.metrics import EpisodeRecord, RunInfo, write_metrics
 from tissue_runner.recorder import BagRecorder
@@ -103,10 +105,11 @@ def write_synthetic_condition(folder: Path, method: str, steps: int, initial: li
     write_records(folder, method, steps, records, candidates)
 
 
-@pytest.fixture(scope="module")
-def run(tmp_path_factory: pytest.TempPathFactory) -> dict:
-    """One run folder: bags for three conditions, metrics for five more, three missing."""
-    run_dir = tmp_path_factory.mktemp("run")
+def write_synthetic_run(run_dir: Path) -> dict:
+    """One run folder: bags for three conditions, metrics for five more, three missing.
+
+    Deterministic (seeded episodes and gains), so tests/fixtures/report_golden holds what the
+    report makes of it."""
     scen = run_dir / "paper"
     bags = {"oracle_1step": write_bag_condition(scen / "oracle_1step", "oracle", 1),
             "learned_1step": write_bag_condition(scen / "learned_1step", "learned", 1,
@@ -126,6 +129,13 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> dict:
                   "elapsed_s": {"paper/oracle_1step": 12.5}, "total_elapsed_s": 99.0,
                   "machine": "2 cores, test machine", "started": "2026-01-01T00:00:00"}
     (run_dir / "experiment.json").write_text(json.dumps(experiment))
+    return bags
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    run_dir = tmp_path_factory.mktemp("run")
+    bags = write_synthetic_run(run_dir)
     summary = report.build_report(run_dir)
     return {"dir": run_dir, "summary": summary, "bags": bags}
 
@@ -297,3 +307,15 @@ def test_summary_is_deterministic(run: dict):
     for s in built["scenarios"].values():
         s.pop("plots")
     assert json.loads(json.dumps(report.summarise_run(run["dir"]))) == built
+
+
+def test_report_reproduces_the_golden_outputs(run: dict, tmp_path: Path):
+    """summary.json, report.md and the plots' pixels equal those the report made of the same
+    synthetic run before its split into a package (tests/fixtures/report_golden)."""
+    run_dir = tmp_path / make_report_golden.RUN_NAME
+    shutil.copytree(run["dir"], run_dir, ignore=shutil.ignore_patterns(
+        "summary.json", "report.md", "plots"))
+    report.build_report(run_dir)
+    got = make_report_golden.report_outputs(run_dir)
+    for name, text in got.items():
+        assert text == (make_report_golden.GOLDEN / name).read_text(), name
