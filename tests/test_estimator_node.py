@@ -12,7 +12,6 @@ import pytest
 from sensor_msgs.msg import PointCloud2, PointField
 from std_srvs.srv import Trigger
 
-from tissue_estimator.estimator_node import RateLimiter, fault_kind
 from tissue_estimator.estimators import METHODS, default_model_path
 from tissue_sim import interfaces as ifc
 from tissue_sim.codecs import (MessageError, decode_mesh, decode_observation, encode_observation,
@@ -105,17 +104,6 @@ def test_bad_points_reduce_the_cloud_to_its_valid_part(name):
     build, reason = REDUCED[name]
     decoded = decode_observation(build())
     assert decoded.observation.indices.size == 7 and reason in ", ".join(decoded.dropped)
-
-
-def test_rate_limiter_admits_one_message_per_period_per_kind():
-    now = [0.0]
-    limiter = RateLimiter(1.0, clock=lambda: now[0])
-    assert limiter.admit("a") == 0
-    assert limiter.admit("a") is None and limiter.admit("a") is None
-    assert limiter.admit("b") == 0  # another kind of fault is not held back
-    now[0] = 1.5
-    assert limiter.admit("a") == 2  # says how many were held back
-    assert fault_kind("cloud has 901 points") == fault_kind("cloud has 950 points")
 
 
 # ---- over DDS -------------------------------------------------------------------------------

@@ -13,10 +13,7 @@ from __future__ import annotations
 
 from functools import partial
 
-import re
-import time
 from collections import OrderedDict
-from collections.abc import Callable
 
 import numpy as np
 from rclpy.node import Node
@@ -25,35 +22,12 @@ from sensor_msgs.msg import PointCloud2
 from tissue_sim import interfaces as ifc
 from tissue_sim.codecs import MessageError, decode_mesh, decode_observation, encode_mesh, stamp_to_ns
 from tissue_sim.observation import NOISE_STD, Observation
+from tissue_sim.throttle import WARN_PERIOD, RateLimiter, fault_kind
 
 from .estimators import METHODS, make_estimator
 
 PENDING_STEPS = 16
 """Oracle: how many unmatched observations / true meshes are kept waiting for their partner."""
-
-
-class RateLimiter:
-    """At most one message per ``period`` seconds per key; counts what it held back."""
-
-    def __init__(self, period: float = 1.0, clock: Callable[[], float] = time.monotonic) -> None:
-        self.period, self.clock = period, clock
-        self._last: dict[str, float] = {}
-        self._held: dict[str, int] = {}
-
-    def admit(self, key: str) -> int | None:
-        """None if the message must be held back, else how many were held back before it."""
-        now = self.clock()
-        last = self._last.get(key)
-        if last is not None and now - last < self.period:
-            self._held[key] = self._held.get(key, 0) + 1
-            return None
-        self._last[key] = now
-        return self._held.pop(key, 0)
-
-
-def fault_kind(reason: str) -> str:
-    """Group fault messages that differ only in their numbers (one rate limit per kind)."""
-    return re.sub(r"\d+", "#", reason)
 
 
 class EstimatorNode(Node):
@@ -75,7 +49,7 @@ class EstimatorNode(Node):
             # Start-up errors end the process (non-zero) with the reason, e.g. the model file.
             self.get_logger().fatal(f"cannot start: {err}")
             raise SystemExit(1) from None
-        self._warnings = RateLimiter(1.0)
+        self._warnings = RateLimiter(WARN_PERIOD)
         self._pub = self.create_publisher(PointCloud2, ifc.MESH_ESTIMATE_TOPIC, ifc.RELIABLE)
         self.create_subscription(PointCloud2, ifc.OBSERVATION_TOPIC, self._on_observation,
                                  ifc.SENSOR_DATA)

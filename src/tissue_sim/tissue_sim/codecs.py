@@ -1,4 +1,5 @@
-"""Message codecs: numpy arrays <-> common_interfaces messages, with strict input checks.
+"""Message codecs: numpy arrays <-> common_interfaces messages, with strict input checks, and
+the reset reply (the text of the reset service's ``std_srvs/Trigger`` response).
 
 No ``rclpy`` here, only message classes, so codecs are unit-tested without a ROS graph.
 Decoders raise ``MessageError`` with a reason a human can act on.
@@ -203,3 +204,50 @@ def decode_target(msg: PolygonStamped) -> Target:
         return Target.from_corners(np.array([[p.x, p.y] for p in msg.polygon.points]))
     except ValueError as err:
         raise MessageError(str(err)) from None
+
+
+@dataclass(frozen=True)
+class ResetReply:
+    """What the simulator answers a reset with: the episode it started, the stamp of that
+    episode's first observation and true mesh, and the settings it runs with."""
+
+    episode: int
+    stamp: int
+    """Header stamp (integer nanoseconds) of the episode's first observation and true mesh."""
+    seed: int
+    scenario: str
+    pulls_per_episode: int
+
+
+_RESET_REPLY_FIELDS = ("episode", "stamp", "seed", "scenario", "pulls_per_episode")
+
+
+def encode_reset_reply(reply: ResetReply) -> str:
+    """The reply as ``key=value`` words, e.g. ``episode=0 stamp=17... seed=0 scenario=paper
+    pulls_per_episode=1`` (a Trigger response carries one string)."""
+    if not reply.scenario or any(c.isspace() or c == "=" for c in reply.scenario):
+        raise MessageError(f"reset reply: scenario {reply.scenario!r} cannot be sent as one word")
+    return " ".join(f"{key}={getattr(reply, key)}" for key in _RESET_REPLY_FIELDS)
+
+
+def decode_reset_reply(text: str) -> ResetReply:
+    """Read a reset reply; ``MessageError`` names what is missing or malformed. Unknown words
+    are ignored, so a simulator may add fields."""
+    fields: dict[str, str] = {}
+    for word in text.split():
+        key, sep, value = word.partition("=")
+        if sep and key in _RESET_REPLY_FIELDS:
+            fields.setdefault(key, value)
+    missing = [key for key in _RESET_REPLY_FIELDS if key not in fields]
+    if missing:
+        raise MessageError(f"reset reply {text[:120]!r} lacks {', '.join(missing)}")
+
+    def integer(key: str) -> int:
+        try:
+            return int(fields[key])
+        except ValueError:
+            raise MessageError(f"reset reply: {key}={fields[key]!r} is not an integer") from None
+
+    return ResetReply(episode=integer("episode"), stamp=integer("stamp"), seed=integer("seed"),
+                      scenario=fields["scenario"],
+                      pulls_per_episode=integer("pulls_per_episode"))
