@@ -6,6 +6,7 @@ same class, so both paths produce the same states and observations.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import Enum
 
 import numpy as np
 
@@ -15,6 +16,33 @@ from .scenarios import Episode, Scenario, make_episode, observation_rng
 
 GRASP_TOLERANCE = 0.05
 """A grasp point farther than this from every vertex of the true sheet is off the sheet."""
+
+
+class PullOutcome(str, Enum):
+    """What an executable pull does to the sheet."""
+
+    MOVED = "moved"
+    NOOP = "noop"
+    """Zero displacement: the planner's "nothing helps" answer; the gripper stays idle."""
+    MISSED = "missed"
+    """The grasp point is off the sheet: the gripper closes on nothing, the step is spent."""
+
+
+def pull_outcome(distance: float, displacement: np.ndarray, tolerance: float) -> PullOutcome:
+    """The simulator's rule, from the grasp point's distance to the nearest true vertex and the
+    pull's displacement (release minus grasp)."""
+    if distance > tolerance:
+        return PullOutcome.MISSED
+    return PullOutcome.MOVED if np.asarray(displacement).any() else PullOutcome.NOOP
+
+
+def classify_pull(true_state: np.ndarray, grasp_point: np.ndarray, release_point: np.ndarray,
+                  tolerance: float = GRASP_TOLERANCE) -> PullOutcome:
+    """What ``SheetWorld.apply_pull`` does with this pull on ``true_state`` (a pull it accepts:
+    finite, within the maximum displacement), for tools that judge recorded pulls."""
+    grasp = np.asarray(grasp_point, dtype=np.float64)
+    displacement = np.asarray(release_point, dtype=np.float64) - grasp
+    return pull_outcome(nearest_vertex(true_state, grasp)[1], displacement, tolerance)
 
 
 class PullRejected(ValueError):
@@ -56,10 +84,6 @@ class SheetWorld:
         self._episode: Episode | None = None
         self._state: np.ndarray | None = None
         self._step = 0
-
-    @property
-    def started(self) -> bool:
-        return self._episode is not None
 
     def reset(self) -> Step:
         """Start the next episode."""
@@ -107,11 +131,11 @@ class SheetWorld:
         vertex, distance, displacement = self.check_pull(grasp_point, release_point)
         assert self._episode is not None and self._state is not None
         missed = None
-        if distance > self.grasp_tolerance:
+        outcome = pull_outcome(distance, displacement, self.grasp_tolerance)
+        if outcome is PullOutcome.MISSED:
             missed = (f"grasp point ({grasp_point[0]:.3f}, {grasp_point[1]:.3f}) is off the sheet: "
                       f"{distance:.3f} from the nearest vertex")
-        elif displacement.any():
-            # A zero displacement is the planner's "nothing helps" answer: the gripper stays idle.
+        elif outcome is PullOutcome.MOVED:
             self._state = pull(self._state, vertex, displacement, self._episode.relaxation)
         self._step += 1
         return self._current(missed)
