@@ -2,13 +2,13 @@
 
 Subscribes ``/tissue/target`` (latched) and ``/tissue/mesh_estimate``; answers each estimate
 with one ``/tissue/pull_command`` carrying the estimate's stamp. Until the target has arrived,
-estimates are dropped with a rate-limited warning; so are malformed meshes.
+estimates are dropped with a rate-limited warning; so are malformed meshes. Its parameters
+are read-only (read once at start-up, so a change at run time is refused, not ignored).
 """
 from __future__ import annotations
 
-from functools import partial
-
 import dataclasses
+from functools import partial
 
 from geometry_msgs.msg import PolygonStamped
 from nav_msgs.msg import Path
@@ -18,18 +18,18 @@ from sensor_msgs.msg import PointCloud2
 from tissue_sim import interfaces as ifc
 from tissue_sim.codecs import MessageError, decode_mesh, decode_target, encode_pull, stamp_to_ns
 from tissue_sim.exposure import Target
+from tissue_sim.throttle import ThrottledWarnings
 
 from .planner import PROPOSALS, Planner, PlannerConfig
 
-_WARN_PERIOD = 2.0
-"""Seconds between repeats of one kind of warning."""
+NODE_NAME = "tissue_planner"
 
 
 class PlannerNode(Node):
     """Plans one pull per mesh estimate."""
 
     def __init__(self) -> None:
-        super().__init__("tissue_planner")
+        super().__init__(NODE_NAME)
         p = partial(ifc.declare, self)
         defaults = PlannerConfig()
         # Every field but the relaxation (nominal by design) and the raster (the simulator's).
@@ -51,20 +51,22 @@ class PlannerNode(Node):
                             "target_weighted: probability spread uniformly over free vertices"))
         self.frame_id = p("frame_id", ifc.FRAME_ID, "frame of the published pull commands")
         self.planner: Planner | None = None
+        self._warnings = ThrottledWarnings(self.get_logger().warning)
         self._pull_pub = self.create_publisher(Path, ifc.PULL_COMMAND_TOPIC, ifc.RELIABLE)
-        self.create_subscription(PolygonStamped, ifc.TARGET_TOPIC, self._on_target, ifc.LATCHED)
+        self._target_sub = self.create_subscription(PolygonStamped, ifc.TARGET_TOPIC,
+                                                    self._on_target, ifc.LATCHED)
         self.create_subscription(PointCloud2, ifc.MESH_ESTIMATE_TOPIC, self._on_estimate,
                                  ifc.RELIABLE)
         fields = ", ".join(f"{f.name}={getattr(self.config, f.name)}"
                            for f in dataclasses.fields(self.config)
                            if f.name not in ("relaxation", "raster"))
-        self.get_logger().info(f"planner {fields}; waiting for {ifc.TARGET_TOPIC}")
+        self.get_logger().info(f"planner {fields}; waiting for {self._target_sub.topic_name}")
 
     def _on_target(self, msg: PolygonStamped) -> None:
         try:
             target = decode_target(msg)
         except MessageError as err:
-            self.get_logger().warning(f"dropping target: {err}", throttle_duration_sec=_WARN_PERIOD)
+            self._warnings.warn(f"dropping target: {err}")
             return
         if self.planner is None or self.planner.target != target:
             self.planner = Planner(target, self.config)
@@ -72,14 +74,13 @@ class PlannerNode(Node):
 
     def _on_estimate(self, msg: PointCloud2) -> None:
         if self.planner is None:
-            self.get_logger().warning(f"no target yet on {ifc.TARGET_TOPIC}: dropping estimate",
-                                      throttle_duration_sec=_WARN_PERIOD)
+            self._warnings.warn(f"no target yet on {self._target_sub.topic_name}: "
+                                "dropping estimate")
             return
         try:
             mesh = decode_mesh(msg)
         except MessageError as err:
-            self.get_logger().warning(f"dropping estimate: {err}",
-                                      throttle_duration_sec=_WARN_PERIOD)
+            self._warnings.warn(f"dropping estimate: {err}")
             return
         plan = self.planner.plan(mesh)
         self._pull_pub.publish(encode_pull(plan.grasp_point, plan.release_point, msg.header.stamp,
@@ -95,7 +96,7 @@ def _describe(target: Target) -> str:
 
 
 def main(args: list[str] | None = None) -> None:
-    ifc.spin_node(PlannerNode, args)
+    ifc.spin_node(PlannerNode, args, name=NODE_NAME)
 
 
 if __name__ == "__main__":

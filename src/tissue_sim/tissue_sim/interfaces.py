@@ -6,17 +6,24 @@ This is ROS plumbing (it imports ``rclpy``); the names themselves live in the rc
 """
 from __future__ import annotations
 
+import sys
 from collections.abc import Callable
+from typing import Any, NoReturn, TypeVar
 
 import rclpy
+import rclpy.logging
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
                        qos_profile_sensor_data)
 
+
 from .topics import (FRAME_ID, MARKERS_TOPIC, MESH_ESTIMATE_TOPIC, MESH_TRUE_TOPIC,  # noqa: F401
                      OBSERVATION_TOPIC, PULL_COMMAND_TOPIC, RESET_SERVICE, TARGET_TOPIC)
+
+N = TypeVar("N", bound=Node)
 
 RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                       reliability=ReliabilityPolicy.RELIABLE,
@@ -32,23 +39,61 @@ LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
 """The target: late joiners receive the last one."""
 
 
-def declare(node: Node, name: str, default, description: str):
-    """Declare a node parameter with its description and return its value."""
-    return node.declare_parameter(name, default, ParameterDescriptor(description=description)).value
+def declare(node: Node, name: str, default: Any, description: str, *,
+            read_only: bool = True) -> Any:
+    """Declare a node parameter with its description and return its value.
+
+    Nodes read their parameters once, at start-up, so they are read-only by default: setting
+    one at run time is refused instead of "succeeding" and changing nothing. A parameter the
+    node honours at run time (it registers a callback for it) passes ``read_only=False``.
+    """
+    descriptor = ParameterDescriptor(description=description, read_only=read_only)
+    return node.declare_parameter(name, default, descriptor).value
 
 
-def spin_node(make_node: Callable[[], Node], args: list[str] | None = None) -> None:
-    """Run one node in its own process until Ctrl-C, SIGTERM or shutdown; always clean up."""
+class Interrupted(Exception):
+    """The context was shut down (Ctrl-C, SIGTERM) while a node waited for something."""
+
+
+STARTUP_ERRORS = (ValueError, FileNotFoundError, FileExistsError, ParameterException)
+"""What a node's constructor raises for bad parameters or files: one FATAL line, exit 1."""
+
+
+def spin_node(make_node: Callable[[], N], args: list[str] | None = None, *,
+              name: str | None = None, run: Callable[[N], int] | None = None) -> NoReturn:
+    """Run one node in its own process and exit with its status; always clean up.
+
+    Without ``run`` the node is spun until Ctrl-C, SIGTERM or shutdown (exit 0: that is how a
+    serving node ends). With ``run``, ``run(node)`` drives it and returns the exit status;
+    a signal ends it with 130. A start-up error (``STARTUP_ERRORS`` from ``make_node``) is one
+    FATAL log line of logger ``name`` (the node's name; default the factory's) and exit status
+    1, never a traceback.
+    """
     # rclpy.init's own handlers turn SIGINT and SIGTERM into a context shutdown that wakes the
     # executor, so the spin ends and the finally block runs (files closed) even when idle.
     rclpy.init(args=args)
-    node = None
+    node: N | None = None
+    code = 0
     try:
-        node = make_node()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        try:
+            node = make_node()
+        except STARTUP_ERRORS as err:
+            logger = name or getattr(make_node, "__name__", "node")
+            rclpy.logging.get_logger(logger).fatal(f"cannot start: {err}")
+            code = 1
+        else:
+            if run is None:
+                rclpy.spin(node)
+            else:
+                code = run(node)
+    except (KeyboardInterrupt, ExternalShutdownException, Interrupted):
+        code = 0 if run is None else 130
+    except Exception:
+        if rclpy.ok():
+            raise
+        code = 0 if run is None else 130  # a signal shut the context down in mid-call
     finally:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+    sys.exit(code)

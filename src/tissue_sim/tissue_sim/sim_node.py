@@ -1,53 +1,85 @@
-"""``tissue-sim``: the simulator node, a thin ROS shell around ``SheetWorld``."""
+"""``tissue-sim``: the simulator node, a thin ROS shell around ``SheetWorld``.
+
+Every parameter is read-only but ``pulls_per_episode``, which the runner sets through this
+node's parameter service before its first reset (so only the runner needs to know its
+``steps``); a new value takes effect at the next reset.
+"""
 from __future__ import annotations
 
 from functools import partial
 
-from rclpy.node import Node
-from sensor_msgs.msg import PointCloud2
-from nav_msgs.msg import Path
 from geometry_msgs.msg import PolygonStamped
+from nav_msgs.msg import Path
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import PointCloud2
 from std_srvs.srv import Trigger
 
 from . import interfaces as ifc
-from .codecs import (MessageError, decode_pull, encode_mesh, encode_observation, encode_target,
-                     ns_to_stamp, stamp_to_ns)
+from .codecs import (MessageError, ResetReply, decode_pull, encode_mesh, encode_observation,
+                     encode_reset_reply, encode_target, ns_to_stamp, stamp_to_ns)
 from .observation import NOISE_STD, NUM_OBSERVED
 from .physics import MAX_PULL_DISPLACEMENT
-from .scenarios import get_scenario
+from .scenarios import SCENARIOS, get_scenario
 from .world import GRASP_TOLERANCE, PullBudgetSpent, PullRejected, SheetWorld, Step
+
+NODE_NAME = "tissue_sim"
+PULLS_PER_EPISODE = "pulls_per_episode"
+"""The one parameter that may change at run time (the runner sets it)."""
 
 
 class SimNode(Node):
     """Publishes observations and the true mesh after each reset and applied pull."""
 
     def __init__(self) -> None:
-        super().__init__("tissue_sim")
+        super().__init__(NODE_NAME)
         p = partial(ifc.declare, self)
-        scenario = get_scenario(p("scenario", "paper", "target placement: paper | beyond_edge"))
+        scenario = get_scenario(p("scenario", "paper",
+                                  "target placement: " + " | ".join(SCENARIOS)))
+        pulls = p(PULLS_PER_EPISODE, 0,
+                  "pulls accepted per episode, 0 = unlimited; later ones are ignored. The runner "
+                  "sets it to its `steps`; a new value takes effect at the next reset",
+                  read_only=False)
+        _check_pulls_per_episode(pulls)
         self.world = SheetWorld(
             scenario,
             seed=p("seed", 0, "episode k is the same state for the same seed"),
             num_observed=p("num_observed", NUM_OBSERVED, "vertices observed per step"),
             noise_std=p("noise_std", NOISE_STD, "std of the Gaussian noise on observed coordinates"),
-            pulls_per_episode=p("pulls_per_episode", 0,
-                                "pulls accepted per episode, 0 = unlimited; later ones are ignored"),
+            pulls_per_episode=pulls,
             first_episode=p("first_episode", 0, "index of the episode the first reset starts"),
             grasp_tolerance=p("grasp_tolerance", GRASP_TOLERANCE,
                               "max distance from a grasp point to the nearest true vertex"),
             max_displacement=p("max_displacement", MAX_PULL_DISPLACEMENT,
                                "longest pull accepted"))
         self.frame_id = p("frame_id", ifc.FRAME_ID, "frame of every published message")
+        self._next_pulls_per_episode = pulls
+        self.add_on_set_parameters_callback(self._on_set_parameters)
         self._obs_pub = self.create_publisher(PointCloud2, ifc.OBSERVATION_TOPIC, ifc.RELIABLE)
         self._mesh_pub = self.create_publisher(PointCloud2, ifc.MESH_TRUE_TOPIC, ifc.RELIABLE)
         target_pub = self.create_publisher(PolygonStamped, ifc.TARGET_TOPIC, ifc.LATCHED)
         self.create_subscription(Path, ifc.PULL_COMMAND_TOPIC, self._on_pull, ifc.RELIABLE)
-        self.create_service(Trigger, ifc.RESET_SERVICE, self._on_reset)
+        reset = self.create_service(Trigger, ifc.RESET_SERVICE, self._on_reset)
         self._latest_ns: int | None = None
         target_pub.publish(encode_target(scenario.target, self.get_clock().now().to_msg(),
                                          self.frame_id))
         self.get_logger().info(f"scenario {scenario.name}, seed {self.world.seed}; "
-                               f"waiting for {ifc.RESET_SERVICE}")
+                               f"waiting for {reset.srv_name}")
+
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        # Read-only parameters never get here; the types are checked by rclpy.
+        for param in params:
+            if param.name == PULLS_PER_EPISODE:
+                try:
+                    _check_pulls_per_episode(param.value)
+                except ValueError as err:
+                    return SetParametersResult(successful=False, reason=str(err))
+        for param in params:
+            if param.name == PULLS_PER_EPISODE:
+                self._next_pulls_per_episode = int(param.value)
+                self.get_logger().info(f"{PULLS_PER_EPISODE} = {param.value} from the next reset")
+        return SetParametersResult(successful=True)
 
     def _publish(self, step: Step) -> None:
         now = self.get_clock().now().nanoseconds
@@ -60,12 +92,14 @@ class SimNode(Node):
         self._mesh_pub.publish(encode_mesh(step.state, stamp, self.frame_id))
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        self.world.pulls_per_episode = self._next_pulls_per_episode
         step = self.world.reset()
         self._publish(step)
+        assert self._latest_ns is not None
         response.success = True
-        response.message = (f"episode={step.episode} stamp={self._latest_ns} seed={self.world.seed} "
-                            f"scenario={self.world.scenario.name} "
-                            f"pulls_per_episode={self.world.pulls_per_episode}")
+        response.message = encode_reset_reply(ResetReply(
+            episode=step.episode, stamp=self._latest_ns, seed=self.world.seed,
+            scenario=self.world.scenario.name, pulls_per_episode=self.world.pulls_per_episode))
         return response
 
     def _on_pull(self, msg: Path) -> None:
@@ -90,8 +124,14 @@ class SimNode(Node):
         self._publish(step)
 
 
+def _check_pulls_per_episode(value: object) -> None:
+    if not isinstance(value, int) or value < 0:
+        raise ValueError(f"{PULLS_PER_EPISODE} must be an integer >= 0 (0 = unlimited), "
+                         f"got {value!r}")
+
+
 def main(args: list[str] | None = None) -> None:
-    ifc.spin_node(SimNode, args)
+    ifc.spin_node(SimNode, args, name=NODE_NAME)
 
 
 if __name__ == "__main__":
