@@ -1,0 +1,187 @@
+"""One episode of the runner as a plain state machine: no ROS, so it is tested without a graph.
+
+The node calls the reset service, hands the reply to ``EpisodeMachine.reset_answered``, keeps
+adding the messages it receives to the ``StepLog`` and calls ``poll`` after each spin; the
+machine measures exposure on every true mesh of the episode and says whose markers are due.
+Per episode: the reset's true mesh, then ``steps`` times estimate -> pull -> next true mesh,
+then a short grace for the estimate and (not applied) pull of the last observation, so the bag
+holds them. Every wait has its own timeout; a silent node fails the episode with its name.
+"""
+from __future__ import annotations
+
+import enum
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+from tissue_sim.codecs import MessageError, ResetReply, decode_reset_reply
+from tissue_sim.exposure import exposure
+from tissue_sim.topics import (MESH_ESTIMATE_TOPIC, MESH_TRUE_TOPIC, PULL_COMMAND_TOPIC,
+                               RESET_SERVICE)
+
+from .metrics import EpisodeRecord
+from .steplog import StepLog
+
+
+class GraphConflict(Exception):
+    """This runner cannot tell its own graph's messages from another's (a simulator with other
+    settings answered, or a second simulator or runner shares the namespace): the run stops."""
+
+
+@dataclass(frozen=True)
+class Expected:
+    """The simulator settings a runner's episodes are measured under."""
+
+    seed: int
+    scenario: str
+    pulls_per_episode: int
+
+    def check(self, reply: ResetReply) -> None:
+        """``GraphConflict`` naming every setting the reply disagrees on."""
+        want = {"seed": self.seed, "scenario": self.scenario,
+                "pulls_per_episode": self.pulls_per_episode}
+        wrong = {key: (getattr(reply, key), value) for key, value in want.items()
+                 if getattr(reply, key) != value}
+        if wrong:
+            raise GraphConflict(
+                "the simulator that answered the reset runs with other settings than this "
+                "runner: " + ", ".join(f"{key}={got} (runner expects {value})"
+                                       for key, (got, value) in wrong.items())
+                + "; is another graph in this namespace and domain? Give each graph its own "
+                  "namespace (-r __ns:=/name) or ROS_DOMAIN_ID")
+
+
+class Silence:
+    """When each topic was last heard, to name the node that went silent."""
+
+    def __init__(self, started: float, names: Mapping[str, str] | None = None) -> None:
+        """``names`` maps contract names to the names to show (the resolved ones)."""
+        self._started = started
+        self._names = dict(names or {})
+        self._last: dict[str, float] = {}
+
+    def heard(self, topic: str, now: float) -> None:
+        self._last[topic] = now
+
+    def name(self, topic: str) -> str:
+        return self._names.get(topic, topic)
+
+    def describe(self, topic: str, now: float) -> str:
+        seen = self._last.get(topic)
+        since = now - (seen if seen is not None else self._started)
+        never = "" if seen is not None else " (never heard)"
+        return f"{self.name(topic)} silent for {since:.1f} s{never}"
+
+
+class Phase(enum.Enum):
+    RESET = "waiting for the reset reply"
+    FIRST_TRUE = "waiting for the episode's first true mesh"
+    PULL = "waiting for the estimate and pull of the current step"
+    NEXT_TRUE = "waiting for the true mesh after the pull"
+    GRACE = "waiting briefly for the last observation's estimate and pull"
+    DONE = "done"
+
+
+class EpisodeMachine:
+    """One episode, from the reset request to its last measured step."""
+
+    def __init__(self, index: int, steps: int, log: StepLog, silence: Silence,
+                 expected: Expected, step_timeout: float, final_grace: float,
+                 now: float) -> None:
+        if steps < 1:
+            raise ValueError(f"an episode needs at least one step, got {steps}")
+        self.record = EpisodeRecord(index=index)
+        self.steps = steps
+        self.log = log
+        self.silence = silence
+        self.expected = expected
+        self.step_timeout = step_timeout
+        self.final_grace = final_grace
+        self.phase = Phase.RESET
+        self._deadline = now + step_timeout
+        self._current: int | None = None
+        """Stamp of the observation whose pull the episode waits for."""
+
+    @property
+    def done(self) -> bool:
+        return self.phase is Phase.DONE
+
+    def reset_answered(self, success: bool, message: str, now: float) -> None:
+        """The reset service's answer. ``GraphConflict`` if it is not this graph's simulator's."""
+        if self.phase is not Phase.RESET:
+            return  # a late answer to a reset that already timed out
+        if not success:
+            self._fail(f"{self.silence.name(RESET_SERVICE)} refused: {message}")
+            return
+        try:
+            reply = decode_reset_reply(message)
+        except MessageError as err:
+            raise GraphConflict(f"the reset was answered by something that is not a tissue "
+                                f"simulator: {err}") from None
+        self.expected.check(reply)
+        self.record.index = reply.episode
+        self._current = reply.stamp
+        self._enter(Phase.FIRST_TRUE, now, self.step_timeout)
+
+    def poll(self, now: float) -> list[int]:
+        """Advance as far as the log allows; the stamps whose step markers are due now."""
+        markers: list[int] = []
+        while not self.done and self._advance(now, markers):
+            pass
+        if not self.done and now >= self._deadline:
+            self._time_out(now, markers)
+        return markers
+
+    def _advance(self, now: float, markers: list[int]) -> bool:
+        """One transition if its condition holds; False when the machine must wait."""
+        current = self._current
+        if self.phase is Phase.FIRST_TRUE and current in self.log.true:
+            self._measure(current)
+            self._enter(Phase.PULL, now, self.step_timeout)
+        elif self.phase is Phase.PULL and current in self.log.pulls:
+            self._enter(Phase.NEXT_TRUE, now, self.step_timeout)
+        elif self.phase is Phase.NEXT_TRUE and (following := self._following(current)) is not None:
+            markers.append(current)
+            self._measure(following)
+            self._current = following
+            if len(self.record.exposures) > self.steps:
+                self._enter(Phase.GRACE, now, self.final_grace)
+            else:
+                self._enter(Phase.PULL, now, self.step_timeout)
+        elif (self.phase is Phase.GRACE and current in self.log.estimates
+              and current in self.log.pulls):
+            markers.append(current)
+            self.phase = Phase.DONE
+        else:
+            return False
+        return True
+
+    def _time_out(self, now: float, markers: list[int]) -> None:
+        if self.phase is Phase.GRACE:  # not a failure: the pull of the last step is not applied
+            markers.append(self._current)
+            self.phase = Phase.DONE
+        elif self.phase is Phase.RESET:
+            self._fail(f"{self.silence.name(RESET_SERVICE)} did not answer within "
+                       f"{self.step_timeout:.1f} s")
+        elif self.phase is Phase.PULL:
+            silent = (MESH_ESTIMATE_TOPIC if self._current not in self.log.estimates
+                      else PULL_COMMAND_TOPIC)
+            self._fail(self.silence.describe(silent, now))
+        else:
+            self._fail(self.silence.describe(MESH_TRUE_TOPIC, now))
+
+    def _following(self, after: int) -> int | None:
+        """The first true mesh after the stamp ``after``: the result of its pull."""
+        return next((s for s in self.log.true_order if s > after), None)
+
+    def _measure(self, stamp: int) -> None:
+        assert self.log.target is not None, "the runner starts episodes once it has the target"
+        self.record.stamps.append(stamp)
+        self.record.exposures.append(exposure(self.log.true[stamp], self.log.target))
+
+    def _enter(self, phase: Phase, now: float, timeout: float) -> None:
+        self.phase = phase
+        self._deadline = now + timeout
+
+    def _fail(self, why: str) -> None:
+        self.record.failed = why
+        self.phase = Phase.DONE

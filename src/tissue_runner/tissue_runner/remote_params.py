@@ -1,0 +1,61 @@
+"""Reading and setting other nodes' parameters through their parameter services (ROS plumbing).
+
+Node names resolve like topics: a relative name (``tissue_sim``) is the node of that name in
+the caller's namespace, so a runner under ``/left_arm`` asks ``/left_arm/tissue_sim``.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from rcl_interfaces.msg import ParameterType
+from rcl_interfaces.srv import GetParameters, SetParameters
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+SpinUntil = Callable[[Callable[[], bool], float], bool]
+"""Spin the caller's executor until the condition holds (True) or the timeout passes (False)."""
+
+_VALUE_FIELD = {ParameterType.PARAMETER_BOOL: "bool_value",
+                ParameterType.PARAMETER_INTEGER: "integer_value",
+                ParameterType.PARAMETER_DOUBLE: "double_value",
+                ParameterType.PARAMETER_STRING: "string_value"}
+
+
+class RemoteParameters:
+    """Get and set single parameters of other nodes, each call bounded by ``timeout``."""
+
+    def __init__(self, node: Node, spin_until: SpinUntil, timeout: float = 5.0) -> None:
+        self._node = node
+        self._spin_until = spin_until
+        self.timeout = timeout
+
+    def _call(self, srv_type, node_name: str, service: str, request):
+        client = self._node.create_client(srv_type, f"{node_name}/{service}")
+        try:
+            if not self._spin_until(client.service_is_ready, self.timeout):
+                return None
+            future = client.call_async(request)
+            if not self._spin_until(future.done, self.timeout):
+                return None
+            return future.result()
+        finally:
+            self._node.destroy_client(client)
+
+    def get(self, node_name: str, name: str) -> bool | int | float | str | None:
+        """The parameter's value, or None if the node does not answer or lacks it."""
+        result = self._call(GetParameters, node_name, "get_parameters",
+                            GetParameters.Request(names=[name]))
+        if result is None or not result.values:
+            return None
+        value = result.values[0]
+        field = _VALUE_FIELD.get(value.type)
+        return getattr(value, field) if field else None
+
+    def set(self, node_name: str, name: str, value: bool | int | float | str) -> str | None:
+        """Set the parameter; None on success, else why it was not set."""
+        request = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
+        result = self._call(SetParameters, node_name, "set_parameters", request)
+        if result is None:
+            return f"{node_name} did not answer on its parameter service within {self.timeout:.1f} s"
+        outcome = result.results[0]
+        return None if outcome.successful else (outcome.reason or "refused")
