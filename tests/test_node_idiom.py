@@ -1,0 +1,52 @@
+"""One idiom for every node: a bad start-up parameter is one FATAL line and exit status 1 (no
+traceback), and parameters are read-only (a change at run time is refused, not ignored)."""
+from __future__ import annotations
+
+import os
+import subprocess
+
+import pytest
+from rcl_interfaces.msg import ParameterType
+from rcl_interfaces.srv import GetParameters, SetParameters
+from rclpy.parameter import Parameter
+
+from conftest import executable
+
+
+@pytest.mark.parametrize("exe, params, reason", [
+    ("tissue-sim", ["scenario:=bogus"], "unknown scenario 'bogus'"),
+    ("tissue-sim", ["seed:=abc"], "parameter 'seed'"),
+    ("tissue-sim", ["pulls_per_episode:=-1"], "pulls_per_episode must be an integer >= 0"),
+    ("tissue-planner", ["proposal:=bogus"], "unknown proposal 'bogus'"),
+    ("tissue-estimator", ["method:=bogus"], "unknown method 'bogus'"),
+    ("tissue-runner", ["on_failure:=bogus"], "on_failure must be continue or stop"),
+])
+def test_a_bad_start_up_parameter_is_one_fatal_line_and_exit_1(exe, params, reason, tmp_path):
+    args = [executable(exe), "--ros-args"]
+    for p in params + ([f"output:={tmp_path / 'run'}"] if exe == "tissue-runner" else []):
+        args += ["-p", p]
+    proc = subprocess.run(args, capture_output=True, text=True, timeout=60,
+                          env={**os.environ, "ROS_LOG_DIR": str(tmp_path / "log")})
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 1, out
+    fatal = [line for line in out.splitlines() if "FATAL" in line]
+    assert len(fatal) == 1 and reason in fatal[0], out
+    assert "Traceback" not in out
+    assert not (tmp_path / "run").exists()  # the runner refused before creating its bag
+
+
+def test_a_running_planner_refuses_a_parameter_change(start_node, client):
+    start_node("tissue-planner", "--ros-args", "-p", "num_candidates:=123")
+    param = Parameter("num_candidates", value=500).to_parameter_msg()
+    cli = client.node.create_client(SetParameters, "tissue_planner/set_parameters")
+    client.spin_until(cli.service_is_ready, 30, "the planner's parameter service")
+    future = cli.call_async(SetParameters.Request(parameters=[param]))
+    client.spin_until(future.done, 20, "the set_parameters answer")
+    result = future.result().results[0]
+    assert not result.successful and "read-only" in result.reason
+    got = client.node.create_client(GetParameters, "tissue_planner/get_parameters")
+    client.spin_until(got.service_is_ready, 30, "get_parameters")
+    future = got.call_async(GetParameters.Request(names=["num_candidates"]))
+    client.spin_until(future.done, 20, "the get_parameters answer")
+    value = future.result().values[0]
+    assert value.type == ParameterType.PARAMETER_INTEGER and value.integer_value == 123
