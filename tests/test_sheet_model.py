@@ -10,7 +10,7 @@ from tissue_sim.grid import (COLS, NEIGHBOUR_COUNT, NUM_VERTICES, PINNED_ROW, RE
                              TRIANGLES, vertex_index)
 from tissue_sim.observation import observe
 from tissue_sim.physics import (HOLD_WEIGHT, NOMINAL_RELAXATION, LinearPulls, Relaxation,
-                                patch_responses, pull, pull_batch, pull_batch_linear, pull_weights,
+                                patch_responses, pull, pull_batch, pull_weights,
                                 relax)
 from tissue_sim.scenarios import SCENARIOS, get_scenario, make_episode, sample_states
 
@@ -199,10 +199,13 @@ def test_linear_pulls_equal_pull_batch_within_float32_rounding():
         disp = rng.uniform(-0.25, 0.25, (300, 2))
         for relaxation in (NOMINAL_RELAXATION, ep.relaxation):
             direct = pull_batch(ep.state, grasp, disp, relaxation)
-            linear = pull_batch_linear(ep.state, grasp, disp, relaxation)
+            pulls = LinearPulls(ep.state, grasp, relaxation)
+            linear = pulls.states(disp)
             np.testing.assert_allclose(linear, direct, rtol=0, atol=4e-7, err_msg=name)
-            planar = LinearPulls(ep.state, grasp, relaxation).states(disp, planar=True)
+            planar = pulls.states(disp, planar=True)
             np.testing.assert_array_equal(np.moveaxis(planar, 1, -1), linear)
+            # a slice of the pulls gives the same states as the whole batch's slice
+            np.testing.assert_array_equal(pulls.states(disp[10:20], slice(10, 20)), linear[10:20])
             # the exposure it predicts differs by at most a boundary pixel, rarely
             e_direct = exposure_batch(direct, scenario.target)
             e_linear = exposure_batch(linear, scenario.target)

@@ -60,6 +60,3 @@ def _neighbour_count() -> np.ndarray:
 
 NEIGHBOUR_COUNT: np.ndarray = _neighbour_count()
 """Number of 4-neighbours of each vertex (2 at corners, 3 on edges, 4 inside)."""
-
-REFERENCE_EDGE_LENGTH = SPACING
-"""Every horizontal and vertical edge of the reference grid has this length."""

@@ -71,8 +71,9 @@ def pull_weights(grasp_vertices: np.ndarray, radius: float | np.ndarray = PULL_R
     return (np.exp(-r2 / (2.0 * radius**2)) * _NOT_PINNED).astype(DTYPE)
 
 
-def _held(weights: np.ndarray) -> np.ndarray:
-    """The vertices a pull holds: its patch (w > HOLD_WEIGHT) and the pinned row."""
+def held_mask(weights: np.ndarray) -> np.ndarray:
+    """The vertices pulls hold, (B, ROWS, COLS) bool: each pull's patch (its weights
+    ``> HOLD_WEIGHT``) and the pinned row."""
     held = weights > HOLD_WEIGHT
     held[:, PINNED_ROW, :] = True
     return held
@@ -149,7 +150,7 @@ def pull_batch(state: np.ndarray, grasp_vertices: np.ndarray, displacements: np.
     # Planar (B, 2, ROWS, COLS) so every loop runs over whole contiguous fields.
     offset = np.moveaxis(state - REFERENCE, -1, 0)
     u = offset[None] + weights[:, None] * disp[:, :, None, None]
-    _relax_fields(u, (~_held(weights)).astype(DTYPE),
+    _relax_fields(u, (~held_mask(weights)).astype(DTYPE),
                   np.full(batch, relaxation.alpha, dtype=DTYPE), np.full(batch, relaxation.steps))
     out = np.empty((batch, ROWS, COLS, 2), dtype=DTYPE)
     np.add(np.moveaxis(u, 1, -1), REFERENCE, out=out)
@@ -166,7 +167,7 @@ def pull(state: np.ndarray, grasp_vertex: int, displacement: np.ndarray, relaxat
 @lru_cache(maxsize=8)
 def _free_masks(radius: float) -> np.ndarray:
     """(NUM_VERTICES, ROWS, COLS) float32: 1 where a pull grasping that vertex lets go."""
-    free = (~_held(pull_weights(np.arange(NUM_VERTICES), radius))).astype(DTYPE)
+    free = (~held_mask(pull_weights(np.arange(NUM_VERTICES), radius))).astype(DTYPE)
     free.setflags(write=False)
     return free
 
@@ -229,13 +230,6 @@ class LinearPulls:
                           disp[:, :, None, None], out=out)
         out += self._bases[self._which[index]]
         return out if planar else np.ascontiguousarray(np.moveaxis(out, 1, -1))
-
-
-def pull_batch_linear(state: np.ndarray, grasp_vertices: np.ndarray, displacements: np.ndarray,
-                      relaxation: Relaxation, radius: float = PULL_RADIUS) -> np.ndarray:
-    """``pull_batch`` by linearity (``LinearPulls``), equal to it within float32 rounding: one
-    relaxation per distinct grasp vertex instead of one per pull."""
-    return LinearPulls(state, grasp_vertices, relaxation, radius).states(displacements)
 
 
 def nearest_vertex(state: np.ndarray, point: np.ndarray) -> tuple[int, float]:

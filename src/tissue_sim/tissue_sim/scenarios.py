@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .exposure import Target
-from .grid import COLS, DTYPE, NUM_VERTICES, PINNED_ROW, REFERENCE, ROWS
-from .physics import HOLD_WEIGHT, Relaxation, pull_weights, relax
+from .grid import COLS, DTYPE, NUM_VERTICES, REFERENCE, ROWS
+from .physics import Relaxation, held_mask, pull_weights, relax
 
 
 @dataclass(frozen=True)
@@ -98,9 +98,7 @@ def sample_states(scenario: Scenario, rng: np.random.Generator, count: int) -> R
         disp[~active] = 0.0
         weights = pull_weights(grasp, scenario.init_patch_radius)
         u += weights[..., None] * disp[:, None, None, :]
-        held = weights > HOLD_WEIGHT
-        held[:, PINNED_ROW, :] = True
-        relax(u, held, alpha, np.where(active, steps, 0))
+        relax(u, held_mask(weights), alpha, np.where(active, steps, 0))
     return RandomStates(states=(u + REFERENCE).astype(DTYPE), alpha=alpha, steps=steps)
 
 
