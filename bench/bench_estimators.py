@@ -133,9 +133,10 @@ def latency_node(truths: np.ndarray, seed: int, round_trips: int) -> dict:
     obs_pub = node.create_publisher(PointCloud2, ifc.OBSERVATION_TOPIC, ifc.RELIABLE)
     mesh_pub = node.create_publisher(PointCloud2, ifc.MESH_TRUE_TOPIC, ifc.RELIABLE)
     received: dict[int, int] = {}
-    node.create_subscription(PointCloud2, ifc.MESH_ESTIMATE_TOPIC,
-                             lambda m: received.setdefault(stamp_to_ns(m.header.stamp), time.perf_counter_ns()),
-                             ifc.RELIABLE)
+    node.create_subscription(
+        PointCloud2, ifc.MESH_ESTIMATE_TOPIC,
+        lambda m: received.setdefault(stamp_to_ns(m.header.stamp), time.perf_counter_ns()),
+        ifc.RELIABLE)
 
     def spin_until(done, timeout: float) -> bool:
         deadline = time.monotonic() + timeout
@@ -167,7 +168,7 @@ def latency_node(truths: np.ndarray, seed: int, round_trips: int) -> dict:
                     obs_pub.publish(msg)
                     if method == "oracle":
                         mesh_pub.publish(truth_msg)
-                    if not spin_until(lambda: stamp_ns in received, 2.0):
+                    if not spin_until(lambda sent=stamp_ns: sent in received, 2.0):
                         lost += 1
                         continue
                     if r >= 20:  # the first round trips warm up DDS and the node

@@ -122,7 +122,8 @@ def compare(configs: dict[str, dict], episodes: int) -> dict:
                     "mean_improvement_improvable": round(float(gains[improvable].mean()), 4),
                     "mean_improvement_all": round(float(gains.mean()), 4),
                     "success_improvable": round(float((gains[improvable] > SUCCESS_ABOVE).mean()), 4),
-                    "mean_predicted_improvement_improvable": round(float(np.mean(np.array(predicted)[improvable])), 4),
+                    "mean_predicted_improvement_improvable":
+                        round(float(np.mean(np.array(predicted)[improvable])), 4),
                     "noops": int(noops),
                 }
             m200, m2000 = (row[str(n)]["mean_improvement_improvable"] for n in CANDIDATES)

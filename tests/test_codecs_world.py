@@ -51,7 +51,8 @@ def _corrupt(mutate):
 
 
 @pytest.mark.parametrize("mutate, reason", [
-    (lambda m: setattr(m, "fields", [f for f in m.fields if f.name != "vertex_index"]), "missing field 'vertex_index'"),
+    (lambda m: setattr(m, "fields", [f for f in m.fields if f.name != "vertex_index"]),
+     "missing field 'vertex_index'"),
     (lambda m: setattr(m, "fields", [f for f in m.fields if f.name != "x"]), "missing field 'x'"),
     (lambda m: setattr(m.fields[0], "datatype", PointField.FLOAT64), "datatype"),
     (lambda m: setattr(m, "is_bigendian", True), "big-endian"),

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import pytest
 
-from tissue_sim import topics
 from tissue_sim.codecs import MessageError, ResetReply, decode_reset_reply, encode_reset_reply
 
 

@@ -134,6 +134,8 @@ class EpisodeMachine:
     def _advance(self, now: float, markers: list[int]) -> bool:
         """One transition if its condition holds; False when the machine must wait."""
         current = self._current
+        if current is None:  # no reply yet
+            return False
         if self.phase is Phase.FIRST_TRUE and current in self.log.true:
             self._measure(current)
             self._enter(Phase.PULL, now, self.step_timeout)
@@ -156,7 +158,8 @@ class EpisodeMachine:
         return True
 
     def _time_out(self, now: float, markers: list[int]) -> None:
-        if self.phase is Phase.GRACE:  # not a failure: the pull of the last step is not applied
+        if self.phase is Phase.GRACE and self._current is not None:
+            # Not a failure: the pull answering the last observation is never applied.
             markers.append(self._current)
             self.phase = Phase.DONE
         elif self.phase is Phase.RESET:

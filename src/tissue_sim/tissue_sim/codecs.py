@@ -40,7 +40,7 @@ def _header(stamp: Time, frame_id: str) -> Header:
 
 def _bytes_of(values: np.ndarray) -> array.array:
     data = array.array("B")
-    data.frombytes(memoryview(np.ascontiguousarray(values)).cast("B"))
+    data.frombytes(np.ascontiguousarray(values).data.cast("B"))
     return data
 
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 
@@ -54,7 +55,7 @@ class Target:
         return (self.x_max - self.x_min) * (self.y_max - self.y_min)
 
     @classmethod
-    def from_corners(cls, points: np.ndarray) -> "Target":
+    def from_corners(cls, points: np.ndarray) -> Target:
         """The rectangle spanned by a polygon's points (the wire form of a target)."""
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
         if pts.shape[0] < 3 or not np.isfinite(pts).all():
@@ -207,7 +208,10 @@ def exposure(state: np.ndarray, target: Target, raster: Raster = DEFAULT_RASTER)
     return float(exposure_batch(np.asarray(state)[None], target, raster)[0])
 
 
-def _to_pixel(value: np.floating, origin: np.floating, scale: np.floating) -> np.floating:
+_Value = TypeVar("_Value", np.floating, np.ndarray)
+
+
+def _to_pixel(value: _Value, origin: np.floating, scale: np.floating) -> _Value:
     return (value - origin) * scale - np.float32(0.5)
 
 
@@ -234,7 +238,7 @@ def _ordered(value: np.float32) -> int:
 
 def _from_ordered(key: int) -> np.float32:
     bits = key if key >= 0 else (-key) | -0x80000000
-    return np.array(bits, dtype=np.int32).view(np.float32)[()]
+    return np.float32(np.array(bits, dtype=np.int32).view(np.float32)[()])
 
 
 def _exposure_chunk(xs: np.ndarray, ys: np.ndarray, reaches: np.ndarray, origin: np.ndarray,
@@ -357,7 +361,8 @@ def _exposure_chunk(xs: np.ndarray, ys: np.ndarray, reaches: np.ndarray, origin:
 
 
 def _column_masks(ends: np.ndarray, tri: np.ndarray, col: np.ndarray, ny: int,
-                  fixup: tuple[np.ndarray, ...], out: np.ndarray) -> None:
+                  fixup: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+                  out: np.ndarray) -> None:
     """Bit masks (into ``out``) of the pixel rows from ends[0] up to ends[1] in column ``col``
     of triangle ``tri``. Ends are clipped to just outside the raster (-0.5 and ny - 0.5 are
     never near a pixel centre); an end within _NEAR of a pixel centre is decided by the

@@ -43,6 +43,6 @@ def observe_batch(states: np.ndarray, rng: np.random.Generator, num_observed: in
     # argsort of uniforms gives N independent draws without replacement in one call.
     indices = np.argsort(rng.random((n, NUM_VERTICES)), axis=1)[:, :num_observed]
     flat = np.asarray(states, dtype=DTYPE).reshape(n, NUM_VERTICES, 2)
-    points = np.take_along_axis(flat, indices[..., None], axis=1)
-    points = points + rng.normal(0.0, noise_std, size=points.shape)
-    return indices.astype(np.int64), points.astype(DTYPE)
+    exact = np.take_along_axis(flat, indices[..., None], axis=1)
+    noisy = exact + rng.normal(0.0, noise_std, size=exact.shape)
+    return indices.astype(np.int64), noisy.astype(DTYPE)
