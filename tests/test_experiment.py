@@ -58,7 +58,8 @@ def test_summary_is_recomputable_from_metrics_and_metrics_from_bags(short_run):
         # ... and the metrics from the bag's true meshes.
         assert recompute_metrics_from_bag(folder) == [r.exposures for r in records]
     # Every condition ran on the same seeded episodes: same initial exposures.
-    initial = {name: [r.exposures[0] for r in load_metrics(short_run / "beyond_edge" / name / "metrics.json")[1]]
+    initial = {name: [r.exposures[0]
+                      for r in load_metrics(short_run / "beyond_edge" / name / "metrics.json")[1]]
                for name in CONDITIONS}
     assert len({tuple(v) for v in initial.values()}) == 1
 

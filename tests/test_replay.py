@@ -6,7 +6,7 @@ import subprocess
 import pytest
 from sensor_msgs.msg import PointCloud2
 
-from tissue_runner.replay import estimate_offline
+from tissue_runner.replay import estimate_offline, split_ros_args
 from tissue_sim import interfaces as ifc
 from tissue_sim.codecs import stamp_to_ns
 
@@ -54,3 +54,33 @@ def test_live_replay_drives_a_new_estimator(recorded, start_node, client):
     recorded_stamps = [stamp_to_ns(m.header.stamp) for m in read_bag(recorded)["/tissue/observation"]]
     assert [stamp_to_ns(m.header.stamp) for m in estimates] == recorded_stamps
     assert estimator.alive()
+
+
+def test_offline_replay_accepts_ros_arguments_and_refuses_unknown_flags(recorded, tmp_path):
+    out = tmp_path / "naive"
+    ok = subprocess.run([executable("tissue-replay"), str(recorded), "--offline-estimate",
+                         str(out), "--method", "naive", "--ros-args", "--log-level", "warn"],
+                        capture_output=True, text=True, timeout=60)
+    assert ok.returncode == 0, ok.stderr
+    assert (out / "metadata.yaml").exists()
+    for wrong in (["--offline-estimat", str(tmp_path / "x")], ["--rate", "2", "--bogus"],
+                  ["--method", "nonsense", "--offline-estimate", str(tmp_path / "y")]):
+        proc = subprocess.run([executable("tissue-replay"), str(recorded), *wrong],
+                              capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 2, (wrong, proc.stderr)
+        assert proc.stderr.strip().splitlines()[-1].startswith("tissue-replay: error:"), proc.stderr
+        assert "Traceback" not in proc.stderr
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+    missing = subprocess.run([executable("tissue-replay"), str(tmp_path / "nothing")],
+                             capture_output=True, text=True, timeout=60)
+    assert missing.returncode == 2 and "is not a bag folder" in missing.stderr
+
+
+def test_ros_arguments_are_split_from_ours_without_taking_our_remaps():
+    ours, ros = split_ros_args(["bag", "--remap", "/a:=/b", "--ros-args", "-r", "__ns:=/x",
+                                "--log-level", "warn", "--", "--rate", "2", "--ros-args", "-p",
+                                "use_sim_time:=false"])
+    assert ours == ["bag", "--remap", "/a:=/b", "--rate", "2"]
+    assert ros == ["--ros-args", "-r", "__ns:=/x", "--log-level", "warn", "--ros-args", "-p",
+                   "use_sim_time:=false"]
+    assert split_ros_args(["bag", "--topics", "/t"]) == (["bag", "--topics", "/t"], [])

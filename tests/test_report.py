@@ -136,7 +136,7 @@ def write_synthetic_run(run_dir: Path) -> dict:
 def run(tmp_path_factory: pytest.TempPathFactory) -> dict:
     run_dir = tmp_path_factory.mktemp("run")
     bags = write_synthetic_run(run_dir)
-    summary = report.build_report(run_dir)
+    summary = report.to_dict(report.build_report(run_dir))  # summary.json's content
     return {"dir": run_dir, "summary": summary, "bags": bags}
 
 
@@ -267,7 +267,7 @@ def test_consistency_checks_flag_an_inconsistent_run(run: dict, tmp_path: Path):
     metrics = json.loads((scen / "learned_1step" / "metrics.json").read_text())
     metrics["episode_records"][0]["exposures"][-1] -= 0.001
     (scen / "learned_1step" / "metrics.json").write_text(json.dumps(metrics))
-    summary = report.summarise_run(tmp_path / "bad")
+    summary = report.to_dict(report.summarise_run(tmp_path / "bad"))
     checks = {c["check"]: c["passed"] for c in summary["scenarios"]["paper"]["consistency"]}
     assert checks["oracle: 2-step mean improvement >= 1-step"] is False
     assert checks["naive_1step: success rate <= improvable share"] is False
@@ -306,7 +306,7 @@ def test_summary_is_deterministic(run: dict):
     built.pop("paper_inconsistencies")
     for s in built["scenarios"].values():
         s.pop("plots")
-    assert json.loads(json.dumps(report.summarise_run(run["dir"]))) == built
+    assert json.loads(json.dumps(report.to_dict(report.summarise_run(run["dir"])))) == built
 
 
 def test_report_reproduces_the_golden_outputs(run: dict, tmp_path: Path):

@@ -9,7 +9,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.highlevel import AnyReader
 from sensor_msgs.msg import PointCloud2
 
-from tissue_runner.graph import consistent, load_params
+from tissue_runner.params import consistent, load_params
 from tissue_runner.markers import step_markers
 from tissue_runner.metrics import EpisodeRecord, RunInfo, load_metrics, summarise, write_metrics
 from tissue_runner.recorder import TYPESTORE, BagRecorder

@@ -6,7 +6,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 from rclpy.serialization import serialize_message
-from sensor_msgs.msg import PointCloud2
 
 from tissue_runner.recorder import BagRecorder
 from tissue_runner.steplog import StepLog

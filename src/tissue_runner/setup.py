@@ -6,7 +6,7 @@ PACKAGE = "tissue_runner"
 setup(
     name=PACKAGE,
     version="0.1.0",
-    packages=[PACKAGE],
+    packages=[PACKAGE, f"{PACKAGE}.report"],
     package_dir={"": "."},
     package_data={PACKAGE: ['config/*.yaml', 'config/*.json']},
     data_files=[

@@ -9,40 +9,21 @@ estimator, planner and runner processes) with its bag and metrics under
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import os
 import platform
 import signal
 import threading
 import time
-from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 
 from tqdm import tqdm
 
-from .graph import interrupt_on_signal, load_params, run_graph
-
-METHODS = ("oracle", "learned", "pca_map", "naive")
-BUDGETS = (500, 1000, 2000)
-DEFAULT_CANDIDATES = 200
-SCENARIO_ORDER = ("paper", "beyond_edge")
-
-
-@dataclass(frozen=True)
-class Condition:
-    name: str
-    method: str
-    steps: int
-    num_candidates: int
-
-
-def conditions() -> list[Condition]:
-    """The study's conditions, in the order they run."""
-    main = [Condition(f"{m}_{s}step", m, s, DEFAULT_CANDIDATES) for s in (1, 2) for m in METHODS]
-    budget = [Condition(f"oracle_1step_{n}cand", "oracle", 1, n) for n in BUDGETS]
-    return main + budget
+from .graph import interrupt_on_signal, run_graph
+from .params import condition_params, load_params
+from .report import build_report
+from .study import SCENARIO_ORDER, condition_names, conditions
 
 
 def machine() -> str:
@@ -61,15 +42,6 @@ def machine() -> str:
     except (OSError, ValueError, IndexError):
         pass
     return f"{os.cpu_count()} cores, {model}{mem}, {platform.system()} {platform.release()}"
-
-
-def _condition_params(base: dict, scenario: str, seed: int, episodes: int, c: Condition) -> dict:
-    params = copy.deepcopy(base)
-    run = params.setdefault("tissue_runner", {}).setdefault("ros__parameters", {})
-    run.update(episodes=episodes, steps=c.steps, seed=seed, scenario=scenario, progress=False)
-    params.setdefault("tissue_estimator", {}).setdefault("ros__parameters", {})["method"] = c.method
-    params.setdefault("tissue_planner", {}).setdefault("ros__parameters", {})["num_candidates"] = c.num_candidates
-    return params
 
 
 def _completed(folder: Path) -> int:
@@ -116,7 +88,7 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
             code = -1  # stays so if the graph could not even start
             try:
                 with open(run_dir / "runner.log", "ab") as log:
-                    code = run_graph(_condition_params(base, scenario, seed, episodes, c), folder,
+                    code = run_graph(condition_params(base, scenario, seed, episodes, c), folder,
                                      quiet=True, env=env, runner_output=log.fileno(), stop=stop)
             except Exception as err:  # noqa: BLE001 - recorded, and the run fails at the end
                 record.setdefault("errors", {})[key] = repr(err)
@@ -163,7 +135,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--root", type=Path, default=Path("bags"), help="where run folders go")
     parser.add_argument("--jobs", type=int, default=2, help="conditions run concurrently")
     parser.add_argument("--params", type=Path, help="graph params YAML (default: the shipped one)")
-    parser.add_argument("--conditions", nargs="+", choices=[c.name for c in conditions()],
+    parser.add_argument("--conditions", nargs="+", choices=condition_names(),
                         help="run only these conditions (default: all)")
     args = parser.parse_args(argv)
     episodes = 10 if args.quick else args.episodes
@@ -177,8 +149,6 @@ def main(argv: list[str] | None = None) -> None:
     except KeyboardInterrupt:
         print(f"interrupted; what ran is in {run_dir}")
         raise SystemExit(130) from None
-    from .report import build_report
-
     build_report(run_dir)
     failed = {k: v for k, v in record["exit_codes"].items() if v != 0}
     print(f"report: {run_dir / 'report.md'} ({record['total_elapsed_s']:.0f} s)")

@@ -3,7 +3,6 @@ params file, prefix their logs, and stop them all when the runner finishes or on
 from __future__ import annotations
 
 import argparse
-import copy
 import os
 import signal
 import subprocess
@@ -13,11 +12,15 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-import yaml
+from tissue_estimator.estimators import METHODS
+from tissue_sim.scenarios import SCENARIOS
 
-DEFAULT_PARAMS = Path(__file__).resolve().parent / "config" / "graph.yaml"
-NODES = {"sim": ("tissue-sim", "tissue_sim"), "estimator": ("tissue-estimator", "tissue_estimator"),
-         "planner": ("tissue-planner", "tissue_planner"), "runner": ("tissue-runner", "tissue_runner")}
+from .params import (DEFAULT_PARAMS, NODE_NAMES, PARAMS_FILE, consistent, load_params,
+                     with_overrides, write_params)
+
+EXECUTABLES = {"sim": "tissue-sim", "estimator": "tissue-estimator", "planner": "tissue-planner",
+               "runner": "tissue-runner"}
+"""Role -> console entry point; the roles are params.NODE_NAMES'."""
 
 
 def _executable(name: str) -> str:
@@ -25,23 +28,11 @@ def _executable(name: str) -> str:
     return str(beside) if beside.exists() else name
 
 
-def load_params(path: Path | None = None) -> dict[str, Any]:
-    return yaml.safe_load(Path(path or DEFAULT_PARAMS).read_text())
-
-
-def consistent(params: dict[str, Any], output: Path) -> dict[str, Any]:
-    """Copy of ``params`` where the values several nodes must share are the runner's."""
-    params = copy.deepcopy(params)
-    node = {k: params.setdefault(n, {}).setdefault("ros__parameters", {}) for k, (_, n) in NODES.items()}
-    run = node["runner"]
-    run["output"] = str(output)
-    scenario = run.setdefault("scenario", "paper")
-    seed = run.setdefault("seed", 0)
-    node["sim"].update(seed=seed, scenario=scenario, pulls_per_episode=run.setdefault("steps", 1))
-    node["estimator"]["scenario"] = scenario
-    # pca_map must assume the noise the simulator adds.
-    node["estimator"]["noise_std"] = node["sim"].setdefault("noise_std", 0.02)
-    return params
+def node_command(role: str, params_file: Path, namespace: str | None = None) -> list[str]:
+    """The command line of one node of the graph: its params file and, optionally, the
+    namespace every one of its relative names moves into."""
+    cmd = [_executable(EXECUTABLES[role]), "--ros-args", "--params-file", str(params_file)]
+    return cmd + (["-r", f"__ns:={namespace}"] if namespace else [])
 
 
 def _pump(stream, prefix: str) -> None:
@@ -52,23 +43,25 @@ def _pump(stream, prefix: str) -> None:
 
 def run_graph(params: dict[str, Any], output: Path, quiet: bool = False,
               env: dict[str, str] | None = None, runner_output: int | None = None,
-              stop: threading.Event | None = None) -> int:
+              stop: threading.Event | None = None, namespace: str | None = None) -> int:
     """Run one graph to completion; returns the runner's exit code.
 
     The runner's own output (its progress bar) goes straight to the terminal (or to the file
     descriptor ``runner_output``); the others' lines are prefixed with their role, or dropped
     when ``quiet``. Setting ``stop`` ends the run early (all processes stopped, exit code 130).
+    A ``namespace`` (e.g. ``/left_arm``) moves every node's names into it, so several graphs
+    share one DDS domain.
     """
     output = Path(output)
     output.mkdir(parents=True, exist_ok=True)
-    params_file = output / "params.yaml"
-    params_file.write_text(yaml.safe_dump(consistent(params, output), sort_keys=False))
+    params_file = output / PARAMS_FILE
+    write_params(consistent(params, output), params_file)
     procs: dict[str, subprocess.Popen] = {}
     pumps = []
     child_env = {**os.environ, **(env or {})}
     try:
-        for role, (exe, _) in NODES.items():
-            cmd = [_executable(exe), "--ros-args", "--params-file", str(params_file)]
+        for role in NODE_NAMES:
+            cmd = node_command(role, params_file, namespace)
             if role == "runner":
                 procs[role] = subprocess.Popen(cmd, start_new_session=True, env=child_env,
                                                stdout=runner_output, stderr=runner_output)
@@ -93,7 +86,8 @@ def run_graph(params: dict[str, Any], output: Path, quiet: bool = False,
     finally:
         # A second Ctrl-C must not cut the clean-up short and leave children running.
         in_main = threading.current_thread() is threading.main_thread()
-        saved = {sig: signal.signal(sig, signal.SIG_IGN) for sig in (signal.SIGINT, signal.SIGTERM)} if in_main else {}
+        signals = (signal.SIGINT, signal.SIGTERM) if in_main else ()
+        saved = {sig: signal.signal(sig, signal.SIG_IGN) for sig in signals}
         try:
             # The runner first, so it closes its bag while the others are still up.
             for role in ("runner", "planner", "estimator", "sim"):
@@ -125,28 +119,28 @@ def interrupt_on_signal(*_: object) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--params", type=Path, default=DEFAULT_PARAMS, help="params YAML (one block per node)")
+    parser.add_argument("--params", type=Path, default=DEFAULT_PARAMS,
+                        help="params YAML (one block per node)")
     parser.add_argument("--output", type=Path, help="run folder (default bags/graph-<time>)")
     parser.add_argument("--episodes", type=int)
     parser.add_argument("--steps", type=int)
     parser.add_argument("--seed", type=int)
-    parser.add_argument("--scenario")
-    parser.add_argument("--method", help="estimator: learned | naive | pca_map | oracle")
+    parser.add_argument("--scenario", choices=list(SCENARIOS))
+    parser.add_argument("--method", choices=METHODS, help="estimator: " + " | ".join(METHODS))
     parser.add_argument("--num-candidates", type=int)
+    parser.add_argument("--namespace", help="namespace of every node, e.g. /left_arm (default: none)")
     parser.add_argument("--quiet", action="store_true", help="drop the other nodes' logs")
     args = parser.parse_args(argv)
-    params = load_params(args.params)
-    run = params.setdefault("tissue_runner", {}).setdefault("ros__parameters", {})
-    for key in ("episodes", "steps", "seed", "scenario"):
-        if getattr(args, key) is not None:
-            run[key] = getattr(args, key)
-    if args.method:
-        params.setdefault("tissue_estimator", {}).setdefault("ros__parameters", {})["method"] = args.method
-    if args.num_candidates:
-        params.setdefault("tissue_planner", {}).setdefault("ros__parameters", {})["num_candidates"] = args.num_candidates
+    try:
+        params = load_params(args.params)
+    except (OSError, ValueError) as err:
+        parser.error(str(err))
+    params = with_overrides(params, episodes=args.episodes, steps=args.steps, seed=args.seed,
+                            scenario=args.scenario, method=args.method,
+                            num_candidates=args.num_candidates)
     output = args.output or Path("bags") / f"graph-{datetime.now():%Y%m%d-%H%M%S}"
     signal.signal(signal.SIGTERM, interrupt_on_signal)
-    sys.exit(run_graph(params, output, quiet=args.quiet))
+    sys.exit(run_graph(params, output, quiet=args.quiet, namespace=args.namespace))
 
 
 if __name__ == "__main__":

@@ -74,6 +74,11 @@ def write_metrics(path: Path, info: RunInfo, records: list[EpisodeRecord]) -> di
 
 
 def load_metrics(path: Path) -> tuple[RunInfo, list[EpisodeRecord]]:
-    data = json.loads(Path(path).read_text())
+    return metrics_from_json(json.loads(Path(path).read_text()))
+
+
+def metrics_from_json(data: dict[str, Any]) -> tuple[RunInfo, list[EpisodeRecord]]:
+    """The run info and episode records of metrics.json's parsed content (KeyError, TypeError
+    for content that is not metrics.json's)."""
     info = RunInfo(**{k: data[k] for k in RunInfo.__dataclass_fields__})
     return info, [EpisodeRecord(**r) for r in data["episode_records"]]

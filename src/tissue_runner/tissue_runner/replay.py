@@ -16,11 +16,16 @@ from pathlib import Path
 
 from rosbags.highlevel import AnyReader
 
+from tissue_estimator.estimators import METHODS, make_estimator
+from tissue_sim.codecs import MessageError, encode_mesh, ns_to_stamp, stamp_to_ns
+from tissue_sim.scenarios import SCENARIOS
 from tissue_sim.topics import MESH_ESTIMATE_TOPIC as MESH_ESTIMATE
 from tissue_sim.topics import MESH_TRUE_TOPIC as MESH_TRUE
 from tissue_sim.topics import OBSERVATION_TOPIC as OBSERVATION
+from tissue_sim.topics import TARGET_TOPIC, contract_name, resolve
 
 from .recorder import TYPESTORE, BagRecorder
+from .steplog import StepLog
 
 
 def message_class(type_name: str) -> type:
@@ -39,13 +44,33 @@ def _parse_remaps(remaps: list[str]) -> dict[str, str]:
     return out
 
 
+def split_ros_args(argv: list[str]) -> tuple[list[str], list[str]]:
+    """(our arguments, the ROS ones): each ``--ros-args`` section runs to a ``--`` or the end.
+
+    Unlike ``rclpy.utilities.remove_ros_args`` this keeps our own ``--remap FROM:=TO`` values,
+    which rcl would take for (deprecated) bare remapping rules."""
+    ours: list[str] = []
+    ros: list[str] = []
+    k = 0
+    while k < len(argv):
+        if argv[k] != "--ros-args":
+            ours.append(argv[k])
+            k += 1
+            continue
+        end = argv.index("--", k + 1) if "--" in argv[k + 1:] else len(argv)
+        ros += argv[k:end]
+        k = end + 1
+    return ours, ros
+
+
 def replay_live(bag: Path, topics: list[str] | None, remaps: dict[str, str], rate: float,
                 ros_args: list[str] | None = None) -> int:
+    """Republish the bag's messages; ``ros_args`` is the command line rclpy reads (program
+    name first), e.g. ``[prog, "--ros-args", "-r", "__ns:=/left_arm"]``."""
     import rclpy
 
     from tissue_sim import interfaces as ifc
 
-    qos = {ifc.TARGET_TOPIC: ifc.LATCHED}
     rclpy.init(args=ros_args)
     node = rclpy.create_node("tissue_replay")
     sent = 0
@@ -59,9 +84,9 @@ def replay_live(bag: Path, topics: list[str] | None, remaps: dict[str, str], rat
             pubs = {}
             for c in conns:
                 if c.topic not in pubs:
+                    qos = ifc.LATCHED if contract_name(c.topic) == TARGET_TOPIC else ifc.RELIABLE
                     pubs[c.topic] = node.create_publisher(message_class(c.msgtype),
-                                                          remaps.get(c.topic, c.topic),
-                                                          qos.get(c.topic, ifc.RELIABLE))
+                                                          remaps.get(c.topic, c.topic), qos)
             time.sleep(1.0)  # let subscribers discover the publishers before the first message
             start_wall, start_bag = time.monotonic(), None
             for conn, stamp, data in reader.messages(connections=conns):
@@ -82,56 +107,59 @@ def replay_live(bag: Path, topics: list[str] | None, remaps: dict[str, str], rat
         rclpy.try_shutdown()
 
 
+def _estimate_topic(observation_topic: str) -> str:
+    """The estimate topic beside a recorded observation topic, in the same namespace."""
+    return observation_topic[: -len(OBSERVATION.lstrip("/"))] + MESH_ESTIMATE.lstrip("/")
+
+
 def estimate_offline(bag: Path, out: Path, method: str, scenario: str,
                      model_path: str | None = None) -> dict[str, int]:
-    """Re-estimate every observation of ``bag`` into the new bag ``out``; returns message counts."""
-    from rclpy.serialization import deserialize_message, serialize_message
-    from sensor_msgs.msg import PointCloud2
+    """Re-estimate every observation of ``bag`` into the new bag ``out``; returns message counts.
 
-    from tissue_estimator.estimators import make_estimator
-    from tissue_sim.codecs import (MessageError, decode_mesh, decode_observation, encode_mesh,
-                                   stamp_to_ns)
+    Observations and true meshes are copied as recorded; each estimate is written at its
+    observation's receive time (the oracle's once the true mesh of its stamp has arrived).
+    Messages the codecs refuse are skipped with a line on stderr.
+    """
+    from rclpy.serialization import serialize_message
 
     estimator = make_estimator(method, scenario, model_path)
-    recorder = BagRecorder(out, {OBSERVATION: "sensor_msgs/msg/PointCloud2",
-                                 MESH_TRUE: "sensor_msgs/msg/PointCloud2",
-                                 MESH_ESTIMATE: "sensor_msgs/msg/PointCloud2"})
-    true_meshes = {}
-    pending = []  # observations waiting for their true mesh (oracle)
+    log = StepLog()
+    recorder: BagRecorder | None = None
+    pending: list[tuple[int, int, str, str]] = []  # (receive time, stamp, frame, topic)
     try:
         with AnyReader([bag], default_typestore=TYPESTORE) as reader:
-            conns = [c for c in reader.connections if c.topic in (OBSERVATION, MESH_TRUE)]
+            conns = [c for c in reader.connections
+                     if contract_name(c.topic) in (OBSERVATION, MESH_TRUE)]
+            observed = [c.topic for c in conns if contract_name(c.topic) == OBSERVATION]
+            estimate_topic = _estimate_topic(observed[0] if observed else resolve(OBSERVATION))
+            types = {c.topic: c.msgtype for c in conns}
+            recorder = BagRecorder(out, {**types, estimate_topic: "sensor_msgs/msg/PointCloud2"})
             for conn, stamp, data in reader.messages(connections=conns):
                 recorder.write(conn.topic, stamp, data)
-                msg = deserialize_message(bytes(data), PointCloud2)
+                msg = reader.deserialize(data, conn.msgtype)
                 key = stamp_to_ns(msg.header.stamp)
-                if conn.topic == MESH_TRUE:
-                    try:
-                        true_meshes[key] = decode_mesh(msg)
-                    except MessageError as err:
-                        print(f"skipping true mesh {key}: {err}", file=sys.stderr)
-                        continue
-                else:
-                    try:
-                        obs = decode_observation(msg).observation
-                    except MessageError as err:
-                        print(f"skipping observation {key}: {err}", file=sys.stderr)
-                        continue
-                    pending.append((stamp, key, obs, msg.header))
-                ready = [p for p in pending if not estimator.needs_true_mesh or p[1] in true_meshes]
+                try:
+                    log.add(conn.topic, msg)
+                except MessageError as err:
+                    print(f"skipping {conn.topic} {key}: {err}", file=sys.stderr)
+                    continue
+                if contract_name(conn.topic) == OBSERVATION:
+                    pending.append((stamp, key, msg.header.frame_id, estimate_topic))
+                ready = [p for p in pending if not estimator.needs_true_mesh or p[1] in log.true]
                 for item in ready:
                     pending.remove(item)
-                    rec_stamp, k, obs, header = item
-                    mesh = estimator.estimate(obs, true_meshes.get(k))
-                    recorder.write(MESH_ESTIMATE, rec_stamp,
-                                   serialize_message(encode_mesh(mesh, header.stamp, header.frame_id)))
+                    received, k, frame_id, topic = item
+                    mesh = estimator.estimate(log.observations[k], log.true.get(k))
+                    recorder.write(topic, received,
+                                   serialize_message(encode_mesh(mesh, ns_to_stamp(k), frame_id)))
     finally:
-        recorder.close()
-    return dict(recorder.counts)
+        if recorder is not None:
+            recorder.close()
+    return dict(recorder.counts) if recorder is not None else {}
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__,
+    parser = argparse.ArgumentParser(description=__doc__, allow_abbrev=False,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("bag", type=Path, help="rosbag2 folder (MCAP)")
     parser.add_argument("--rate", type=float, default=1.0, help="playback speed factor")
@@ -139,19 +167,24 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--remap", nargs="+", default=[], metavar="FROM:=TO")
     parser.add_argument("--offline-estimate", type=Path, metavar="OUT",
                         help="re-estimate every observation into the new bag OUT, without DDS")
-    parser.add_argument("--method", default="learned", help="estimator for --offline-estimate")
-    parser.add_argument("--scenario", default="paper", help="scenario for --offline-estimate")
+    parser.add_argument("--method", default="learned", choices=METHODS,
+                        help="estimator for --offline-estimate")
+    parser.add_argument("--scenario", default="paper", choices=list(SCENARIOS),
+                        help="scenario for --offline-estimate")
     parser.add_argument("--model-path", help="model file for --offline-estimate")
-    args, ros_args = parser.parse_known_args(argv)
+    ours, ros = split_ros_args(sys.argv[1:] if argv is None else argv)
+    args = parser.parse_args(ours)
     if args.rate <= 0:
         parser.error("--rate must be > 0")
+    if not (args.bag / "metadata.yaml").is_file():
+        parser.error(f"{args.bag} is not a bag folder (no metadata.yaml)")
     if args.offline_estimate:
         counts = estimate_offline(args.bag, args.offline_estimate, args.method, args.scenario,
                                   args.model_path)
         print(f"wrote {args.offline_estimate}: {counts}")
         sys.exit(0)
     sys.exit(replay_live(args.bag, args.topics, _parse_remaps(args.remap), args.rate,
-                         ros_args or None))
+                         [parser.prog, *ros]))
 
 
 if __name__ == "__main__":

@@ -1,0 +1,106 @@
+"""The graph's parameters: one ROS 2 params-file block per node, read, overridden and merged
+so the values several nodes must share agree. No rclpy; used by graph, experiment and report.
+
+Every function returns a new dict; the input is never changed.
+"""
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from .study import Condition
+
+DEFAULT_PARAMS = Path(__file__).resolve().parent / "config" / "graph.yaml"
+SIM, ESTIMATOR, PLANNER, RUNNER = "tissue_sim", "tissue_estimator", "tissue_planner", "tissue_runner"
+NODE_NAMES = {"sim": SIM, "estimator": ESTIMATOR, "planner": PLANNER, "runner": RUNNER}
+"""Role -> node name: the name of the node's block in a params file."""
+PARAMS_FILE = "params.yaml"
+"""The merged parameters of one run, written into its folder beside bag/ and metrics.json."""
+
+Params = dict[str, Any]
+
+
+def load_params(path: Path | None = None) -> Params:
+    """A params file (default: the shipped graph.yaml). ``ValueError`` if it is not YAML or not
+    a mapping of node blocks; ``OSError`` if it cannot be read."""
+    path = Path(path or DEFAULT_PARAMS)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:
+        raise ValueError(f"{path}: not YAML: {err}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected one block per node, got {type(data).__name__}")
+    return data
+
+
+def node_params(params: Params, node: str) -> dict[str, Any]:
+    """The ``ros__parameters`` of ``node``, created if missing (``params`` is changed)."""
+    return params.setdefault(node, {}).setdefault("ros__parameters", {})
+
+
+def node_value(params: Params, node: str, key: str, default: Any = None) -> Any:
+    """One parameter of one node, or ``default`` where the file does not set it."""
+    block = params.get(node)
+    values = block.get("ros__parameters") if isinstance(block, dict) else None
+    return values.get(key, default) if isinstance(values, dict) else default
+
+
+def with_overrides(params: Params, episodes: int | None = None, steps: int | None = None,
+                   seed: int | None = None, scenario: str | None = None,
+                   method: str | None = None, num_candidates: int | None = None) -> Params:
+    """Copy of ``params`` with the given values set where they belong (None: left as is). The
+    runner holds the shared ones; ``consistent`` passes them on to the other nodes."""
+    params = copy.deepcopy(params)
+    run = node_params(params, RUNNER)
+    for key, value in (("episodes", episodes), ("steps", steps), ("seed", seed),
+                       ("scenario", scenario)):
+        if value is not None:
+            run[key] = value
+    if method:
+        node_params(params, ESTIMATOR)["method"] = method
+    if num_candidates:
+        node_params(params, PLANNER)["num_candidates"] = num_candidates
+    return params
+
+
+def condition_params(base: Params, scenario: str, seed: int, episodes: int,
+                     condition: Condition) -> Params:
+    """Copy of ``base`` set up for one condition of the study, without a progress bar."""
+    params = with_overrides(base, episodes=episodes, steps=condition.steps, seed=seed,
+                            scenario=scenario, method=condition.method,
+                            num_candidates=condition.num_candidates)
+    node_params(params, RUNNER)["progress"] = False
+    return params
+
+
+def consistent(params: Params, output: Path) -> Params:
+    """Copy of ``params`` where the values several nodes must share are the runner's."""
+    params = copy.deepcopy(params)
+    node = {role: node_params(params, name) for role, name in NODE_NAMES.items()}
+    run = node["runner"]
+    run["output"] = str(output)
+    scenario = run.setdefault("scenario", "paper")
+    seed = run.setdefault("seed", 0)
+    node["sim"].update(seed=seed, scenario=scenario, pulls_per_episode=run.setdefault("steps", 1))
+    node["estimator"]["scenario"] = scenario
+    # pca_map must assume the noise the simulator adds.
+    node["estimator"]["noise_std"] = node["sim"].setdefault("noise_std", 0.02)
+    return params
+
+
+def write_params(params: Params, path: Path) -> None:
+    path.write_text(yaml.safe_dump(params, sort_keys=False))
+
+
+def run_params(folder: Path) -> Params:
+    """The merged parameters a run folder was run with (its params.yaml); {} if it has none
+    or they cannot be read."""
+    try:
+        return load_params(Path(folder) / PARAMS_FILE)
+    except (OSError, ValueError):
+        return {}

@@ -1,0 +1,84 @@
+"""``tissue-report``: the main experiment's report, from a run folder. No rclpy.
+
+Input: ``RUN/experiment.json`` (optional) and, per scenario and condition,
+``RUN/<scenario>/<condition>/{metrics.json, bag/, params.yaml}``. Output: ``RUN/summary.json``
+(every number of the report), ``RUN/report.md`` and ``RUN/plots/*.png``.
+
+Where the numbers come from, so anyone can recompute them:
+- every per-condition outcome (improvement, CI, success, recovery, episode counts, tests,
+  oracle analysis, distribution) from the *episode records* of metrics.json, never from the
+  summary fields stored beside them (those are only cross-checked);
+- estimation error (RMSE), pull statistics (missed grasps) and the exposure re-check from the
+  bag: true meshes, estimates and pulls are matched by header stamp, the target is the bag's
+  ``/tissue/target``, decoded with the same codecs and exposure function the runner uses.
+
+The package runs downward: load (files) -> stats -> summary (typed, schema) -> text, plots.
+
+``python -m tissue_runner.report RUN_DIR``
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import replace
+from pathlib import Path
+
+from ..metrics import load_metrics
+from ..steplog import StepLog
+from .findings import paper_inconsistencies
+from .load import BAG_FOLDER, METRICS_FILE, exposures_from_log
+from .plots import draw_plots
+from .schema import RunSummary, to_dict
+from .summary import summarise_folder
+from .text import report_text
+
+__all__ = ["RunSummary", "build_report", "main", "paper_inconsistencies",
+           "recompute_metrics_from_bag", "summarise_run", "to_dict"]
+
+
+def recompute_metrics_from_bag(condition_dir: Path) -> list[list[float]]:
+    """Each episode's exposures (metrics.json order) recomputed from the bag's true meshes.
+
+    The true mesh of each recorded stamp is decoded from ``bag/`` (float32, as the runner
+    decodes it) and scored with ``tissue_sim.exposure.exposure`` against the target decoded
+    from the bag's ``/tissue/target``: the result must equal metrics.json exactly. ValueError
+    if the bag lacks the target or a recorded stamp.
+    """
+    condition_dir = Path(condition_dir)
+    _, records = load_metrics(condition_dir / METRICS_FILE)
+    return exposures_from_log(records, StepLog.from_bag(condition_dir / BAG_FOLDER))
+
+
+def summarise_run(run_dir: Path) -> RunSummary:
+    """Every number of the report, from the per-condition metrics.json files and bags.
+
+    Deterministic: the same run folder gives the same summary (no clock, no absolute paths).
+    """
+    return summarise_folder(Path(run_dir))[0]
+
+
+def build_report(run_dir: Path) -> RunSummary:
+    """Write run_dir/summary.json, run_dir/report.md and run_dir/plots/*.png; return the summary."""
+    run_dir = Path(run_dir)
+    summary, loaded = summarise_folder(run_dir)
+    scenarios = {name: replace(s, plots=draw_plots(run_dir, name, s, loaded[name]))
+                 for name, s in summary.scenarios.items()}
+    summary = replace(summary, scenarios=scenarios, paper_inconsistencies=paper_inconsistencies())
+    (run_dir / "report.md").write_text(report_text(summary))
+    (run_dir / "summary.json").write_text(json.dumps(to_dict(summary), indent=1, allow_nan=False))
+    return summary
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("run_dir", type=Path,
+                        help="run folder holding <scenario>/<condition>/metrics.json")
+    args = parser.parse_args(argv)
+    if not args.run_dir.is_dir():
+        parser.error(f"{args.run_dir} is not a folder")
+    summary = build_report(args.run_dir)
+    failed = [c.check for s in summary.scenarios.values() for c in s.consistency
+              if c.passed is False]
+    print(f"wrote {args.run_dir / 'report.md'}, summary.json and plots/ "
+          f"({len(summary.scenarios)} scenario(s), {len(failed)} failed check(s))")

@@ -1,0 +1,81 @@
+"""The study's definition: its conditions, their names and order, the planning budgets and the
+scenario order. Plain data; nothing from the runner, no rclpy.
+
+The experiment runs these conditions and the report reads them back by name, so a condition's
+identity (method, steps, candidates) is this typed value, never a name taken apart.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from tissue_estimator.estimators import METHODS
+from tissue_sim.scenarios import SCENARIOS
+
+DEFAULT_CANDIDATES = 200
+"""The paper's planning budget: candidate pulls per step in the main conditions."""
+BUDGETS = (500, 1000, 2000)
+"""The oracle analysis' larger budgets (single step), beside DEFAULT_CANDIDATES."""
+STEP_COUNTS = (1, 2)
+SCENARIO_ORDER = tuple(SCENARIOS)
+"""Scenarios in the order they run and are reported: the paper's first."""
+REFERENCE_METHOD = "oracle"
+"""The estimator the others are measured against (it passes the true mesh on)."""
+
+_ROLE_ORDER = (REFERENCE_METHOD, "learned", "pca_map", "naive")
+METHOD_ORDER = tuple(sorted(METHODS, key=lambda m: (_ROLE_ORDER + (m,)).index(m)))
+"""``tissue_estimator.estimators.METHODS`` in the study's order: the reference first, then
+the paper's estimator, ours, the baseline, then any other method."""
+
+
+@dataclass(frozen=True)
+class Condition:
+    """One condition of the study: how the graph is set up for all its episodes."""
+
+    method: str
+    steps: int
+    num_candidates: int = DEFAULT_CANDIDATES
+    fuse: str | None = None
+    """Observation fusion in the estimator, where the condition sets it (None: the node's)."""
+    objective: str | None = None
+    """Planner objective, where the condition sets it (None: the node's)."""
+
+    @property
+    def name(self) -> str:
+        """The condition's folder and table name, e.g. ``pca_map_2step``,
+        ``oracle_1step_2000cand``."""
+        name = f"{self.method}_{self.steps}step"
+        if self.num_candidates != DEFAULT_CANDIDATES:
+            name += f"_{self.num_candidates}cand"
+        for key in ("fuse", "objective"):
+            if getattr(self, key) is not None:
+                name += f"_{key}-{getattr(self, key)}"
+        return name
+
+
+def main_condition(method: str, steps: int) -> Condition:
+    """The paper's setting for an estimator and a step count (DEFAULT_CANDIDATES candidates)."""
+    return Condition(method, steps)
+
+
+ORACLE_BASELINE = main_condition(REFERENCE_METHOD, 1)
+"""The oracle analysis' DEFAULT_CANDIDATES point: the main single-step oracle condition."""
+
+
+def budget_conditions() -> list[Condition]:
+    """The oracle analysis' points, smallest budget (ORACLE_BASELINE) first."""
+    return [ORACLE_BASELINE] + [Condition(REFERENCE_METHOD, 1, n) for n in BUDGETS]
+
+
+def conditions() -> list[Condition]:
+    """The study's conditions, in the order they run and are reported."""
+    main = [main_condition(m, s) for s in STEP_COUNTS for m in METHOD_ORDER]
+    return main + budget_conditions()[1:]
+
+
+def condition_names() -> list[str]:
+    return [c.name for c in conditions()]
+
+
+def condition_named(name: str) -> Condition | None:
+    """The study's condition of that name, None for a name the study does not define."""
+    return next((c for c in conditions() if c.name == name), None)
