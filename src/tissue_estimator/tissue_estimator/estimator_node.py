@@ -22,6 +22,7 @@ from sensor_msgs.msg import PointCloud2
 from tissue_sim import interfaces as ifc
 from tissue_sim.codecs import MessageError, decode_mesh, decode_observation, encode_mesh, stamp_to_ns
 from tissue_sim.observation import NOISE_STD, Observation
+from tissue_sim.scenarios import SCENARIOS
 from tissue_sim.throttle import WARN_PERIOD, RateLimiter, fault_kind
 
 from .estimators import METHODS, make_estimator
@@ -38,7 +39,7 @@ class EstimatorNode(Node):
         p = partial(ifc.declare, self)
         method = p("method", "learned", "estimator: " + " | ".join(METHODS))
         scenario = p("scenario", "paper", "state distribution, picks the shipped model: "
-                                          "paper | beyond_edge")
+                                          + " | ".join(SCENARIOS))
         model_path = p("model_path", "", "model file for learned / pca_map; empty = the model "
                                          "shipped for the scenario")
         noise_std = p("noise_std", NOISE_STD, "observation noise std that pca_map assumes")
