@@ -13,7 +13,7 @@ from scipy import stats
 
 from fixtures import make_report_golden
 
-from tissue_runner import report
+from tissue_runner import params, report
 from tissue_runner.metrics import EpisodeRecord, RunInfo, write_metrics
 from tissue_runner.recorder import BagRecorder
 from tissue_sim.codecs import encode_mesh, encode_pull, encode_target, ns_to_stamp
@@ -319,3 +319,17 @@ def test_report_reproduces_the_golden_outputs(run: dict, tmp_path: Path):
     got = make_report_golden.report_outputs(run_dir)
     for name, text in got.items():
         assert text == (make_report_golden.GOLDEN / name).read_text(), name
+
+
+def test_pulls_are_judged_with_the_runs_own_grasp_tolerance(run: dict, tmp_path: Path):
+    """The tolerance comes from the condition's merged params (params.py), default otherwise."""
+    folder = tmp_path / "wide" / "paper" / "learned_1step"
+    shutil.copytree(run["dir"] / "paper" / "learned_1step", folder)
+    merged = params.load_params()
+    merged[params.SIM]["ros__parameters"]["grasp_tolerance"] = 5.0  # the off-sheet grasp lands
+    params.write_params(merged, folder / params.PARAMS_FILE)
+    bag = report.to_dict(report.summarise_run(tmp_path / "wide"))[
+        "scenarios"]["paper"]["conditions"]["learned_1step"]["bag"]
+    assert bag["grasp_tolerance"] == 5.0 and bag["missed_grasps"] == 0
+    default = run["summary"]["scenarios"]["paper"]["conditions"]["learned_1step"]["bag"]
+    assert default["grasp_tolerance"] == 0.05 and default["missed_grasps"] == 1

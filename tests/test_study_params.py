@@ -1,0 +1,105 @@
+"""The study's definition and the graph's parameter handling, and that the runner package's
+modules import downward only."""
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+from conftest import REPO
+from tissue_estimator.estimators import METHODS
+from tissue_runner import params, study
+from tissue_runner.study import Condition
+from tissue_sim.scenarios import SCENARIOS
+
+
+def test_conditions_are_typed_values_whose_names_read_back():
+    names = study.condition_names()
+    assert len(names) == len(set(names)) == len(METHODS) * len(study.STEP_COUNTS) + len(study.BUDGETS)
+    for c in study.conditions():
+        assert study.condition_named(c.name) == c
+    assert study.condition_named("pca_map_2step") == Condition("pca_map", 2, 200)
+    assert study.condition_named("oracle_1step_2000cand") == Condition("oracle", 1, 2000)
+    assert study.condition_named("pca_map") is None and study.condition_named("bogus_1step") is None
+    assert Condition("learned", 1, fuse="kalman").name == "learned_1step_fuse-kalman"
+    assert Condition("learned", 1, fuse="kalman") != Condition("learned", 1)
+    # One list of methods and scenarios: the estimator's and the simulator's.
+    assert sorted(study.METHOD_ORDER) == sorted(METHODS) and study.METHOD_ORDER[0] == "oracle"
+    assert study.SCENARIO_ORDER == tuple(SCENARIOS)
+    assert [c.num_candidates for c in study.budget_conditions()] == [200, *study.BUDGETS]
+
+
+def test_condition_params_set_each_node_and_leave_the_base_alone():
+    base = params.load_params()
+    merged = params.condition_params(base, "beyond_edge", 7, 3, Condition("pca_map", 2, 500))
+    assert params.node_value(merged, params.ESTIMATOR, "method") == "pca_map"
+    assert params.node_value(merged, params.PLANNER, "num_candidates") == 500
+    run = merged[params.RUNNER]["ros__parameters"]
+    assert (run["episodes"], run["steps"], run["seed"], run["scenario"], run["progress"]) == \
+        (3, 2, 7, "beyond_edge", False)
+    assert base == params.load_params()  # the input is untouched
+    unchanged = params.with_overrides(base)
+    assert unchanged == base and unchanged is not base
+
+
+def test_run_params_read_what_the_graph_wrote(tmp_path: Path):
+    base = params.with_overrides(params.load_params(), steps=2, seed=3)
+    base[params.SIM]["ros__parameters"]["grasp_tolerance"] = 0.08
+    params.write_params(params.consistent(base, tmp_path), tmp_path / params.PARAMS_FILE)
+    read = params.run_params(tmp_path)
+    assert params.node_value(read, params.SIM, "grasp_tolerance") == 0.08
+    assert params.node_value(read, params.SIM, "pulls_per_episode") == 2
+    assert params.node_value(read, params.SIM, "missing", "default") == "default"
+    assert params.run_params(tmp_path / "nowhere") == {}
+    (tmp_path / "bad.yaml").write_text("- a list\n- of nodes\n")
+    with pytest.raises(ValueError, match="one block per node"):
+        params.load_params(tmp_path / "bad.yaml")
+    (tmp_path / "broken.yaml").write_text("a: [\n")
+    with pytest.raises(ValueError, match="not YAML"):
+        params.load_params(tmp_path / "broken.yaml")
+
+
+def _imports(path: Path, package: str) -> set[str]:
+    """The project modules a module imports (absolute names; relative imports resolved)."""
+    # The module's dotted name; a package's __init__ resolves relative imports inside itself.
+    parts = list(path.relative_to(REPO / "src" / package).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts[-1] = "x"
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom):
+            base = ".".join(parts[:-node.level]) if node.level else ""
+            name = f"{base}.{node.module}" if base and node.module else (node.module or base)
+            out |= {name} | {f"{name}.{a.name}" for a in node.names}
+        elif isinstance(node, ast.Import):
+            out |= {a.name for a in node.names}
+    return {m for m in out if m.startswith("tissue_")}
+
+
+def test_project_imports_have_no_cycles():
+    modules: dict[str, set[str]] = {}
+    for package in ("tissue_sim", "tissue_estimator", "tissue_planner", "tissue_runner"):
+        for path in (REPO / "src" / package / package).rglob("*.py"):
+            name = ".".join(path.relative_to(REPO / "src" / package).with_suffix("").parts)
+            modules[name.removesuffix(".__init__")] = _imports(path, package)
+    graph = {m: {d for d in deps if d in modules and d != m} for m, deps in modules.items()}
+    # A package's __init__ re-exporting its modules is not a cycle through them.
+    graph = {m: {d for d in deps if not m.startswith(d + ".")} for m, deps in graph.items()}
+    state: dict[str, int] = {}
+
+    def visit(m: str, path: list[str]) -> None:
+        state[m] = 1
+        for d in graph[m]:
+            assert state.get(d) != 1, "import cycle: " + " -> ".join(path + [m, d])
+            if d not in state:
+                visit(d, path + [m])
+        state[m] = 2
+
+    for m in graph:
+        if m not in state:
+            visit(m, [])
+    assert not any(d.startswith("tissue_runner") for d in graph["tissue_runner.study"])
+    report_modules = [m for m in graph if m.startswith("tissue_runner.report")]
+    assert len(report_modules) > 5
+    assert not any("tissue_runner.experiment" in graph[m] for m in report_modules)
