@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import pytest
 
+from tissue_sim import topics
 from tissue_sim.codecs import MessageError, ResetReply, decode_reset_reply, encode_reset_reply
 
 
@@ -31,3 +32,14 @@ def test_malformed_reset_replies_are_named(text, reason):
 def test_a_scenario_that_is_not_one_word_cannot_be_encoded():
     with pytest.raises(MessageError, match="one word"):
         encode_reset_reply(ResetReply(0, 1, 0, "two words", 1))
+def test_names_are_relative_and_resolve_per_namespace():
+    for name in topics.CONTRACT_NAMES:
+        assert not name.startswith("/") and name.startswith("tissue/")
+    assert topics.resolve(topics.MESH_TRUE_TOPIC) == "/tissue/mesh_true"
+    assert topics.resolve(topics.MESH_TRUE_TOPIC, "/left_arm") == "/left_arm/tissue/mesh_true"
+    assert topics.resolve(topics.RESET_SERVICE, "/a/b/") == "/a/b/tissue/reset"
+    assert topics.resolve("/camera/points", "/a") == "/camera/points"  # absolute names stay
+    assert topics.contract_name("/left_arm/tissue/mesh_true") == topics.MESH_TRUE_TOPIC
+    assert topics.contract_name("/tissue/observation") == topics.OBSERVATION_TOPIC
+    assert topics.contract_name("/tissue/observation_raw") is None
+    assert topics.contract_name("/camera/points") is None

@@ -116,7 +116,8 @@ def _completed(metrics: Path) -> int:
 
 def test_killed_estimator_is_reported_and_the_bag_survives(start_node, tmp_path):
     out = tmp_path / "run"
-    sim = start_node("tissue-sim", "--ros-args", "-p", "pulls_per_episode:=1", "-p", "seed:=2")
+    # As from four terminals: only the runner knows steps, it sets the simulator's budget.
+    sim = start_node("tissue-sim", "--ros-args", "-p", "seed:=2")
     est = start_node("tissue-estimator", "--ros-args", "-p", "method:=oracle")
     plan = start_node("tissue-planner", "--ros-args", "-p", "num_candidates:=50")
     runner = start_node("tissue-runner", "--ros-args", "-p", "episodes:=100", "-p", "steps:=1",
@@ -137,12 +138,13 @@ def test_killed_estimator_is_reported_and_the_bag_survives(start_node, tmp_path)
     for r in done:  # nothing recorded before the failure is lost
         assert set(r.stamps) <= stamps
     assert sim.alive() and plan.alive()
+    assert "pulls_per_episode = 1 from the next reset" in sim.log()
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_runner_closes_its_bag_on_signals(start_node, tmp_path, sig):
     out = tmp_path / "run"
-    start_node("tissue-sim", "--ros-args", "-p", "pulls_per_episode:=1")
+    start_node("tissue-sim", "--ros-args")
     start_node("tissue-estimator", "--ros-args", "-p", "method:=naive")
     start_node("tissue-planner", "--ros-args", "-p", "num_candidates:=50")
     runner = start_node("tissue-runner", "--ros-args", "-p", "episodes:=1000", "-p", "steps:=1",

@@ -29,7 +29,17 @@ class RemoteParameters:
         self._spin_until = spin_until
         self.timeout = timeout
 
+    def exists(self, node_name: str) -> bool:
+        """Whether the graph has the node (the caller has waited for discovery)."""
+        namespace, _, name = node_name.rpartition("/")
+        if not node_name.startswith("/"):
+            own = self._node.get_namespace().rstrip("/")
+            namespace = f"{own}/{namespace}" if namespace else own
+        return (name, namespace or "/") in self._node.get_node_names_and_namespaces()
+
     def _call(self, srv_type, node_name: str, service: str, request):
+        if not self.exists(node_name):
+            return None
         client = self._node.create_client(srv_type, f"{node_name}/{service}")
         try:
             if not self._spin_until(client.service_is_ready, self.timeout):
@@ -56,6 +66,7 @@ class RemoteParameters:
         request = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
         result = self._call(SetParameters, node_name, "set_parameters", request)
         if result is None:
-            return f"{node_name} did not answer on its parameter service within {self.timeout:.1f} s"
+            return (f"{node_name} did not answer on its parameter service within "
+                    f"{self.timeout:.1f} s" if self.exists(node_name) else f"no node {node_name}")
         outcome = result.results[0]
         return None if outcome.successful else (outcome.reason or "refused")

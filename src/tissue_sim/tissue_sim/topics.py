@@ -9,13 +9,13 @@ from __future__ import annotations
 
 FRAME_ID = "tissue"
 
-OBSERVATION_TOPIC = "/tissue/observation"
-MESH_TRUE_TOPIC = "/tissue/mesh_true"
-MESH_ESTIMATE_TOPIC = "/tissue/mesh_estimate"
-PULL_COMMAND_TOPIC = "/tissue/pull_command"
-TARGET_TOPIC = "/tissue/target"
-MARKERS_TOPIC = "/tissue/markers"
-RESET_SERVICE = "/tissue/reset"
+OBSERVATION_TOPIC = "tissue/observation"
+MESH_TRUE_TOPIC = "tissue/mesh_true"
+MESH_ESTIMATE_TOPIC = "tissue/mesh_estimate"
+PULL_COMMAND_TOPIC = "tissue/pull_command"
+TARGET_TOPIC = "tissue/target"
+MARKERS_TOPIC = "tissue/markers"
+RESET_SERVICE = "tissue/reset"
 
 CONTRACT_NAMES = (OBSERVATION_TOPIC, MESH_TRUE_TOPIC, MESH_ESTIMATE_TOPIC, PULL_COMMAND_TOPIC,
                   TARGET_TOPIC, MARKERS_TOPIC, RESET_SERVICE)
