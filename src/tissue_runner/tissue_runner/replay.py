@@ -64,9 +64,11 @@ def split_ros_args(argv: list[str]) -> tuple[list[str], list[str]]:
 
 
 def replay_live(bag: Path, topics: list[str] | None, remaps: dict[str, str], rate: float,
-                ros_args: list[str] | None = None) -> int:
+                ros_args: list[str] | None = None, wait: float = 5.0) -> int:
     """Republish the bag's messages; ``ros_args`` is the command line rclpy reads (program
-    name first), e.g. ``[prog, "--ros-args", "-r", "__ns:=/left_arm"]``."""
+    name first), e.g. ``[prog, "--ros-args", "-r", "__ns:=/left_arm"]``. Publishing starts once
+    every topic has a subscriber, or after ``wait`` seconds (DDS discovery takes a moment, and
+    messages sent before it are lost)."""
     import rclpy
 
     from tissue_sim import interfaces as ifc
@@ -87,7 +89,11 @@ def replay_live(bag: Path, topics: list[str] | None, remaps: dict[str, str], rat
                     qos = ifc.LATCHED if contract_name(c.topic) == TARGET_TOPIC else ifc.RELIABLE
                     pubs[c.topic] = node.create_publisher(message_class(c.msgtype),
                                                           remaps.get(c.topic, c.topic), qos)
-            time.sleep(1.0)  # let subscribers discover the publishers before the first message
+            deadline = time.monotonic() + wait
+            while (time.monotonic() < deadline
+                   and not all(pub.get_subscription_count() for pub in pubs.values())):
+                time.sleep(0.05)
+            time.sleep(0.5)  # the subscribers match this publisher shortly after it matches them
             start_wall, start_bag = time.monotonic(), None
             for conn, stamp, data in reader.messages(connections=conns):
                 start_bag = stamp if start_bag is None else start_bag
@@ -165,6 +171,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--rate", type=float, default=1.0, help="playback speed factor")
     parser.add_argument("--topics", nargs="+", help="replay only these topics (default: all)")
     parser.add_argument("--remap", nargs="+", default=[], metavar="FROM:=TO")
+    parser.add_argument("--wait", type=float, default=5.0,
+                        help="seconds to wait for a subscriber on every topic before replaying")
     parser.add_argument("--offline-estimate", type=Path, metavar="OUT",
                         help="re-estimate every observation into the new bag OUT, without DDS")
     parser.add_argument("--method", default="learned", choices=METHODS,
@@ -184,7 +192,7 @@ def main(argv: list[str] | None = None) -> None:
         print(f"wrote {args.offline_estimate}: {counts}")
         sys.exit(0)
     sys.exit(replay_live(args.bag, args.topics, _parse_remaps(args.remap), args.rate,
-                         [parser.prog, *ros]))
+                         [parser.prog, *ros], args.wait))
 
 
 if __name__ == "__main__":
