@@ -50,3 +50,28 @@ def test_a_running_planner_refuses_a_parameter_change(start_node, client):
     client.spin_until(future.done, 20, "the get_parameters answer")
     value = future.result().values[0]
     assert value.type == ParameterType.PARAMETER_INTEGER and value.integer_value == 123
+
+
+def test_the_simulator_takes_pulls_per_episode_at_run_time_and_refuses_the_rest(start_node, client):
+    from std_srvs.srv import Trigger
+
+    from tissue_sim import interfaces as ifc
+    from tissue_sim.codecs import decode_reset_reply
+
+    start_node("tissue-sim", "--ros-args", "-p", "seed:=2")
+    cli = client.node.create_client(SetParameters, "tissue_sim/set_parameters")
+    client.spin_until(cli.service_is_ready, 30, "the simulator's parameter service")
+
+    def set_one(name: str, value):
+        future = cli.call_async(SetParameters.Request(
+            parameters=[Parameter(name, value=value).to_parameter_msg()]))
+        client.spin_until(future.done, 20, "the set_parameters answer")
+        return future.result().results[0]
+
+    assert decode_reset_reply(client.call(Trigger, ifc.RESET_SERVICE).message).pulls_per_episode == 0
+    assert set_one("pulls_per_episode", 3).successful
+    refused = set_one("pulls_per_episode", -1)
+    assert not refused.successful and "integer >= 0" in refused.reason
+    assert not set_one("seed", 5).successful  # read-only
+    reply = decode_reset_reply(client.call(Trigger, ifc.RESET_SERVICE).message)
+    assert (reply.episode, reply.seed, reply.pulls_per_episode) == (1, 2, 3)  # from the next reset
