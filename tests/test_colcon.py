@@ -13,7 +13,8 @@ from conftest import REPO
 
 ENTRY_POINTS = {"tissue_sim": ["tissue-sim"], "tissue_estimator": ["tissue-estimator", "tissue-train"],
                 "tissue_planner": ["tissue-planner"],
-                "tissue_runner": ["tissue-runner", "tissue-graph", "tissue-replay", "tissue-experiment"]}
+                "tissue_runner": ["tissue-runner", "tissue-graph", "tissue-replay", "tissue-experiment",
+                                  "tissue-report"]}
 
 
 def test_colcon_build_installs_every_package(tmp_path: Path):
@@ -33,4 +34,6 @@ def test_colcon_build_installs_every_package(tmp_path: Path):
         for script in scripts:
             assert (prefix / "lib" / package / script).exists(), f"{package}: {script} missing"
     assert (tmp_path / "install" / "tissue_sim" / "share" / "tissue_sim" / "config" / "sim.yaml").exists()
+    # Subpackages are installed too: the report is the package tissue_runner.report.
+    assert list((tmp_path / "install" / "tissue_runner").rglob("tissue_runner/report/__init__.py"))
     shutil.rmtree(tmp_path / "build", ignore_errors=True)

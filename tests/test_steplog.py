@@ -132,3 +132,32 @@ def test_pull_outcomes_follow_the_simulators_rule():
     assert log.pull_outcome(3, tolerance=0.05) == "absent"
     del log.true[0]
     assert log.pull_outcome(0, tolerance=0.05) == "absent"
+
+
+def test_a_live_runs_log_equals_the_log_of_its_bag(start_node, client, tmp_path: Path):
+    """A subscriber's StepLog of a graph run and StepLog.from_bag of the runner's bag agree."""
+    from geometry_msgs.msg import PolygonStamped
+    from nav_msgs.msg import Path as PathMsg
+    from sensor_msgs.msg import PointCloud2
+
+    from tissue_sim import interfaces as ifc
+
+    live = StepLog()
+    topics = {ifc.OBSERVATION_TOPIC: PointCloud2, ifc.MESH_TRUE_TOPIC: PointCloud2,
+              ifc.MESH_ESTIMATE_TOPIC: PointCloud2, ifc.PULL_COMMAND_TOPIC: PathMsg}
+    subs = [client.node.create_subscription(cls, topic, lambda m, t=topic: live.add(t, m),
+                                            ifc.RELIABLE) for topic, cls in topics.items()]
+    client.node.create_subscription(PolygonStamped, ifc.TARGET_TOPIC,
+                                    lambda m: live.add(ifc.TARGET_TOPIC, m), ifc.LATCHED)
+    start_node("tissue-sim")
+    start_node("tissue-estimator", "--ros-args", "-p", "method:=naive")
+    start_node("tissue-planner")
+    client.spin_until(lambda: all(s.get_publisher_count() for s in subs), 30, "every publisher")
+    runner = start_node("tissue-runner", "--ros-args", "-p", "episodes:=2", "-p", "steps:=2",
+                        "-p", f"output:={tmp_path / 'run'}", "-p", "progress:=false")
+    client.spin_until(lambda: runner.proc.poll() is not None, 120, "the runner to finish")
+    assert runner.proc.returncode == 0, runner.log()
+    client.spin_for(0.5)
+    recorded = StepLog.from_bag(tmp_path / "run" / "bag")
+    assert len(recorded.true) == 2 * 3 and len(recorded.pulls) == 2 * 3
+    _assert_equal(live, recorded)
