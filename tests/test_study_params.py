@@ -103,3 +103,16 @@ def test_project_imports_have_no_cycles():
     report_modules = [m for m in graph if m.startswith("tissue_runner.report")]
     assert len(report_modules) > 5
     assert not any("tissue_runner.experiment" in graph[m] for m in report_modules)
+
+
+def test_a_bad_params_file_is_one_error_line(tmp_path: Path, capsys: pytest.CaptureFixture):
+    from tissue_runner import experiment, graph
+
+    (tmp_path / "bad.yaml").write_text("- not\n- node blocks\n")
+    for main in (experiment.main, graph.main):
+        with pytest.raises(SystemExit) as stop:
+            main(["--params", str(tmp_path / "bad.yaml"), "--root" if main is experiment.main
+                  else "--output", str(tmp_path / "out")])
+        assert stop.value.code == 2
+        assert "bad.yaml: expected one block per node" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()

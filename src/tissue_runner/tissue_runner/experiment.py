@@ -17,6 +17,7 @@ import threading
 import time
 from datetime import datetime
 from pathlib import Path
+from typing import Any
 
 from tqdm import tqdm
 
@@ -61,7 +62,7 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
     base = load_params(params_file)
     chosen = [c for c in conditions() if only is None or c.name in only]
     plan = [(s, c) for s in scenarios for c in chosen]
-    record = {"seed": seed, "episodes": episodes, "scenarios": scenarios,
+    record: dict[str, Any] = {"seed": seed, "episodes": episodes, "scenarios": scenarios,
               "conditions": {s: [c.name for c in chosen] for s in scenarios},
               "elapsed_s": {}, "exit_codes": {}, "machine": machine(),
               "started": datetime.now().isoformat(timespec="seconds"), "jobs": jobs}
@@ -139,6 +140,10 @@ def main(argv: list[str] | None = None) -> None:
                         help="run only these conditions (default: all)")
     args = parser.parse_args(argv)
     episodes = 10 if args.quick else args.episodes
+    try:
+        load_params(args.params)  # a bad file is one error line, before any graph starts
+    except (OSError, ValueError) as err:
+        parser.error(str(err))
     run_dir = args.root / (args.run or f"experiment-{datetime.now():%Y%m%d-%H%M%S}")
     if run_dir.exists() and any(run_dir.iterdir()):
         parser.error(f"{run_dir} exists and is not empty; choose another --run")
