@@ -20,8 +20,10 @@ SCENARIO_ORDER = tuple(SCENARIOS)
 """Scenarios in the order they run and are reported: the paper's first."""
 REFERENCE_METHOD = "oracle"
 """The estimator the others are measured against (it passes the true mesh on)."""
+PAPER_METHOD = "learned"
+"""The paper's estimator."""
 
-_ROLE_ORDER = (REFERENCE_METHOD, "learned", "pca_map", "naive")
+_ROLE_ORDER = (REFERENCE_METHOD, PAPER_METHOD, "pca_map", "naive")
 METHOD_ORDER = tuple(sorted(METHODS, key=lambda m: (_ROLE_ORDER + (m,)).index(m)))
 """``tissue_estimator.estimators.METHODS`` in the study's order: the reference first, then
 the paper's estimator, ours, the baseline, then any other method."""

@@ -3,14 +3,14 @@ generated from the numbers."""
 from __future__ import annotations
 
 from ..metrics import IMPROVABLE_BELOW, SUCCESS_THRESHOLD
-from ..study import (BUDGETS, DEFAULT_CANDIDATES, METHOD_ORDER, REFERENCE_METHOD, STEP_COUNTS,
-                     condition_named, main_condition)
+from ..study import (BUDGETS, DEFAULT_CANDIDATES, METHOD_ORDER, PAPER_METHOD, REFERENCE_METHOD,
+                     STEP_COUNTS, condition_named, main_condition)
 from . import fmt, stats
 from .paper import PAPER
 from .schema import BagStats, ConditionSummary, ScenarioSummary, TestResult
-from .summary import PAPER_METHOD
 
 _COMPARED_WITH = (REFERENCE_METHOD, "pca_map", "naive")
+"""The estimators whose test against PAPER_METHOD is put in words, in report.md's order."""
 
 
 def _ordered(s: ScenarioSummary, steps: int, key: str, reverse: bool) -> list[tuple[str, float]]:

@@ -17,13 +17,13 @@ from tissue_sim.grid import TRIANGLES
 
 from ..metrics import IMPROVABLE_BELOW, SUCCESS_THRESHOLD, EpisodeRecord
 from ..steplog import StepLog
-from ..study import METHOD_ORDER, ORACLE_BASELINE, condition_names, main_condition
+from ..study import METHOD_ORDER, ORACLE_BASELINE, PAPER_METHOD, condition_names, main_condition
 from .load import LoadedCondition
 from .schema import Distribution, OracleAnalysis, ScenarioSummary
 from .stats import paired_arrays
 
 DPI = 110
-EPISODES_OF = main_condition("learned", 2)
+EPISODES_OF = main_condition(PAPER_METHOD, 2)
 """The condition whose episodes are drawn, where it has a bag."""
 
 

@@ -14,9 +14,9 @@ import numpy as np
 from ..metrics import (FULLY_EXPOSED, IMPROVABLE_BELOW, SUCCESS_THRESHOLD, EpisodeRecord,
                        summarise)
 from ..steplog import ABSENT
-from ..study import (BUDGETS, DEFAULT_CANDIDATES, ORACLE_BASELINE, REFERENCE_METHOD, STEP_COUNTS,
-                     METHOD_ORDER, Condition, budget_conditions, condition_names, conditions,
-                     main_condition)
+from ..study import (BUDGETS, DEFAULT_CANDIDATES, METHOD_ORDER, ORACLE_BASELINE, PAPER_METHOD,
+                     REFERENCE_METHOD, STEP_COUNTS, Condition, budget_conditions, condition_names,
+                     conditions, main_condition)
 from . import stats
 from .checks import consistency
 from .load import LoadedCondition, exposures_from_log, load_scenario, read_json, scenarios_of
@@ -27,9 +27,8 @@ from .schema import (BagStats, ConditionSummary, Definitions, Distribution, Hist
 
 NEAR_FULLY_EXPOSED = 0.99
 """A second, looser reading of the paper's 'exposure_0 ~ 1.0'."""
-PAPER_METHOD = "learned"
-"""The paper's estimator, tested against each other one."""
 _TESTED_AGAINST = (REFERENCE_METHOD, "naive", "pca_map")
+"""The estimators PAPER_METHOD is t-tested against, in summary.json's order."""
 
 Loaded = dict[str, LoadedCondition]
 

@@ -159,13 +159,12 @@ def _consistency_section(s: ScenarioSummary) -> list[str]:
     if not rows:
         return lines + ["Nothing to check.", ""]
     lines += fmt.table(["check", "result", "numbers"], rows)
-    bound = [c for c in s.consistency if c.kind == SUCCESS_BOUND and c.condition is not None]
+    bound = [c.condition for c in s.consistency if c.kind == SUCCESS_BOUND and c.condition]
     if bound:
         per = s.conditions
         lines += ["Success rate <= improvable share, per condition: " + "; ".join(
-            f"{c.condition} {fmt.pct(per[c.condition].success_rate)} <= "
-            f"{fmt.pct(per[c.condition].initial.improvable_share)}"
-            for c in bound if c.condition) + ".", ""]
+            f"{name} {fmt.pct(per[name].success_rate)} <= "
+            f"{fmt.pct(per[name].initial.improvable_share)}" for name in bound) + ".", ""]
     return lines
 
 
