@@ -98,7 +98,7 @@ class RunnerNode(Node):
             raise ValueError(f"need steps >= 1 and episodes >= 0, got steps={self.steps}, "
                              f"episodes={self.episodes}")
 
-        self.log = StepLog()
+        self.steplog = StepLog()
         self._started = time.monotonic()
         self._warnings = ThrottledWarnings(self.get_logger().warning)
         self._subs = {topic: self.create_subscription(cls, topic, self._receiver(topic, cls), qos,
@@ -127,7 +127,7 @@ class RunnerNode(Node):
             if topic == ifc.MARKERS_TOPIC:
                 return  # our own
             try:
-                self.log.add(topic, deserialize_message(data, cls))
+                self.steplog.add(topic, deserialize_message(data, cls))
             except MessageError as err:
                 self._warnings.warn(f"{self._resolved[topic]}: unusable message recorded: {err}")
         return on_message
@@ -180,8 +180,8 @@ class RunnerNode(Node):
 
     def _run_episode(self, index: int) -> EpisodeMachine:
         self._check_alone()
-        self.log.clear()
-        machine = EpisodeMachine(index, self.steps, self.log, self._silence,
+        self.steplog.clear()
+        machine = EpisodeMachine(index, self.steps, self.steplog, self._silence,
                                  Expected(self.seed, self.scenario, self.steps),
                                  self.step_timeout, self.final_grace, time.monotonic())
         reply = self._reset.call_async(Trigger.Request())
@@ -200,15 +200,16 @@ class RunnerNode(Node):
         return machine
 
     def _publish_markers(self, stamp: int) -> None:
-        assert self.log.target is not None
-        self._markers.publish(step_markers(ns_to_stamp(stamp), ifc.FRAME_ID, self.log.target,
-                                           self.log.true.get(stamp), self.log.estimates.get(stamp),
-                                           self.log.pulls.get(stamp)))
+        log = self.steplog
+        assert log.target is not None
+        self._markers.publish(step_markers(ns_to_stamp(stamp), ifc.FRAME_ID, log.target,
+                                           log.true.get(stamp), log.estimates.get(stamp),
+                                           log.pulls.get(stamp)))
 
     def run(self) -> int:
         """Run all episodes; returns the process exit code (0: every episode completed)."""
         log = self.get_logger()
-        if not self._spin_until(lambda: self.log.target is not None
+        if not self._spin_until(lambda: self.steplog.target is not None
                                 and self._reset.service_is_ready(),
                                 max(self.step_timeout, 10.0)):
             now = time.monotonic()
