@@ -11,7 +11,9 @@ import pytest
 from rclpy.serialization import serialize_message
 from scipy import stats
 
-from tissue_runner import report
+from fixtures import make_report_golden
+
+from tissue_runner import params, report
 from tissue_runner.metrics import EpisodeRecord, RunInfo, write_metrics
 from tissue_runner.recorder import BagRecorder
 from tissue_sim.codecs import encode_mesh, encode_pull, encode_target, ns_to_stamp
@@ -103,10 +105,11 @@ def write_synthetic_condition(folder: Path, method: str, steps: int, initial: li
     write_records(folder, method, steps, records, candidates)
 
 
-@pytest.fixture(scope="module")
-def run(tmp_path_factory: pytest.TempPathFactory) -> dict:
-    """One run folder: bags for three conditions, metrics for five more, three missing."""
-    run_dir = tmp_path_factory.mktemp("run")
+def write_synthetic_run(run_dir: Path) -> dict:
+    """One run folder: bags for three conditions, metrics for five more, three missing.
+
+    Deterministic (seeded episodes and gains), so tests/fixtures/report_golden holds what the
+    report makes of it."""
     scen = run_dir / "paper"
     bags = {"oracle_1step": write_bag_condition(scen / "oracle_1step", "oracle", 1),
             "learned_1step": write_bag_condition(scen / "learned_1step", "learned", 1,
@@ -126,7 +129,14 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> dict:
                   "elapsed_s": {"paper/oracle_1step": 12.5}, "total_elapsed_s": 99.0,
                   "machine": "2 cores, test machine", "started": "2026-01-01T00:00:00"}
     (run_dir / "experiment.json").write_text(json.dumps(experiment))
-    summary = report.build_report(run_dir)
+    return bags
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    run_dir = tmp_path_factory.mktemp("run")
+    bags = write_synthetic_run(run_dir)
+    summary = report.to_dict(report.build_report(run_dir))  # summary.json's content
     return {"dir": run_dir, "summary": summary, "bags": bags}
 
 
@@ -257,7 +267,7 @@ def test_consistency_checks_flag_an_inconsistent_run(run: dict, tmp_path: Path):
     metrics = json.loads((scen / "learned_1step" / "metrics.json").read_text())
     metrics["episode_records"][0]["exposures"][-1] -= 0.001
     (scen / "learned_1step" / "metrics.json").write_text(json.dumps(metrics))
-    summary = report.summarise_run(tmp_path / "bad")
+    summary = report.to_dict(report.summarise_run(tmp_path / "bad"))
     checks = {c["check"]: c["passed"] for c in summary["scenarios"]["paper"]["consistency"]}
     assert checks["oracle: 2-step mean improvement >= 1-step"] is False
     assert checks["naive_1step: success rate <= improvable share"] is False
@@ -296,4 +306,30 @@ def test_summary_is_deterministic(run: dict):
     built.pop("paper_inconsistencies")
     for s in built["scenarios"].values():
         s.pop("plots")
-    assert json.loads(json.dumps(report.summarise_run(run["dir"]))) == built
+    assert json.loads(json.dumps(report.to_dict(report.summarise_run(run["dir"])))) == built
+
+
+def test_report_reproduces_the_golden_outputs(run: dict, tmp_path: Path):
+    """summary.json, report.md and the plots' pixels equal those the report made of the same
+    synthetic run before its split into a package (tests/fixtures/report_golden)."""
+    run_dir = tmp_path / make_report_golden.RUN_NAME
+    shutil.copytree(run["dir"], run_dir, ignore=shutil.ignore_patterns(
+        "summary.json", "report.md", "plots"))
+    report.build_report(run_dir)
+    got = make_report_golden.report_outputs(run_dir)
+    for name, text in got.items():
+        assert text == (make_report_golden.GOLDEN / name).read_text(), name
+
+
+def test_pulls_are_judged_with_the_runs_own_grasp_tolerance(run: dict, tmp_path: Path):
+    """The tolerance comes from the condition's merged params (params.py), default otherwise."""
+    folder = tmp_path / "wide" / "paper" / "learned_1step"
+    shutil.copytree(run["dir"] / "paper" / "learned_1step", folder)
+    merged = params.load_params()
+    merged[params.SIM]["ros__parameters"]["grasp_tolerance"] = 5.0  # the off-sheet grasp lands
+    params.write_params(merged, folder / params.PARAMS_FILE)
+    bag = report.to_dict(report.summarise_run(tmp_path / "wide"))[
+        "scenarios"]["paper"]["conditions"]["learned_1step"]["bag"]
+    assert bag["grasp_tolerance"] == 5.0 and bag["missed_grasps"] == 0
+    default = run["summary"]["scenarios"]["paper"]["conditions"]["learned_1step"]["bag"]
+    assert default["grasp_tolerance"] == 0.05 and default["missed_grasps"] == 1

@@ -1,4 +1,3 @@
-from glob import glob
 
 from setuptools import setup
 
@@ -8,6 +7,7 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=[PACKAGE],
+    package_dir={"": "."},
     package_data={PACKAGE: ['models/*.safetensors']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),

@@ -1,4 +1,3 @@
-from glob import glob
 
 from setuptools import setup
 
@@ -7,9 +6,9 @@ PACKAGE = "tissue_runner"
 setup(
     name=PACKAGE,
     version="0.1.0",
-    packages=[PACKAGE],
+    packages=[PACKAGE, f"{PACKAGE}.report"],
+    package_dir={"": "."},
     package_data={PACKAGE: ['config/*.yaml', 'config/*.json']},
-    include_package_data=True,
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),

@@ -15,9 +15,9 @@ import numpy as np
 
 from tissue_planner.planner import Planner, PlannerConfig
 from tissue_sim.observation import NOISE_STD, NUM_OBSERVED, Observation, observe
-from tissue_sim.physics import pull
+from tissue_sim.physics import nearest_vertex, pull
 from tissue_sim.scenarios import Scenario, sample_states
-from tissue_sim.world import GRASP_TOLERANCE, classify_pull
+from tissue_sim.world import GRASP_TOLERANCE, PullOutcome, pull_outcome
 
 MeshEstimator = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """(indices (M,), points (M, 2)) -> estimated (ROWS, COLS, 2) mesh the planner plans on."""
@@ -61,12 +61,11 @@ def rollouts(scenario: Scenario, rng: np.random.Generator, count: int, estimate:
             seen[-1].append(obs)
             plan = planner.plan(estimate(obs.indices, obs.points))
             g[k], p[k], d[k] = plan.grasp_vertex, plan.grasp_point, plan.displacement
-            outcome = classify_pull(current[k], plan.grasp_point, plan.release_point,
-                                    grasp_tolerance)
-            miss[k] = outcome.missed
-            if outcome.moves:
-                after[k] = pull(current[k], outcome.vertex, plan.displacement,
-                                drawn.relaxation(k))
+            vertex, distance = nearest_vertex(current[k], plan.grasp_point)
+            outcome = pull_outcome(distance, plan.displacement, grasp_tolerance)
+            miss[k] = outcome is PullOutcome.MISSED
+            if outcome is PullOutcome.MOVED:
+                after[k] = pull(current[k], vertex, plan.displacement, drawn.relaxation(k))
         states.append(after)
         grasps.append(g)
         points.append(p)
