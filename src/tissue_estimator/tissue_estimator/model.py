@@ -150,7 +150,6 @@ class LearnedInference:
 
     def __init__(self, model: LearnedModel) -> None:
         pca, w = model.pca, model.weights
-        self.model = model
         self.pca = pca
         self.scale = np.float32(model.config["input_scale"])
         self.map_solver = (MapSolver(pca, float(model.config["noise_std"]))
@@ -180,7 +179,7 @@ class LearnedInference:
         features[:, :2] = (np.asarray(points, dtype=np.float32) - self._mean[idx]) / self.scale
         features[:, 2] = 1.0
         hidden = self._b0 + features.reshape(-1) @ self._first_vertex[idx].reshape(-1, self._b0.size)
-        if self.map_solver is not None:
+        if self.map_solver is not None and self._first_latent is not None:
             map_latent = self.map_solver.latent(idx, points).astype(np.float32)
             hidden += map_latent @ self._first_latent
         else:

@@ -22,7 +22,8 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import torch
@@ -97,8 +98,10 @@ class LatentNet(nn.Module):
             nn.Linear(config.hidden, config.num_components))
         if config.map_skip:
             # Start exactly at the PCA-MAP answer: training learns a correction to it.
-            nn.init.zeros_(self.mlp[4].weight)
-            nn.init.zeros_(self.mlp[4].bias)
+            last = self.mlp[4]
+            assert isinstance(last, nn.Linear)
+            nn.init.zeros_(last.weight)
+            nn.init.zeros_(last.bias)
 
     def forward(self, inputs: torch.Tensor) -> torch.Tensor:
         latent = self.mlp(inputs)
@@ -195,7 +198,8 @@ def train(config: TrainConfig, progress: bool = True,
         with torch.no_grad():
             val_rmse = per_vertex_rmse(reconstruct(val_inputs).cpu().numpy(), val_truth)
         mean_terms = sums / config.steps_per_epoch
-        entry = EpochLog(epoch, *map(float, mean_terms), val_rmse, time.perf_counter() - start)
+        loss, recon, smooth, stretch = (float(v) for v in mean_terms)
+        entry = EpochLog(epoch, loss, recon, smooth, stretch, val_rmse, time.perf_counter() - start)
         history.append(entry)
         log(f"epoch {epoch:3d}  loss {entry.loss:.3e}  recon {entry.reconstruction:.3e}  "
             f"smooth {entry.smoothness:.3e}  stretch {entry.stretch:.3e}  "
@@ -274,6 +278,7 @@ def _parse(argv: list[str] | None) -> tuple[str, Any, Path, bool]:
 def main(argv: list[str] | None = None) -> None:
     model_name, config, out, progress = _parse(argv)
     log = lambda line: tqdm.write(line, file=sys.stderr)  # noqa: E731
+    model: Any  # each kind has save(path) and info
     if model_name == "gaussian":
         from threadpoolctl import threadpool_limits
 
