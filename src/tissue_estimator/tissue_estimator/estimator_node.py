@@ -39,6 +39,7 @@ from tissue_sim.throttle import WARN_PERIOD, RateLimiter, fault_kind
 from .estimators import METHODS, make_estimator
 from .fusion import FusionTracker
 
+NODE_NAME = "tissue_estimator"
 PENDING_STEPS = 16
 """Oracle: how many unmatched observations / true meshes are kept waiting for their partner."""
 
@@ -47,7 +48,7 @@ class EstimatorNode(Node):
     """Estimates the full mesh from each observation with the configured method."""
 
     def __init__(self) -> None:
-        super().__init__("tissue_estimator")
+        super().__init__(NODE_NAME)
         p = partial(ifc.declare, self)
         method = p("method", METHODS[0], "estimator: " + " | ".join(METHODS))
         scenario = p("scenario", "paper", "state distribution, picks the shipped model: "
@@ -60,12 +61,8 @@ class EstimatorNode(Node):
         self.frame_id = p("frame_id", ifc.FRAME_ID, "frame of the published estimate")
         # Small BLAS calls per estimate: more threads only contend (10x slower on 2 busy cores).
         self._blas_limit = threadpool_limits(1)
-        try:
-            self.estimator = make_estimator(method, scenario, model_path or None, noise_std)
-        except (FileNotFoundError, ValueError) as err:
-            # Start-up errors end the process (non-zero) with the reason, e.g. the model file.
-            self.get_logger().fatal(f"cannot start: {err}")
-            raise SystemExit(1) from None
+        # A missing or corrupt model file, an unknown method: spin_node makes it one FATAL line.
+        self.estimator = make_estimator(method, scenario, model_path or None, noise_std)
         self._warnings = RateLimiter(WARN_PERIOD)
         self.tracker = FusionTracker(self.estimator, fuse)
         self._pub = self.create_publisher(PointCloud2, ifc.MESH_ESTIMATE_TOPIC, ifc.RELIABLE)
@@ -154,7 +151,7 @@ def _remember(waiting: OrderedDict, stamp: int, value) -> None:
 
 
 def main(args: list[str] | None = None) -> None:
-    ifc.spin_node(EstimatorNode, args)
+    ifc.spin_node(EstimatorNode, args, name=NODE_NAME)
 
 
 if __name__ == "__main__":
