@@ -2,7 +2,8 @@
 
 Subscribes ``/tissue/observation`` (sensor-data QoS, so a best-effort sensor works unchanged),
 answers each usable observation with ``/tissue/mesh_estimate`` carrying the observation's stamp
-and each vertex's covariance (``cov_xx``, ``cov_xy``, ``cov_yy``). The ``oracle`` method also
+and each vertex's covariance (``cov_xx``, ``cov_xy``, ``cov_yy``), plus (``posterior_modes``,
+estimators with a joint posterior) coherent posterior modes ``mode{j}_x``, ``mode{j}_y``. The ``oracle`` method also
 reads ``/tissue/mesh_true`` and answers when both halves of a step (observation and true mesh,
 same stamp) have arrived, in either order.
 
@@ -38,7 +39,7 @@ from tissue_sim.codecs import (MessageError, decode_mesh, decode_observation, de
                                encode_mesh, stamp_to_ns)
 from tissue_sim.observation import NOISE_STD, Observation
 
-from .estimators import METHODS, make_estimator
+from .estimators import DEFAULT_POSTERIOR_MODES, METHODS, make_estimator
 from .fusion import FusionTracker
 
 PENDING_STEPS = 16
@@ -83,11 +84,13 @@ class EstimatorNode(Node):
         noise_std = p("noise_std", NOISE_STD, "observation noise std the closed-form methods assume")
         fuse = p("fuse_pulls", True, "condition an observation after an executed pull on the "
                                      "previous posterior pushed through it (gaussian, residual_mlp)")
+        modes = p("posterior_modes", DEFAULT_POSTERIOR_MODES,
+                  "coherent posterior modes published as mode{j}_x, mode{j}_y (gaussian; 0 = none)")
         self.frame_id = p("frame_id", ifc.FRAME_ID, "frame of the published estimate")
         # Small BLAS calls per estimate: more threads only contend (10x slower on 2 busy cores).
         self._blas_limit = threadpool_limits(1)
         try:
-            self.estimator = make_estimator(method, scenario, model_path or None, noise_std)
+            self.estimator = make_estimator(method, scenario, model_path or None, noise_std, modes)
         except (FileNotFoundError, ValueError) as err:
             # Start-up errors end the process (non-zero) with the reason, e.g. the model file.
             self.get_logger().fatal(f"cannot start: {err}")
@@ -167,7 +170,7 @@ class EstimatorNode(Node):
             self._warn(f"no estimate for this observation: {err}")
             return
         self._pub.publish(encode_mesh(result.mesh, msg.header.stamp, self.frame_id,
-                                      result.covariance))
+                                      result.covariance, result.modes))
         if self.tracker.fused_last:
             self.get_logger().debug(f"stamp {stamp_to_ns(msg.header.stamp)}: fused prior")
 

@@ -57,6 +57,15 @@ class Estimate:
     covariance: np.ndarray
     """(ROWS, COLS, 3) float32: (xx, xy, yy) per vertex."""
     belief: Belief | None = None
+    modes: np.ndarray | None = None
+    """(r, ROWS, COLS, 2) float32 or None: r coherent posterior modes, so
+    ``mesh + sum_j eps_j modes[j]`` (``eps ~ N(0, I_r)``) samples the posterior (gaussian:
+    ``Belief.covariances_and_modes``, scaled like ``covariance``). What ``mode{j}_x``,
+    ``mode{j}_y`` carry on the wire; None for estimators without a joint posterior."""
+
+
+DEFAULT_POSTERIOR_MODES = 8
+"""Posterior modes the gaussian estimator hands over by default (the node's ``posterior_modes``)."""
 
 
 @runtime_checkable
@@ -165,11 +174,16 @@ class GaussianEstimator:
     needs_true_mesh = False
     fuses = True
 
-    def __init__(self, model: GaussianModel, noise_std: float = NOISE_STD) -> None:
+    def __init__(self, model: GaussianModel, noise_std: float = NOISE_STD,
+                 posterior_modes: int = DEFAULT_POSTERIOR_MODES) -> None:
         if not noise_std > 0:
             raise ValueError(f"noise_std must be > 0, got {noise_std}")
+        if not 0 <= posterior_modes <= model.prior.rank:
+            raise ValueError(f"posterior_modes must be in 0..{model.prior.rank}, "
+                             f"got {posterior_modes}")
         self.model = model
         self.noise_std = float(noise_std)
+        self.posterior_modes = int(posterior_modes)
         self._prior = model.prior.belief()
 
     def posterior(self, observation: Observation, prior: Belief | None = None) -> Belief:
@@ -179,8 +193,11 @@ class GaussianEstimator:
     def estimate_full(self, observation: Observation, true_mesh: np.ndarray | None = None,
                       prior: Belief | None = None) -> Estimate:
         belief = self.posterior(observation, prior)
-        cov = belief.vertex_covariances() * np.float32(self.model.covariance_scale)
-        return Estimate(belief.mesh(), cov, belief)
+        cov, modes = belief.covariances_and_modes(self.posterior_modes)
+        scale = np.float32(self.model.covariance_scale)
+        if modes is not None:
+            modes *= np.sqrt(scale)
+        return Estimate(belief.mesh(), cov * scale, belief, modes)
 
     def estimate(self, observation: Observation, true_mesh: np.ndarray | None = None) -> np.ndarray:
         return self.posterior(observation).mesh()
@@ -205,12 +222,14 @@ def propagate_pull(belief: Belief, model: GaussianModel, grasp_point: np.ndarray
 
 
 def make_estimator(method: str, scenario: str = "paper", model_path: str | Path | None = None,
-                   noise_std: float = NOISE_STD) -> Estimator:
+                   noise_std: float = NOISE_STD,
+                   posterior_modes: int = DEFAULT_POSTERIOR_MODES) -> Estimator:
     """Build an estimator; ``model_path`` defaults to the shipped model of ``scenario`` and
     ``method`` (``default_model_path``).
 
     ``noise_std`` is the observation noise the closed-form methods assume (the learned models
-    were trained at the sigma in their config). A missing or corrupt model file raises
+    were trained at the sigma in their config). ``posterior_modes``: how many coherent
+    posterior modes (``Estimate.modes``) the gaussian estimator hands over (0 = none). A missing or corrupt model file raises
     FileNotFoundError or ValueError naming the file.
     """
     if method not in METHODS:
@@ -223,7 +242,7 @@ def make_estimator(method: str, scenario: str = "paper", model_path: str | Path 
         gaussian = load_gaussian(path).prior.belief()
         return NaiveEstimator(gaussian.vertex_covariances(), noise_std)
     if method == "gaussian":
-        return GaussianEstimator(load_gaussian(path), noise_std)
+        return GaussianEstimator(load_gaussian(path), noise_std, posterior_modes)
     if method == "residual_mlp":
         from .residual import ResidualEstimator, load_residual
 

@@ -135,10 +135,20 @@ class Belief:
 
     def vertex_covariances(self) -> np.ndarray:
         """(ROWS, COLS, 3) float32: each vertex's 2x2 marginal covariance as (xx, xy, yy)."""
+        return self.covariances_and_modes(0)[0]
+
+    def covariances_and_modes(self, rank: int) -> tuple[np.ndarray, np.ndarray | None]:
+        """``vertex_covariances`` and the top-``rank`` posterior modes (None for rank 0):
+        (rank, ROWS, COLS, 2) float32, the leading eigenvectors of the latent part of the
+        posterior covariance ``(F C)(F C)^T`` (``C = chol(z_cov)``) scaled by the square roots of
+        their eigenvalues, so ``mean + sum_j eps_j mode_j`` (``eps ~ N(0, I)``) is a coherent
+        sample of the posterior restricted to those directions. One k x k ``eigh`` of
+        ``(F C)^T (F C)``; the spread ``F C`` is shared with the marginals."""
         # float32 for the one large product (1800 x k x k): its rounding is far below the
         # variances' own sampling error.
         chol = _psd_cholesky(self.z_cov).astype(np.float32)
         spread = self.factor.astype(np.float32) @ chol
+        modes = _top_modes(spread, rank) if rank > 0 else None
         sx, sy = np.ascontiguousarray(spread[0::2]), np.ascontiguousarray(spread[1::2])
         xx = np.einsum("vk,vk->v", sx, sx)
         xy = np.einsum("vk,vk->v", sx, sy)
@@ -147,8 +157,20 @@ class Belief:
         out = np.stack([xx + e[:, 0], xy, yy + e[:, 1]], axis=-1)
         if self.marginal_correction is not None:
             out += self.marginal_correction
-        return np.maximum(out, [VARIANCE_FLOOR, -np.inf, VARIANCE_FLOOR]).reshape(
+        cov = np.maximum(out, [VARIANCE_FLOOR, -np.inf, VARIANCE_FLOOR]).reshape(
             ROWS, COLS, 3).astype(np.float32)
+        return cov, modes
+
+
+def _top_modes(spread: np.ndarray, rank: int) -> np.ndarray:
+    """The top-``rank`` scaled eigenvectors of ``spread @ spread.T`` (spread (1800, k)), as
+    (rank, ROWS, COLS, 2) float32, each with its largest-magnitude entry positive."""
+    rank = min(int(rank), spread.shape[1])
+    _, v = np.linalg.eigh((spread.T @ spread).astype(np.float64))
+    top = v[:, ::-1][:, :rank].astype(np.float32)  # eigh sorts ascending
+    modes = (spread @ top).T  # (rank, 1800): |mode_j|^2 = its eigenvalue
+    modes *= np.sign(modes[np.arange(rank), np.abs(modes).argmax(axis=1)])[:, None]
+    return np.ascontiguousarray(modes.reshape(rank, ROWS, COLS, 2), dtype=np.float32)
 
 
 def _psd_cholesky(cov: np.ndarray) -> np.ndarray:

@@ -23,9 +23,28 @@ improvement, with ``uniform`` it does (BENCHMARKS.md).
 Both draw the displacement length uniform in [min_displacement, max_displacement] and its
 direction uniform on the circle.
 
-Determinism: ``plan(mesh)`` is a pure function of (config, target, mesh bytes): the generator is
-seeded by ``config.seed`` and a digest of the float32 mesh, so the ROS graph and an in-process
-loop that see the same estimate plan bit-identical pulls, whatever the call order.
+Uncertainty (``plan(mesh, covariance, modes)``; ``uncertainty`` has the risk terms). The 200
+candidates are drawn and predicted on the mean as always; then
+
+- the miss probability of a grasp vertex: the share of samples of its neighbourhood (coherent
+  samples from the modes plus what they leave of the vertex's covariance, or a rigid shift by
+  the covariance alone) in which the grasp point is farther than ``grasp_tolerance`` from every
+  vertex; candidates above ``max_miss_probability`` are not chosen;
+- ``objective = expected`` with modes: the ``top_k`` candidates best on the mean are predicted
+  on ``num_samples`` coherent samples ``mesh + eps @ modes`` (a pull that misses a sample leaves
+  it as it is), and the one with the highest mean gain over the no-op in the same samples, less
+  ``risk_aversion`` times its spread, is chosen if that is > 0 (the no-op rule on the samples);
+- ``objective = expected`` without modes: the mean's objective, or with ``miss_discount`` the
+  mean's gain times (1 - miss probability), since a missed grasp leaves the sheet as it is
+  (measured worse than the mean in ``beyond_edge``, so off by default).
+
+Without covariance and modes (a third-party estimator publishing x, y, z), or with
+``objective = mean`` and no miss limit, the plan is exactly the mean's.
+
+Determinism: ``plan(mesh, ...)`` is a pure function of (config, target, its inputs): the
+generator is seeded by ``config.seed`` and a digest of the float32 mesh; the candidates are its
+first draws and the samples' normals the next, so the ROS graph and an in-process loop that see
+the same estimate plan bit-identical pulls, whatever the call order.
 """
 from __future__ import annotations
 
@@ -35,11 +54,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from tissue_sim.exposure import DEFAULT_RASTER, Raster, Target, exposure_batch_planar
-from tissue_sim.grid import COLS, DTYPE, NUM_VERTICES, PINNED_ROW, ROWS, vertex_index
-from tissue_sim.physics import MAX_PULL_DISPLACEMENT, NOMINAL_RELAXATION, LinearPulls, Relaxation
+from tissue_sim.grid import COLS, DTYPE, NUM_VERTICES, PINNED_ROW, REFERENCE, ROWS, vertex_index
+from tissue_sim.physics import (MAX_PULL_DISPLACEMENT, NOMINAL_RELAXATION, LinearPulls, Relaxation,
+                                patch_responses, relax_held_by)
+from tissue_sim.world import GRASP_TOLERANCE
+
+from .uncertainty import Samples, draw_samples, miss_flags, sample_meshes
 
 PROPOSALS = ("uniform", "target_weighted")
 """The candidate distributions ``PlannerConfig.proposal`` can name (module docstring)."""
+OBJECTIVES = ("mean", "expected")
+"""What ``PlannerConfig.objective`` can name (module docstring, "Uncertainty")."""
+_REFERENCE_PLANAR = np.ascontiguousarray(np.moveaxis(REFERENCE, -1, 0))
 
 NOOP_VERTEX = vertex_index(ROWS // 2, COLS // 2)
 """The grasp vertex of a no-op pull: the sheet's centre, whose estimate lies well inside the
@@ -69,6 +95,24 @@ class PlannerConfig:
     uniform_share: float = 0.10
     """target_weighted: probability mass spread uniformly over all free vertices."""
     raster: Raster = DEFAULT_RASTER
+    objective: str = "expected"
+    """``mean``: score on the estimate's mean; ``expected``: mean gain over coherent samples
+    (measured better in both scenarios at 1 and 2 steps: BENCHMARKS.md)."""
+    max_miss_probability: float = 1.0
+    """Candidates whose grasp misses the sheet with a higher probability are not chosen (1: off)."""
+    top_k: int = 16
+    """expected, with modes: the candidates best on the mean that are scored on samples."""
+    num_samples: int = 16
+    """expected, with modes: coherent samples each of the top_k candidates is predicted on."""
+    miss_samples: int = 64
+    """Samples of the grasp neighbourhood a miss probability is estimated from."""
+    risk_aversion: float = 0.0
+    """expected, with modes: the score is mean(gain) - risk_aversion * std(gain) over samples."""
+    miss_discount: bool = False
+    """expected, without modes: score the mean's gain times (1 - miss probability). Off: it
+    measured worse than the mean in ``beyond_edge`` (BENCHMARKS.md); expected then = mean."""
+    grasp_tolerance: float = GRASP_TOLERANCE
+    """The simulator's: a grasp point farther than this from every true vertex grasps nothing."""
 
     def __post_init__(self) -> None:
         if self.num_candidates < 1:
@@ -84,6 +128,14 @@ class PlannerConfig:
             raise ValueError("grasp_spread must be > 0")
         if not 0.0 <= self.uniform_share <= 1.0:
             raise ValueError("uniform_share must be in [0, 1]")
+        if self.objective not in OBJECTIVES:
+            raise ValueError(f"unknown objective {self.objective!r}; known: {', '.join(OBJECTIVES)}")
+        if not 0.0 <= self.max_miss_probability <= 1.0:
+            raise ValueError("max_miss_probability must be in [0, 1]")
+        if self.top_k < 1 or self.num_samples < 1 or self.miss_samples < self.num_samples:
+            raise ValueError("need top_k >= 1, num_samples >= 1, miss_samples >= num_samples")
+        if not self.risk_aversion >= 0.0 or not self.grasp_tolerance > 0.0:
+            raise ValueError("need risk_aversion >= 0 and grasp_tolerance > 0")
 
 
 @dataclass(frozen=True)
@@ -98,6 +150,10 @@ class Plan:
     predicted_exposure: float
     current_exposure: float
     """Exposure of the mesh as it is: what the no-op pull leaves."""
+    miss_probability: float | None = None
+    """The chosen grasp's probability of missing the sheet, when it was estimated."""
+    expected_gain: float | None = None
+    """The chosen pull's score when it was not the mean's predicted gain (``expected``)."""
 
     @property
     def is_noop(self) -> bool:
@@ -136,12 +192,14 @@ class Planner:
         share = self.config.uniform_share
         return share / count + (1.0 - share) * near / total
 
-    def candidates(self, mesh: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def candidates(self, mesh: np.ndarray,
+                   rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Grasp vertices (N,) and displacements (N, 2) float64 (float32-exact, so the pull the
-        simulator executes is the one predicted)."""
+        simulator executes is the one predicted). ``rng``: the mesh's generator (default)."""
         mesh = _as_mesh(mesh)
         cfg = self.config
-        draws = self._rng(mesh).random((cfg.num_candidates, 3))  # row k: candidate k
+        rng = self._rng(mesh) if rng is None else rng
+        draws = rng.random((cfg.num_candidates, 3))  # row k: candidate k
         group = cfg.displacements_per_grasp
         grasp_draw = draws[(np.arange(cfg.num_candidates) // group) * group, 0]
         cdf = np.cumsum(self.grasp_probabilities(mesh))
@@ -176,19 +234,117 @@ class Planner:
             out[start:stop] = exposure_batch_planar(fields, self.target, self.config.raster)
         return out
 
-    def plan(self, mesh: np.ndarray) -> Plan:
-        """The best candidate pull, or the no-op if no candidate beats the mesh as it is."""
+    def plan(self, mesh: np.ndarray, covariance: np.ndarray | None = None,
+             modes: np.ndarray | None = None) -> Plan:
+        """The best candidate pull, or the no-op if no candidate beats the mesh as it is.
+
+        ``covariance`` (ROWS, COLS, 3) and ``modes`` (r, ROWS, COLS, 2): the estimate's
+        uncertainty, when it has one (module docstring, "Uncertainty"). Without them, or with
+        ``objective = mean`` and no miss limit, the plan is the mean's."""
         mesh = _as_mesh(mesh)
-        grasp, disp = self.candidates(mesh)
+        cfg = self.config
+        rng = self._rng(mesh)
+        grasp, disp = self.candidates(mesh, rng)
         exposures = self._predict(mesh, grasp, disp)
         current, predicted = float(exposures[0]), exposures[1:]
-        best = int(np.argmax(predicted))
         flat = mesh.reshape(NUM_VERTICES, 2).astype(np.float64)
-        if predicted[best] > current:
-            point = flat[grasp[best]]
-            return Plan(int(grasp[best]), point, point + disp[best], float(predicted[best]), current)
+        modes = _as_modes(modes)
+        sampled = cfg.objective == "expected" and modes is not None
+        discount = cfg.objective == "expected" and cfg.miss_discount and not sampled
+        if (covariance is None and modes is None) or not (
+                sampled or discount or cfg.max_miss_probability < 1.0):
+            best = int(np.argmax(predicted))
+            if predicted[best] > current:
+                point = flat[grasp[best]]
+                return Plan(int(grasp[best]), point, point + disp[best], float(predicted[best]),
+                            current)
+            return self._noop(flat, current)
+        if covariance is not None:
+            covariance = np.asarray(covariance, dtype=DTYPE).reshape(ROWS, COLS, 3)
+        samples = draw_samples(rng, cfg.miss_samples, 0 if modes is None else modes.shape[0])
+        order = np.argsort(-predicted, kind="stable")
+        if cfg.max_miss_probability < 1.0 or not sampled:
+            # Miss probabilities of every candidate (miss_samples samples): the limit needs them.
+            distinct, which = np.unique(grasp, return_inverse=True)
+            miss = miss_flags(mesh, distinct, samples, cfg.grasp_tolerance, covariance,
+                              modes)[which]
+            p_miss = miss.mean(axis=1)
+            allowed = p_miss <= cfg.max_miss_probability
+            top = order[allowed[order]][:cfg.top_k]
+        else:
+            # No limit: only the top_k candidates' grasps, on the num_samples samples.
+            top = order[:cfg.top_k]
+            distinct, which = np.unique(grasp[top], return_inverse=True)
+            few = Samples(samples.eps[:cfg.num_samples], samples.shift[:cfg.num_samples])
+            miss = np.zeros((grasp.size, cfg.num_samples), dtype=bool)
+            miss[top] = miss_flags(mesh, distinct, few, cfg.grasp_tolerance, covariance,
+                                   modes)[which]
+            p_miss = miss.mean(axis=1)
+        if sampled:
+            if top.size == 0:
+                return self._noop(flat, current)
+            gains = self._sample_gains(mesh, modes, samples, grasp[top], disp[top],
+                                       miss[top, :cfg.num_samples])
+            score = gains.mean(axis=1) - cfg.risk_aversion * gains.std(axis=1)
+            k = int(np.argmax(score))
+            if not score[k] > 0.0:
+                return self._noop(flat, current)
+            best = int(top[k])
+            gain = float(score[k])
+        else:
+            # The mean's gain under the miss limit; with miss_discount (expected without modes)
+            # times 1 - p_miss, since a miss leaves the sheet as it is.
+            weight = 1.0 - p_miss if discount else 1.0
+            score = np.where(allowed, weight * (predicted - current), -np.inf)
+            best = int(np.argmax(score))
+            if not score[best] > 0.0:
+                return self._noop(flat, current)
+            gain = float(score[best]) if discount else None
+        point = flat[grasp[best]]
+        return Plan(int(grasp[best]), point, point + disp[best], float(predicted[best]), current,
+                    miss_probability=float(p_miss[best]), expected_gain=gain)
+
+    @staticmethod
+    def _noop(flat: np.ndarray, current: float) -> Plan:
         point = flat[NOOP_VERTEX]
         return Plan(NOOP_VERTEX, point, point.copy(), current, current)
+
+    def _sample_gains(self, mesh: np.ndarray, modes: np.ndarray, samples: Samples,
+                      grasp: np.ndarray, disp: np.ndarray, miss: np.ndarray) -> np.ndarray:
+        """(K, S) exposure gain of each pull over the no-op in each of the first S coherent
+        samples; a pull that misses a sample leaves it as it is (gain 0). By linearity
+        ``R_g(x_s - REF) = R_g(mesh - REF) + sum_j eps_sj R_g(mode_j)``, so each distinct grasp
+        vertex relaxes the mean and the r modes once, whatever S. The pull holds the grasp
+        vertex of the mean in every sample (the gripper may close on a neighbour there)."""
+        cfg = self.config
+        eps = samples.eps[:cfg.num_samples].astype(DTYPE)
+        rank, count = modes.shape[0], eps.shape[0]
+        current = exposure_batch_planar(sample_meshes(mesh, modes, eps), self.target, cfg.raster)
+        distinct, which = np.unique(grasp, return_inverse=True)
+        # One relaxation call for all: per distinct vertex the mean's offset, then the r modes.
+        fields = np.empty((distinct.size, rank + 1, 2, ROWS, COLS), dtype=DTYPE)
+        fields[:, 0] = np.moveaxis(mesh, -1, 0) - _REFERENCE_PLANAR
+        fields[:, 1:] = np.moveaxis(modes, -1, 1)
+        relax_held_by(fields.reshape(-1, 2, ROWS, COLS), np.repeat(distinct, rank + 1),
+                      cfg.relaxation)
+        bases = np.matmul(eps, fields[:, 1:].reshape(distinct.size, rank, -1))  # (G, S, 2RC)
+        bases = bases.reshape(distinct.size, count, 2, ROWS, COLS)
+        bases += (fields[:, 0] + _REFERENCE_PLANAR)[:, None]
+        response = patch_responses(cfg.relaxation)[grasp]  # (K, ROWS, COLS)
+        states = bases[which]  # (K, S, 2, ROWS, COLS)
+        states += response[:, None, None] * disp.astype(DTYPE)[:, None, :, None, None]
+        predicted = exposure_batch_planar(states.reshape(-1, 2, ROWS, COLS), self.target,
+                                          cfg.raster).reshape(grasp.size, count)
+        return np.where(miss, 0.0, predicted - current[None, :])
+
+
+def _as_modes(modes: np.ndarray | None) -> np.ndarray | None:
+    if modes is None:
+        return None
+    modes = np.ascontiguousarray(modes, dtype=DTYPE)
+    if modes.ndim != 4 or modes.shape[1:] != (ROWS, COLS, 2):
+        raise ValueError(f"modes are (r, {ROWS}, {COLS}, 2), got {modes.shape}")
+    return modes if modes.shape[0] else None
 
 
 def _as_mesh(mesh: np.ndarray) -> np.ndarray:

@@ -1,7 +1,9 @@
 """``tissue-planner``: the planner node, a thin ROS shell around ``Planner``.
 
 Subscribes ``/tissue/target`` (latched) and ``/tissue/mesh_estimate``; answers each estimate
-with one ``/tissue/pull_command`` carrying the estimate's stamp. Until the target has arrived,
+with one ``/tissue/pull_command`` carrying the estimate's stamp. The estimate's covariance and
+posterior modes, when present, go to the planner (``Planner.plan``); without them it plans on the
+mean. Until the target has arrived,
 estimates are dropped with a rate-limited warning; so are malformed meshes.
 """
 from __future__ import annotations
@@ -16,10 +18,11 @@ from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 
 from tissue_sim import interfaces as ifc
-from tissue_sim.codecs import MessageError, decode_mesh, decode_target, encode_pull, stamp_to_ns
+from tissue_sim.codecs import (MessageError, decode_mesh, decode_mesh_covariance,
+                               decode_mesh_modes, decode_target, encode_pull, stamp_to_ns)
 from tissue_sim.exposure import Target
 
-from .planner import PROPOSALS, Planner, PlannerConfig
+from .planner import OBJECTIVES, PROPOSALS, Planner, PlannerConfig
 
 _WARN_PERIOD = 2.0
 """Seconds between repeats of one kind of warning."""
@@ -48,7 +51,25 @@ class PlannerNode(Node):
             grasp_spread=p("grasp_spread", defaults.grasp_spread,
                            "target_weighted: falloff of grasp weight with distance to the target"),
             uniform_share=p("uniform_share", defaults.uniform_share,
-                            "target_weighted: probability spread uniformly over free vertices"))
+                            "target_weighted: probability spread uniformly over free vertices"),
+            objective=p("objective", defaults.objective,
+                        "score pulls on the estimate's mean or their expectation over its "
+                        "posterior samples: " + " | ".join(OBJECTIVES)),
+            max_miss_probability=p("max_miss_probability", defaults.max_miss_probability,
+                                   "pulls whose grasp misses the sheet with a higher "
+                                   "probability are not chosen (1 = no limit)"),
+            top_k=p("top_k", defaults.top_k, "expected: candidates scored on posterior samples"),
+            num_samples=p("num_samples", defaults.num_samples,
+                          "expected: posterior samples each of them is scored on"),
+            miss_samples=p("miss_samples", defaults.miss_samples,
+                           "samples a grasp's miss probability is estimated from"),
+            risk_aversion=p("risk_aversion", defaults.risk_aversion,
+                            "expected: score = mean gain - risk_aversion * its spread"),
+            miss_discount=p("miss_discount", defaults.miss_discount,
+                            "expected without modes: discount a pull's gain by its miss "
+                            "probability (else the mean's objective)"),
+            grasp_tolerance=p("grasp_tolerance", defaults.grasp_tolerance,
+                              "the simulator's grasp tolerance (sheet units)"))
         self.frame_id = p("frame_id", ifc.FRAME_ID, "frame of the published pull commands")
         self.planner: Planner | None = None
         self._pull_pub = self.create_publisher(Path, ifc.PULL_COMMAND_TOPIC, ifc.RELIABLE)
@@ -81,7 +102,13 @@ class PlannerNode(Node):
             self.get_logger().warning(f"dropping estimate: {err}",
                                       throttle_duration_sec=_WARN_PERIOD)
             return
-        plan = self.planner.plan(mesh)
+        try:  # the estimate's uncertainty, when it has one; a bad one leaves the mean
+            covariance, modes = decode_mesh_covariance(msg), decode_mesh_modes(msg)
+        except MessageError as err:
+            self.get_logger().warning(f"planning on the mean only: {err}",
+                                      throttle_duration_sec=_WARN_PERIOD)
+            covariance = modes = None
+        plan = self.planner.plan(mesh, covariance, modes)
         self._pull_pub.publish(encode_pull(plan.grasp_point, plan.release_point, msg.header.stamp,
                                            self.frame_id))
         self.get_logger().debug(

@@ -1,8 +1,9 @@
 """The episode loop in one process, calling the same modules as the ROS graph.
 
 For long sweeps: no DDS, no bags. A test asserts that it gives the same exposures as the graph,
-episode for episode: the data take the same float32 path (states, observations and estimates
-are float32 on the wire and here), and the planner is a pure function of the mesh.
+episode for episode: the data take the same float32 path (states, observations and estimates,
+with their covariances and posterior modes, are float32 on the wire and here), and the planner
+is a pure function of the estimate.
 """
 from __future__ import annotations
 
@@ -22,12 +23,13 @@ from .metrics import EpisodeRecord
 def run_inprocess(scenario: str, seed: int, episodes: int, steps: int, estimator: Estimator,
                   planner: Planner, num_observed: int = NUM_OBSERVED, noise_std: float = NOISE_STD,
                   first_episode: int = 0, progress: bool = False,
-                  fuse: bool = True) -> list[EpisodeRecord]:
+                  fuse: bool = True, pull_log: list | None = None) -> list[EpisodeRecord]:
     """Run ``episodes`` episodes of ``steps`` pulls; exposures as the graph's runner measures them.
 
     Fusion as the estimator node does it (``FusionTracker``, ``fuse`` = its ``fuse_pulls``): every
     executed pull is handed over with the stamp of the observation it answered; stamps here are a
-    step counter, increasing like the simulator's.
+    step counter, increasing like the simulator's. ``pull_log``, if given, gets one
+    ``(plan, missed_grasp)`` per pull (``Step.missed_grasp``: why it grasped nothing, else None).
     """
     world = SheetWorld(get_scenario(scenario), seed, num_observed=num_observed, noise_std=noise_std,
                        pulls_per_episode=steps, first_episode=first_episode)
@@ -41,8 +43,10 @@ def run_inprocess(scenario: str, seed: int, episodes: int, steps: int, estimator
         record = EpisodeRecord(index=step.episode, exposures=[exposure(step.state, target)])
         for _ in range(steps):
             estimate = tracker.on_observation(stamp, step.observation, step.state)
-            plan = planner.plan(estimate.mesh)
+            plan = planner.plan(estimate.mesh, estimate.covariance, estimate.modes)
             step = world.apply_pull(plan.grasp_point, plan.release_point)
+            if pull_log is not None:
+                pull_log.append((plan, step.missed_grasp))
             tracker.on_pull(stamp, plan.grasp_point, plan.release_point)
             stamp += 1
             record.exposures.append(exposure(step.state, target))

@@ -6,6 +6,7 @@ Decoders raise ``MessageError`` with a reason a human can act on.
 from __future__ import annotations
 
 import array
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -73,19 +74,33 @@ COVARIANCE_FIELDS = ("cov_xx", "cov_xy", "cov_yy")
 """Per-vertex 2x2 covariance of an estimate, FLOAT32 after x, y, z (offsets 12, 16, 20)."""
 
 
+def mode_fields(rank: int) -> list[str]:
+    """The names of ``rank`` posterior modes' fields: mode0_x, mode0_y, mode1_x, ..."""
+    return [f"mode{j}_{axis}" for j in range(rank) for axis in "xy"]
+
+
 def encode_mesh(state: np.ndarray, stamp: Time, frame_id: str,
-                covariance: np.ndarray | None = None) -> PointCloud2:
+                covariance: np.ndarray | None = None,
+                modes: np.ndarray | None = None) -> PointCloud2:
     """A full mesh as an organised ROWS x COLS cloud (row-major like the grid), x, y, z FLOAT32;
-    with ``covariance`` (ROWS, COLS, 3) also cov_xx, cov_xy, cov_yy FLOAT32 after them, so a
-    reader that only knows x, y, z still decodes it."""
-    width = 3 if covariance is None else 6
+    with ``covariance`` (ROWS, COLS, 3) also cov_xx, cov_xy, cov_yy FLOAT32 after them, and with
+    ``modes`` (r, ROWS, COLS, 2) (needs ``covariance``) the r posterior modes as mode{j}_x,
+    mode{j}_y FLOAT32 after those (offsets 24 + 8 j, 28 + 8 j), so a reader that only knows
+    x, y, z (or x, y, z and the covariance) still decodes it."""
+    if modes is not None and covariance is None:
+        raise ValueError("posterior modes go on the wire after the covariance: give both")
+    rank = 0 if modes is None else int(np.shape(modes)[0])
+    width = 3 if covariance is None else 6 + 2 * rank
     values = np.zeros((ROWS, COLS, width), dtype="<f4")
     values[..., :2] = state
     fields = _xyz_fields()
     if covariance is not None:
-        values[..., 3:] = np.asarray(covariance, dtype=np.float32).reshape(ROWS, COLS, 3)
+        values[..., 3:6] = np.asarray(covariance, dtype=np.float32).reshape(ROWS, COLS, 3)
         fields += [PointField(name=n, offset=12 + 4 * i, datatype=PointField.FLOAT32, count=1)
-                   for i, n in enumerate(COVARIANCE_FIELDS)]
+                   for i, n in enumerate(COVARIANCE_FIELDS + tuple(mode_fields(rank)))]
+    if rank:
+        m = np.asarray(modes, dtype=np.float32).reshape(rank, ROWS, COLS, 2)
+        values[..., 6:] = np.moveaxis(m, 0, 2).reshape(ROWS, COLS, 2 * rank)
     return PointCloud2(header=_header(stamp, frame_id), height=ROWS, width=COLS,
                        fields=fields, is_bigendian=False, point_step=4 * width,
                        row_step=4 * width * COLS, data=_bytes_of(values), is_dense=True)
@@ -201,6 +216,28 @@ def decode_mesh_covariance(msg: PointCloud2) -> np.ndarray | None:
     if (xx < 0).any() or (yy < 0).any() or (xx * yy - xy**2 < -1e-6 * (xx * yy + 1e-12)).any():
         raise MessageError("mesh covariance is not positive semi-definite")
     return cov
+
+
+def decode_mesh_modes(msg: PointCloud2) -> np.ndarray | None:
+    """The posterior modes (r, ROWS, COLS, 2) float32 of a mesh cloud (fields mode0_x, mode0_y,
+    ..., mode{r-1}_y), or None when it has none. MessageError when the modes are not numbered
+    0..r-1 with both axes each, or not finite."""
+    names = {f.name for f in msg.fields}
+    present = sorted(n for n in names if re.fullmatch(r"mode\d+_[xy]", n))
+    if not present:
+        return None
+    rank = len(present) // 2
+    expected = mode_fields(rank)
+    if sorted(expected) != present:
+        raise MessageError(f"mesh has mode fields {present}, expected mode0_x ... "
+                           f"mode{max(rank - 1, 0)}_y, both axes for each mode")
+    if (int(msg.height), int(msg.width)) != (ROWS, COLS):
+        raise MessageError(f"mesh must be organised {ROWS}x{COLS}, got {msg.height}x{msg.width}")
+    rec = _records(msg, {n: PointField.FLOAT32 for n in expected})
+    modes = np.stack([rec[n] for n in expected], axis=1).astype(DTYPE)  # (900, 2r)
+    if not np.isfinite(modes).all():
+        raise MessageError("mesh posterior modes have non-finite values")
+    return np.ascontiguousarray(np.moveaxis(modes.reshape(ROWS, COLS, rank, 2), 2, 0))
 
 
 def _pose(point: np.ndarray, stamp: Time, frame_id: str) -> PoseStamped:

@@ -246,13 +246,17 @@ def nearest_vertex(state: np.ndarray, point: np.ndarray) -> tuple[int, float]:
     return k, float(np.sqrt(dist2[k]))
 
 
-def relax_held_by(fields: np.ndarray, grasp_vertex: int, relaxation: Relaxation,
+def relax_held_by(fields: np.ndarray, grasp_vertex: int | np.ndarray, relaxation: Relaxation,
                   radius: float = PULL_RADIUS) -> np.ndarray:
     """Relax planar displacement fields (B, 2, ROWS, COLS) float32 in place, holding what a pull
     of ``grasp_vertex`` holds: the linear map ``R_g`` of every pull of that vertex (estimators
-    push a state's mean and covariance factor through it). Returns ``fields``."""
+    push a state's mean and covariance factor through it). ``grasp_vertex``: one vertex for all
+    fields, or (B,) one per field. Returns ``fields``."""
     batch = fields.shape[0]
-    free = np.broadcast_to(_free_masks(radius)[int(grasp_vertex)], (batch, ROWS, COLS))
+    if np.ndim(grasp_vertex) == 0:
+        free = np.broadcast_to(_free_masks(radius)[int(grasp_vertex)], (batch, ROWS, COLS))
+    else:
+        free = _free_masks(radius)[np.asarray(grasp_vertex, dtype=np.intp).reshape(batch)]
     _relax_fields(fields, free, np.full(batch, relaxation.alpha, dtype=DTYPE),
                   np.full(batch, relaxation.steps))
     return fields

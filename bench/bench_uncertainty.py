@@ -1,0 +1,195 @@
+"""Planning under uncertainty: what the planner's objective and miss-risk limit do, in process.
+
+    .venv/bin/python bench/bench_uncertainty.py                       # -> bench/results/uncertainty.json
+    .venv/bin/python bench/bench_uncertainty.py --scenario beyond_edge --episodes 50 --out /tmp/u.json
+    .venv/bin/python bench/bench_uncertainty.py --timing 200 --out bench/results/uncertainty_timing.json
+
+For each scenario and number of steps (1, 2): the in-process closed loop
+(``tissue_runner.inprocess.run_inprocess``, seed 0, the same seeded episodes for every
+condition) with the ``gaussian`` estimator (posterior covariance and ``posterior_modes`` = 8
+modes handed to the planner, unless the condition says otherwise) under each planner condition
+below, and with the ``oracle``. The
+oracle recovery of a condition is its mean improvement (final minus initial true exposure) over
+the oracle's (the oracle plans with the default config; its covariance is 0 and it has no
+modes, so every condition plans the oracle's pulls alike). Missed grasps: pulls whose grasp point
+was off the true sheet (``Step.missed_grasp``). Planning time: ``Planner.plan`` per call, wall
+clock and this thread's CPU time, with BLAS limited to one thread as the nodes do.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from tissue_estimator.estimators import make_estimator
+from tissue_planner.planner import Planner, PlannerConfig
+from tissue_runner.inprocess import run_inprocess
+from tissue_sim.scenarios import get_scenario
+
+RESULTS = Path(__file__).resolve().parent / "results"
+CONDITIONS = {  # name -> PlannerConfig fields, and "modes": the estimator's posterior_modes (8)
+    "mean": dict(objective="mean"),
+    "mean, miss <= 0.10": dict(objective="mean", max_miss_probability=0.10),
+    "expected": dict(objective="expected"),
+    "expected, miss <= 0.10": dict(objective="expected", max_miss_probability=0.10),
+    "expected, risk_aversion 0.5": dict(objective="expected", risk_aversion=0.5),
+    "expected, top_k 8": dict(objective="expected", top_k=8),
+    "expected, top_k 32, samples 8": dict(objective="expected", top_k=32, num_samples=8),
+    "expected, top_k 32": dict(objective="expected", top_k=32),
+    "expected, covariance only (miss discount)": dict(objective="expected", miss_discount=True,
+                                                      modes=0),
+    "mean, miss <= 0.05": dict(objective="mean", max_miss_probability=0.05),
+    "mean, miss <= 0.25": dict(objective="mean", max_miss_probability=0.25),
+}
+DEFAULT_CONDITIONS = list(CONDITIONS)[:9]
+
+
+class TimedPlanner:
+    """A Planner whose plan() calls are timed."""
+
+    def __init__(self, planner: Planner) -> None:
+        self.planner, self.target = planner, planner.target
+        self.wall: list[float] = []
+        self.cpu: list[float] = []
+
+    def plan(self, *args):
+        w, c = time.perf_counter(), time.thread_time()
+        out = self.planner.plan(*args)
+        self.cpu.append(time.thread_time() - c)
+        self.wall.append(time.perf_counter() - w)
+        return out
+
+
+def percentiles(seconds: list[float]) -> dict[str, float]:
+    ms = np.asarray(seconds) * 1e3
+    return {"p50_ms": round(float(np.median(ms)), 3), "p99_ms": round(float(np.quantile(ms, 0.99)), 3)}
+
+
+def run_condition(scenario: str, steps: int, episodes: int, method: str,
+                  config: PlannerConfig, modes: int = 8) -> dict:
+    estimator = make_estimator(method, scenario, posterior_modes=modes)
+    planner = TimedPlanner(Planner(get_scenario(scenario).target, config))
+    log: list = []
+    records = run_inprocess(scenario, seed=0, episodes=episodes, steps=steps, estimator=estimator,
+                            planner=planner, pull_log=log)
+    improvement = np.array([r.improvement for r in records])
+    return {"improvement": improvement.tolist(),
+            "mean_improvement": float(improvement.mean()),
+            "missed_grasps": sum(missed is not None for _, missed in log),
+            "noop_pulls": sum(plan.is_noop for plan, _ in log),
+            "pulls": len(log),
+            "plan_wall": percentiles(planner.wall), "plan_cpu": percentiles(planner.cpu)}
+
+
+def timing(scenarios: list[str], count: int) -> dict:
+    """Planning and estimation cost alone, on ``count`` first-step gaussian estimates per
+    scenario (nothing else running in this process): plan() per config, estimate_full() with and
+    without modes, and the bytes of one /tissue/mesh_estimate."""
+    from builtin_interfaces.msg import Time
+    from tissue_sim.codecs import encode_mesh
+    from tissue_sim.observation import observe
+    from tissue_sim.scenarios import make_episode, observation_rng
+
+    out: dict = {}
+    for scenario in scenarios:
+        sc = get_scenario(scenario)
+        observations = [observe(make_episode(sc, 0, k).state, observation_rng(0, k, 0))
+                        for k in range(count)]
+        rows: dict = {}
+        for modes in (0, 8, 16):
+            est = make_estimator("gaussian", scenario, posterior_modes=modes)
+            est.estimate_full(observations[0])
+            wall, cpu, estimates = [], [], []
+            for obs in observations:
+                w, c = time.perf_counter(), time.thread_time()
+                estimates.append(est.estimate_full(obs))
+                cpu.append(time.thread_time() - c)
+                wall.append(time.perf_counter() - w)
+            e = estimates[0]
+            msg = encode_mesh(e.mesh, Time(), "tissue", e.covariance, e.modes)
+            rows[f"estimate_full, posterior_modes {modes}"] = {
+                "wall": percentiles(wall), "cpu": percentiles(cpu), "message_bytes": len(msg.data)}
+            if modes == 8:
+                with_modes = estimates
+        for name in ("mean", "mean, miss <= 0.10", "expected", "expected, top_k 32, samples 8"):
+            planner = TimedPlanner(Planner(sc.target, PlannerConfig(**CONDITIONS[name])))
+            planner.plan(with_modes[0].mesh, with_modes[0].covariance, with_modes[0].modes)
+            planner.wall.clear(), planner.cpu.clear()
+            for e in with_modes:
+                planner.plan(e.mesh, e.covariance, e.modes)
+            rows[f"plan, {name}"] = {"wall": percentiles(planner.wall),
+                                     "cpu": percentiles(planner.cpu)}
+            print(f"{scenario:12s} plan {name:32s} p50 {rows[f'plan, {name}']['wall']['p50_ms']:.2f} ms "
+                  f"p99 {rows[f'plan, {name}']['wall']['p99_ms']:.2f}", flush=True)
+        out[scenario] = rows
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--scenario", action="append", choices=("paper", "beyond_edge"))
+    ap.add_argument("--episodes", type=int, default=200)
+    ap.add_argument("--method", default="gaussian", help="the estimator compared with the oracle")
+    ap.add_argument("--steps", type=int, action="append", choices=(1, 2))
+    ap.add_argument("--condition", action="append", choices=tuple(CONDITIONS))
+    ap.add_argument("--out", type=Path, default=RESULTS / "uncertainty.json")
+    ap.add_argument("--timing", type=int, default=0, metavar="N",
+                    help="only time plan() and estimate_full() on N first-step estimates")
+    args = ap.parse_args(argv)
+    scenarios = args.scenario or ["paper", "beyond_edge"]
+    conditions = args.condition or DEFAULT_CONDITIONS
+    result = {"machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
+                          "python": sys.version.split()[0], "numpy": np.__version__,
+                          "load_average_start": list(os.getloadavg())},
+              "episodes": args.episodes, "seed": 0, "estimator": args.method, "posterior_modes": 8,
+              "conditions": {name: CONDITIONS[name] for name in conditions}, "results": {}}
+    started = time.perf_counter()
+    if args.timing:
+        with threadpool_limits(1):
+            result = {"machine": result["machine"], "timing": timing(scenarios, args.timing)}
+        result["machine"]["load_average_end"] = list(os.getloadavg())
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(result, indent=1) + "\n")
+        print(f"wrote {args.out}")
+        return 0
+    with threadpool_limits(1):
+        for scenario in scenarios:
+            for steps in args.steps or [1, 2]:
+                key = f"{scenario} {steps} step"
+                oracle = run_condition(scenario, steps, args.episodes, "oracle",
+                                       PlannerConfig(objective="mean"))
+                rows = {"oracle": oracle}
+                for name in conditions:
+                    fields = dict(CONDITIONS[name])
+                    modes = fields.pop("modes", 8)
+                    row = run_condition(scenario, steps, args.episodes, args.method,
+                                        PlannerConfig(**fields), modes)
+                    row["oracle_recovery"] = row["mean_improvement"] / oracle["mean_improvement"]
+                    diff = np.array(row["improvement"]) - np.array(rows.get(
+                        f"{args.method} mean", row)["improvement"])
+                    row["paired_vs_mean"] = {"mean_diff": float(diff.mean()),
+                                             "se": float(diff.std(ddof=1) / np.sqrt(diff.size))}
+                    rows[f"{args.method} {name}"] = row
+                    print(f"{key:22s} {name:30s} recovery {row['oracle_recovery']:.3f} "
+                          f"missed {row['missed_grasps']:3d}/{row['pulls']} noop {row['noop_pulls']:3d} "
+                          f"plan p50 {row['plan_cpu']['p50_ms']:.1f} ms cpu "
+                          f"({row['plan_wall']['p50_ms']:.1f} wall, p99 {row['plan_wall']['p99_ms']:.1f})",
+                          flush=True)
+                result["results"][key] = rows
+    result["machine"]["load_average_end"] = list(os.getloadavg())
+    result["seconds"] = round(time.perf_counter() - started, 1)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=1) + "\n")
+    print(f"wrote {args.out} in {result['seconds']} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

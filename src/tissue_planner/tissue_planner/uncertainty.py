@@ -1,0 +1,117 @@
+"""The planner's risk terms: missed grasps and coherent posterior samples. Pure numpy, no rclpy.
+
+An estimate may come with each vertex's 2x2 covariance (``cov``, (ROWS, COLS, 3)) and r coherent
+posterior modes (``modes``, (r, ROWS, COLS, 2): a sample is ``mesh + sum_j eps_j modes[j]``,
+``eps ~ N(0, I_r)``); see docs/interfaces.md.
+
+Missed grasp. The simulator's gripper closes on the TRUE vertex nearest the grasp point and on
+nothing when that is farther than ``GRASP_TOLERANCE`` (``tissue_sim.world.classify_pull``). The
+planner grasps at the estimated position of the grasp vertex g, so in a posterior sample the pull
+misses when no sampled vertex lies within the tolerance of that point. Vertices are searched in
+a window of ``MISS_WINDOW`` grid steps around g, and a sample misses when the nearest of them is
+farther than the tolerance AND a vertex of the sheet's boundary (off the sheet, the nearest
+vertex is on its boundary; an inner vertex nearest means the point lies beyond the window but
+over the sheet). This misjudges only a sheet folded over itself and shifts past the window.
+A sample of the window is
+
+- with modes: ``mesh + sum_j eps_j modes[j]`` plus a rigid shift of the window drawn from what the
+  modes leave of g's covariance (``cov_g - sum_j m_jg m_jg^T``, clipped to PSD), so g's sampled
+  marginal is its published covariance;
+- with the covariance only: the mean window rigidly shifted by ``delta ~ N(0, cov_g)`` (a
+  sheet's neighbouring vertices move together: a vertex inside the sheet then always has a
+  neighbour in reach, one on the free edge does not).
+
+The miss probability of a grasp vertex is the share of samples that miss.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from tissue_sim.grid import COLS, NUM_VERTICES, ROWS
+
+MISS_WINDOW = 3
+"""Grid steps around the grasp vertex searched for a vertex within the grasp tolerance."""
+
+_BOUNDARY = np.zeros((ROWS, COLS), dtype=bool)
+_BOUNDARY[[0, -1]] = True
+_BOUNDARY[:, [0, -1]] = True
+_BOUNDARY = _BOUNDARY.reshape(-1)
+
+
+@dataclass(frozen=True)
+class Samples:
+    """Standard normal draws shared by every candidate of one plan (common random numbers)."""
+
+    eps: np.ndarray | None
+    """(S, r) mode weights, or None without modes."""
+    shift: np.ndarray
+    """(S, 2) standard normals for the rigid window shifts."""
+
+
+def draw_samples(rng: np.random.Generator, count: int, rank: int) -> Samples:
+    """Draw after the candidates (so the candidates do not depend on the uncertainty)."""
+    eps = rng.standard_normal((count, rank)) if rank else None
+    return Samples(eps=eps, shift=rng.standard_normal((count, 2)))
+
+
+def window_indices(vertices: np.ndarray, half: int = MISS_WINDOW) -> np.ndarray:
+    """(G, (2 half + 1)^2) vertex indices of the grid window around each vertex, clipped at the
+    border (a clipped index repeats, which leaves a minimum distance unchanged)."""
+    v = np.asarray(vertices, dtype=np.intp).reshape(-1)
+    steps = np.arange(-half, half + 1)
+    rows = np.clip(v[:, None] // COLS + steps, 0, ROWS - 1)
+    cols = np.clip(v[:, None] % COLS + steps, 0, COLS - 1)
+    return (rows[:, :, None] * COLS + cols[:, None, :]).reshape(v.size, -1)
+
+
+def _psd_sqrt2(cov: np.ndarray) -> np.ndarray:
+    """(G, 2, 2) lower Cholesky factors of (G, 3) (xx, xy, yy) covariances, clipped to PSD."""
+    c = np.asarray(cov, dtype=np.float64)
+    mat = np.stack([np.stack([c[:, 0], c[:, 1]], -1), np.stack([c[:, 1], c[:, 2]], -1)], -2)
+    w, v = np.linalg.eigh(mat)
+    return v * np.sqrt(np.maximum(w, 0.0))[:, None, :]  # (v sqrt(w)) (v sqrt(w))^T = cov
+
+
+def miss_flags(mesh: np.ndarray, vertices: np.ndarray, samples: Samples, tolerance: float,
+               covariance: np.ndarray | None, modes: np.ndarray | None) -> np.ndarray:
+    """(G, S) bool: whether a grasp at each vertex's estimated position misses each sample."""
+    v = np.asarray(vertices, dtype=np.intp).reshape(-1)
+    flat = np.asarray(mesh, dtype=np.float32).reshape(NUM_VERTICES, 2)
+    win = window_indices(v)  # (G, W)
+    count = samples.shift.shape[0]
+    # Offsets of the window's vertices from the grasp point (the grasp vertex's mean position),
+    # coordinate axis first: (1, 2, G, W).
+    rel = np.moveaxis(flat[win] - flat[v][:, None, :], -1, 0)[None]
+    residual = None
+    if covariance is not None:
+        residual = np.asarray(covariance, dtype=np.float64).reshape(NUM_VERTICES, 3)[v].copy()
+    if modes is not None and samples.eps is not None:
+        m = np.asarray(modes, dtype=np.float32).reshape(-1, NUM_VERTICES, 2)
+        mw = np.moveaxis(m, -1, 1)[:, :, win].reshape(m.shape[0], -1)  # (r, 2 * G * W)
+        rel = rel + (samples.eps.astype(np.float32) @ mw).reshape(count, 2, *win.shape)
+        if residual is not None:
+            mg = m[:, v].astype(np.float64)  # (r, G, 2)
+            residual -= np.stack([(mg[..., 0] ** 2).sum(0), (mg[..., 0] * mg[..., 1]).sum(0),
+                                  (mg[..., 1] ** 2).sum(0)], axis=-1)
+    else:
+        rel = np.broadcast_to(rel, (count, *rel.shape[1:]))
+    if residual is not None:
+        shift = np.einsum("gij,sj->sig", _psd_sqrt2(residual), samples.shift).astype(np.float32)
+        rel = rel + shift[..., None]  # (S, 2, G, W)
+    d2 = rel[:, 0] ** 2 + rel[:, 1] ** 2  # (S, G, W)
+    nearest = d2.argmin(-1)
+    far = np.take_along_axis(d2, nearest[..., None], -1)[..., 0] > np.float32(tolerance) ** 2
+    # Off the sheet, the nearest vertex is on the sheet's boundary; an inner vertex on the
+    # window's border means the point lies beyond the window, still over the sheet.
+    return (far & _BOUNDARY[win[np.arange(v.size), nearest]]).T
+
+
+def sample_meshes(mesh: np.ndarray, modes: np.ndarray, eps: np.ndarray) -> np.ndarray:
+    """(S, 2, ROWS, COLS) float32 planar coherent samples ``mesh + eps @ modes``."""
+    planar = np.moveaxis(np.asarray(mesh, dtype=np.float32), -1, 0)
+    m = np.moveaxis(np.asarray(modes, dtype=np.float32), -1, 1).reshape(modes.shape[0], -1)
+    out = (eps.astype(np.float32) @ m).reshape(eps.shape[0], 2, ROWS, COLS)
+    out += planar
+    return out
