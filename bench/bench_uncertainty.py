@@ -1,8 +1,15 @@
 """Planning under uncertainty: what the planner's objective and miss-risk limit do, in process.
 
-    .venv/bin/python bench/bench_uncertainty.py                       # -> bench/results/uncertainty.json
-    .venv/bin/python bench/bench_uncertainty.py --scenario beyond_edge --episodes 50 --out /tmp/u.json
-    .venv/bin/python bench/bench_uncertainty.py --timing 200 --out bench/results/uncertainty_timing.json
+    .venv/bin/python bench/bench_uncertainty.py             # -> bench/results/uncertainty.json
+    .venv/bin/python bench/bench_uncertainty.py --scenario beyond_edge --episodes 50 --out u.json
+    .venv/bin/python bench/bench_uncertainty.py --method learned --condition mean ...
+    .venv/bin/python bench/bench_uncertainty.py --timing 200 --out timing.json
+
+The committed ``uncertainty.json`` merges one run per scenario (run at once, as two processes);
+``uncertainty_learned.json`` is ``--method learned`` with the conditions mean, mean miss <= 0.05
+/ 0.10 / 0.25 and the covariance-only miss discount (measured as ``objective=expected`` before
+``miss_discount`` existed; the same computation, renamed); ``uncertainty_timing.json`` is
+``--timing 200``.
 
 For each scenario and number of steps (1, 2): the in-process closed loop
 (``tissue_runner.inprocess.run_inprocess``, seed 0, the same seeded episodes for every
@@ -69,7 +76,8 @@ class TimedPlanner:
 
 def percentiles(seconds: list[float]) -> dict[str, float]:
     ms = np.asarray(seconds) * 1e3
-    return {"p50_ms": round(float(np.median(ms)), 3), "p99_ms": round(float(np.quantile(ms, 0.99)), 3)}
+    return {"p50_ms": round(float(np.median(ms)), 3),
+            "p99_ms": round(float(np.quantile(ms, 0.99)), 3)}
 
 
 def run_condition(scenario: str, steps: int, episodes: int, method: str,
@@ -126,8 +134,9 @@ def timing(scenarios: list[str], count: int) -> dict:
                 planner.plan(e.mesh, e.covariance, e.modes)
             rows[f"plan, {name}"] = {"wall": percentiles(planner.wall),
                                      "cpu": percentiles(planner.cpu)}
-            print(f"{scenario:12s} plan {name:32s} p50 {rows[f'plan, {name}']['wall']['p50_ms']:.2f} ms "
-                  f"p99 {rows[f'plan, {name}']['wall']['p99_ms']:.2f}", flush=True)
+            wall = rows[f"plan, {name}"]["wall"]
+            print(f"{scenario:12s} plan {name:32s} p50 {wall['p50_ms']:.2f} ms "
+                  f"p99 {wall['p99_ms']:.2f}", flush=True)
         out[scenario] = rows
     return out
 
@@ -178,9 +187,11 @@ def main(argv: list[str] | None = None) -> int:
                                              "se": float(diff.std(ddof=1) / np.sqrt(diff.size))}
                     rows[f"{args.method} {name}"] = row
                     print(f"{key:22s} {name:30s} recovery {row['oracle_recovery']:.3f} "
-                          f"missed {row['missed_grasps']:3d}/{row['pulls']} noop {row['noop_pulls']:3d} "
+                          f"missed {row['missed_grasps']:3d}/{row['pulls']} "
+                          f"noop {row['noop_pulls']:3d} "
                           f"plan p50 {row['plan_cpu']['p50_ms']:.1f} ms cpu "
-                          f"({row['plan_wall']['p50_ms']:.1f} wall, p99 {row['plan_wall']['p99_ms']:.1f})",
+                          f"({row['plan_wall']['p50_ms']:.1f} wall, "
+                          f"p99 {row['plan_wall']['p99_ms']:.1f})",
                           flush=True)
                 result["results"][key] = rows
     result["machine"]["load_average_end"] = list(os.getloadavg())

@@ -229,8 +229,8 @@ def make_estimator(method: str, scenario: str = "paper", model_path: str | Path 
 
     ``noise_std`` is the observation noise the closed-form methods assume (the learned models
     were trained at the sigma in their config). ``posterior_modes``: how many coherent
-    posterior modes (``Estimate.modes``) the gaussian estimator hands over (0 = none). A missing or corrupt model file raises
-    FileNotFoundError or ValueError naming the file.
+    posterior modes (``Estimate.modes``) the gaussian estimator hands over (0 = none). A
+    missing or corrupt model file raises FileNotFoundError or ValueError naming the file.
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; known: {', '.join(METHODS)}")

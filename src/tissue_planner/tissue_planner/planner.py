@@ -129,7 +129,8 @@ class PlannerConfig:
         if not 0.0 <= self.uniform_share <= 1.0:
             raise ValueError("uniform_share must be in [0, 1]")
         if self.objective not in OBJECTIVES:
-            raise ValueError(f"unknown objective {self.objective!r}; known: {', '.join(OBJECTIVES)}")
+            raise ValueError(f"unknown objective {self.objective!r}; "
+                             f"known: {', '.join(OBJECTIVES)}")
         if not 0.0 <= self.max_miss_probability <= 1.0:
             raise ValueError("max_miss_probability must be in [0, 1]")
         if self.top_k < 1 or self.num_samples < 1 or self.miss_samples < self.num_samples:
