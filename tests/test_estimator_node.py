@@ -239,14 +239,18 @@ def test_fusion_over_dds_equals_the_tracker_and_survives_bad_pulls(start_node, c
                                  ifc.RELIABLE)
     commands = node.create_publisher(Path, ifc.PULL_COMMAND_TOPIC, ifc.RELIABLE)
     fake_executed = node.create_publisher(Path, ifc.PULL_EXECUTED_TOPIC, ifc.RELIABLE)
+    # A probe publisher on the observation topic: once it has matched both estimators, the
+    # simulator's (discovered at about the same time) has too, give or take a moment.
+    probe = node.create_publisher(PointCloud2, ifc.OBSERVATION_TOPIC, ifc.RELIABLE)
     client.spin_until(lambda: fake_executed.get_subscription_count() >= 1
                       and commands.get_subscription_count() >= 1
-                      and all(node.count_publishers(f"/test/estimate_{f}") for f in nodes), 30,
+                      and probe.get_subscription_count() >= 3
+                      and all(node.count_publishers(f"/test/estimate_{f}") for f in nodes), 60,
                       "simulator and estimators")
-    client.spin_for(1.0)
+    client.spin_for(2.0)
 
     def answered(count: int) -> None:
-        client.spin_until(lambda: all(len(estimates[f]) >= count for f in nodes), 20,
+        client.spin_until(lambda: all(len(estimates[f]) >= count for f in nodes), 40,
                           f"{count} estimate(s) from both")
 
     assert client.call(Trigger, ifc.RESET_SERVICE).success
