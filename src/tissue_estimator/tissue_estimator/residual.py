@@ -265,7 +265,7 @@ class ResidualEstimator:
                                         self.noise_std)
         base = belief.observed_correction
         belief = replace(belief, observed_correction=delta if base is None else base + delta)
-        scale = self._cov_scale * np.exp(np.clip(log_scale, -20.0, 20.0))
+        scale = self._cov_scale * np.exp(np.clip(log_scale, -8.0, 8.0))  # as in training
         return belief, scale.reshape(ROWS, COLS, 1).astype(np.float32)
 
     def estimate_full(self, observation: Observation, true_mesh: np.ndarray | None = None,

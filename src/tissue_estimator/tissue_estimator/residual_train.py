@@ -65,6 +65,7 @@ from .rollouts import rollouts
 STREAM_POOL, STREAM_ROLLOUTS, STREAM_OBSERVATIONS, STREAM_VALIDATION, STREAM_CALIBRATION = \
     301, 302, 303, 304, 305
 OUTPUT_SCALE = 0.01
+LOG_SCALE_LIMIT = 8.0
 """Network output -> mean correction (the gaussian's RMSE is 0.02-0.03)."""
 
 
@@ -86,9 +87,9 @@ class ResidualConfig:
     stretch_weight: float = 0.1
     nll_weight: float = 1e-4
     nll_samples: int = 32
-    epochs: int = 8
-    steps_per_epoch: int = 100
-    batch_size: int = 512
+    epochs: int = 4
+    steps_per_epoch: int = 75
+    batch_size: int = 256
     learning_rate: float = 3e-3
     pool_initial: int = 6000
     pool_rollouts: int = 1200
@@ -197,7 +198,9 @@ class BatchedGaussian:
 
 
 def vertex_nll(errors: torch.Tensor, covariances: torch.Tensor, log_scale: torch.Tensor) -> torch.Tensor:
-    """Mean 2-d Gaussian NLL (up to constants) of errors (b, 900, 2) under exp(s) C."""
+    """Mean 2-d Gaussian NLL (up to constants) of errors (b, 900, 2) under exp(s) C, s clamped
+    to +-LOG_SCALE_LIMIT: a vertex that never moves (errors 0) would drive s to -inf (NaN)."""
+    log_scale = torch.clamp(log_scale, -LOG_SCALE_LIMIT, LOG_SCALE_LIMIT)
     xx, xy, yy = covariances.unbind(-1)
     ex, ey = errors.unbind(-1)
     det = torch.clamp(xx * yy - xy**2, min=1e-30)
