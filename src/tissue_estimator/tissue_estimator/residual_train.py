@@ -98,7 +98,9 @@ class ResidualConfig:
     val_rollouts: int = 200
     calibration_rollouts: int = 250
     correct_fused: bool = False
-    """Apply the correction on fused step-2 posteriors (measured to hurt: see BENCHMARKS.md)."""
+    """Apply the correction on fused step-2 posteriors. Measured (1,000 held-out two-pull
+    rollouts) to hurt: step-2 RMSE 0.0192 -> 0.0200 (``paper``), 0.01510 -> 0.01514
+    (``beyond_edge``), so the estimator returns the fused gaussian posterior there."""
     threads: int = 2
     device: str = "auto"
 
