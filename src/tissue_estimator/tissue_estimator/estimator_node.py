@@ -4,8 +4,8 @@ Subscribes ``/tissue/observation`` (sensor-data QoS, so a best-effort sensor wor
 answers each usable observation with ``/tissue/mesh_estimate`` carrying the observation's stamp
 and each vertex's covariance (``cov_xx``, ``cov_xy``, ``cov_yy``), plus (``posterior_modes``,
 estimators with a joint posterior) coherent posterior modes ``mode{j}_x``, ``mode{j}_y``. The
-``oracle`` method also reads ``/tissue/mesh_true`` and answers when both halves of a step (observation and true mesh,
-same stamp) have arrived, in either order.
+``oracle`` method also reads ``/tissue/mesh_true`` and answers when both halves of a step
+(observation and true mesh, same stamp) have arrived, in either order.
 
 Fusion (``fuse_pulls``, methods that fuse): the node subscribes ``/tissue/pull_executed`` (on a
 real system: remap it to the robot controller's executed-pull topic) and hands every executed

@@ -114,8 +114,10 @@ class ResidualNet(nn.Module):
         self.mlp = nn.Sequential(nn.Linear(num_inputs(rank), hidden), nn.ReLU(),
                                  nn.Linear(hidden, hidden), nn.ReLU(),
                                  nn.Linear(hidden, STATE_DIM + NUM_VERTICES))
-        nn.init.zeros_(self.mlp[4].weight)
-        nn.init.zeros_(self.mlp[4].bias)
+        last = self.mlp[4]
+        assert isinstance(last, nn.Linear)
+        nn.init.zeros_(last.weight)  # start at the gaussian answer
+        nn.init.zeros_(last.bias)
 
     def forward(self, inputs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, F) -> corrections (B, 1800) before ``OUTPUT_SCALE``, log-scales (B, 900)."""
@@ -257,7 +259,10 @@ def train_residual(config: ResidualConfig, progress: bool = True,
     torch.manual_seed(config.seed)
     torch.set_num_threads(config.threads)
     device = _device(config.device)
-    rng = lambda stream: np.random.default_rng([stream, config.seed])
+
+    def rng(stream: int) -> np.random.Generator:
+        return np.random.default_rng([stream, config.seed])
+
     gaussian = load_gaussian(_gaussian_path(config))
     prior = gaussian.prior
     scale = input_scale(prior)
@@ -370,7 +375,10 @@ def _evaluate(model: ResidualModel, config: ResidualConfig, rng: np.random.Gener
                 covs.append(est.covariance)
                 gauss.append(condition(base, i, p, config.noise_std).mesh() - truth)
     errors_a, covs_a, gauss_a = np.stack(errors), np.stack(covs), np.stack(gauss)
-    rmse = lambda e: float(np.sqrt((e.astype(np.float64) ** 2).sum(-1).mean()))
+
+    def rmse(e: np.ndarray) -> float:
+        return float(np.sqrt((e.astype(np.float64) ** 2).sum(-1).mean()))
+
     return {"errors": errors_a, "covariances": covs_a,
             "coverage": float(inside_ellipse(errors_a, covs_a).mean()),
             "rmse_initial": rmse(errors_a[:count]), "rmse_post": rmse(errors_a[count:]),

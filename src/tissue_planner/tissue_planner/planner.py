@@ -276,12 +276,15 @@ class Planner:
             # No limit: only the top_k candidates' grasps, on the num_samples samples.
             top = order[:cfg.top_k]
             distinct, which = np.unique(grasp[top], return_inverse=True)
-            few = Samples(samples.eps[:cfg.num_samples], samples.shift[:cfg.num_samples])
+            few = Samples(None if samples.eps is None else samples.eps[:cfg.num_samples],
+                          samples.shift[:cfg.num_samples])
             miss = np.zeros((grasp.size, cfg.num_samples), dtype=bool)
             miss[top] = miss_flags(mesh, distinct, few, cfg.grasp_tolerance, covariance,
                                    modes)[which]
             p_miss = miss.mean(axis=1)
+        gain: float | None
         if sampled:
+            assert modes is not None  # sampled means the estimate has modes
             if top.size == 0:
                 return self._noop(flat, current)
             gains = self._sample_gains(mesh, modes, samples, grasp[top], disp[top],
@@ -318,6 +321,7 @@ class Planner:
         vertex relaxes the mean and the r modes once, whatever S. The pull holds the grasp
         vertex of the mean in every sample (the gripper may close on a neighbour there)."""
         cfg = self.config
+        assert samples.eps is not None  # drawn with the modes' rank
         eps = samples.eps[:cfg.num_samples].astype(DTYPE)
         rank, count = modes.shape[0], eps.shape[0]
         current = exposure_batch_planar(sample_meshes(mesh, modes, eps), self.target, cfg.raster)
