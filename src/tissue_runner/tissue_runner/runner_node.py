@@ -150,11 +150,18 @@ class RunnerNode(Node):
         needed = (ifc.OBSERVATION_TOPIC, ifc.MESH_TRUE_TOPIC, ifc.MESH_ESTIMATE_TOPIC,
                   ifc.PULL_COMMAND_TOPIC)
 
+        # Readers besides this runner's: the estimator's observations, the planner's estimates,
+        # the simulator's pulls. Seeing them in the graph means discovery reached them too.
+        readers = (ifc.OBSERVATION_TOPIC, ifc.MESH_ESTIMATE_TOPIC, ifc.PULL_COMMAND_TOPIC)
+
         def missing() -> list[str]:
-            return [self._resolved[t] for t in needed if self._subs[t].get_publisher_count() == 0]
+            return ([f"a publisher on {self._resolved[t]}" for t in needed
+                     if self._subs[t].get_publisher_count() == 0]
+                    + [f"a reader of {self._resolved[t]}" for t in readers
+                       if self.count_subscribers(self._resolved[t]) < 2])
 
         if not self._spin_until(lambda: not missing(), timeout):
-            self.get_logger().warning(f"starting without a publisher on {', '.join(missing())}")
+            self.get_logger().warning(f"starting without {', '.join(missing())}")
             return
         # The other nodes match each other at about the same time; give those pairs a moment.
         self._spin_until(lambda: False, 1.0)
