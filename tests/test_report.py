@@ -13,7 +13,7 @@ from scipy import stats
 
 from fixtures import make_report_golden
 
-from tissue_runner import params, report
+from tissue_runner import params, report, study
 from tissue_runner.metrics import EpisodeRecord, RunInfo, write_metrics
 from tissue_runner.recorder import BagRecorder
 from tissue_sim.codecs import encode_mesh, encode_pull, encode_target, ns_to_stamp
@@ -32,6 +32,11 @@ TOPICS = {"/tissue/mesh_true": "sensor_msgs/msg/PointCloud2",
           "/tissue/target": "geometry_msgs/msg/PolygonStamped"}
 OFF_SHEET = np.array([0.5, 3.0])
 ESTIMATE_SHIFT = np.float32(0.01)
+COVARIANCE = np.zeros((30, 30, 3), dtype=np.float32)
+COVARIANCE[:15, :, 0] = COVARIANCE[:15, :, 2] = 0.01 ** 2  # the 0.01 error well inside
+COVARIANCE[15:, :, 0] = COVARIANCE[15:, :, 2] = 0.002 ** 2  # 5 sigma: outside
+CALIBRATION = 0.5
+"""Share of true vertices inside the 95% ellipse of COVARIANCE for a shifted estimate."""
 
 
 def _info(method: str, steps: int, candidates: int = 200) -> RunInfo:
@@ -44,7 +49,8 @@ def write_bag_condition(folder: Path, method: str, steps: int, failed: int | Non
     """Run the sheet model offline into a real bag plus metrics.json; returns what was written.
 
     Pull: grasp the top edge and pull it down (uncovers the target); episode ``missed`` first
-    grasps off the sheet; the estimate is the true mesh (oracle) or shifted in x.
+    grasps off the sheet; the estimate is the true mesh (oracle, zero covariance) or shifted in
+    x with COVARIANCE (covariance fields, as the estimator node publishes them).
     """
     folder.mkdir(parents=True)
     rec = BagRecorder(folder / "bag", TOPICS)
@@ -61,8 +67,10 @@ def write_bag_condition(folder: Path, method: str, steps: int, failed: int | Non
             stamp_ns = 10**9 * (k + 1) + step
             stamp = ns_to_stamp(stamp_ns)
             estimate = state if method == "oracle" else state + np.float32([ESTIMATE_SHIFT, 0])
-            for topic, mesh in (("/tissue/mesh_true", state), ("/tissue/mesh_estimate", estimate)):
-                rec.write(topic, t, serialize_message(encode_mesh(mesh, stamp, "tissue")))
+            cov = np.zeros_like(COVARIANCE) if method == "oracle" else COVARIANCE
+            for topic, mesh, c in (("/tissue/mesh_true", state, None),
+                                   ("/tissue/mesh_estimate", estimate, cov)):
+                rec.write(topic, t, serialize_message(encode_mesh(mesh, stamp, "tissue", c)))
                 t += 1
             error = estimate.astype(float) - state.astype(float)
             rmse.append(np.sqrt((error ** 2).sum(-1).mean()))
@@ -237,8 +245,10 @@ def test_rmse_and_missed_grasps_from_the_bags(run: dict):
 
 def test_report_text_states_missing_conditions_and_the_paper_inconsistencies(run: dict):
     s = run["summary"]["scenarios"]
-    assert set(s["paper"]["missing_conditions"]) == {"naive_2step", "pca_map_2step",
-                                                     "oracle_1step_1000cand"}
+    assert set(s["paper"]["missing_conditions"]) == set(study.condition_names()) - set(
+        s["paper"]["conditions"])
+    assert {"naive_2step", "pca_map_2step", "oracle_1step_1000cand"} <= set(
+        s["paper"]["missing_conditions"])
     assert s["beyond_edge"]["conditions"] == {}
     assert "oracle_1step" in s["beyond_edge"]["missing_conditions"]
     text = (run["dir"] / "report.md").read_text()

@@ -1,8 +1,10 @@
 """``tissue-experiment``: the paper's study through the ROS graph, then the report.
 
-For each scenario (``paper``, then ``beyond_edge``) and on the same seeded episodes: estimators
-oracle, learned, pca_map and naive, single- and two-step, 200 candidates; and the oracle with
-500, 1,000 and 2,000 candidates (single step). Each condition is one run of the graph (sim,
+For each scenario (``paper``, then ``beyond_edge``) and on the same seeded episodes: every
+estimator (``tissue_estimator.estimators.METHODS``), single- and two-step, 200 candidates; the
+two-step conditions of the estimators that fuse with fusion off as well; the best estimator
+(``study.BEST_METHOD``) with each planner objective; and the oracle with 500, 1,000 and 2,000
+candidates (single step). ``tissue_runner.study`` defines them. Each condition is one run of the graph (sim,
 estimator, planner and runner processes) with its bag and metrics under
 ``bags/<run>/<scenario>/<condition>/``; the report is ``bags/<run>/report.md``.
 """
@@ -24,7 +26,7 @@ from tqdm import tqdm
 from .graph import interrupt_on_signal, run_graph
 from .params import condition_params, load_params
 from .report import build_report
-from .study import SCENARIO_ORDER, condition_names, conditions
+from .study import SCENARIO_ORDER, Condition, condition_names, conditions
 
 
 def machine() -> str:
@@ -54,13 +56,16 @@ def _completed(folder: Path) -> int:
 
 def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str],
                    jobs: int = 1, params_file: Path | None = None,
-                   only: list[str] | None = None, stop: threading.Event | None = None) -> dict:
+                   only: list[str] | None = None, stop: threading.Event | None = None,
+                   chosen: list[Condition] | None = None) -> dict:
     """Run every condition (or those named in ``only``) of every scenario; returns the
-    experiment record, also written to experiment.json. Setting ``stop`` (Ctrl-C) stops the
-    running graphs and starts no more."""
+    experiment record, also written to experiment.json. ``chosen``: these conditions instead
+    of the study's (a custom study, tests). Setting ``stop`` (Ctrl-C) stops the running graphs
+    and starts no more."""
     stop = stop or threading.Event()
     base = load_params(params_file)
-    chosen = [c for c in conditions() if only is None or c.name in only]
+    chosen = [c for c in (conditions() if chosen is None else chosen)
+              if only is None or c.name in only]
     plan = [(s, c) for s in scenarios for c in chosen]
     record: dict[str, Any] = {"seed": seed, "episodes": episodes, "scenarios": scenarios,
               "conditions": {s: [c.name for c in chosen] for s in scenarios},

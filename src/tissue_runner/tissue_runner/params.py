@@ -11,12 +11,18 @@ from typing import Any
 
 import yaml
 
-from .study import Condition
+from .study import FUSE_OFF, FUSE_ON, Condition
 
 DEFAULT_PARAMS = Path(__file__).resolve().parent / "config" / "graph.yaml"
 SIM, ESTIMATOR, PLANNER, RUNNER = "tissue_sim", "tissue_estimator", "tissue_planner", "tissue_runner"
 NODE_NAMES = {"sim": SIM, "estimator": ESTIMATOR, "planner": PLANNER, "runner": RUNNER}
 """Role -> node name: the name of the node's block in a params file."""
+FUSE_PARAMETER = "fuse_pulls"
+"""The estimator node's parameter a condition's ``fuse`` sets."""
+OBJECTIVE_PARAMETER = "objective"
+"""The planner node's parameter a condition's ``objective`` sets. A node that does not declare
+a parameter of its params-file block ignores it (rclpy keeps undeclared overrides unused), so
+a condition can name a parameter an older node does not know yet."""
 PARAMS_FILE = "params.yaml"
 """The merged parameters of one run, written into its folder beside bag/ and metrics.json."""
 
@@ -70,11 +76,18 @@ def with_overrides(params: Params, episodes: int | None = None, steps: int | Non
 
 def condition_params(base: Params, scenario: str, seed: int, episodes: int,
                      condition: Condition) -> Params:
-    """Copy of ``base`` set up for one condition of the study, without a progress bar."""
+    """Copy of ``base`` set up for one condition of the study, without a progress bar; its
+    ``fuse`` and ``objective`` (where set) go into the estimator's and the planner's blocks."""
     params = with_overrides(base, episodes=episodes, steps=condition.steps, seed=seed,
                             scenario=scenario, method=condition.method,
                             num_candidates=condition.num_candidates)
     node_params(params, RUNNER)["progress"] = False
+    if condition.fuse is not None:
+        if condition.fuse not in (FUSE_ON, FUSE_OFF):
+            raise ValueError(f"fuse must be {FUSE_ON!r} or {FUSE_OFF!r}, got {condition.fuse!r}")
+        node_params(params, ESTIMATOR)[FUSE_PARAMETER] = condition.fuse == FUSE_ON
+    if condition.objective is not None:
+        node_params(params, PLANNER)[OBJECTIVE_PARAMETER] = condition.objective
     return params
 
 

@@ -16,8 +16,8 @@ from typing import Any
 import numpy as np
 from rosbags.highlevel import AnyReader
 
-from tissue_sim.codecs import (MessageError, decode_mesh, decode_observation, decode_pull,
-                               decode_target, stamp_to_ns)
+from tissue_sim.codecs import (MessageError, decode_mesh, decode_mesh_covariance,
+                               decode_observation, decode_pull, decode_target, stamp_to_ns)
 from tissue_sim.exposure import Target
 from tissue_sim.observation import Observation
 from tissue_sim.topics import (MESH_ESTIMATE_TOPIC, MESH_TRUE_TOPIC, OBSERVATION_TOPIC,
@@ -44,6 +44,8 @@ class StepLog:
     true: dict[int, np.ndarray] = field(default_factory=dict)
     """(ROWS, COLS, 2) float32 true meshes."""
     estimates: dict[int, np.ndarray] = field(default_factory=dict)
+    covariances: dict[int, np.ndarray] = field(default_factory=dict)
+    """(ROWS, COLS, 3) float32 (xx, xy, yy) of the estimates that carry covariance fields."""
     pulls: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
     """(grasp, release) float64 points."""
     executed: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
@@ -53,6 +55,8 @@ class StepLog:
     """Stamps of the true meshes in arrival order."""
     unusable: int = 0
     """Messages the codecs refused."""
+    bad_covariances: int = 0
+    """Estimates whose covariance fields the codecs refused (the mesh was kept)."""
 
     def add(self, topic: str, msg: Any) -> None:
         """Decode one message of ``topic`` (a contract name, or the name it resolves to in any
@@ -71,6 +75,7 @@ class StepLog:
                 self.true_order.append(stamp)
             elif name == MESH_ESTIMATE_TOPIC:
                 self.estimates[stamp] = decode_mesh(msg)
+                self._add_covariance(stamp, msg)
             elif name == PULL_COMMAND_TOPIC:
                 self.pulls[stamp] = decode_pull(msg)
             elif name == PULL_EXECUTED_TOPIC:
@@ -81,10 +86,23 @@ class StepLog:
             self.unusable += 1
             raise
 
+    def _add_covariance(self, stamp: int, msg: Any) -> None:
+        """The estimate's covariance fields, where it has usable ones: the mesh stays usable
+        without them (counted in ``bad_covariances`` when they are malformed)."""
+        self.covariances.pop(stamp, None)  # the latest message wins, whole
+        try:
+            cov = decode_mesh_covariance(msg)
+        except MessageError:
+            self.bad_covariances += 1
+            return
+        if cov is not None:
+            self.covariances[stamp] = cov
+
     def clear(self) -> None:
         """Forget the steps (a new episode); the target and the unusable count stay."""
         self.true.clear()
         self.estimates.clear()
+        self.covariances.clear()
         self.pulls.clear()
         self.executed.clear()
         self.observations.clear()

@@ -22,6 +22,20 @@ REFERENCE_METHOD = "oracle"
 """The estimator the others are measured against (it passes the true mesh on)."""
 PAPER_METHOD = "learned"
 """The paper's estimator."""
+BEST_METHOD = "residual_mlp"
+"""The estimator the study puts forward: the planner objective is compared on it, its missed
+grasps are a target, and it is t-tested against PAPER_METHOD, ``gaussian`` and the oracle."""
+FUSING_METHODS = ("gaussian", "residual_mlp")
+"""The estimators that fuse executed pulls (``Estimator.fuses``; a test checks it against
+``tissue_estimator.estimators.make_estimator``): their two-step conditions run with fusion on
+(the main condition, the node's ``fuse_pulls`` default) and off (``FUSE_OFF``)."""
+FUSE_ON, FUSE_OFF = "on", "off"
+"""``Condition.fuse`` values: the estimator node's ``fuse_pulls`` true / false."""
+OBJECTIVES = ("expected", "mean")
+"""``Condition.objective`` values (the planner node's ``objective`` parameter): the expected
+exposure over posterior samples (on) and the exposure of the posterior mean (off, today's)."""
+OBJECTIVE_STEPS = STEP_COUNTS
+"""The step counts at which the objective conditions run."""
 
 _ROLE_ORDER = (REFERENCE_METHOD, PAPER_METHOD, "pca_map", "naive")
 METHOD_ORDER = tuple(sorted(METHODS, key=lambda m: (_ROLE_ORDER + (m,)).index(m)))
@@ -37,14 +51,17 @@ class Condition:
     steps: int
     num_candidates: int = DEFAULT_CANDIDATES
     fuse: str | None = None
-    """Observation fusion in the estimator, where the condition sets it (None: the node's)."""
+    """Fusion of executed pulls in the estimator (``FUSE_ON`` | ``FUSE_OFF``), where the
+    condition sets it (None: the node's default)."""
     objective: str | None = None
-    """Planner objective, where the condition sets it (None: the node's)."""
+    """Planner objective (one of ``OBJECTIVES``), where the condition sets it (None: the
+    node's default)."""
 
     @property
     def name(self) -> str:
         """The condition's folder and table name, e.g. ``pca_map_2step``,
-        ``oracle_1step_2000cand``."""
+        ``oracle_1step_2000cand``, ``gaussian_2step_fuse-off``,
+        ``residual_mlp_1step_objective-mean``."""
         name = f"{self.method}_{self.steps}step"
         if self.num_candidates != DEFAULT_CANDIDATES:
             name += f"_{self.num_candidates}cand"
@@ -68,10 +85,28 @@ def budget_conditions() -> list[Condition]:
     return [ORACLE_BASELINE] + [Condition(REFERENCE_METHOD, 1, n) for n in BUDGETS]
 
 
+def fusion_conditions() -> list[tuple[Condition, Condition]]:
+    """(fused, unfused) two-step pairs of the estimators that fuse: the main condition (the
+    node's default, fusion on) and the same with ``fuse_pulls`` false."""
+    steps = max(STEP_COUNTS)
+    return [(main_condition(m, steps), Condition(m, steps, fuse=FUSE_OFF))
+            for m in METHOD_ORDER if m in FUSING_METHODS]
+
+
+def objective_conditions() -> list[tuple[Condition, Condition]]:
+    """(on, off) pairs of BEST_METHOD per step count: the planner objective ``OBJECTIVES[0]``
+    against ``OBJECTIVES[1]``, each set explicitly (whatever the node's default is)."""
+    return [tuple(Condition(BEST_METHOD, s, objective=o) for o in OBJECTIVES)  # type: ignore[misc]
+            for s in OBJECTIVE_STEPS]
+
+
 def conditions() -> list[Condition]:
-    """The study's conditions, in the order they run and are reported."""
+    """The study's conditions, in the order they run and are reported: the main ones, fusion
+    off, the planner objective, then the oracle's larger budgets."""
     main = [main_condition(m, s) for s in STEP_COUNTS for m in METHOD_ORDER]
-    return main + budget_conditions()[1:]
+    fusion = [off for _, off in fusion_conditions()]
+    objective = [c for pair in objective_conditions() for c in pair]
+    return main + fusion + objective + budget_conditions()[1:]
 
 
 def condition_names() -> list[str]:

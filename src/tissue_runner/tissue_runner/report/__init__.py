@@ -10,9 +10,16 @@ Where the numbers come from, so anyone can recompute them:
   summary fields stored beside them (those are only cross-checked);
 - estimation error (RMSE), pull statistics (missed grasps) and the exposure re-check from the
   bag: true meshes, estimates and pulls are matched by header stamp, the target is the bag's
-  ``/tissue/target``, decoded with the same codecs and exposure function the runner uses.
+  ``/tissue/target``, decoded with the same codecs and exposure function the runner uses;
+- per observation of the episodes, RMSE and calibration (true vertices inside the 95% ellipse
+  of the estimate's published covariance) from the bag (``accuracy``);
+- the study's comparisons (best estimator against the paper's MLP, ``gaussian`` and the
+  oracle; fusion on/off; planner objective on/off) as paired t-tests with the difference each
+  could detect at 200 and 1,000 episodes (``effects``), and its targets, met or missed
+  (``targets``).
 
-The package runs downward: load (files) -> stats -> summary (typed, schema) -> text, plots.
+The package runs downward: load (files) -> stats -> accuracy, effects -> summary (typed,
+schema), targets -> text (sections), plots.
 
 ``python -m tissue_runner.report RUN_DIR``
 """

@@ -175,6 +175,54 @@ class Check:
 
 
 @dataclass(frozen=True)
+class StepAccuracy:
+    """Estimation error and calibration at one observation of the episodes, recomputed from the
+    bag (estimate and true mesh of the same stamp; completed episodes)."""
+
+    observation: int
+    """0: before the first pull; k: after the k-th pull (the last one plans a pull never applied)."""
+    estimates: int
+    rmse: float | None
+    with_covariance: int
+    """Estimates of this observation that carry covariance fields."""
+    calibration: float | None
+    """Share of the true vertices inside the 95% ellipse of the published covariance (over the
+    estimates with covariance); 0.95 is calibrated."""
+
+
+@dataclass(frozen=True)
+class DetectableEffect:
+    """Smallest true mean difference a paired t-test detects (two-sided alpha, power) with
+    ``episodes`` pairs, from the observed SD of the paired differences."""
+
+    episodes: int
+    difference: float | None
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """A paired comparison the study asks for: the new estimator against others, fusion on
+    against off, the planner objective on against off."""
+
+    group: str
+    test: TestResult
+    sd_difference: float | None
+    detectable: list[DetectableEffect]
+
+
+@dataclass(frozen=True)
+class TargetResult:
+    """One target of the study, met or missed with its figure (met None: not decidable)."""
+
+    scenario: str
+    target: str
+    figure: float | None
+    threshold: float
+    met: bool | None
+    detail: str
+
+
+@dataclass(frozen=True)
 class ScenarioSummary:
     conditions: dict[str, ConditionSummary]
     missing_conditions: list[str]
@@ -183,6 +231,9 @@ class ScenarioSummary:
     oracle_analysis: OracleAnalysis
     distribution: Distribution | None
     consistency: list[Check]
+    accuracy: dict[str, list[StepAccuracy]]
+    """Per condition with a readable bag, per observation."""
+    comparisons: list[Comparison]
     plots: dict[str, str] | _Omitted = OMITTED
     """Title -> path relative to the run folder of each plot drawn (build_report only)."""
 
@@ -198,5 +249,6 @@ class RunSummary:
     paper: dict[str, Any]
     """The paper's figures as printed (report.paper.PAPER)."""
     scenarios: dict[str, ScenarioSummary]
+    targets: list[TargetResult]
     paper_inconsistencies: list[str] | _Omitted = OMITTED
     """build_report only."""

@@ -18,12 +18,15 @@ from ..study import (BUDGETS, DEFAULT_CANDIDATES, METHOD_ORDER, ORACLE_BASELINE,
                      REFERENCE_METHOD, STEP_COUNTS, Condition, budget_conditions, condition_names,
                      conditions, main_condition)
 from . import stats
+from .accuracy import step_accuracy
 from .checks import consistency
+from .effects import comparisons, t_test_of
 from .load import LoadedCondition, exposures_from_log, load_scenario, read_json, scenarios_of
 from .paper import PAPER
 from .schema import (BagStats, ConditionSummary, Definitions, Distribution, Histogram,
                      InitialExposures, OracleAnalysis, OraclePoint, RunSummary, ScenarioSummary,
                      Settings, TestResult, UnreadableBag)
+from .targets import evaluate_targets
 
 NEAR_FULLY_EXPOSED = 0.99
 """A second, looser reading of the paper's 'exposure_0 ~ 1.0'."""
@@ -31,25 +34,6 @@ _TESTED_AGAINST = (REFERENCE_METHOD, "naive", "pca_map")
 """The estimators PAPER_METHOD is t-tested against, in summary.json's order."""
 
 Loaded = dict[str, LoadedCondition]
-
-
-def _test(label: str, kind: str, a: LoadedCondition, b: LoadedCondition,
-          paper_pvalue: float | None = None) -> TestResult:
-    if kind == stats.PAIRED:
-        x, y = stats.paired_arrays(a.improvement, b.improvement)
-        diff = float((x - y).mean()) if x.size else None
-        n = int(x.size)
-    else:
-        x = np.array(list(a.improvement.values()), dtype=np.float64)
-        y = np.array(list(b.improvement.values()), dtype=np.float64)
-        diff = float(x.mean() - y.mean()) if x.size and y.size else None
-        n = int(x.size + y.size)
-    statistic, pvalue = stats.t_test(kind, x, y)
-    result = TestResult(label, stats.TEST_NAMES[kind], kind, a.name, b.name, n, int(x.size),
-                        int(y.size), diff, statistic, pvalue)
-    if paper_pvalue is not None:
-        return replace(result, paper_pvalue=paper_pvalue)
-    return result
 
 
 def _tests(conds: Loaded) -> list[TestResult]:
@@ -68,7 +52,7 @@ def _tests(conds: Loaded) -> list[TestResult]:
     plan.append((label, stats.INDEPENDENT, top, ORACLE_BASELINE, paper_p))
     # The budget conditions run the same episodes, so the paired test is the sharper one.
     plan.append((f"{label} (paired)", stats.PAIRED, top, ORACLE_BASELINE, None))
-    return [_test(label, kind, conds[a.name], conds[b.name], p)
+    return [t_test_of(label, kind, conds[a.name], conds[b.name], p)
             for label, kind, a, b, p in plan if a.name in conds and b.name in conds]
 
 
@@ -196,9 +180,10 @@ def summarise_scenario(conds: Loaded, unreadable: dict[str, str],
                        expected: list[str]) -> ScenarioSummary:
     per = {name: _condition_summary(cond, conds) for name, cond in conds.items()}
     tests = _tests(conds)
+    accuracy = {name: step_accuracy(cond) for name, cond in conds.items() if cond.log is not None}
     return ScenarioSummary(per, [n for n in expected if n not in conds], unreadable, tests,
                            _oracle_analysis(conds, per), _distribution(conds, per),
-                           consistency(conds, per, tests))
+                           consistency(conds, per, tests), accuracy, comparisons(conds))
 
 
 def definitions() -> Definitions:
@@ -218,4 +203,5 @@ def summarise_folder(run_dir: Path) -> tuple[RunSummary, dict[str, Loaded]]:
         loaded[scenario] = conds
         expected = planned.get(scenario) or [c.name for c in conditions()]
         scenarios[scenario] = summarise_scenario(conds, unreadable, expected)
-    return RunSummary(run_dir.name, settings, definitions(), PAPER, scenarios), loaded
+    return (RunSummary(run_dir.name, settings, definitions(), PAPER, scenarios,
+                       evaluate_targets(scenarios)), loaded)

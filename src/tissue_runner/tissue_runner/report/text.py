@@ -9,6 +9,8 @@ from .checks import SUCCESS_BOUND
 from .findings import observations, paper_comparison, paper_inconsistencies
 from .paper import PAPER
 from .schema import OMITTED, BagStats, Check, RunSummary, ScenarioSummary
+from .sections import (accuracy_section, comparisons_section, missed_section, recovery_section,
+                       targets_section)
 from .summary import NEAR_FULLY_EXPOSED
 
 
@@ -196,7 +198,9 @@ def _scenario_text(scenario: str, s: ScenarioSummary, plots: dict[str, str]) -> 
     if not s.conditions:
         return lines + ["No condition of this scenario has metrics.", ""]
     lines += _results_section(scenario, s) + _tests_section(s) + _oracle_section(scenario, s)
-    lines += _distribution_section(scenario, s) + _accuracy_section(s) + _consistency_section(s)
+    lines += _distribution_section(scenario, s) + _accuracy_section(s)
+    lines += recovery_section(s) + accuracy_section(s) + missed_section(s) + comparisons_section(s)
+    lines += _consistency_section(s)
     lines += ["### What the data show", ""]
     lines += [f"- {t}" for t in observations(s)] + [""]
     if scenario == PAPER["scenario"]:
@@ -214,7 +218,7 @@ def report_text(summary: RunSummary) -> str:
              f"Success = improvement > {SUCCESS_THRESHOLD}; improvable = initial exposure < "
              f"{IMPROVABLE_BELOW}. Numbers come from the conditions' metrics.json episode records; "
              "RMSE and missed grasps from their bags. All numbers are in summary.json.", ""]
-    lines += _settings_section(summary)
+    lines += _settings_section(summary) + targets_section(summary)
     for scenario, s in summary.scenarios.items():
         lines += _scenario_text(scenario, s, {} if s.plots is OMITTED else s.plots)
     return "\n".join(lines)
