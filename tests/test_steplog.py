@@ -161,3 +161,22 @@ def test_a_live_runs_log_equals_the_log_of_its_bag(start_node, client, tmp_path:
     recorded = StepLog.from_bag(tmp_path / "run" / "bag")
     assert len(recorded.true) == 2 * 3 and len(recorded.pulls) == 2 * 3
     _assert_equal(live, recorded)
+
+
+def test_estimates_covariances_are_kept_the_latest_message_wins_and_a_bad_one_spares_the_mesh():
+    state = make_episode(SCENARIO, 0, 0).state
+    cov = np.zeros((30, 30, 3), dtype=np.float32)
+    cov[..., 0] = cov[..., 2] = 4e-4
+    log = StepLog()
+    log.add("/tissue/mesh_estimate", encode_mesh(state, ns_to_stamp(1), "tissue", cov))
+    log.add("/tissue/mesh_estimate", encode_mesh(state, ns_to_stamp(2), "tissue"))
+    assert np.array_equal(log.covariances[1], cov) and 2 not in log.covariances
+    log.add("/tissue/mesh_estimate", encode_mesh(state, ns_to_stamp(1), "tissue"))  # x, y, z only
+    assert 1 not in log.covariances and 1 in log.estimates
+    bad = cov.copy()
+    bad[0, 0, 0] = -1.0  # not positive semi-definite
+    log.add("/tissue/mesh_estimate", encode_mesh(state, ns_to_stamp(3), "tissue", bad))
+    assert 3 in log.estimates and 3 not in log.covariances
+    assert log.bad_covariances == 1 and log.unusable == 0
+    log.clear()
+    assert not log.covariances

@@ -16,7 +16,18 @@ from tissue_sim.scenarios import SCENARIOS
 
 def test_conditions_are_typed_values_whose_names_read_back():
     names = study.condition_names()
-    assert len(names) == len(set(names)) == len(METHODS) * len(study.STEP_COUNTS) + len(study.BUDGETS)
+    assert len(names) == len(set(names)) == (
+        len(METHODS) * len(study.STEP_COUNTS) + len(study.FUSING_METHODS)
+        + len(study.OBJECTIVES) * len(study.OBJECTIVE_STEPS) + len(study.BUDGETS))
+    assert study.condition_named("gaussian_2step_fuse-off") == Condition("gaussian", 2, fuse="off")
+    assert study.condition_named("residual_mlp_1step_objective-mean") == Condition(
+        "residual_mlp", 1, objective="mean")
+    assert study.fusion_conditions() == [(Condition(m, 2), Condition(m, 2, fuse="off"))
+                                         for m in study.METHOD_ORDER if m in study.FUSING_METHODS]
+    assert [(a.objective, b.objective) for a, b in study.objective_conditions()] == [
+        ("expected", "mean")] * len(study.OBJECTIVE_STEPS)
+    assert {a.method for pair in study.objective_conditions() for a in pair} == {study.BEST_METHOD}
+    assert study.BEST_METHOD in METHODS and set(study.FUSING_METHODS) <= set(METHODS)
     for c in study.conditions():
         assert study.condition_named(c.name) == c
     assert study.condition_named("pca_map_2step") == Condition("pca_map", 2, 200)
@@ -41,6 +52,30 @@ def test_condition_params_set_each_node_and_leave_the_base_alone():
     assert base == params.load_params()  # the input is untouched
     unchanged = params.with_overrides(base)
     assert unchanged == base and unchanged is not base
+
+
+def test_a_conditions_fuse_and_objective_go_into_the_estimator_and_planner_blocks():
+    base = params.load_params()
+    fused = params.condition_params(base, "paper", 0, 3, Condition("gaussian", 2))
+    assert params.node_value(fused, params.ESTIMATOR, params.FUSE_PARAMETER) is None  # node's
+    assert params.node_value(fused, params.PLANNER, params.OBJECTIVE_PARAMETER) is None
+    off = params.condition_params(base, "paper", 0, 3, Condition("gaussian", 2, fuse="off"))
+    assert params.node_value(off, params.ESTIMATOR, params.FUSE_PARAMETER) is False
+    on = params.condition_params(base, "paper", 0, 3, Condition("gaussian", 2, fuse="on"))
+    assert params.node_value(on, params.ESTIMATOR, params.FUSE_PARAMETER) is True
+    mean = params.condition_params(base, "paper", 0, 3, Condition("naive", 1, objective="mean"))
+    assert params.node_value(mean, params.PLANNER, params.OBJECTIVE_PARAMETER) == "mean"
+    with pytest.raises(ValueError, match="fuse must be"):
+        params.condition_params(base, "paper", 0, 3, Condition("gaussian", 2, fuse="kalman"))
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_the_studys_fusing_methods_are_the_estimators_that_fuse(method: str):
+    from tissue_estimator.estimators import default_model_path, make_estimator
+
+    if method != "oracle" and not default_model_path("paper", method).exists():
+        pytest.skip(f"no shipped model for {method} in this tree")
+    assert make_estimator(method, "paper").fuses == (method in study.FUSING_METHODS)
 
 
 def test_run_params_read_what_the_graph_wrote(tmp_path: Path):

@@ -56,11 +56,13 @@ def detectable_standardised(n: int, alpha: float = stats.SIGNIFICANCE,
     df = n - 1
     crit = float(sps.t.ppf(1 - alpha / 2, df))
 
-    def shortfall(d: float) -> float:
-        nc = d * math.sqrt(n)
-        return float(sps.nct.sf(crit, df, nc) + sps.nct.cdf(-crit, df, nc)) - power
+    def shortfall(nc: float) -> float:
+        # The wrong-sign tail is negligible but NaN in scipy far from the centre: 0 there.
+        lower = float(np.nan_to_num(sps.nct.cdf(-crit, df, nc)))
+        return float(sps.nct.sf(crit, df, nc)) + lower - power
 
-    return float(optimize.brentq(shortfall, 1e-9, 50.0, xtol=1e-12))
+    # Solved for the noncentrality, which stays small (power 0.8 needs nc < 40 at any df).
+    return float(optimize.brentq(shortfall, 1e-9, 40.0, xtol=1e-12)) / math.sqrt(n)
 
 
 def detectable(sd: float | None) -> list[DetectableEffect]:

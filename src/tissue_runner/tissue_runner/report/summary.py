@@ -204,4 +204,4 @@ def summarise_folder(run_dir: Path) -> tuple[RunSummary, dict[str, Loaded]]:
         expected = planned.get(scenario) or [c.name for c in conditions()]
         scenarios[scenario] = summarise_scenario(conds, unreadable, expected)
     return (RunSummary(run_dir.name, settings, definitions(), PAPER, scenarios,
-                       evaluate_targets(scenarios)), loaded)
+                       evaluate_targets(scenarios, loaded)), loaded)

@@ -1,9 +1,13 @@
 """The study's targets (issue 12), each met or missed with its figure, from the summaries."""
 from __future__ import annotations
 
-from ..study import BEST_METHOD, PAPER_METHOD, REFERENCE_METHOD, STEP_COUNTS, main_condition
-from . import fmt
+from ..study import (BEST_METHOD, DEFAULT_CANDIDATES, PAPER_METHOD, REFERENCE_METHOD,
+                     STEP_COUNTS, main_condition)
+from . import fmt, stats
+from .load import LoadedCondition
 from .schema import BagStats, ScenarioSummary, TargetResult
+
+Loaded = dict[str, LoadedCondition]
 
 RECOVERY_TARGETS = (("beyond_edge", 1, 0.95), ("beyond_edge", 2, 0.95), ("paper", 2, 0.985))
 """(scenario, steps, least share of the oracle's mean improvement) the best non-oracle
@@ -15,20 +19,33 @@ BEATS_PAPER = ("beyond_edge", 0.01)
 """BEST_METHOD beats PAPER_METHOD there with a paired p below this, at every step count."""
 
 
-def _recovery(scenario: str, s: ScenarioSummary | None, steps: int,
-              least: float) -> TargetResult:
+def paired_recovery(cond: LoadedCondition, oracle: LoadedCondition) -> tuple[float | None, int]:
+    """Mean improvement over the oracle's on the episodes completed in both (so a failed
+    episode changes neither side), and how many those are."""
+    x, y = stats.paired_arrays(cond.improvement, oracle.improvement)
+    if not x.size:
+        return None, 0
+    return stats.ratio(float(x.mean()), float(y.mean())), int(x.size)
+
+
+def _recovery(scenario: str, conds: Loaded, steps: int, least: float) -> TargetResult:
     target = (f"best non-oracle estimator keeps >= {fmt.pct(least)} of the oracle's mean "
               f"improvement, {steps} step")
-    found = [] if s is None else [
-        (c.recovery, name, c) for name, c in s.conditions.items()
-        if c.method != REFERENCE_METHOD and c.steps == steps and c.recovery is not None]
+    oracle = conds.get(main_condition(REFERENCE_METHOD, steps).name)
+    found = []
+    for name, cond in conds.items():
+        c = cond.condition
+        if (oracle is None or c is None or c.method == REFERENCE_METHOD or c.steps != steps
+                or c.num_candidates != DEFAULT_CANDIDATES):
+            continue
+        recovery, n = paired_recovery(cond, oracle)
+        if recovery is not None:
+            found.append((recovery, name, n))
     if not found:
         return TargetResult(scenario, target, None, least, None, "no such condition in this run")
-    recovery, name, c = max(found, key=lambda f: (f[0], f[1]))
-    oracle = s.conditions.get(main_condition(REFERENCE_METHOD, steps).name) if s else None
-    detail = (f"`{name}` {fmt.pct(recovery)} ({fmt.f(c.mean_improvement)} vs the oracle's "
-              f"{fmt.f(oracle.mean_improvement if oracle else None)}, n = {c.n}; best of "
-              f"{len(found)} non-oracle conditions)")
+    recovery, name, n = max(found)
+    detail = (f"`{name}` {fmt.pct(recovery)} on the {n} episodes completed in both it and the "
+              f"oracle's; best of {len(found)} non-oracle conditions")
     return TargetResult(scenario, target, recovery, least, recovery >= least, detail)
 
 
@@ -65,8 +82,11 @@ def _beats(scenario: str, s: ScenarioSummary | None, steps: int, alpha: float) -
     return TargetResult(scenario, target, t.pvalue, alpha, met, detail)
 
 
-def evaluate_targets(scenarios: dict[str, ScenarioSummary]) -> list[TargetResult]:
-    out = [_recovery(name, scenarios.get(name), steps, least)
+def evaluate_targets(scenarios: dict[str, ScenarioSummary],
+                     loaded: dict[str, Loaded]) -> list[TargetResult]:
+    """Every target, in the order of the constants above, from the scenarios' summaries and
+    loaded conditions (recovery is paired by episode, so failed episodes do not bias it)."""
+    out = [_recovery(name, loaded.get(name, {}), steps, least)
            for name, steps, least in RECOVERY_TARGETS]
     out += [_missed(name, scenarios.get(name)) for name in MISSED_GRASP_SCENARIOS]
     name, alpha = BEATS_PAPER

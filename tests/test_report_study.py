@@ -1,0 +1,196 @@
+"""The report's sections for the study's later questions (targets, recovery of every condition,
+accuracy and calibration per observation, missed grasps, comparisons with the detectable
+difference), recomputed here from metrics.json and the bags of a synthetic run."""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from test_report import (CALIBRATION, EPISODES, MISSED_EPISODE, write_bag_condition,
+                         write_records, write_synthetic_condition)
+
+from tissue_runner import report
+from tissue_runner.metrics import EpisodeRecord
+from tissue_runner.report.effects import POWER, POWER_EPISODES, detectable_standardised
+from tissue_runner.steplog import StepLog
+
+BEYOND = 30
+"""Episodes of the metrics-only beyond_edge conditions."""
+
+
+def _improvements(folder: Path) -> dict[int, float]:
+    data = json.loads((folder / "metrics.json").read_text())
+    return {r["index"]: r["exposures"][-1] - r["exposures"][0]
+            for r in data["episode_records"] if r["failed"] is None}
+
+
+def _gains(folder: Path, method: str, initial: list[float], gains: np.ndarray) -> None:
+    records = [EpisodeRecord(k, [e, min(1.0, e + float(g))], [k, k + 1])
+               for k, (e, g) in enumerate(zip(initial, gains))]
+    write_records(folder, method, 1, records)
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    run_dir = tmp_path_factory.mktemp("study")
+    paper = run_dir / "paper"
+    bags = {name: write_bag_condition(paper / name, method, steps, missed=missed)
+            for name, method, steps, missed in [
+                ("oracle_1step", "oracle", 1, None),
+                ("residual_mlp_1step", "residual_mlp", 1, MISSED_EPISODE),
+                ("residual_mlp_2step", "residual_mlp", 2, None)]}
+    initial = [r.exposures[0] for r in bags["oracle_1step"]["records"]]
+    write_records(paper / "oracle_2step", "oracle", 2, [
+        EpisodeRecord(r.index, [*r.exposures, min(1.0, r.exposures[-1] + 0.02)], [*r.stamps, -1])
+        for r in bags["oracle_1step"]["records"]])
+    for i, (name, method, steps, gain) in enumerate([
+            ("learned_1step", "learned", 1, 0.05), ("gaussian_1step", "gaussian", 1, 0.06),
+            ("learned_2step", "learned", 2, 0.05), ("gaussian_2step", "gaussian", 2, 0.07),
+            ("gaussian_2step_fuse-off", "gaussian", 2, 0.06),
+            ("residual_mlp_1step_objective-expected", "residual_mlp", 1, 0.08),
+            ("residual_mlp_1step_objective-mean", "residual_mlp", 1, 0.06)]):
+        write_synthetic_condition(paper / name, method, steps, initial, gain, 10 + i)
+    # beyond_edge: residual_mlp clearly above learned on every episode, below the oracle.
+    rng = np.random.default_rng(5)
+    start = list(rng.uniform(0.2, 0.8, BEYOND))
+    learned = rng.uniform(0.0, 0.1, BEYOND)
+    beyond = run_dir / "beyond_edge"
+    _gains(beyond / "learned_1step", "learned", start, learned)
+    _gains(beyond / "residual_mlp_1step", "residual_mlp", start,
+           learned + 0.05 + rng.uniform(0, 0.01, BEYOND))
+    _gains(beyond / "oracle_1step", "oracle", start, learned + 0.06)
+    summary = report.to_dict(report.build_report(run_dir))
+    return {"dir": run_dir, "summary": summary, "bags": bags}
+
+
+def test_accuracy_and_calibration_per_observation_from_the_bags(run: dict):
+    chi2 = stats.chi2.ppf(0.95, 2)
+    for name in ("oracle_1step", "residual_mlp_1step", "residual_mlp_2step"):
+        folder = run["dir"] / "paper" / name
+        log = StepLog.from_bag(folder / "bag")
+        data = json.loads((folder / "metrics.json").read_text())
+        got = run["summary"]["scenarios"]["paper"]["accuracy"][name]
+        assert [a["observation"] for a in got] == list(range(len(data["episode_records"][0]
+                                                                 ["stamps"])))
+        for a in got:
+            stamps = [r["stamps"][a["observation"]] for r in data["episode_records"]]
+            errors = [log.estimates[s].astype(float) - log.true[s].astype(float) for s in stamps]
+            rmse = np.mean([math.sqrt((e ** 2).sum(-1).mean()) for e in errors])
+            inside = []
+            for s, e in zip(stamps, errors):
+                xx, xy, yy = (log.covariances[s][..., i].astype(float) for i in range(3))
+                det = xx * yy - xy ** 2
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    m = (yy * e[..., 0] ** 2 - 2 * xy * e[..., 0] * e[..., 1]
+                         + xx * e[..., 1] ** 2) / det
+                inside.append(np.where(det > 0, m <= chi2, (e == 0).all(-1)))
+            assert a["estimates"] == a["with_covariance"] == EPISODES
+            assert a["rmse"] == pytest.approx(rmse, abs=1e-12)
+            assert a["calibration"] == pytest.approx(np.mean(inside), abs=1e-12)
+            assert a["calibration"] == (1.0 if name.startswith("oracle") else CALIBRATION)
+    # metrics-only conditions have no bag, so no accuracy entry
+    assert "learned_1step" not in run["summary"]["scenarios"]["paper"]["accuracy"]
+
+
+def test_comparisons_are_paired_tests_with_their_detectable_difference(run: dict):
+    s = run["summary"]["scenarios"]["paper"]
+    by_pair = {(c["test"]["a"], c["test"]["b"]): c for c in s["comparisons"]}
+    assert set(by_pair) == {
+        ("residual_mlp_1step", "learned_1step"), ("residual_mlp_1step", "gaussian_1step"),
+        ("residual_mlp_1step", "oracle_1step"), ("residual_mlp_2step", "learned_2step"),
+        ("residual_mlp_2step", "gaussian_2step"), ("residual_mlp_2step", "oracle_2step"),
+        ("gaussian_2step", "gaussian_2step_fuse-off"),
+        ("residual_mlp_1step_objective-expected", "residual_mlp_1step_objective-mean")}
+    assert by_pair[("gaussian_2step", "gaussian_2step_fuse-off")]["group"] == "fusion"
+    for (a, b), c in by_pair.items():
+        ia, ib = (_improvements(run["dir"] / "paper" / n) for n in (a, b))
+        common = sorted(ia.keys() & ib.keys())
+        x, y = np.array([ia[k] for k in common]), np.array([ib[k] for k in common])
+        expected = stats.ttest_rel(x, y)
+        assert c["test"]["n"] == len(common)
+        assert c["test"]["pvalue"] == pytest.approx(expected.pvalue)
+        assert c["test"]["mean_difference"] == pytest.approx((x - y).mean())
+        sd = np.std(x - y, ddof=1)
+        assert c["sd_difference"] == pytest.approx(sd)
+        assert [d["episodes"] for d in c["detectable"]] == list(POWER_EPISODES)
+        for d in c["detectable"]:
+            n = d["episodes"]
+            # At the detectable difference the paired test's power is POWER ...
+            nc = d["difference"] / sd * math.sqrt(n)
+            crit = stats.t.ppf(0.975, n - 1)
+            power = stats.nct.sf(crit, n - 1, nc) + stats.nct.cdf(-crit, n - 1, nc)
+            assert power == pytest.approx(POWER, abs=1e-6)
+            # ... and it is close to the normal approximation (z_0.975 + z_0.8) sd / sqrt(n).
+            normal = (stats.norm.ppf(0.975) + stats.norm.ppf(POWER)) * sd / math.sqrt(n)
+            assert d["difference"] == pytest.approx(normal, rel=0.01)
+    assert detectable_standardised(1) is None
+
+
+def test_targets_met_or_missed_with_their_figures(run: dict):
+    targets = run["summary"]["targets"]
+    by = {(t["scenario"], t["target"]): t for t in targets}
+    paper = run["summary"]["scenarios"]["paper"]["conditions"]
+    # paper, 2 steps: the best non-oracle recovery among the 200-candidate 2-step conditions.
+    oracle_2 = np.mean(list(_improvements(run["dir"] / "paper" / "oracle_2step").values()))
+    recoveries = {n: np.mean(list(_improvements(run["dir"] / "paper" / n).values())) / oracle_2
+                  for n, c in paper.items() if c["steps"] == 2 and c["method"] != "oracle"}
+    t = next(t for k, t in by.items() if k[0] == "paper" and "98.5%" in k[1])  # none failed
+    best = max(recoveries, key=recoveries.get)
+    assert t["figure"] == pytest.approx(recoveries[best]) and f"`{best}`" in t["detail"]
+    assert t["met"] is bool(recoveries[best] >= 0.985)
+    for c in paper.values():  # recovery for every 200-candidate condition
+        assert (c["recovery"] is None) == (c["num_candidates"] != 200)
+    # Missed grasps of the best estimator: 1 of its 6 + 12 pulls in paper; no bag in beyond_edge.
+    missed = {t["scenario"]: t for t in targets if t["target"].startswith("missed grasps")}
+    assert missed["paper"]["figure"] == pytest.approx(1 / (EPISODES + 2 * EPISODES))
+    assert missed["paper"]["met"] is False
+    assert missed["beyond_edge"]["met"] is None and missed["beyond_edge"]["figure"] is None
+    # beyond_edge: residual_mlp beats learned at 1 step (p from ttest_rel); no 2-step test.
+    beats = [t for t in targets if "beats" in t["target"]]
+    ia, ib = (_improvements(run["dir"] / "beyond_edge" / n)
+              for n in ("residual_mlp_1step", "learned_1step"))
+    p = stats.ttest_rel([ia[k] for k in sorted(ia)], [ib[k] for k in sorted(ia)]).pvalue
+    assert beats[0]["figure"] == pytest.approx(p) and beats[0]["met"] is True and p < 0.01
+    assert beats[1]["met"] is None
+    one = next(t for k, t in by.items() if k[0] == "beyond_edge" and k[1].endswith("1 step")
+               and "oracle" in k[1])
+    assert one["figure"] == pytest.approx(np.mean(list(ia.values())) / np.mean(list(
+        _improvements(run["dir"] / "beyond_edge" / "oracle_1step").values())))
+
+
+def test_report_text_has_the_new_sections(run: dict):
+    text = (run["dir"] / "report.md").read_text()
+    for heading in ("## Targets", "### Oracle recovery, every condition",
+                    "### Accuracy and calibration per step", "### Missed grasps",
+                    "### Comparisons: best estimator, fusion, planner objective"):
+        assert heading in text
+    assert "**missed**" in text and "| met |" in text
+    assert "`residual_mlp_1step` | 6 | 1 | 16.7%" in text
+    assert "gaussian 2 step: fused vs unfused: RMSE after the first pull" in text
+    assert "`residual_mlp_1step_objective-mean` | residual_mlp | 1 | default | mean" in text
+
+
+def test_the_recovery_target_pairs_episodes_so_a_failed_one_does_not_bias_it(tmp_path: Path):
+    from tissue_runner.report.load import load_condition
+    from tissue_runner.report.targets import paired_recovery
+
+    scen = tmp_path / "run" / "paper"
+    initial = [0.5, 0.6, 0.7, 0.8]
+    records = [EpisodeRecord(k, [e, e + 0.1 * (k + 1)], [k, k + 1]) for k, e in enumerate(initial)]
+    write_records(scen / "oracle_2step", "oracle", 2, records)
+    # The same gains, but the episode with the largest gain failed.
+    failed = [EpisodeRecord(k, list(r.exposures), list(r.stamps)) for k, r in enumerate(records)]
+    failed[3] = EpisodeRecord(3, [0.8], [3], failed="/tissue/mesh_estimate silent for 10.0 s")
+    write_records(scen / "gaussian_2step", "gaussian", 2, failed)
+    recovery, n = paired_recovery(load_condition(scen / "gaussian_2step"),
+                                  load_condition(scen / "oracle_2step"))
+    assert (recovery, n) == (pytest.approx(1.0), 3)
+    summary = report.summarise_run(tmp_path / "run")
+    assert summary.scenarios["paper"].conditions["gaussian_2step"].recovery == pytest.approx(0.2 / 0.25)
+    target = next(t for t in summary.targets if t.scenario == "paper" and "98.5%" in t.target)
+    assert target.figure == pytest.approx(1.0) and target.met is True
