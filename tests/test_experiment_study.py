@@ -78,3 +78,5 @@ def test_the_report_compares_fusion_and_has_calibration_from_the_covariances(sho
         assert all(a["with_covariance"] == EPISODES and 0 < a["calibration"] <= 1
                    for a in accuracy)
     assert s["conditions"][OBJECTIVE.name]["recovery"] is None  # no oracle in this run
+    checks = {c["check"]: c["passed"] for c in s["consistency"]}
+    assert checks[f"{UNFUSED.name}: params.yaml sets the condition's fuse_pulls / objective"]

@@ -194,3 +194,24 @@ def test_the_recovery_target_pairs_episodes_so_a_failed_one_does_not_bias_it(tmp
     assert summary.scenarios["paper"].conditions["gaussian_2step"].recovery == pytest.approx(0.2 / 0.25)
     target = next(t for t in summary.targets if t.scenario == "paper" and "98.5%" in t.target)
     assert target.figure == pytest.approx(1.0) and target.met is True
+
+
+def test_a_condition_whose_params_lack_its_setting_fails_its_check(tmp_path: Path):
+    from tissue_runner import params
+
+    scen = tmp_path / "run" / "paper"
+    for name, fuse in (("gaussian_2step_fuse-off", True), ("residual_mlp_1step_objective-mean",
+                                                           None)):
+        write_synthetic_condition(scen / name, name.split("_")[0] if fuse else "residual_mlp",
+                                  2 if fuse else 1, [0.5, 0.6], 0.1, 0)
+        merged = params.load_params()
+        if fuse is not None:
+            params.node_params(merged, params.ESTIMATOR)[params.FUSE_PARAMETER] = fuse  # wrong
+        else:
+            params.node_params(merged, params.PLANNER)[params.OBJECTIVE_PARAMETER] = "mean"
+        params.write_params(merged, scen / name / params.PARAMS_FILE)
+    checks = {c.check: c.passed for c in report.summarise_run(tmp_path / "run")
+              .scenarios["paper"].consistency}
+    kind = "params.yaml sets the condition's fuse_pulls / objective"
+    assert checks[f"gaussian_2step_fuse-off: {kind}"] is False
+    assert checks[f"residual_mlp_1step_objective-mean: {kind}"] is True

@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 
 from ..metrics import summarise
+from ..params import (ESTIMATOR, FUSE_PARAMETER, OBJECTIVE_PARAMETER, PLANNER, condition_params,
+                      node_value)
 from ..study import REFERENCE_METHOD, main_condition
 from . import fmt
 from .load import LoadedCondition
@@ -85,6 +87,7 @@ def _records_and_files(cond: LoadedCondition, summary: ConditionSummary) -> list
         ok = got == want
         checks.append(_check("recorded method/steps/candidates match the name", ok,
                              f"recorded {got}" + ("" if ok else f", expected {want}"), name))
+    checks += _node_settings(cond)
     bag = summary.bag
     if isinstance(bag, BagStats):
         detail = bag.reproduction_error or f"max difference {bag.max_exposure_difference:.3g}"
@@ -93,6 +96,21 @@ def _records_and_files(cond: LoadedCondition, summary: ConditionSummary) -> list
     elif bag is not None:
         checks.append(_check("bag reproduces metrics.json exposures", False, bag.error, name))
     return checks
+
+
+def _node_settings(cond: LoadedCondition) -> list[Check]:
+    """A condition that sets fuse or objective: its params.yaml carries them in the nodes'
+    blocks as the experiment puts them there."""
+    c = cond.condition
+    if c is None or (c.fuse is None and c.objective is None):
+        return []
+    want = condition_params({}, cond.info.scenario, cond.info.seed, cond.info.episodes, c)
+    keys = [(ESTIMATOR, FUSE_PARAMETER), (PLANNER, OBJECTIVE_PARAMETER)]
+    expected = {k: node_value(want, node, k) for node, k in keys}
+    got = {k: node_value(cond.params, node, k) for node, k in keys}
+    return [_check("params.yaml sets the condition's fuse_pulls / objective", got == expected,
+                   f"params.yaml {got}" + ("" if got == expected else f", expected {expected}"),
+                   cond.name)]
 
 
 def consistency(conds: dict[str, LoadedCondition], per: dict[str, ConditionSummary],

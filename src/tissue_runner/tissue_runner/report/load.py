@@ -3,7 +3,7 @@ each read once."""
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -15,7 +15,7 @@ from tissue_sim.topics import MESH_TRUE_TOPIC, TARGET_TOPIC
 from tissue_sim.world import GRASP_TOLERANCE
 
 from ..metrics import EpisodeRecord, RunInfo, metrics_from_json
-from ..params import SIM, node_value, run_params
+from ..params import SIM, Params, node_value, run_params
 from ..steplog import StepLog
 from ..study import SCENARIO_ORDER, Condition, condition_named, condition_names
 
@@ -39,6 +39,8 @@ class LoadedCondition:
     """The bag's content; None without a (readable) bag."""
     bag_error: str | None
     grasp_tolerance: float
+    params: Params = field(default_factory=dict)
+    """The merged parameters it ran with (its params.yaml; {} without one)."""
 
     @cached_property
     def improvement(self) -> dict[int, float]:
@@ -63,9 +65,9 @@ def read_json(path: Path) -> dict[str, Any]:
     return data if isinstance(data, dict) else {}
 
 
-def grasp_tolerance(folder: Path) -> float:
+def grasp_tolerance(params: Params) -> float:
     """The simulator's grasp_tolerance in the condition's merged params, else its default."""
-    value = node_value(run_params(folder), SIM, "grasp_tolerance", GRASP_TOLERANCE)
+    value = node_value(params, SIM, "grasp_tolerance", GRASP_TOLERANCE)
     try:
         return float(value)
     except (TypeError, ValueError):
@@ -82,8 +84,9 @@ def load_condition(folder: Path) -> LoadedCondition:
             log = StepLog.from_bag(folder / BAG_FOLDER)
         except (OSError, AnyReaderError) as err:
             error = f"unreadable bag: {err}"
+    merged = run_params(folder)
     return LoadedCondition(folder.name, folder, condition_named(folder.name), info, records,
-                           stored, log, error, grasp_tolerance(folder))
+                           stored, log, error, grasp_tolerance(merged), merged)
 
 
 def load_scenario(folder: Path) -> tuple[dict[str, LoadedCondition], dict[str, str]]:
