@@ -1,10 +1,13 @@
-"""tissue-replay: a recorded observation stream drives a new estimator, live and offline."""
+"""tissue-replay: a recorded observation stream drives a new estimator, live and offline; a
+replay at 10x keeps the recorded order and loses nothing."""
 from __future__ import annotations
 
 import subprocess
 
 import pytest
+from nav_msgs.msg import Path as PathMsg
 from sensor_msgs.msg import PointCloud2
+from visualization_msgs.msg import MarkerArray
 
 from tissue_runner.replay import estimate_offline, split_ros_args
 from tissue_sim import interfaces as ifc
@@ -84,3 +87,30 @@ def test_ros_arguments_are_split_from_ours_without_taking_our_remaps():
     assert ros == ["--ros-args", "-r", "__ns:=/x", "--log-level", "warn", "--ros-args", "-p",
                    "use_sim_time:=false"]
     assert split_ros_args(["bag", "--topics", "/t"]) == (["bag", "--topics", "/t"], [])
+
+
+RELIABLE_TOPICS = {"/tissue/observation": PointCloud2, "/tissue/mesh_true": PointCloud2,
+                   "/tissue/mesh_estimate": PointCloud2, "/tissue/pull_command": PathMsg,
+                   "/tissue/pull_executed": PathMsg}
+
+
+def test_replay_at_rate_10_keeps_the_order_and_loses_nothing(recorded, start_node, client):
+    got: dict[str, list[int]] = {t: [] for t in RELIABLE_TOPICS}
+    markers: list[MarkerArray] = []
+    for topic, cls in RELIABLE_TOPICS.items():  # subscribed as the contract's consumers do
+        client.node.create_subscription(
+            cls, "/rr" + topic, lambda m, t=topic: got[t].append(stamp_to_ns(m.header.stamp)),
+            ifc.RELIABLE)
+    client.node.create_subscription(MarkerArray, "/rr/tissue/markers", markers.append, ifc.RELIABLE)
+    replay = start_node("tissue-replay", str(recorded), "--topics", *RELIABLE_TOPICS,
+                        "--remap", *[f"{t}:=/rr{t}" for t in RELIABLE_TOPICS], "--rate", "10",
+                        "--markers", "--ros-args", "-r", "__ns:=/rr")
+    recorded_msgs = read_bag(recorded)
+    expected = {t: [stamp_to_ns(m.header.stamp) for m in recorded_msgs[t]] for t in RELIABLE_TOPICS}
+    client.spin_until(lambda: not replay.alive() and got == expected, 60,
+                      "every replayed message, in recorded order")
+    assert replay.proc.returncode == 0, replay.log()
+    # The markers the runner drew, regenerated: one set per replayed pull command.
+    assert [stamp_to_ns(m.markers[0].header.stamp) for m in markers] == \
+        expected["/tissue/pull_command"]
+    assert {m.ns for m in markers[0].markers} == {"target", "mesh_true", "mesh_estimate", "pull"}

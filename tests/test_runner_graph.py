@@ -70,7 +70,7 @@ def test_bag_opens_and_matches_metrics(graph_run):
     assert len(msgs["/tissue/mesh_estimate"]) == meshes
     assert EPISODES * STEPS <= len(msgs["/tissue/pull_command"]) <= meshes
     assert len(msgs["/tissue/target"]) == 1
-    assert len(msgs["/tissue/markers"]) >= EPISODES * STEPS
+    assert "/tissue/markers" not in msgs  # a view of the others: published, not recorded
     # Exposures recomputed from the bag's true meshes equal metrics.json's.
     _, records = load_metrics(graph_run / "metrics.json")
     target = get_scenario("paper").target
@@ -82,6 +82,9 @@ def test_bag_opens_and_matches_metrics(graph_run):
     assert len(mcap_files) == 1
     with open(mcap_files[0], "rb") as f:
         summary = make_reader(f).get_summary()
+    assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
+    # One chunk at least per episode: the runner checkpoints after each.
+    assert len(summary.chunk_indexes) >= EPISODES
     counts = {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}
     assert counts["/tissue/mesh_true"] == meshes
 

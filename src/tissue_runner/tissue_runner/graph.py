@@ -17,6 +17,7 @@ from tissue_sim.scenarios import SCENARIOS
 
 from .params import (DEFAULT_PARAMS, NODE_NAMES, PARAMS_FILE, consistent, load_params,
                      with_overrides, write_params)
+from .reindex import METADATA, reindex
 
 EXECUTABLES = {"sim": "tissue-sim", "estimator": "tissue-estimator", "planner": "tissue-planner",
                "runner": "tissue-runner"}
@@ -94,9 +95,24 @@ def run_graph(params: dict[str, Any], output: Path, quiet: bool = False,
                 _stop(procs.get(role))
             for pump in pumps:
                 pump.join(timeout=2)
+            _recover_bag(output / "bag")
         finally:
             for sig, handler in saved.items():
                 signal.signal(sig, handler)
+
+
+def _recover_bag(bag: Path) -> None:
+    """A runner that died without closing its bag (killed, out of memory) left an MCAP file
+    without summary or metadata.yaml: rebuild it from its complete records."""
+    if not bag.is_dir() or (bag / METADATA).exists() or not any(bag.glob("*.mcap")):
+        return
+    try:
+        result = reindex(bag)
+    except (OSError, ValueError) as err:
+        print(f"could not reindex {bag}: {err}", file=sys.stderr)
+        return
+    print(f"runner did not close {bag}; reindexed: {sum(result.counts.values())} messages kept",
+          file=sys.stderr)
 
 
 def _stop(proc: subprocess.Popen | None, timeout: float = 10.0) -> None:

@@ -12,8 +12,12 @@ from geometry_msgs.msg import Point
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
+from tissue_sim.codecs import MessageError, ns_to_stamp, stamp_to_ns
 from tissue_sim.exposure import Target
 from tissue_sim.grid import COLS, ROWS
+from tissue_sim.topics import PULL_COMMAND_TOPIC, contract_name, resolve
+
+from .steplog import StepLog
 
 
 def _edges() -> np.ndarray:
@@ -64,3 +68,24 @@ def step_markers(stamp: Time, frame_id: str, target: Target, true_mesh: np.ndarr
         arrow.points = _points(np.stack(pull))
     markers.append(arrow)
     return MarkerArray(markers=markers)
+
+
+class MarkerReplay:
+    """The runner's markers regenerated from a replay: feed every replayed message to ``add``,
+    which returns the step's markers after its pull command (once the target is known)."""
+
+    def __init__(self, frame_id: str) -> None:
+        self.frame_id = frame_id
+        self.log = StepLog()
+
+    def add(self, topic: str, msg: object) -> MarkerArray | None:
+        try:
+            self.log.add(topic, msg)
+        except MessageError:
+            return None
+        if contract_name(resolve(topic)) != PULL_COMMAND_TOPIC or self.log.target is None:
+            return None
+        stamp = stamp_to_ns(msg.header.stamp)  # type: ignore[attr-defined]
+        log = self.log
+        return step_markers(ns_to_stamp(stamp), self.frame_id, log.target, log.true.get(stamp),
+                            log.estimates.get(stamp), log.pulls.get(stamp))

@@ -1,8 +1,11 @@
-"""``tissue-replay``: replay a recorded bag onto the graph, or re-estimate it offline.
+"""``tissue-replay``: replay a recorded bag onto the graph, re-estimate it offline, or reindex it.
 
-Live: republish the recorded CDR bytes with their original timing (scaled by ``--rate``), for
-the chosen topics, optionally remapped, so a recorded observation stream drives a new
-estimator. Offline (``--offline-estimate OUT``): run an estimator on every observation of the
+Live: republish the recorded CDR bytes in recorded order with their original timing (scaled by
+``--rate``), for the chosen topics, optionally remapped, so a recorded observation stream drives
+a new estimator; reliable topics are published reliable, keeping every message until it is
+acknowledged, so none is lost; ``--markers`` also publishes the runner's markers, regenerated
+from the replayed meshes and pulls. ``--reindex``: rebuild a bag whose runner was killed
+(``reindex.reindex``). Offline (``--offline-estimate OUT``): run an estimator on every observation of the
 bag, without DDS, and write a new bag with the observations, true meshes (if recorded) and the
 new estimates, at the recorded timestamps.
 """
@@ -26,8 +29,10 @@ from tissue_sim.topics import OBSERVATION_TOPIC as OBSERVATION
 from tissue_sim.topics import PULL_EXECUTED_TOPIC as PULL_EXECUTED
 from tissue_sim.topics import TARGET_TOPIC, contract_name, resolve
 
+from .markers import MarkerReplay
 from .recorder import TYPESTORE, BagRecorder
-from .steplog import StepLog
+from .reindex import METADATA, reindex
+from .steplog import DECODED_TOPICS, StepLog
 
 
 def message_class(type_name: str) -> type:
@@ -66,15 +71,23 @@ def split_ros_args(argv: list[str]) -> tuple[list[str], list[str]]:
 
 
 def replay_live(bag: Path, topics: list[str] | None, remaps: dict[str, str], rate: float,
-                ros_args: list[str] | None = None, wait: float = 5.0) -> int:
+                ros_args: list[str] | None = None, wait: float = 5.0,
+                markers: bool = False) -> int:
     """Republish the bag's messages; ``ros_args`` is the command line rclpy reads (program
     name first), e.g. ``[prog, "--ros-args", "-r", "__ns:=/left_arm"]``. Publishing starts once
     every topic has a subscriber, or after ``wait`` seconds (DDS discovery takes a moment, and
-    messages sent before it are lost)."""
+    messages sent before it are lost). ``markers``: also publish the markers the runner drew,
+    regenerated after each replayed pull command."""
     import rclpy
+    from rclpy.duration import Duration
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from visualization_msgs.msg import MarkerArray
 
     from tissue_sim import interfaces as ifc
 
+    # Reliable and KEEP_ALL: a burst at a high --rate waits for acknowledgements instead of
+    # overwriting unacknowledged messages (KEEP_LAST 10 would drop them).
+    keep_all = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
     rclpy.init(args=ros_args)
     node = rclpy.create_node("tissue_replay")
     sent = 0
@@ -88,24 +101,37 @@ def replay_live(bag: Path, topics: list[str] | None, remaps: dict[str, str], rat
             pubs = {}
             for c in conns:
                 if c.topic not in pubs:
-                    qos = ifc.LATCHED if contract_name(c.topic) == TARGET_TOPIC else ifc.RELIABLE
+                    qos = ifc.LATCHED if contract_name(c.topic) == TARGET_TOPIC else keep_all
                     pubs[c.topic] = node.create_publisher(message_class(c.msgtype),
                                                           remaps.get(c.topic, c.topic), qos)
+            regenerated = MarkerReplay(ifc.FRAME_ID) if markers else None
+            marker_pub = (node.create_publisher(MarkerArray, ifc.MARKERS_TOPIC, keep_all)
+                          if markers else None)
             deadline = time.monotonic() + wait
             while (time.monotonic() < deadline
                    and not all(pub.get_subscription_count() for pub in pubs.values())):
                 time.sleep(0.05)
             time.sleep(0.5)  # the subscribers match this publisher shortly after it matches them
             start_wall, start_bag = time.monotonic(), None
-            for conn, stamp, data in reader.messages(connections=conns):
+            # The markers are drawn from the meshes, pulls and target even where not replayed.
+            read = conns + ([c for c in reader.connections if c not in conns
+                             and contract_name(c.topic) in DECODED_TOPICS] if markers else [])
+            for conn, stamp, data in reader.messages(connections=read):
                 start_bag = stamp if start_bag is None else start_bag
                 due = start_wall + (stamp - start_bag) / 1e9 / rate
                 delay = due - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)
-                pubs[conn.topic].publish(bytes(data))
-                sent += 1
-            time.sleep(0.5)  # let the last messages leave before the publishers go away
+                if conn.topic in pubs:
+                    pubs[conn.topic].publish(bytes(data))
+                    sent += 1
+                if regenerated is not None and marker_pub is not None:
+                    drawn = regenerated.add(conn.topic, reader.deserialize(data, conn.msgtype))
+                    if drawn is not None:
+                        marker_pub.publish(drawn)
+            # Every reliable message acknowledged before the publishers go away.
+            for pub in [*pubs.values(), *([marker_pub] if marker_pub else [])]:
+                pub.wait_for_all_acked(Duration(seconds=5))
         node.get_logger().info(f"replayed {sent} messages from {bag}")
         return 0
     except KeyboardInterrupt:
@@ -186,19 +212,34 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--scenario", default="paper", choices=list(SCENARIOS),
                         help="scenario for --offline-estimate")
     parser.add_argument("--model-path", help="model file for --offline-estimate")
+    parser.add_argument("--markers", action="store_true",
+                        help="also publish the runner's markers, regenerated from the replay")
+    parser.add_argument("--reindex", action="store_true",
+                        help="rebuild the summary and metadata.yaml of a bag whose runner was "
+                             "killed, from its complete records; nothing is replayed")
     ours, ros = split_ros_args(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(ours)
     if args.rate <= 0:
         parser.error("--rate must be > 0")
-    if not (args.bag / "metadata.yaml").is_file():
-        parser.error(f"{args.bag} is not a bag folder (no metadata.yaml)")
+    if args.reindex:
+        try:
+            result = reindex(args.bag)
+        except (OSError, ValueError) as err:
+            parser.error(str(err))
+        print(f"reindexed {args.bag}: {result.counts} (stopped at {result.stopped}, "
+              f"{result.dropped_bytes} bytes of cut-off tail dropped)")
+        sys.exit(0)
+    if not (args.bag / METADATA).is_file():
+        hint = " (a killed runner's? tissue-replay --reindex rebuilds it)" if any(
+            args.bag.glob("*.mcap")) else ""
+        parser.error(f"{args.bag} is not a bag folder (no {METADATA}){hint}")
     if args.offline_estimate:
         counts = estimate_offline(args.bag, args.offline_estimate, args.method, args.scenario,
                                   args.model_path)
         print(f"wrote {args.offline_estimate}: {counts}")
         sys.exit(0)
     sys.exit(replay_live(args.bag, args.topics, _parse_remaps(args.remap), args.rate,
-                         [parser.prog, *ros], args.wait))
+                         [parser.prog, *ros], args.wait, args.markers))
 
 
 if __name__ == "__main__":
