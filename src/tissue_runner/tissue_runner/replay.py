@@ -5,9 +5,9 @@ Live: republish the recorded CDR bytes in recorded order with their original tim
 a new estimator; reliable topics are published reliable, keeping every message until it is
 acknowledged, so none is lost; ``--markers`` also publishes the runner's markers, regenerated
 from the replayed meshes and pulls. ``--reindex``: rebuild a bag whose runner was killed
-(``reindex.reindex``). Offline (``--offline-estimate OUT``): run an estimator on every observation of the
-bag, without DDS, and write a new bag with the observations, true meshes (if recorded) and the
-new estimates, at the recorded timestamps.
+(``reindex.reindex``). Offline (``--offline-estimate OUT``): run an estimator on every
+observation of the bag, without DDS, and write a new bag with the observations, true meshes (if
+recorded) and the new estimates, at the recorded timestamps.
 """
 from __future__ import annotations
 

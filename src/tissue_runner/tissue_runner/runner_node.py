@@ -99,8 +99,8 @@ class RunnerNode(Node):
         self.sync = p("sync", True, "fsync the bag after every episode (survives a power cut, "
                                     "not only a killed runner)")
         self.record_markers = p("record_markers", False,
-                                "record /tissue/markers too (a view of the recorded topics: about "
-                                "8x the bag's size; tissue-replay --markers regenerates them)")
+                                "record /tissue/markers too (a view of the recorded topics that about "
+                                "doubles a bag; tissue-replay --markers regenerates them)")
         self.startup_timeout = p("startup_timeout", 30.0,
                                  "seconds to wait for the other nodes before the first episode")
         if self.steps < 1 or self.episodes < 0:
