@@ -37,6 +37,12 @@ class BagRecorder:
                              for topic, msgtype in topics.items()}
         self.counts = {topic: 0 for topic in topics}
         self._open = True
+        if sync:  # the new file's directory entry, so a power cut leaves the file itself
+            directory = os.open(self.path, os.O_RDONLY)
+            try:
+                os.fsync(directory)
+            finally:
+                os.close(directory)
 
     def write(self, topic: str, timestamp_ns: int, data: bytes) -> None:
         if not self._open:
