@@ -24,7 +24,6 @@ posterior through an executed pull (``propagate``); ``fusion.FusionTracker`` dec
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol, runtime_checkable
 
@@ -34,38 +33,20 @@ from tissue_sim.grid import COLS, DTYPE, NUM_VERTICES, REFERENCE, ROWS
 from tissue_sim.observation import NOISE_STD, Observation
 from tissue_sim.scenarios import get_scenario
 
-from .gaussian import Belief, condition, propagate
+from .estimate import Estimate, check_indices, propagate_pull
+from .gaussian import Belief, condition
 from .gaussian_model import GaussianModel, load_gaussian
 from .model import LearnedInference, load_model
 from .pca import MapSolver
 
 METHODS = ("residual_mlp", "gaussian", "learned", "pca_map", "naive", "oracle")
 """Every estimator; the first is the node's default."""
+DEFAULT_POSTERIOR_MODES = 8
+"""Posterior modes the gaussian estimator hands over by default (the node's ``posterior_modes``)."""
 MODELS_DIR = Path(__file__).resolve().parent / "models"
 MODEL_SUFFIX = {"learned": "", "pca_map": "", "gaussian": "_gaussian", "naive": "_gaussian",
                 "residual_mlp": "_residual_mlp"}
 """Which shipped file a method reads: ``models/<scenario><suffix>.safetensors``."""
-
-
-@dataclass(frozen=True)
-class Estimate:
-    """One estimate: the mesh, each vertex's 2x2 covariance, and (fusing estimators) the
-    posterior belief a later pull can be pushed through."""
-
-    mesh: np.ndarray
-    """(ROWS, COLS, 2) float32."""
-    covariance: np.ndarray
-    """(ROWS, COLS, 3) float32: (xx, xy, yy) per vertex."""
-    belief: Belief | None = None
-    modes: np.ndarray | None = None
-    """(r, ROWS, COLS, 2) float32 or None: r coherent posterior modes, so
-    ``mesh + sum_j eps_j modes[j]`` (``eps ~ N(0, I_r)``) samples the posterior (gaussian:
-    ``Belief.covariances_and_modes``, scaled like ``covariance``). What ``mode{j}_x``,
-    ``mode{j}_y`` carry on the wire; None for estimators without a joint posterior."""
-
-
-DEFAULT_POSTERIOR_MODES = 8
-"""Posterior modes the gaussian estimator hands over by default (the node's ``posterior_modes``)."""
 
 
 @runtime_checkable
@@ -89,13 +70,6 @@ class Estimator(Protocol):
 def default_model_path(scenario: str, method: str = "learned") -> Path:
     """The model shipped in this package for ``scenario`` and ``method``."""
     return MODELS_DIR / f"{get_scenario(scenario).name}{MODEL_SUFFIX[method]}.safetensors"
-
-
-def _check_indices(observation: Observation) -> np.ndarray:
-    idx = np.asarray(observation.indices, dtype=np.intp)
-    if idx.size and (idx.min() < 0 or idx.max() >= NUM_VERTICES):
-        raise ValueError(f"vertex indices must be in 0..{NUM_VERTICES - 1}")
-    return idx
 
 
 class _MeshOnly:
@@ -123,7 +97,7 @@ class NaiveEstimator(_MeshOnly):
 
     def estimate_full(self, observation: Observation, true_mesh: np.ndarray | None = None,
                       prior: Belief | None = None) -> Estimate:
-        idx = _check_indices(observation)
+        idx = check_indices(observation)
         mesh = REFERENCE.reshape(NUM_VERTICES, 2).copy()
         mesh[idx] = observation.points
         cov = self.prior_variance.copy()
@@ -161,7 +135,7 @@ class LatentEstimator(_MeshOnly):
 
     def estimate_full(self, observation: Observation, true_mesh: np.ndarray | None = None,
                       prior: Belief | None = None) -> Estimate:
-        idx = _check_indices(observation)
+        idx = check_indices(observation)
         z = self.latent_model.latent(idx, observation.points)
         mesh = self.latent_model.pca.reconstruct(z)[0]
         return Estimate(mesh, self.posterior.vertex_covariances(idx))
@@ -187,7 +161,7 @@ class GaussianEstimator:
         self._prior = model.prior.belief()
 
     def posterior(self, observation: Observation, prior: Belief | None = None) -> Belief:
-        return condition(self._prior if prior is None else prior, _check_indices(observation),
+        return condition(self._prior if prior is None else prior, check_indices(observation),
                          observation.points, self.noise_std)
 
     def estimate_full(self, observation: Observation, true_mesh: np.ndarray | None = None,
@@ -207,18 +181,6 @@ class GaussianEstimator:
         """The belief after an executed pull: the grasp vertex is the one of the belief's mean
         nearest the grasp point (the planner's, when it planned on this estimate)."""
         return propagate_pull(belief, self.model, grasp_point, release_point)
-
-
-def propagate_pull(belief: Belief, model: GaussianModel, grasp_point: np.ndarray,
-                   release_point: np.ndarray) -> Belief:
-    """``gaussian.propagate`` of a pull given as points, with the model's process noise."""
-    grasp = np.asarray(grasp_point, dtype=np.float64)
-    displacement = np.asarray(release_point, dtype=np.float64) - grasp
-    if not displacement.any():
-        return belief  # a no-op pull leaves the sheet, and so the belief, as it is
-    mean = belief.posterior_mean().reshape(NUM_VERTICES, 2)
-    vertex = int(np.argmin(((mean - grasp) ** 2).sum(axis=1)))
-    return propagate(belief, vertex, displacement, model.process_noise)
 
 
 def make_estimator(method: str, scenario: str = "paper", model_path: str | Path | None = None,

@@ -40,7 +40,7 @@ import numpy as np
 from tissue_sim.grid import COLS, NUM_VERTICES, ROWS
 from tissue_sim.observation import NOISE_STD, NUM_OBSERVED, Observation
 
-from .estimators import Estimate, _check_indices, propagate_pull
+from .estimate import Estimate, check_indices, propagate_pull
 from .gaussian import STATE_DIM, Belief, GaussianPrior, ProcessNoise, condition
 from .gaussian_model import GaussianModel
 
@@ -255,7 +255,7 @@ class ResidualEstimator:
     def posterior(self, observation: Observation,
                   prior: Belief | None = None) -> tuple[Belief, np.ndarray]:
         """The corrected belief and the (ROWS, COLS, 1) scale of its vertex covariances."""
-        idx = _check_indices(observation)
+        idx = check_indices(observation)
         belief = condition(self._prior if prior is None else prior, idx, observation.points,
                            self.noise_std)
         if prior is not None and not self.correct_fused:
