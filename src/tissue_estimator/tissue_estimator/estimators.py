@@ -208,7 +208,7 @@ def make_estimator(method: str, scenario: str = "paper", model_path: str | Path 
     if method == "residual_mlp":
         from .residual import ResidualEstimator, load_residual
 
-        return ResidualEstimator(load_residual(path), noise_std)
+        return ResidualEstimator(load_residual(path), noise_std, posterior_modes)
     model = load_model(path)
     posterior = MapSolver(model.pca, noise_std)
     if method == "pca_map":
