@@ -8,6 +8,9 @@
   <license>Apache-2.0</license>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>tissue_sim</exec_depend>
+  <exec_depend>tissue_planner</exec_depend>
+  <exec_depend>nav_msgs</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-torch</exec_depend>
