@@ -169,8 +169,10 @@ def test_every_method_answers_every_observation_and_survives_malformed_clouds(
         assert got == stamps, m  # exactly one estimate per observation, in order
         msg = estimates[m][-1]
         assert (msg.height, msg.width, msg.header.frame_id) == (30, 30, "tissue")
+        modes = [f"mode{j}_{a}" for j in range(8) for a in "xy"] if m in ("gaussian",
+                                                                          "residual_mlp") else []
         assert [(f.name, f.datatype) for f in msg.fields] == [
-            (n, 7) for n in ("x", "y", "z", "cov_xx", "cov_xy", "cov_yy")]
+            (n, 7) for n in ("x", "y", "z", "cov_xx", "cov_xy", "cov_yy", *modes)], m
         cov = decode_mesh_covariance(msg)
         assert (cov == 0).all() if m == "oracle" else (cov[..., 0] > 0).all()
     truth = decode_mesh(next(t for t in truths if stamp_to_ns(t.header.stamp) == stamps[-1]))
