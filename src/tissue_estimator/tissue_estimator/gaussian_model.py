@@ -29,6 +29,7 @@ from tissue_sim.observation import observe_batch
 from tissue_sim.physics import NOMINAL_RELAXATION, LinearPulls
 from tissue_sim.scenarios import get_scenario, sample_states
 
+from .model_file import read_model_file, write_model_file
 from .gaussian import DEFAULT_RANK, GaussianPrior, ProcessNoise, condition, fit_prior
 from .rollouts import rollouts
 
@@ -61,8 +62,6 @@ class GaussianModel:
     info: dict[str, Any] = field(default_factory=dict)
 
     def save(self, path: str | Path) -> None:
-        from safetensors.numpy import save
-
         tensors = {"prior.mean": self.prior.mean, "prior.factor": self.prior.factor,
                    "prior.residual": self.prior.residual,
                    "process_noise.bin_edges": self.process_noise.bin_edges,
@@ -71,23 +70,16 @@ class GaussianModel:
         metadata = {"format": FORMAT, "config": json.dumps(self.config, sort_keys=True),
                     "info": json.dumps(self.info, sort_keys=True),
                     "covariance_scale": repr(float(self.covariance_scale))}
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        Path(path).write_bytes(save(tensors, metadata=metadata))
+        write_model_file(path, tensors, metadata)
 
 
 def load_gaussian(path: str | Path) -> GaussianModel:
     """Read a gaussian model file; FileNotFoundError or ValueError naming the file."""
-    from safetensors import safe_open
-
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"model file {path} does not exist")
     try:
-        with safe_open(str(path), framework="numpy") as f:
-            metadata = f.metadata() or {}
-            tensors = {k: f.get_tensor(k) for k in f.keys()}
-        if metadata.get("format") != FORMAT:
-            raise ValueError(f"format is {metadata.get('format')!r}, expected {FORMAT!r}")
+        tensors, metadata = read_model_file(path, FORMAT)
         prior = GaussianPrior(mean=tensors["prior.mean"], factor=tensors["prior.factor"],
                               residual=tensors["prior.residual"])
         noise = ProcessNoise(bin_edges=tensors["process_noise.bin_edges"],

@@ -32,6 +32,7 @@ import numpy as np
 
 from tissue_sim.grid import NUM_VERTICES
 
+from .model_file import read_model_file, write_model_file
 from .pca import MapSolver, PCABasis
 
 FORMAT = "tissue_estimator.learned/1"
@@ -83,32 +84,22 @@ class LearnedModel:
     """What training measured (validation RMSE, time, PCA variance captured)."""
 
     def save(self, path: str | Path) -> None:
-        from safetensors.numpy import save
-
         tensors = {f"pca.{k}": np.ascontiguousarray(getattr(self.pca, k), dtype=np.float32)
                    for k in _PCA_KEYS}
         tensors.update({k: np.ascontiguousarray(v, dtype=np.float32) for k, v in self.weights.items()})
         metadata = {"format": FORMAT, "config": json.dumps(self.config, sort_keys=True),
                     "info": json.dumps(self.info, sort_keys=True),
                     "explained_ratio": repr(self.pca.explained_ratio)}
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        # Through bytes, not save_file: that creates the file 0600, unreadable to other users.
-        Path(path).write_bytes(save(tensors, metadata=metadata))
+        write_model_file(path, tensors, metadata)
 
 
 def load_model(path: str | Path) -> LearnedModel:
     """Read a model file; FileNotFoundError or ValueError naming the file if it is unusable."""
-    from safetensors import safe_open
-
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"model file {path} does not exist")
     try:
-        with safe_open(str(path), framework="numpy") as f:
-            metadata = f.metadata() or {}
-            tensors = {k: f.get_tensor(k) for k in f.keys()}
-        if metadata.get("format") != FORMAT:
-            raise ValueError(f"format is {metadata.get('format')!r}, expected {FORMAT!r}")
+        tensors, metadata = read_model_file(path, FORMAT)
         config = json.loads(metadata["config"])
         info = json.loads(metadata.get("info", "{}"))
         pca = PCABasis(**{k: tensors.pop(f"pca.{k}") for k in _PCA_KEYS},

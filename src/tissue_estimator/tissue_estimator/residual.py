@@ -40,6 +40,7 @@ import numpy as np
 from tissue_sim.grid import COLS, NUM_VERTICES, ROWS
 from tissue_sim.observation import NOISE_STD, NUM_OBSERVED, Observation
 
+from .model_file import read_model_file, write_model_file
 from .estimate import Estimate, check_indices, propagate_pull
 from .gaussian import STATE_DIM, Belief, GaussianPrior, ProcessNoise, condition
 from .gaussian_model import GaussianModel
@@ -112,8 +113,6 @@ class ResidualModel:
     info: dict[str, Any] = field(default_factory=dict)
 
     def save(self, path: str | Path) -> None:
-        from safetensors.numpy import save
-
         g = self.gaussian
         tensors = {"gaussian.prior.mean": g.prior.mean, "gaussian.prior.factor": g.prior.factor,
                    "gaussian.prior.residual": g.prior.residual,
@@ -127,23 +126,16 @@ class ResidualModel:
                     "gaussian.config": json.dumps(g.config, sort_keys=True),
                     "gaussian.info": json.dumps(g.info, sort_keys=True),
                     "gaussian.covariance_scale": repr(float(g.covariance_scale))}
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        Path(path).write_bytes(save(tensors, metadata=metadata))
+        write_model_file(path, tensors, metadata)
 
 
 def load_residual(path: str | Path) -> ResidualModel:
     """Read a model file; FileNotFoundError or ValueError naming the file if it is unusable."""
-    from safetensors import safe_open
-
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"model file {path} does not exist")
     try:
-        with safe_open(str(path), framework="numpy") as f:
-            metadata = f.metadata() or {}
-            tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
-        if metadata.get("format") != FORMAT:
-            raise ValueError(f"format is {metadata.get('format')!r}, expected {FORMAT!r}")
+        tensors, metadata = read_model_file(path, FORMAT)
         g = {k: tensors.pop(f"gaussian.{k}") for k in _GAUSSIAN_KEYS}
         prior = GaussianPrior(mean=g["prior.mean"], factor=g["prior.factor"],
                               residual=g["prior.residual"])
