@@ -174,8 +174,9 @@ class RunnerNode(Node):
         if not self._spin_until(lambda: not missing(), timeout):
             self.get_logger().warning(f"starting without {', '.join(missing())}")
             return
-        # The other nodes match each other at about the same time; give those pairs a moment.
-        self._spin_until(lambda: False, 1.0)
+        # The other nodes match each other at about the same time; give those pairs a moment
+        # (under heavy load 1 s lost the first observation of about one graph in six).
+        self._spin_until(lambda: False, STARTUP_SETTLE)
 
     def _check_alone(self) -> None:
         """``GraphConflict`` if a second simulator or runner shares this namespace and domain:
