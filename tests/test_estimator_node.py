@@ -145,14 +145,15 @@ def test_every_method_answers_every_observation_and_survives_malformed_clouds(
         node.create_subscription(PointCloud2, _estimate_topic(m), estimates[m].append, ifc.RELIABLE)
     bad_pub = node.create_publisher(PointCloud2, ifc.OBSERVATION_TOPIC, ifc.RELIABLE)
 
-    # Wait until every estimator has joined the graph (subscribed to observations).
-    client.spin_until(lambda: bad_pub.get_subscription_count() >= len(METHODS), 30,
+    # Wait until every estimator has joined the graph (subscribed to observations); this
+    # client's own observation subscription matches bad_pub too, hence the + 1.
+    client.spin_until(lambda: bad_pub.get_subscription_count() >= len(METHODS) + 1, 60,
                       "every estimator subscribed")
     client.spin_until(lambda: all(node.count_publishers(_estimate_topic(m)) for m in METHODS), 30,
                       "every estimator publishing")
     # The graph view above does not mean the simulator's writer has matched every estimator's
     # reader yet; give discovery a moment so the first reset's observation reaches them all.
-    client.spin_for(1.0)
+    client.spin_for(2.0)
 
     def reset_and_collect() -> int:
         before = len(observations)
@@ -174,7 +175,8 @@ def test_every_method_answers_every_observation_and_survives_malformed_clouds(
         assert [(f.name, f.datatype) for f in msg.fields] == [
             (n, 7) for n in ("x", "y", "z", "cov_xx", "cov_xy", "cov_yy", *modes)], m
         cov = decode_mesh_covariance(msg)
-        assert (cov == 0).all() if m == "oracle" else (cov[..., 0] > 0).all()
+        # Oracle: certain. Others: uncertain off the pinned row (row 0 never moves).
+        assert (cov == 0).all() if m == "oracle" else (cov[1:, :, 0] > 0).all(), m
     truth = decode_mesh(next(t for t in truths if stamp_to_ns(t.header.stamp) == stamps[-1]))
     np.testing.assert_array_equal(decode_mesh(estimates["oracle"][-1]), truth)
     for m in ("learned", "pca_map"):
