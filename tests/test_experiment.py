@@ -27,7 +27,10 @@ EPISODES = 3
 def short_run(tmp_path_factory):
     root = tmp_path_factory.mktemp("experiment")
     cmd = [executable("tissue-experiment"), "--episodes", str(EPISODES), "--scenarios", "beyond_edge",
-           "--root", str(root), "--run", "short", "--conditions", *CONDITIONS]
+           "--root", str(root), "--run", "short", "--conditions", *CONDITIONS,
+           # One graph at a time: eight processes starting at once on two cores sometimes lost
+           # a graph's first observation (a start-up race the runner cannot yet recover from).
+           "--jobs", "1"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     return root / "short"

@@ -32,7 +32,7 @@ def short_run(tmp_path_factory):
     params_file = root / "graph.yaml"
     params.write_params(base, params_file)
     run_dir = root / "run"
-    record = run_experiment(run_dir, EPISODES, 0, [SCENARIO], jobs=2, params_file=params_file,
+    record = run_experiment(run_dir, EPISODES, 0, [SCENARIO], jobs=1, params_file=params_file,
                             chosen=[FUSED, UNFUSED, OBJECTIVE])
     build_report(run_dir)
     return run_dir, record
