@@ -6,6 +6,7 @@ node's parameter service before its first reset (so only the runner needs to kno
 """
 from __future__ import annotations
 
+import time
 from functools import partial
 
 from geometry_msgs.msg import PolygonStamped
@@ -26,6 +27,8 @@ from .world import GRASP_TOLERANCE, PullBudgetSpent, PullRejected, SheetWorld, S
 
 NODE_NAME = "tissue_sim"
 PULLS_PER_EPISODE = "pulls_per_episode"
+FIRST_READERS_WAIT = 5.0
+"""Seconds the first reset may wait for two matched observation readers (see _await_readers)."""
 """The one parameter that may change at run time (the runner sets it)."""
 
 
@@ -93,6 +96,8 @@ class SimNode(Node):
         self._mesh_pub.publish(encode_mesh(step.state, stamp, self.frame_id))
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        if self._latest_ns is None:
+            self._await_readers()
         self.world.pulls_per_episode = self._next_pulls_per_episode
         step = self.world.reset()
         self._publish(step)
@@ -102,6 +107,15 @@ class SimNode(Node):
             episode=step.episode, stamp=self._latest_ns, seed=self.world.seed,
             scenario=self.world.scenario.name, pulls_per_episode=self.world.pulls_per_episode))
         return response
+
+    def _await_readers(self) -> None:
+        """Before the first observation: give DDS up to FIRST_READERS_WAIT seconds to match
+        two readers (a recorder and an estimator) with the observation publisher. Discovery
+        between freshly started processes can lag the runner's own view of the graph, and an
+        observation published before an estimator is matched is lost to it."""
+        deadline = time.monotonic() + FIRST_READERS_WAIT
+        while (self._obs_pub.get_subscription_count() < 2 and time.monotonic() < deadline):
+            time.sleep(0.02)
 
     def _on_pull(self, msg: Path) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
