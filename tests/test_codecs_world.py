@@ -141,3 +141,19 @@ def test_world_pull_budget_and_determinism():
     np.testing.assert_array_equal(again.observation.indices, first.observation.indices)
     np.testing.assert_array_equal(again.observation.points, first.observation.points)
     assert world.reset().episode == 1
+
+
+def test_world_rewind_repeats_an_episode_exactly():
+    world = _world(pulls_per_episode=1)
+    first = world.reset()
+    grasp = first.state.reshape(-1, 2)[vertex_index(29, 15)]
+    world.apply_pull(grasp, grasp + [0.0, 0.1])
+    assert world.next_episode == 1
+    world.rewind(0)
+    again = world.reset()
+    assert again.episode == 0 and again.step == 0
+    np.testing.assert_array_equal(again.state, first.state)
+    np.testing.assert_array_equal(again.observation.points, first.observation.points)
+    assert world.reset().episode == 1
+    with pytest.raises(ValueError, match=">= 0"):
+        world.rewind(-1)

@@ -52,6 +52,8 @@ def test_metrics_list_every_episode_and_exposure(graph_run):
     info, records = load_metrics(graph_run / "metrics.json")
     assert info.method == "gaussian" and info.num_candidates == 200 and info.steps == STEPS
     assert [r.index for r in records] == list(range(EPISODES))
+    # The warm-up episode ran unrecorded, and the simulator was rewound to it.
+    assert info.extra["warm_up_tries"] >= 1
     for r in records:
         assert r.failed is None and len(r.exposures) == STEPS + 1 and len(r.stamps) == STEPS + 1
     data = json.loads((graph_run / "metrics.json").read_text())
@@ -160,3 +162,29 @@ def test_runner_closes_its_bag_on_signals(start_node, tmp_path, sig):
     msgs = read_bag(out / "bag")
     stamps = {stamp_to_ns(m.header.stamp) for m in msgs["/tissue/mesh_true"]}
     assert len(records) >= 2 and all(set(r.stamps) <= stamps for r in records if r.failed is None)
+
+
+def test_markers_are_published_while_a_viewer_subscribes(client, tmp_path):
+    """Markers cost more to build than the rest of a step, so the runner draws them only for a
+    subscriber (a viewer such as Foxglove): every step once the runner has discovered it (the
+    first episodes may run before it has)."""
+    from visualization_msgs.msg import MarkerArray
+
+    from tissue_sim import interfaces as ifc
+
+    markers: list = []
+    client.node.create_subscription(MarkerArray, ifc.MARKERS_TOPIC, markers.append, ifc.RELIABLE)
+    cmd = [executable("tissue-graph"), "--episodes", "30", "--steps", "1", "--method", "gaussian",
+           "--output", str(tmp_path / "run"), "--quiet"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        client.spin_until(lambda: proc.poll() is not None, 120, "the graph to finish")
+        client.spin_for(0.5)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, proc.stdout.read().decode()[-3000:] if proc.stdout else ""
+    _, records = load_metrics(tmp_path / "run" / "metrics.json")
+    drawn = {stamp_to_ns(m.markers[0].header.stamp) for m in markers}
+    assert set(records[-1].stamps) <= drawn and len(markers) == len(drawn)
+    assert {m.ns for m in markers[0].markers} == {"target", "mesh_true", "mesh_estimate", "pull"}

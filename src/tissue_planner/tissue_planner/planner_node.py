@@ -16,6 +16,7 @@ from geometry_msgs.msg import PolygonStamped
 from nav_msgs.msg import Path
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
+from threadpoolctl import threadpool_limits
 
 from tissue_sim import interfaces as ifc
 from tissue_sim.codecs import (MessageError, decode_mesh, decode_mesh_covariance,
@@ -71,6 +72,8 @@ class PlannerNode(Node):
             grasp_tolerance=p("grasp_tolerance", defaults.grasp_tolerance,
                               "the simulator's grasp tolerance (sheet units)"))
         self.frame_id = p("frame_id", ifc.FRAME_ID, "frame of the published pull commands")
+        # Small BLAS calls per plan: more threads only contend (10x slower on 2 busy cores).
+        self._blas_limit = threadpool_limits(1)
         self.planner: Planner | None = None
         self._warnings = ThrottledWarnings(self.get_logger().warning)
         self._pull_pub = self.create_publisher(Path, ifc.PULL_COMMAND_TOPIC, ifc.RELIABLE)

@@ -26,6 +26,8 @@ class EpisodeRecord:
     stamps: list[int] = field(default_factory=list)
     failed: str | None = None
     """Why the episode did not complete (a node went silent), else None."""
+    reset_ns: int | None = None
+    """When the runner asked for the episode's reset (ns, its clock: a bag's log time)."""
 
     @property
     def improvement(self) -> float | None:

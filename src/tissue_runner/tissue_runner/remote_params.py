@@ -38,7 +38,8 @@ class RemoteParameters:
         return (name, namespace or "/") in self._node.get_node_names_and_namespaces()
 
     def _call(self, srv_type, node_name: str, service: str, request):
-        if not self.exists(node_name):
+        # A node's name can reach the graph a moment after its topics do.
+        if not self._spin_until(lambda: self.exists(node_name), self.timeout):
             return None
         client = self._node.create_client(srv_type, f"{node_name}/{service}")
         try:

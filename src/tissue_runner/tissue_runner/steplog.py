@@ -57,11 +57,15 @@ class StepLog:
     """Messages the codecs refused."""
     bad_covariances: int = 0
     """Estimates whose covariance fields the codecs refused (the mesh was kept)."""
+    received: dict[str, dict[int, int]] = field(default_factory=dict)
+    """Contract topic -> header stamp -> when the message arrived (ns; the runner's clock, which
+    is a bag's log time), for the messages added with a receive time."""
 
-    def add(self, topic: str, msg: Any) -> None:
+    def add(self, topic: str, msg: Any, received_ns: int | None = None) -> None:
         """Decode one message of ``topic`` (a contract name, or the name it resolves to in any
-        namespace). Topics not in ``DECODED_TOPICS`` are ignored. A message the codecs refuse
-        is counted in ``unusable`` and its ``MessageError`` raised."""
+        namespace), which arrived at ``received_ns`` if given. Topics not in
+        ``DECODED_TOPICS`` are ignored. A message the codecs refuse is counted in ``unusable``
+        and its ``MessageError`` raised."""
         name = contract_name(resolve(topic))
         if name not in DECODED_TOPICS:
             return
@@ -70,6 +74,8 @@ class StepLog:
                 self.target = decode_target(msg)
                 return
             stamp = stamp_to_ns(msg.header.stamp)
+            if received_ns is not None:
+                self.received.setdefault(name, {})[stamp] = int(received_ns)
             if name == MESH_TRUE_TOPIC:
                 self.true[stamp] = decode_mesh(msg)
                 self.true_order.append(stamp)
@@ -107,6 +113,7 @@ class StepLog:
         self.executed.clear()
         self.observations.clear()
         self.true_order.clear()
+        self.received.clear()
 
     @classmethod
     def from_bag(cls, bag: Path) -> StepLog:
@@ -115,9 +122,9 @@ class StepLog:
         log = cls()
         with AnyReader([Path(bag)], default_typestore=TYPESTORE) as reader:
             conns = [c for c in reader.connections if contract_name(c.topic) in DECODED_TOPICS]
-            for conn, _, raw in reader.messages(connections=conns):
+            for conn, received_ns, raw in reader.messages(connections=conns):
                 try:
-                    log.add(conn.topic, reader.deserialize(raw, conn.msgtype))
+                    log.add(conn.topic, reader.deserialize(raw, conn.msgtype), received_ns)
                 except MessageError:
                     pass  # counted in unusable: the runner skipped it as well
         return log

@@ -1,12 +1,15 @@
 """``tissue-sim``: the simulator node, a thin ROS shell around ``SheetWorld``.
 
-Every parameter is read-only but ``pulls_per_episode``, which the runner sets through this
-node's parameter service before its first reset (so only the runner needs to know its
-``steps``); a new value takes effect at the next reset.
+Every parameter is read-only but two, which the runner sets through this node's parameter
+service; both take effect at the next reset:
+- ``pulls_per_episode``, set to the runner's ``steps`` before its first reset (so only the
+  runner needs to know them);
+- ``next_episode``, the index the next reset starts (once; it then reads -1 again). The runner
+  rewinds the simulator with it after its unrecorded warm-up episode, so the recorded run starts
+  at the episode the warm-up ran.
 """
 from __future__ import annotations
 
-import time
 from functools import partial
 
 from geometry_msgs.msg import PolygonStamped
@@ -27,9 +30,8 @@ from .world import GRASP_TOLERANCE, PullBudgetSpent, PullRejected, SheetWorld, S
 
 NODE_NAME = "tissue_sim"
 PULLS_PER_EPISODE = "pulls_per_episode"
-FIRST_READERS_WAIT = 5.0
-"""Seconds the first reset may wait for two matched observation readers (see _await_readers)."""
-"""The one parameter that may change at run time (the runner sets it)."""
+NEXT_EPISODE = "next_episode"
+"""The parameters that may change at run time (the runner sets them)."""
 
 
 class SimNode(Node):
@@ -57,7 +59,10 @@ class SimNode(Node):
             max_displacement=p("max_displacement", MAX_PULL_DISPLACEMENT,
                                "longest pull accepted"))
         self.frame_id = p("frame_id", ifc.FRAME_ID, "frame of every published message")
+        p(NEXT_EPISODE, -1, "if >= 0, the episode the next reset starts (once; then -1 again): "
+                            "how the runner rewinds after its warm-up episode", read_only=False)
         self._next_pulls_per_episode = pulls
+        self._rewind_to: int | None = None
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._obs_pub = self.create_publisher(PointCloud2, ifc.OBSERVATION_TOPIC, ifc.RELIABLE)
         self._mesh_pub = self.create_publisher(PointCloud2, ifc.MESH_TRUE_TOPIC, ifc.RELIABLE)
@@ -74,15 +79,20 @@ class SimNode(Node):
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         # Read-only parameters never get here; the types are checked by rclpy.
         for param in params:
-            if param.name == PULLS_PER_EPISODE:
-                try:
+            try:
+                if param.name == PULLS_PER_EPISODE:
                     _check_pulls_per_episode(param.value)
-                except ValueError as err:
-                    return SetParametersResult(successful=False, reason=str(err))
+                elif param.name == NEXT_EPISODE:
+                    _check_next_episode(param.value)
+            except ValueError as err:
+                return SetParametersResult(successful=False, reason=str(err))
         for param in params:
             if param.name == PULLS_PER_EPISODE:
                 self._next_pulls_per_episode = int(param.value)
                 self.get_logger().info(f"{PULLS_PER_EPISODE} = {param.value} from the next reset")
+            elif param.name == NEXT_EPISODE and param.value >= 0:
+                self._rewind_to = int(param.value)
+                self.get_logger().info(f"the next reset starts episode {param.value}")
         return SetParametersResult(successful=True)
 
     def _publish(self, step: Step) -> None:
@@ -96,9 +106,11 @@ class SimNode(Node):
         self._mesh_pub.publish(encode_mesh(step.state, stamp, self.frame_id))
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        if self._latest_ns is None:
-            self._await_readers()
         self.world.pulls_per_episode = self._next_pulls_per_episode
+        if self._rewind_to is not None:
+            self.world.rewind(self._rewind_to)
+            self._rewind_to = None
+            self.set_parameters([Parameter(NEXT_EPISODE, value=-1)])  # used: reads -1 again
         step = self.world.reset()
         self._publish(step)
         assert self._latest_ns is not None
@@ -107,15 +119,6 @@ class SimNode(Node):
             episode=step.episode, stamp=self._latest_ns, seed=self.world.seed,
             scenario=self.world.scenario.name, pulls_per_episode=self.world.pulls_per_episode))
         return response
-
-    def _await_readers(self) -> None:
-        """Before the first observation: give DDS up to FIRST_READERS_WAIT seconds to match
-        two readers (a recorder and an estimator) with the observation publisher. Discovery
-        between freshly started processes can lag the runner's own view of the graph, and an
-        observation published before an estimator is matched is lost to it."""
-        deadline = time.monotonic() + FIRST_READERS_WAIT
-        while (self._obs_pub.get_subscription_count() < 2 and time.monotonic() < deadline):
-            time.sleep(0.02)
 
     def _on_pull(self, msg: Path) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
@@ -145,6 +148,12 @@ class SimNode(Node):
 def _check_pulls_per_episode(value: object) -> None:
     if not isinstance(value, int) or value < 0:
         raise ValueError(f"{PULLS_PER_EPISODE} must be an integer >= 0 (0 = unlimited), "
+                         f"got {value!r}")
+
+
+def _check_next_episode(value: object) -> None:
+    if not isinstance(value, int) or value < -1:
+        raise ValueError(f"{NEXT_EPISODE} must be an episode index >= 0 (or -1: the next one), "
                          f"got {value!r}")
 
 

@@ -85,6 +85,17 @@ class SheetWorld:
         self._state: np.ndarray | None = None
         self._step = 0
 
+    @property
+    def next_episode(self) -> int:
+        """Index of the episode the next ``reset`` starts."""
+        return self._next_episode
+
+    def rewind(self, episode: int) -> None:
+        """Make the next ``reset`` start episode ``episode`` (>= 0) again, or skip to it."""
+        if episode < 0:
+            raise ValueError(f"an episode index is >= 0, got {episode}")
+        self._next_episode = int(episode)
+
     def reset(self) -> Step:
         """Start the next episode."""
         self._episode = make_episode(self.scenario, self.seed, self._next_episode)

@@ -2,9 +2,11 @@
 where a field holding ``OMITTED`` leaves its key out (as summary.json always has)."""
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from enum import Enum
 from typing import Any
+
+from ..latency import StageLatency
 
 
 class _Omitted(Enum):
@@ -252,3 +254,5 @@ class RunSummary:
     targets: list[TargetResult]
     paper_inconsistencies: list[str] | _Omitted = OMITTED
     """build_report only."""
+    latency: list[StageLatency] = field(default_factory=list)
+    """The loop's latency per stage, pooled over every condition's bag (``latency.STAGES``)."""

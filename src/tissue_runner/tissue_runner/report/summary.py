@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..latency import merge_samples, stage_samples, summarise_stages
 from ..metrics import (FULLY_EXPOSED, IMPROVABLE_BELOW, SUCCESS_THRESHOLD, EpisodeRecord,
                        summarise)
 from ..steplog import ABSENT
@@ -203,5 +204,8 @@ def summarise_folder(run_dir: Path) -> tuple[RunSummary, dict[str, Loaded]]:
         loaded[scenario] = conds
         expected = planned.get(scenario) or [c.name for c in conditions()]
         scenarios[scenario] = summarise_scenario(conds, unreadable, expected)
+    latency = summarise_stages(merge_samples(
+        stage_samples(cond.records, cond.log.received)
+        for conds in loaded.values() for cond in conds.values() if cond.log is not None))
     return (RunSummary(run_dir.name, settings, definitions(), PAPER, scenarios,
-                       evaluate_targets(scenarios, loaded)), loaded)
+                       evaluate_targets(scenarios, loaded), latency=latency), loaded)

@@ -185,7 +185,23 @@ def _settings_section(summary: RunSummary) -> list[str]:
     failed = {k: v for k, v in exit_codes.items() if v != 0}
     if failed:
         rows.append(["non-zero exit codes", ", ".join(f"{k}: {v}" for k, v in failed.items())])
-    return ["## Run settings", ""] + fmt.table(["setting", "value"], rows)
+    return (["## Run settings", ""] + fmt.table(["setting", "value"], rows)
+            + _latency_table(summary))
+
+
+def _latency_table(summary: RunSummary) -> list[str]:
+    """The loop's latency per stage (tissue_runner.latency), from the bags' receive times."""
+    if not any(row.n for row in summary.latency):
+        return []
+
+    def ms(value: float | None) -> str:
+        return "n/a" if value is None else f"{value:.1f}"
+
+    rows = [[row.stage, str(row.n), ms(row.p50_ms), ms(row.p90_ms), ms(row.p99_ms)]
+            for row in summary.latency]
+    return (["Loop latency per stage, pooled over every condition's bag (the runner's receive "
+             "times; each stage includes a DDS hop to the runner):", ""]
+            + fmt.table(["stage", "n", "p50 ms", "p90 ms", "p99 ms"], rows))
 
 
 def _scenario_text(scenario: str, s: ScenarioSummary, plots: dict[str, str]) -> list[str]:
