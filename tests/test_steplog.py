@@ -160,7 +160,21 @@ def test_a_live_runs_log_equals_the_log_of_its_bag(start_node, client, tmp_path:
     client.spin_for(0.5)
     recorded = StepLog.from_bag(tmp_path / "run" / "bag")
     assert len(recorded.true) == 2 * 3 and len(recorded.pulls) == 2 * 3
+    # The subscriber also saw the runner's unrecorded warm-up episode: its first, earlier steps.
+    warm_up = live.true_order[:len(live.true_order) - len(recorded.true_order)]
+    assert 3 <= len(warm_up) <= 3 * runner_warm_up_tries(tmp_path / "run")
+    for stamp in warm_up:
+        for steps in (live.true, live.estimates, live.observations, live.pulls):
+            steps.pop(stamp, None)
+    live.true_order = live.true_order[len(warm_up):]
     _assert_equal(live, recorded)
+
+
+def runner_warm_up_tries(run: Path) -> int:
+    from tissue_runner.metrics import load_metrics
+
+    info, _ = load_metrics(run / "metrics.json")
+    return int(info.extra["warm_up_tries"])
 
 
 def test_estimates_covariances_are_kept_the_latest_message_wins_and_a_bad_one_spares_the_mesh():

@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -90,9 +91,10 @@ def run_graph(params: dict[str, Any], output: Path, quiet: bool = False,
         signals = (signal.SIGINT, signal.SIGTERM) if in_main else ()
         saved = {sig: signal.signal(sig, signal.SIG_IGN) for sig in signals}
         try:
-            # The runner first, so it closes its bag while the others are still up.
-            for role in ("runner", "planner", "estimator", "sim"):
-                _stop(procs.get(role))
+            # The runner first, so it closes its bag while the others are still up; then the
+            # others together (one at a time cost a graph about a second).
+            _stop(procs.get("runner"))
+            _stop_all([procs[r] for r in ("planner", "estimator", "sim") if r in procs])
             for pump in pumps:
                 pump.join(timeout=2)
             _recover_bag(output / "bag")
@@ -113,6 +115,26 @@ def _recover_bag(bag: Path) -> None:
         return
     print(f"runner did not close {bag}; reindexed: {sum(result.counts.values())} messages kept",
           file=sys.stderr)
+
+
+def _stop_all(running: list[subprocess.Popen], timeout: float = 10.0) -> None:
+    """SIGINT to every process at once, then SIGKILL to those still up after ``timeout``."""
+    for proc in running:
+        if proc.poll() is None:
+            try:
+                os.killpg(proc.pid, signal.SIGINT)
+            except ProcessLookupError:
+                pass
+    deadline = time.monotonic() + timeout
+    for proc in running:
+        try:
+            proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            proc.wait()
 
 
 def _stop(proc: subprocess.Popen | None, timeout: float = 10.0) -> None:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from .metrics import EpisodeRecord, RunInfo, write_metrics
+from .metrics import EpisodeRecord, RunInfo, encode_record, write_metrics
 
 ON_FAILURE = ("continue", "stop")
 """What the runner does after a failed episode."""
@@ -43,6 +43,7 @@ def run_episodes(info: RunInfo, run_episode: Callable[[int], EpisodeRecord],
     """Run ``info.episodes`` episodes, rewriting metrics.json after each (and at the end, also
     when ``run_episode`` raises); returns the records of the episodes that ran."""
     records: list[EpisodeRecord] = []
+    encoded: list[str] = []
     failures_in_row = 0
     bar = tqdm(total=info.episodes, desc=f"{info.method} {info.steps}-step", unit="ep",
                disable=not progress, dynamic_ncols=True)
@@ -50,7 +51,8 @@ def run_episodes(info: RunInfo, run_episode: Callable[[int], EpisodeRecord],
         for k in range(info.episodes):
             record = run_episode(k)
             records.append(record)
-            write_metrics(metrics_path, info, records)
+            encoded.append(encode_record(record))
+            write_metrics(metrics_path, info, records, encoded)
             bar.update(1)
             if record.failed is None:
                 failures_in_row = 0
@@ -62,7 +64,7 @@ def run_episodes(info: RunInfo, run_episode: Callable[[int], EpisodeRecord],
                 break
     finally:
         bar.close()
-        write_metrics(metrics_path, info, records)
+        write_metrics(metrics_path, info, records, encoded if len(encoded) == len(records) else None)
     return records
 
 

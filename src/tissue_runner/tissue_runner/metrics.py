@@ -64,15 +64,30 @@ def summarise(records: list[EpisodeRecord]) -> dict[str, Any]:
     }
 
 
-def write_metrics(path: Path, info: RunInfo, records: list[EpisodeRecord]) -> dict[str, Any]:
-    """Write metrics.json atomically (a crash never leaves half a file) and return its content."""
-    content = {**asdict(info), **summarise(records),
-               "episode_records": [asdict(r) for r in records]}
+def write_metrics(path: Path, info: RunInfo, records: list[EpisodeRecord],
+                  encoded: list[str] | None = None) -> None:
+    """Write metrics.json atomically (a crash never leaves half a file).
+
+    One episode record per line. ``encoded``: the records already encoded by
+    ``encode_record`` (the runner rewrites the file after every episode; re-encoding every
+    record each time made that quadratic)."""
+    head = {**asdict(info), **summarise(records)}
+    lines = encoded if encoded is not None else [encode_record(r) for r in records]
+    if len(lines) != len(records):
+        raise ValueError(f"{len(lines)} encoded records for {len(records)} records")
+    body = ",\n".join(f"  {line}" for line in lines)
+    text = (json.dumps(head, indent=1)[:-2]
+            + (',\n "episode_records": [\n' + body + "\n ]\n}" if lines
+               else ',\n "episode_records": []\n}'))
     path = Path(path)
     tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(content, indent=1))
+    tmp.write_text(text)
     os.replace(tmp, path)
-    return content
+
+
+def encode_record(record: EpisodeRecord) -> str:
+    """One episode record as metrics.json holds it (one JSON line)."""
+    return json.dumps(asdict(record))
 
 
 def load_metrics(path: Path) -> tuple[RunInfo, list[EpisodeRecord]]:

@@ -6,6 +6,7 @@ the caller's namespace, so a runner under ``/left_arm`` asks ``/left_arm/tissue_
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 from rcl_interfaces.msg import ParameterType
 from rcl_interfaces.srv import GetParameters, SetParameters
@@ -28,6 +29,8 @@ class RemoteParameters:
         self._node = node
         self._spin_until = spin_until
         self.timeout = timeout
+        # One client per service, kept: a new one must be discovered again (0.1-0.5 s each).
+        self._clients: dict[str, Any] = {}
 
     def exists(self, node_name: str) -> bool:
         """Whether the graph has the node (the caller has waited for discovery)."""
@@ -41,16 +44,17 @@ class RemoteParameters:
         # A node's name can reach the graph a moment after its topics do.
         if not self._spin_until(lambda: self.exists(node_name), self.timeout):
             return None
-        client = self._node.create_client(srv_type, f"{node_name}/{service}")
-        try:
-            if not self._spin_until(client.service_is_ready, self.timeout):
-                return None
-            future = client.call_async(request)
-            if not self._spin_until(future.done, self.timeout):
-                return None
-            return future.result()
-        finally:
-            self._node.destroy_client(client)
+        name = f"{node_name}/{service}"
+        client = self._clients.get(name)
+        if client is None:
+            client = self._clients[name] = self._node.create_client(srv_type, name)
+        if not self._spin_until(client.service_is_ready, self.timeout):
+            return None
+        future = client.call_async(request)
+        if not self._spin_until(future.done, self.timeout):
+            client.remove_pending_request(future)
+            return None
+        return future.result()
 
     def get(self, node_name: str, name: str) -> bool | int | float | str | None:
         """The parameter's value, or None if the node does not answer or lacks it."""
