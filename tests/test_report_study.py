@@ -52,7 +52,6 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> dict:
             ("learned_1step", "learned", 1, 0.05), ("gaussian_1step", "gaussian", 1, 0.06),
             ("learned_2step", "learned", 2, 0.05), ("gaussian_2step", "gaussian", 2, 0.07),
             ("gaussian_2step_fuse-off", "gaussian", 2, 0.06),
-            ("residual_mlp_1step_objective-expected", "residual_mlp", 1, 0.08),
             ("residual_mlp_1step_objective-mean", "residual_mlp", 1, 0.06)]):
         write_synthetic_condition(paper / name, method, steps, initial, gain, 10 + i)
     # beyond_edge: residual_mlp clearly above learned on every episode, below the oracle.
@@ -105,7 +104,7 @@ def test_comparisons_are_paired_tests_with_their_detectable_difference(run: dict
         ("residual_mlp_1step", "oracle_1step"), ("residual_mlp_2step", "learned_2step"),
         ("residual_mlp_2step", "gaussian_2step"), ("residual_mlp_2step", "oracle_2step"),
         ("gaussian_2step", "gaussian_2step_fuse-off"),
-        ("residual_mlp_1step_objective-expected", "residual_mlp_1step_objective-mean")}
+        ("residual_mlp_1step", "residual_mlp_1step_objective-mean")}
     assert by_pair[("gaussian_2step", "gaussian_2step_fuse-off")]["group"] == "fusion"
     for (a, b), c in by_pair.items():
         ia, ib = (_improvements(run["dir"] / "paper" / n) for n in (a, b))

@@ -18,14 +18,17 @@ def test_conditions_are_typed_values_whose_names_read_back():
     names = study.condition_names()
     assert len(names) == len(set(names)) == (
         len(METHODS) * len(study.STEP_COUNTS) + len(study.FUSING_METHODS)
-        + len(study.OBJECTIVES) * len(study.OBJECTIVE_STEPS) + len(study.BUDGETS))
+        + (len(study.OBJECTIVES) - 1) * len(study.OBJECTIVE_STEPS) + len(study.BUDGETS))
     assert study.condition_named("gaussian_2step_fuse-off") == Condition("gaussian", 2, fuse="off")
     assert study.condition_named("residual_mlp_1step_objective-mean") == Condition(
         "residual_mlp", 1, objective="mean")
     assert study.fusion_conditions() == [(Condition(m, 2), Condition(m, 2, fuse="off"))
                                          for m in study.METHOD_ORDER if m in study.FUSING_METHODS]
-    assert [(a.objective, b.objective) for a, b in study.objective_conditions()] == [
-        ("expected", "mean")] * len(study.OBJECTIVE_STEPS)
+    # The default objective is the main condition's; only the other one is a condition of its own.
+    assert study.DEFAULT_OBJECTIVE == "expected"
+    assert study.objective_conditions() == [
+        (study.main_condition(study.BEST_METHOD, s), Condition(study.BEST_METHOD, s, objective="mean"))
+        for s in study.OBJECTIVE_STEPS]
     assert {a.method for pair in study.objective_conditions() for a in pair} == {study.BEST_METHOD}
     assert study.BEST_METHOD in METHODS and set(study.FUSING_METHODS) <= set(METHODS)
     for c in study.conditions():

@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from tissue_estimator.estimators import METHODS
+from tissue_planner.planner import PlannerConfig
 from tissue_sim.scenarios import SCENARIOS
 
 DEFAULT_CANDIDATES = 200
@@ -36,6 +37,8 @@ OBJECTIVES = ("expected", "mean")
 exposure over posterior samples (on) and the exposure of the posterior mean (off, today's)."""
 OBJECTIVE_STEPS = STEP_COUNTS
 """The step counts at which the objective conditions run."""
+DEFAULT_OBJECTIVE = PlannerConfig().objective
+"""The planner node's default objective, which every condition that sets none plans with."""
 
 _ROLE_ORDER = (REFERENCE_METHOD, PAPER_METHOD, "pca_map", "naive")
 METHOD_ORDER = tuple(sorted(METHODS, key=lambda m: (_ROLE_ORDER + (m,)).index(m)))
@@ -94,10 +97,11 @@ def fusion_conditions() -> list[tuple[Condition, Condition]]:
 
 
 def objective_conditions() -> list[tuple[Condition, Condition]]:
-    """(on, off) pairs of BEST_METHOD per step count: the planner objective ``OBJECTIVES[0]``
-    against ``OBJECTIVES[1]``, each set explicitly (whatever the node's default is)."""
-    return [tuple(Condition(BEST_METHOD, s, objective=o) for o in OBJECTIVES)  # type: ignore[misc]
-            for s in OBJECTIVE_STEPS]
+    """(default, other) pairs of BEST_METHOD per step count: its main condition, which plans
+    with DEFAULT_OBJECTIVE, against each other objective of ``OBJECTIVES`` set explicitly (a
+    condition repeating the default would only rerun the main one)."""
+    return [(main_condition(BEST_METHOD, s), Condition(BEST_METHOD, s, objective=o))
+            for s in OBJECTIVE_STEPS for o in OBJECTIVES if o != DEFAULT_OBJECTIVE]
 
 
 def conditions() -> list[Condition]:
@@ -105,7 +109,7 @@ def conditions() -> list[Condition]:
     off, the planner objective, then the oracle's larger budgets."""
     main = [main_condition(m, s) for s in STEP_COUNTS for m in METHOD_ORDER]
     fusion = [off for _, off in fusion_conditions()]
-    objective = [c for pair in objective_conditions() for c in pair]
+    objective = [other for _, other in objective_conditions()]
     return main + fusion + objective + budget_conditions()[1:]
 
 

@@ -11,7 +11,8 @@ from scipy import optimize
 from scipy import stats as sps
 
 from ..study import (BEST_METHOD, PAPER_METHOD, REFERENCE_METHOD, STEP_COUNTS, Condition,
-                     fusion_conditions, main_condition, objective_conditions)
+                     DEFAULT_OBJECTIVE, fusion_conditions, main_condition,
+                     objective_conditions)
 from . import stats
 from .load import LoadedCondition
 from .schema import Comparison, DetectableEffect, TestResult
@@ -86,8 +87,9 @@ def comparison_plan() -> list[tuple[str, str, Condition, Condition]]:
             for steps in STEP_COUNTS for other in BEST_AGAINST]
     plan += [(FUSION, f"{on.method} {on.steps} step: fused vs unfused", on, off)
              for on, off in fusion_conditions()]
-    plan += [(OBJECTIVE, f"{on.method} {on.steps} step: objective {on.objective} vs "
-              f"{off.objective}", on, off) for on, off in objective_conditions()]
+    plan += [(OBJECTIVE, f"{on.method} {on.steps} step: objective "
+              f"{on.objective or DEFAULT_OBJECTIVE} vs {off.objective}", on, off)
+             for on, off in objective_conditions()]
     return plan
 
 
