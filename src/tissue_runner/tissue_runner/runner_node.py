@@ -62,7 +62,7 @@ SIM_PULLS_PARAMETER = "pulls_per_episode"
 """The simulator parameter the runner sets to its ``steps``."""
 SIM_REWIND_PARAMETER = "next_episode"
 """The simulator parameter that makes its next reset start a given episode."""
-WARM_UP_STEP_TIMEOUT = 2.0
+WARM_UP_STEP_TIMEOUT = 1.0
 """Seconds a warm-up step may take before the warm-up episode is tried again."""
 
 
