@@ -35,21 +35,52 @@ def test_a_bad_start_up_parameter_is_one_fatal_line_and_exit_1(exe, params, reas
     assert not (tmp_path / "run").exists()  # the runner refused before creating its bag
 
 
-def test_a_running_planner_refuses_a_parameter_change(start_node, client):
+def test_a_running_planner_takes_its_budget_and_objective_and_refuses_the_rest(start_node, client):
     start_node("tissue-planner", "--ros-args", "-p", "num_candidates:=123")
-    param = Parameter("num_candidates", value=500).to_parameter_msg()
     cli = client.node.create_client(SetParameters, "tissue_planner/set_parameters")
     client.spin_until(cli.service_is_ready, 30, "the planner's parameter service")
-    future = cli.call_async(SetParameters.Request(parameters=[param]))
-    client.spin_until(future.done, 20, "the set_parameters answer")
-    result = future.result().results[0]
-    assert not result.successful and "read-only" in result.reason
-    got = client.node.create_client(GetParameters, "tissue_planner/get_parameters")
-    client.spin_until(got.service_is_ready, 30, "get_parameters")
-    future = got.call_async(GetParameters.Request(names=["num_candidates"]))
-    client.spin_until(future.done, 20, "the get_parameters answer")
-    value = future.result().values[0]
-    assert value.type == ParameterType.PARAMETER_INTEGER and value.integer_value == 123
+
+    def set_one(name: str, value):
+        future = cli.call_async(SetParameters.Request(
+            parameters=[Parameter(name, value=value).to_parameter_msg()]))
+        client.spin_until(future.done, 20, "the set_parameters answer")
+        return future.result().results[0]
+
+    def get(name: str):
+        got = client.node.create_client(GetParameters, "tissue_planner/get_parameters")
+        client.spin_until(got.service_is_ready, 30, "get_parameters")
+        future = got.call_async(GetParameters.Request(names=[name]))
+        client.spin_until(future.done, 20, "the get_parameters answer")
+        return future.result().values[0]
+
+    refused = set_one("seed", 7)
+    assert not refused.successful and "read-only" in refused.reason
+    bad = set_one("num_candidates", 0)
+    assert not bad.successful and "num_candidates must be >= 1" in bad.reason
+    assert get("num_candidates").integer_value == 123  # a refused value is not taken
+    assert not set_one("objective", "bogus").successful
+    assert set_one("num_candidates", 500).successful and set_one("objective", "mean").successful
+    value = get("num_candidates")
+    assert value.type == ParameterType.PARAMETER_INTEGER and value.integer_value == 500
+
+
+def test_a_running_estimator_switches_method_and_refuses_what_it_cannot_load(start_node, client):
+    est = start_node("tissue-estimator", "--ros-args", "-p", "method:=gaussian")
+    cli = client.node.create_client(SetParameters, "tissue_estimator/set_parameters")
+    client.spin_until(cli.service_is_ready, 30, "the estimator's parameter service")
+
+    def set_one(name: str, value):
+        future = cli.call_async(SetParameters.Request(
+            parameters=[Parameter(name, value=value).to_parameter_msg()]))
+        client.spin_until(future.done, 20, "the set_parameters answer")
+        return future.result().results[0]
+
+    unknown = set_one("method", "bogus")
+    assert not unknown.successful and "unknown method 'bogus'" in unknown.reason
+    assert not set_one("posterior_modes", 4).successful  # read-only
+    assert set_one("method", "oracle").successful and set_one("fuse_pulls", False).successful
+    client.spin_for(0.5)
+    assert "method oracle" in est.log() and est.alive()
 
 
 def test_the_simulator_takes_pulls_per_episode_at_run_time_and_refuses_the_rest(start_node, client):

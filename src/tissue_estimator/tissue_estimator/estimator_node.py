@@ -14,6 +14,11 @@ a pull answering the node's previous estimate on that estimate's posterior pushe
 pull, and anything else on the scenario prior. Pulls that answer nothing (stale, another graph's)
 and malformed pulls are logged and ignored.
 
+``method`` and ``fuse_pulls`` can be set at run time (``set_parameters``): the node builds the
+new estimator first and refuses the change, naming why, if it cannot (an unknown method, a
+missing model file); the belief starts again from the scenario prior. The study's experiment
+switches them between conditions this way, keeping one estimator process per scenario.
+
 Bad clouds never stop the node: see ``tissue_sim.codecs.decode_observation`` for what is dropped
 whole and what is reduced to its valid points; each fault is logged as a warning rate-limited
 per kind of fault, so a burst of different faults still names every one.
@@ -26,7 +31,9 @@ from collections import OrderedDict
 
 import numpy as np
 from nav_msgs.msg import Path
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from sensor_msgs.msg import PointCloud2
 from threadpoolctl import threadpool_limits
 
@@ -38,7 +45,7 @@ from tissue_sim.scenarios import SCENARIOS
 from tissue_sim.throttle import WARN_PERIOD, RateLimiter, fault_kind
 
 from .estimators import DEFAULT_POSTERIOR_MODES, METHODS, make_estimator
-from .fusion import FusionTracker
+from .fusion import DEFAULT_FUSE_PULLS, FusionTracker
 
 NODE_NAME = "tissue_estimator"
 PENDING_STEPS = 16
@@ -51,39 +58,71 @@ class EstimatorNode(Node):
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
         p = partial(ifc.declare, self)
-        method = p("method", METHODS[0], "estimator: " + " | ".join(METHODS))
+        method = p("method", METHODS[0], "estimator: " + " | ".join(METHODS)
+                   + " (settable at run time)", read_only=False)
         scenario = p("scenario", "paper", "state distribution, picks the shipped model: "
                                           + " | ".join(SCENARIOS))
         model_path = p("model_path", "", "model file for learned / pca_map; empty = the model "
                                          "shipped for the scenario")
         noise_std = p("noise_std", NOISE_STD, "observation noise std the closed-form methods assume")
-        fuse = p("fuse_pulls", True, "condition an observation after an executed pull on the "
-                                     "previous posterior pushed through it (gaussian, residual_mlp)")
+        fuse = p("fuse_pulls", DEFAULT_FUSE_PULLS,
+                 "condition an observation after an executed pull on the previous posterior "
+                 "pushed through it (gaussian, residual_mlp; settable at run time)",
+                 read_only=False)
         modes = p("posterior_modes", DEFAULT_POSTERIOR_MODES,
                   "coherent posterior modes published as mode{j}_x, mode{j}_y (gaussian; 0 = none)")
         self.frame_id = p("frame_id", ifc.FRAME_ID, "frame of the published estimate")
         # Small BLAS calls per estimate: more threads only contend (10x slower on 2 busy cores).
         self._blas_limit = threadpool_limits(1)
-        # A missing or corrupt model file, an unknown method: spin_node makes it one FATAL line.
-        self.estimator = make_estimator(method, scenario, model_path or None, noise_std, modes)
+        self._build = partial(make_estimator, scenario=scenario, model_path=model_path or None,
+                              noise_std=noise_std, posterior_modes=modes)
+        self._model_label = model_path or "shipped"
+        self._scenario = scenario
         self._warnings = RateLimiter(WARN_PERIOD)
-        self.tracker = FusionTracker(self.estimator, fuse)
         self._pub = self.create_publisher(PointCloud2, ifc.MESH_ESTIMATE_TOPIC, ifc.RELIABLE)
-        if self.tracker.fuse:
-            # Created before the observation subscription, so when a pull and the observation
-            # it led to are both waiting, the executor takes the pull first.
-            self.create_subscription(Path, ifc.PULL_EXECUTED_TOPIC, self._on_pull, ifc.RELIABLE)
+        # Created before the observation subscription, so when a pull and the observation it
+        # led to are both waiting, the executor takes the pull first. Always there: fusion can
+        # be switched on at run time (an unfused tracker ignores the pulls).
+        self.create_subscription(Path, ifc.PULL_EXECUTED_TOPIC, self._on_pull, ifc.RELIABLE)
         self.create_subscription(PointCloud2, ifc.OBSERVATION_TOPIC, self._on_observation,
                                  ifc.SENSOR_DATA)
         self._waiting_obs: OrderedDict[int, PointCloud2] = OrderedDict()
         self._waiting_mesh: OrderedDict[int, np.ndarray] = OrderedDict()
-        if self.estimator.needs_true_mesh:
-            self.create_subscription(PointCloud2, ifc.MESH_TRUE_TOPIC, self._on_true_mesh,
-                                     ifc.RELIABLE)
-        source = "" if method == "oracle" else f", model {model_path or 'shipped'}"
+        self._true_mesh_sub = None
+        # A missing or corrupt model file, an unknown method: spin_node makes it one FATAL line.
+        self._use(method, fuse)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    def _use(self, method: str, fuse: bool) -> None:
+        """Switch to ``method`` with fusion ``fuse``; raises what ``make_estimator`` raises,
+        leaving the current estimator in place."""
+        if method not in METHODS:
+            raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+        estimator = self._build(method)
+        self.estimator = estimator
+        self.tracker = FusionTracker(estimator, fuse)
+        self._waiting_obs.clear()
+        self._waiting_mesh.clear()
+        if estimator.needs_true_mesh and self._true_mesh_sub is None:
+            self._true_mesh_sub = self.create_subscription(PointCloud2, ifc.MESH_TRUE_TOPIC,
+                                                           self._on_true_mesh, ifc.RELIABLE)
+        source = "" if method == "oracle" else f", model {self._model_label}"
         fusing = f", fusing {ifc.PULL_EXECUTED_TOPIC}" if self.tracker.fuse else ""
-        self.get_logger().info(f"method {method}, scenario {scenario}{source}{fusing}; "
+        self.get_logger().info(f"method {method}, scenario {self._scenario}{source}{fusing}; "
                                f"answering {ifc.OBSERVATION_TOPIC}")
+
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        # Read-only parameters never get here; the types are checked by rclpy.
+        new = {param.name: param.value for param in params}
+        if not {"method", "fuse_pulls"} & new.keys():
+            return SetParametersResult(successful=True)
+        method = new.get("method", self.get_parameter("method").value)
+        fuse = new.get("fuse_pulls", self.get_parameter("fuse_pulls").value)
+        try:
+            self._use(method, fuse)
+        except (ValueError, FileNotFoundError, OSError) as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        return SetParametersResult(successful=True)
 
     def _warn(self, reason: str) -> None:
         held = self._warnings.admit(fault_kind(reason))
@@ -92,6 +131,8 @@ class EstimatorNode(Node):
             self.get_logger().warning(reason + more)
 
     def _on_pull(self, msg: Path) -> None:
+        if not self.tracker.fuse:
+            return
         try:
             grasp, release = decode_pull(msg)
         except MessageError as err:
@@ -121,6 +162,8 @@ class EstimatorNode(Node):
             _remember(self._waiting_obs, stamp, (msg, decoded.observation))
 
     def _on_true_mesh(self, msg: PointCloud2) -> None:
+        if not self.estimator.needs_true_mesh:
+            return  # subscribed since an oracle ran; another method runs now
         try:
             mesh = decode_mesh(msg)
         except MessageError as err:

@@ -22,6 +22,10 @@ from .estimators import Estimate, Estimator
 from .gaussian import Belief
 
 
+DEFAULT_FUSE_PULLS = True
+"""The estimator node's ``fuse_pulls`` default: fusion on for the methods that fuse."""
+
+
 class FusionTracker:
     """The last posterior and the pull executed after it, for one estimator."""
 

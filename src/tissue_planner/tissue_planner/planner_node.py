@@ -5,7 +5,7 @@ with one ``/tissue/pull_command`` carrying the estimate's stamp. The estimate's 
 posterior modes, when present, go to the planner (``Planner.plan``); without them it plans on the
 mean. Until the target has arrived, estimates are dropped with a rate-limited warning; so are
 malformed meshes. Its parameters are read-only (read once at start-up, so a change at run time is
-refused, not ignored).
+refused, not ignored), except ``num_candidates`` and ``objective``, which the next plan uses.
 """
 from __future__ import annotations
 
@@ -14,7 +14,9 @@ from functools import partial
 
 from geometry_msgs.msg import PolygonStamped
 from nav_msgs.msg import Path
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from sensor_msgs.msg import PointCloud2
 from threadpoolctl import threadpool_limits
 
@@ -27,6 +29,8 @@ from tissue_sim.throttle import ThrottledWarnings
 from .planner import OBJECTIVES, PROPOSALS, Planner, PlannerConfig
 
 NODE_NAME = "tissue_planner"
+RUNTIME_PARAMETERS = ("num_candidates", "objective")
+"""The parameters a running planner takes (the rest are read at start-up only)."""
 
 
 class PlannerNode(Node):
@@ -38,7 +42,8 @@ class PlannerNode(Node):
         defaults = PlannerConfig()
         # Every field but the relaxation (nominal by design) and the raster (the simulator's).
         self.config = PlannerConfig(
-            num_candidates=p("num_candidates", defaults.num_candidates, "candidate pulls per plan"),
+            num_candidates=p("num_candidates", defaults.num_candidates,
+                             "candidate pulls per plan (settable at run time)", read_only=False),
             seed=p("seed", defaults.seed, "seed of the candidate generator (mixed with a digest of "
                    "the mesh, so a plan is a pure function of the mesh)"),
             proposal=p("proposal", defaults.proposal,
@@ -55,7 +60,8 @@ class PlannerNode(Node):
                             "target_weighted: probability spread uniformly over free vertices"),
             objective=p("objective", defaults.objective,
                         "score pulls on the estimate's mean or their expectation over its "
-                        "posterior samples: " + " | ".join(OBJECTIVES)),
+                        "posterior samples: " + " | ".join(OBJECTIVES)
+                        + " (settable at run time)", read_only=False),
             max_miss_probability=p("max_miss_probability", defaults.max_miss_probability,
                                    "pulls whose grasp misses the sheet with a higher "
                                    "probability are not chosen (1 = no limit)"),
@@ -81,10 +87,29 @@ class PlannerNode(Node):
                                                     self._on_target, ifc.LATCHED)
         self.create_subscription(PointCloud2, ifc.MESH_ESTIMATE_TOPIC, self._on_estimate,
                                  ifc.RELIABLE)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
         fields = ", ".join(f"{f.name}={getattr(self.config, f.name)}"
                            for f in dataclasses.fields(self.config)
                            if f.name not in ("relaxation", "raster"))
         self.get_logger().info(f"planner {fields}; waiting for {self._target_sub.topic_name}")
+
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        """``num_candidates`` and ``objective`` at run time: the next plan uses them (the
+        study's experiment switches them between conditions, keeping one planner process)."""
+        changes = {param.name: param.value for param in params
+                   if param.name in RUNTIME_PARAMETERS}
+        if not changes:
+            return SetParametersResult(successful=True)
+        try:
+            config = dataclasses.replace(self.config, **changes)
+        except (TypeError, ValueError) as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        self.config = config
+        if self.planner is not None:
+            self.planner = Planner(self.planner.target, config)
+        self.get_logger().info(", ".join(f"{k}={v}" for k, v in changes.items())
+                               + " from the next plan")
+        return SetParametersResult(successful=True)
 
     def _on_target(self, msg: PolygonStamped) -> None:
         try:

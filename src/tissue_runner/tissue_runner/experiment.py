@@ -24,6 +24,7 @@ from typing import Any
 from tqdm import tqdm
 
 from .graph import interrupt_on_signal, run_graph
+from .session import Session
 from .params import condition_params, load_params
 from .report import build_report
 from .study import SCENARIO_ORDER, Condition, condition_names, conditions
@@ -57,11 +58,13 @@ def _completed(folder: Path) -> int:
 def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str],
                    jobs: int = 1, params_file: Path | None = None,
                    only: list[str] | None = None, stop: threading.Event | None = None,
-                   chosen: list[Condition] | None = None) -> dict:
+                   chosen: list[Condition] | None = None, fresh_graphs: bool = False) -> dict:
     """Run every condition (or those named in ``only``) of every scenario; returns the
     experiment record, also written to experiment.json. ``chosen``: these conditions instead
     of the study's (a custom study, tests). Setting ``stop`` (Ctrl-C) stops the running graphs
-    and starts no more."""
+    and starts no more. Each worker keeps its simulator, estimator and planner running across
+    the conditions of a scenario (``session.Session``); ``fresh_graphs``: one whole graph per
+    condition instead."""
     stop = stop or threading.Event()
     base = load_params(params_file)
     chosen = [c for c in (conditions() if chosen is None else chosen)
@@ -70,7 +73,8 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
     record: dict[str, Any] = {"seed": seed, "episodes": episodes, "scenarios": scenarios,
               "conditions": {s: [c.name for c in chosen] for s in scenarios},
               "elapsed_s": {}, "exit_codes": {}, "machine": machine(),
-              "started": datetime.now().isoformat(timespec="seconds"), "jobs": jobs}
+              "started": datetime.now().isoformat(timespec="seconds"), "jobs": jobs,
+              "graphs": "one per condition" if fresh_graphs else "sessions"}
     run_dir.mkdir(parents=True, exist_ok=True)
     # Each concurrent graph gets its own DDS domain so their topics never mix.
     base_domain = int(os.environ.get("ROS_DOMAIN_ID", "0"))
@@ -82,28 +86,47 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
     def worker(slot: int) -> None:
         env = {"ROS_DOMAIN_ID": str((base_domain + slot) % 101),
                "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
-        while True:
-            with lock:
-                if not queue or stop.is_set():
-                    return
-                scenario, c = queue.pop(0)
-                key = f"{scenario}/{c.name}"
-                folder = run_dir / scenario / c.name
-                active[key] = folder
-            start = time.monotonic()
-            code = -1  # stays so if the graph could not even start
-            try:
-                with open(run_dir / "runner.log", "ab") as log:
-                    code = run_graph(condition_params(base, scenario, seed, episodes, c), folder,
-                                     quiet=True, env=env, runner_output=log.fileno(), stop=stop)
-            except Exception as err:  # noqa: BLE001 - recorded, and the run fails at the end
-                record.setdefault("errors", {})[key] = repr(err)
-            finally:
+        session: Session | None = None
+        sessions = 0
+        try:
+            while True:
                 with lock:
-                    record["elapsed_s"][key] = round(time.monotonic() - start, 1)
-                    record["exit_codes"][key] = code
-                    del active[key]
-                    finished[0] += _completed(folder)
+                    if not queue or stop.is_set():
+                        return
+                    scenario, c = queue.pop(0)
+                    key = f"{scenario}/{c.name}"
+                    folder = run_dir / scenario / c.name
+                    active[key] = folder
+                start = time.monotonic()
+                code = -1  # stays so if the graph could not even start
+                try:
+                    params = condition_params(base, scenario, seed, episodes, c)
+                    with open(run_dir / "runner.log", "ab") as log:
+                        if fresh_graphs:
+                            code = run_graph(params, folder, quiet=True, env=env,
+                                             runner_output=log.fileno(), stop=stop)
+                        else:
+                            if session is None or not session.serves(params):
+                                if session is not None:
+                                    session.close()
+                                sessions += 1
+                                session = Session(params, run_dir / "sessions" /
+                                                  f"{scenario}-worker{slot}-{sessions}", env)
+                            code = session.run(params, folder, log.fileno(), stop)
+                            if code != 0:  # a node may be wedged: the next condition starts anew
+                                session.close()
+                                session = None
+                except Exception as err:  # noqa: BLE001 - recorded, and the run fails at the end
+                    record.setdefault("errors", {})[key] = repr(err)
+                finally:
+                    with lock:
+                        record["elapsed_s"][key] = round(time.monotonic() - start, 1)
+                        record["exit_codes"][key] = code
+                        del active[key]
+                        finished[0] += _completed(folder)
+        finally:
+            if session is not None:
+                session.close()
 
     start = time.monotonic()
     threads = [threading.Thread(target=worker, args=(slot,)) for slot in range(jobs)]
@@ -143,6 +166,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--params", type=Path, help="graph params YAML (default: the shipped one)")
     parser.add_argument("--conditions", nargs="+", choices=condition_names(),
                         help="run only these conditions (default: all)")
+    parser.add_argument("--fresh-graphs", action="store_true",
+                        help="start a whole graph per condition (default: each worker keeps its "
+                             "simulator, estimator and planner across a scenario's conditions)")
     args = parser.parse_args(argv)
     episodes = 10 if args.quick else args.episodes
     try:
@@ -155,7 +181,7 @@ def main(argv: list[str] | None = None) -> None:
     signal.signal(signal.SIGTERM, interrupt_on_signal)
     try:
         record = run_experiment(run_dir, episodes, args.seed, args.scenarios, args.jobs,
-                                args.params, args.conditions)
+                                args.params, args.conditions, fresh_graphs=args.fresh_graphs)
     except KeyboardInterrupt:
         print(f"interrupted; what ran is in {run_dir}")
         raise SystemExit(130) from None

@@ -93,17 +93,17 @@ def run_graph(params: dict[str, Any], output: Path, quiet: bool = False,
         try:
             # The runner first, so it closes its bag while the others are still up; then the
             # others together (one at a time cost a graph about a second).
-            _stop(procs.get("runner"))
-            _stop_all([procs[r] for r in ("planner", "estimator", "sim") if r in procs])
+            stop_process(procs.get("runner"))
+            stop_processes([procs[r] for r in ("planner", "estimator", "sim") if r in procs])
             for pump in pumps:
                 pump.join(timeout=2)
-            _recover_bag(output / "bag")
+            recover_bag(output / "bag")
         finally:
             for sig, handler in saved.items():
                 signal.signal(sig, handler)
 
 
-def _recover_bag(bag: Path) -> None:
+def recover_bag(bag: Path) -> None:
     """A runner that died without closing its bag (killed, out of memory) left an MCAP file
     without summary or metadata.yaml: rebuild it from its complete records."""
     if not bag.is_dir() or (bag / METADATA).exists() or not any(bag.glob("*.mcap")):
@@ -117,7 +117,7 @@ def _recover_bag(bag: Path) -> None:
           file=sys.stderr)
 
 
-def _stop_all(running: list[subprocess.Popen], timeout: float = 10.0) -> None:
+def stop_processes(running: list[subprocess.Popen], timeout: float = 10.0) -> None:
     """SIGINT to every process at once, then SIGKILL to those still up after ``timeout``."""
     for proc in running:
         if proc.poll() is None:
@@ -137,7 +137,7 @@ def _stop_all(running: list[subprocess.Popen], timeout: float = 10.0) -> None:
             proc.wait()
 
 
-def _stop(proc: subprocess.Popen | None, timeout: float = 10.0) -> None:
+def stop_process(proc: subprocess.Popen | None, timeout: float = 10.0) -> None:
     if proc is None or proc.poll() is not None:
         return
     try:

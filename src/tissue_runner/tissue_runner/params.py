@@ -117,3 +117,26 @@ def run_params(folder: Path) -> Params:
         return load_params(Path(folder) / PARAMS_FILE)
     except (OSError, ValueError):
         return {}
+
+
+def parse_node_parameter(text: str) -> tuple[str, str, Any]:
+    """``NODE.PARAM=VALUE`` (the runner's ``node_parameters`` entries) as (node, parameter,
+    value); the value is read as YAML (``true``, ``200``, ``0.5``, ``mean``). ``ValueError``
+    naming the entry when it has no node, parameter or ``=``."""
+    target, sep, value = text.partition("=")
+    node, dot, name = target.partition(".")
+    if not (sep and dot and node.strip() and name.strip()):
+        raise ValueError(f"node parameter {text!r} is not NODE.PARAM=VALUE")
+    try:
+        parsed = yaml.safe_load(value) if value.strip() else ""
+    except yaml.YAMLError as err:
+        raise ValueError(f"node parameter {text!r}: value is not YAML: {err}") from None
+    if not isinstance(parsed, (bool, int, float, str)):
+        raise ValueError(f"node parameter {text!r}: value must be a bool, number or string")
+    return node.strip(), name.strip(), parsed
+
+
+def format_node_parameter(node: str, name: str, value: bool | int | float | str) -> str:
+    """The ``NODE.PARAM=VALUE`` entry ``parse_node_parameter`` reads back as (node, name, value)."""
+    text = yaml.safe_dump(value, default_flow_style=True).strip()
+    return f"{node}.{name}={text.removesuffix('...').strip()}"

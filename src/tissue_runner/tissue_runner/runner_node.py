@@ -40,6 +40,7 @@ from .episode import EpisodeMachine, Expected, GraphConflict, Silence
 from .loop import ON_FAILURE, FailurePolicy, exit_status, run_episodes
 from .markers import step_markers
 from .metrics import RunInfo
+from .params import parse_node_parameter
 from .recorder import BagRecorder
 from .remote_params import RemoteParameters
 from .steplog import StepLog
@@ -116,6 +117,13 @@ class RunnerNode(Node):
                              f"episodes={self.episodes}")
 
         self.steplog = StepLog()
+        self.node_parameters = [parse_node_parameter(entry) for entry in p(
+            "node_parameters", [""],
+            "NODE.PARAM=VALUE entries the runner sets on other nodes before its warm-up (the "
+            "experiment switches a running estimator's method this way)") if entry]
+        self.first_episode = p("first_episode", -1,
+                               "episode the recorded run starts (the simulator is rewound to it); "
+                               "-1: whichever the simulator runs next")
         self.warm_up = p("warm_up", True,
                          "run one unrecorded episode until the whole loop answers, then rewind "
                          "the simulator to it (its next_episode) before the recorded run")
@@ -202,12 +210,23 @@ class RunnerNode(Node):
 
     # --- driving ---------------------------------------------------------------------------
     def _configure_simulator(self) -> None:
-        """Set the simulator's pulls_per_episode to ``steps``; if that fails, the reset reply's
-        check names the disagreement."""
-        refused = self.remote.set(self.simulator_node, SIM_PULLS_PARAMETER, self.steps)
-        if refused:
-            self.get_logger().warning(f"could not set {self.simulator_node}'s "
-                                      f"{SIM_PULLS_PARAMETER} to {self.steps}: {refused}")
+        """Set the simulator's pulls_per_episode to ``steps`` (if that fails, the reset reply's
+        check names the disagreement) and, with ``first_episode``, its next episode."""
+        settings = [(SIM_PULLS_PARAMETER, self.steps)]
+        if self.first_episode >= 0:
+            settings.append((SIM_REWIND_PARAMETER, self.first_episode))
+        for name, value in settings:
+            refused = self.remote.set(self.simulator_node, name, value)
+            if refused:
+                self.get_logger().warning(f"could not set {self.simulator_node}'s {name} to "
+                                          f"{value}: {refused}")
+
+    def _configure_nodes(self) -> None:
+        """Set every ``node_parameters`` entry; ``GraphConflict`` naming the first refused."""
+        for node, name, value in self.node_parameters:
+            refused = self.remote.set(node, name, value)
+            if refused:
+                raise GraphConflict(f"could not set {node}'s {name} to {value!r}: {refused}")
 
     def _warm_up(self, timeout: float) -> int:
         """Run unrecorded episodes until one completes (or ``timeout`` passes), rewinding the
@@ -292,6 +311,7 @@ class RunnerNode(Node):
         try:
             self._check_alone()
             self._configure_simulator()
+            self._configure_nodes()
             tries = self._warm_up(self.startup_timeout) if self.warm_up else 0
             method = self.remote.get(self.estimator_node, "method") or self.method
             candidates = self.remote.get(self.planner_node, "num_candidates") or self.num_candidates

@@ -1,0 +1,70 @@
+"""Sessions: one simulator, estimator and planner serving a scenario's conditions one runner at a
+time (tissue_runner.session), against a whole graph per condition."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from tissue_runner.experiment import run_experiment
+from tissue_runner.metrics import load_metrics
+from tissue_runner.params import ESTIMATOR, PLANNER, condition_params, load_params, node_params
+from tissue_runner.session import runner_settings, session_key
+from tissue_runner.steplog import StepLog
+from tissue_runner.study import Condition
+
+BASE = load_params()
+# Fusion off, then on (the node default must come back), an oracle in between (the true-mesh
+# subscription), and a planner objective that the next condition must undo.
+CONDITIONS = [Condition("gaussian", 2, fuse="off"), Condition("oracle", 1, 500),
+              Condition("gaussian", 2), Condition("naive", 1, objective="mean"),
+              Condition("gaussian", 1)]
+
+
+def _params(c: Condition, scenario: str = "beyond_edge", seed: int = 1):
+    return condition_params(BASE, scenario, seed, 2, c)
+
+
+def test_a_scenarios_conditions_share_a_session_and_other_settings_do_not():
+    keys = {session_key(_params(c)) for c in CONDITIONS}
+    assert len(keys) == 1
+    assert session_key(_params(CONDITIONS[0], scenario="paper")) not in keys
+    assert session_key(_params(CONDITIONS[0], seed=2)) not in keys
+    other = _params(CONDITIONS[0])
+    node_params(other, ESTIMATOR)["posterior_modes"] = 4  # read at start-up only
+    assert session_key(other) not in keys
+
+
+def test_every_runtime_value_is_set_defaults_included():
+    assert runner_settings(_params(Condition("gaussian", 2, fuse="off"), seed=1)) == [
+        "tissue_estimator.method=gaussian", "tissue_estimator.fuse_pulls=false",
+        "tissue_planner.num_candidates=200", "tissue_planner.objective=expected"]
+    unfused_then_default = runner_settings(_params(Condition("naive", 1, objective="mean")))
+    assert "tissue_estimator.fuse_pulls=true" in unfused_then_default
+    assert "tissue_planner.objective=mean" in unfused_then_default
+    assert PLANNER in json.dumps(unfused_then_default)
+
+
+def _steps(folder: Path) -> tuple[list[list[float]], list[np.ndarray]]:
+    _, records = load_metrics(folder / "metrics.json")
+    log = StepLog.from_bag(folder / "bag")
+    estimates = [log.estimates[s] for r in records for s in r.stamps]
+    return [r.exposures for r in records], estimates
+
+
+def test_conditions_in_one_session_equal_a_graph_each(tmp_path: Path):
+    """Same exposures and bit-identical estimates at every step, condition by condition."""
+    shared = run_experiment(tmp_path / "shared", 2, 1, ["beyond_edge"], chosen=CONDITIONS)
+    fresh = run_experiment(tmp_path / "fresh", 2, 1, ["beyond_edge"], chosen=CONDITIONS,
+                           fresh_graphs=True)
+    for record in (shared, fresh):
+        assert all(code == 0 for code in record["exit_codes"].values()), record
+    assert shared["graphs"] == "sessions" and fresh["graphs"] == "one per condition"
+    assert len(list((tmp_path / "shared" / "sessions").iterdir())) == 1  # one session served all
+    for c in CONDITIONS:
+        a, b = (_steps(tmp_path / run / "beyond_edge" / c.name) for run in ("shared", "fresh"))
+        assert a[0] == b[0], c.name
+        assert len(a[1]) == len(b[1])
+        for x, y in zip(a[1], b[1]):
+            np.testing.assert_array_equal(x, y)
