@@ -5,8 +5,9 @@ estimator (``tissue_estimator.estimators.METHODS``), single- and two-step, 200 c
 two-step conditions of the estimators that fuse with fusion off as well; the best estimator
 (``study.BEST_METHOD``) with each planner objective; and the oracle with 500, 1,000 and 2,000
 candidates (single step). ``tissue_runner.study`` defines them. Each condition is one runner
-process, with its bag and metrics under ``bags/<run>/<scenario>/<condition>/``, served by a simulator, an estimator and a
-planner that each worker keeps running across a scenario's conditions (``session``;
+process, with its bag and metrics under ``bags/<run>/<scenario>/<condition>/``, served by a
+simulator, an estimator and a planner that each worker keeps running across a scenario's
+conditions (``session``;
 ``--fresh-graphs``: a whole graph per condition); the report is ``bags/<run>/report.md``.
 """
 from __future__ import annotations
