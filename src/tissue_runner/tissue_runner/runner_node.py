@@ -46,6 +46,8 @@ from .remote_params import RemoteParameters
 from .steplog import StepLog
 
 NODE_NAME = "tissue_runner"
+PROCESS_START = time.monotonic()
+"""When this module was imported (the imports before it take a moment of their own)."""
 
 SUBSCRIBED = {
     ifc.OBSERVATION_TOPIC: (PointCloud2, ifc.RELIABLE),
@@ -300,6 +302,11 @@ class RunnerNode(Node):
     def run(self) -> int:
         """Run all episodes; returns the process exit code (0: every episode completed)."""
         log = self.get_logger()
+        phases = {"node": round(time.monotonic() - PROCESS_START, 2)}
+
+        def phase(name: str) -> None:
+            phases[name] = round(time.monotonic() - PROCESS_START, 2)
+
         if not self._spin_until(lambda: self.steplog.target is not None
                                 and self._reset.service_is_ready(),
                                 max(self.step_timeout, 10.0)):
@@ -307,19 +314,25 @@ class RunnerNode(Node):
             log.error(f"no simulator: {self._silence.describe(ifc.TARGET_TOPIC, now)}, "
                       f"{self._reset.srv_name} ready: {self._reset.service_is_ready()}")
             return 2
+        phase("simulator")
         self._wait_for_graph(self.startup_timeout)
+        phase("graph")
         try:
             self._check_alone()
             self._configure_simulator()
             self._configure_nodes()
-            tries = self._warm_up(self.startup_timeout) if self.warm_up else 0
             method = self.remote.get(self.estimator_node, "method") or self.method
             candidates = self.remote.get(self.planner_node, "num_candidates") or self.num_candidates
+            phase("configured")
+            tries = self._warm_up(self.startup_timeout) if self.warm_up else 0
+            phase("warm_up")
+            log.info("start-up, seconds since the runner module was imported: "
+                     + ", ".join(f"{k} {v}" for k, v in phases.items()))
             info = RunInfo(scenario=self.scenario, method=str(method),
                            num_candidates=int(candidates), steps=self.steps, seed=self.seed,
                            episodes=self.episodes,
                            extra={"bag": "bag", "step_timeout": self.step_timeout,
-                                  "warm_up_tries": tries})
+                                  "warm_up_tries": tries, "startup_s": phases})
             records = run_episodes(info, lambda k: self._run_episode(k).record,
                                    self.metrics_path, self.policy, log.error, self.progress)
         except GraphConflict as err:
