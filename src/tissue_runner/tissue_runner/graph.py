@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import threading
+from collections.abc import Sequence
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -44,15 +45,21 @@ def _pump(stream, prefix: str) -> None:
 
 def run_graph(params: dict[str, Any], output: Path, quiet: bool = False,
               env: dict[str, str] | None = None, runner_output: int | None = None,
-              stop: threading.Event | None = None, namespace: str | None = None) -> int:
+              stop: threading.Event | None = None, namespace: str | None = None,
+              roles: Sequence[str] = tuple(NODE_NAMES)) -> int:
     """Run one graph to completion; returns the runner's exit code.
 
     The runner's own output (its progress bar) goes straight to the terminal (or to the file
     descriptor ``runner_output``); the others' lines are prefixed with their role, or dropped
     when ``quiet``. Setting ``stop`` ends the run early (all processes stopped, exit code 130).
     A ``namespace`` (e.g. ``/left_arm``) moves every node's names into it, so several graphs
-    share one DDS domain.
+    share one DDS domain. ``roles`` starts only some of the nodes (the others run elsewhere, e.g.
+    on another host); without the runner it serves until stopped or until one of its nodes
+    exits, and returns that node's exit code.
     """
+    unknown = set(roles) - set(NODE_NAMES)
+    if unknown or not roles:
+        raise ValueError(f"roles must be some of {list(NODE_NAMES)}, got {list(roles)}")
     output = Path(output)
     output.mkdir(parents=True, exist_ok=True)
     params_file = output / PARAMS_FILE
@@ -61,7 +68,7 @@ def run_graph(params: dict[str, Any], output: Path, quiet: bool = False,
     pumps = []
     child_env = {**os.environ, **(env or {})}
     try:
-        for role in NODE_NAMES:
+        for role in (role for role in NODE_NAMES if role in roles):
             cmd = node_command(role, params_file, namespace)
             if role == "runner":
                 procs[role] = subprocess.Popen(cmd, start_new_session=True, env=child_env,
@@ -74,14 +81,15 @@ def run_graph(params: dict[str, Any], output: Path, quiet: bool = False,
                 pump = threading.Thread(target=_pump, args=(procs[role].stdout, role), daemon=True)
                 pump.start()
                 pumps.append(pump)
-        while procs["runner"].poll() is None:
+        watched = [procs["runner"]] if "runner" in procs else list(procs.values())
+        while all(proc.poll() is None for proc in watched):
             if stop is not None and stop.is_set():
                 return 130
             try:
-                procs["runner"].wait(timeout=0.5)
+                watched[0].wait(timeout=0.5)
             except subprocess.TimeoutExpired:
                 pass
-        return procs["runner"].returncode
+        return next(proc.returncode for proc in watched if proc.returncode is not None)
     except KeyboardInterrupt:
         return 130
     finally:
@@ -145,6 +153,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--method", choices=METHODS, help="estimator: " + " | ".join(METHODS))
     parser.add_argument("--num-candidates", type=int)
     parser.add_argument("--namespace", help="namespace of every node, e.g. /left_arm (default: none)")
+    parser.add_argument("--roles", nargs="+", choices=list(NODE_NAMES), default=list(NODE_NAMES),
+                        help="start only these nodes, e.g. `--roles sim runner` on the robot's "
+                        "host and `--roles estimator planner` on another (default: all four)")
     parser.add_argument("--quiet", action="store_true", help="drop the other nodes' logs")
     args = parser.parse_args(argv)
     try:
@@ -156,7 +167,8 @@ def main(argv: list[str] | None = None) -> None:
                             num_candidates=args.num_candidates)
     output = args.output or Path("bags") / f"graph-{datetime.now():%Y%m%d-%H%M%S}"
     signal.signal(signal.SIGTERM, interrupt_on_signal)
-    sys.exit(run_graph(params, output, quiet=args.quiet, namespace=args.namespace))
+    sys.exit(run_graph(params, output, quiet=args.quiet, namespace=args.namespace,
+                       roles=args.roles))
 
 
 if __name__ == "__main__":
