@@ -170,11 +170,13 @@ def _stop(proc: subprocess.Popen, timeout: float = 20.0) -> None:
 
 def graph_on_two_hosts(pair: HostPair, params_file: Path, output: Path, *, domain_id: int | str,
                        timeout: float = 120.0, poll: Callable[[], None] | None = None,
-                       transports: str | None = None, runner_delay: float = RUNNER_DELAY) -> int:
+                       transports: str | None = None, runner_delay: float = RUNNER_DELAY,
+                       runner_on_robot: bool = True) -> int:
     """Run one graph split over the pair, as a user would on two hosts: ``tissue-graph
     --roles estimator planner`` in ``pair.b``, ``--roles sim`` in ``pair.a``, and
-    ``runner_delay`` seconds later ``--roles runner`` in ``pair.a`` (run folder ``output``).
-    Returns the runner's exit code (124 on timeout).
+    ``runner_delay`` seconds later ``--roles runner`` in ``pair.a`` (run folder ``output``),
+    or in ``pair.b`` when not ``runner_on_robot``. Returns the runner's exit code (124 on
+    timeout).
 
     The runner starts last because it only checks its own view of the graph: the first
     messages between simulator, estimator and planner are lost where those nodes have not
@@ -203,7 +205,8 @@ def graph_on_two_hosts(pair: HostPair, params_file: Path, output: Path, *, domai
         start(pair.b, pair.a, REMOTE_ROLES, output / "remote")
         start(pair.a, pair.b, [r for r in ROBOT_ROLES if r != "runner"], output / "sim")
         time.sleep(runner_delay)
-        runner = start(pair.a, pair.b, ["runner"], output)
+        here, there = (pair.a, pair.b) if runner_on_robot else (pair.b, pair.a)
+        runner = start(here, there, ["runner"], output)
         deadline = time.monotonic() + timeout
         while runner.poll() is None:
             if time.monotonic() > deadline:
