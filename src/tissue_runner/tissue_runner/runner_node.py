@@ -19,6 +19,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from datetime import datetime
+from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 
@@ -26,6 +27,7 @@ import rclpy
 from geometry_msgs.msg import PolygonStamped
 from nav_msgs.msg import Path as PathMsg
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.task import Future
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import PointCloud2
@@ -67,6 +69,15 @@ SIM_REWIND_PARAMETER = "next_episode"
 """The simulator parameter that makes its next reset start a given episode."""
 WARM_UP_STEP_TIMEOUT = 1.0
 """Seconds a warm-up step may take before the warm-up episode is tried again."""
+
+
+@dataclass
+class _Started:
+    """An episode whose reset was asked for: its index, state machine and the pending reply."""
+
+    index: int
+    machine: EpisodeMachine
+    reply: Future | None
 
 
 def _type_name(cls: type) -> str:
@@ -119,6 +130,8 @@ class RunnerNode(Node):
                              f"episodes={self.episodes}")
 
         self.steplog = StepLog()
+        self._next: _Started | None = None
+        """The episode whose reset was asked for ahead (see _run_episode)."""
         self.node_parameters = [parse_node_parameter(entry) for entry in p(
             "node_parameters", [""],
             "NODE.PARAM=VALUE entries the runner sets on other nodes before its warm-up (the "
@@ -261,8 +274,8 @@ class RunnerNode(Node):
         finally:
             self._recording = True
 
-    def _run_episode(self, index: int, step_timeout: float | None = None,
-                     checkpoint: bool = True) -> EpisodeMachine:
+    def _start_episode(self, index: int, step_timeout: float | None) -> _Started:
+        """Ask for the reset of episode ``index`` and make its state machine."""
         self._check_alone()
         self.steplog.clear()
         machine = EpisodeMachine(index, self.steps, self.steplog, self._silence,
@@ -270,7 +283,18 @@ class RunnerNode(Node):
                                  step_timeout or self.step_timeout, self.final_grace,
                                  time.monotonic())
         machine.record.reset_ns = self.get_clock().now().nanoseconds
-        reply = self._reset.call_async(Trigger.Request())
+        return _Started(index, machine, self._reset.call_async(Trigger.Request()))
+
+    def _run_episode(self, index: int, step_timeout: float | None = None,
+                     checkpoint: bool = True, then: int | None = None) -> EpisodeMachine:
+        """Run episode ``index`` to its end. With ``then``, the reset of episode ``then`` is
+        asked for as soon as this one ends, before this one's checkpoint and metrics: the other
+        nodes run its first step while the runner writes (messages wait in DDS meanwhile, and
+        none reach the bag before the checkpoint: only spinning receives them)."""
+        started, self._next = self._next, None
+        if started is None or started.index != index:
+            started = self._start_episode(index, step_timeout)
+        machine, reply = started.machine, started.reply
         while not machine.done:
             if not rclpy.ok(context=self.context):
                 raise ifc.Interrupted()
@@ -283,6 +307,8 @@ class RunnerNode(Node):
                     machine.reset_answered(response.success, response.message, now)
             for stamp in machine.poll(now):
                 self._publish_markers(stamp)
+        if then is not None:
+            self._next = self._start_episode(then, step_timeout)
         if checkpoint:
             # On disk before metrics.json lists the episode: a killed runner loses at most the
             # episode in flight (tissue-replay --reindex recovers the rest).
@@ -333,7 +359,9 @@ class RunnerNode(Node):
                            episodes=self.episodes,
                            extra={"bag": "bag", "step_timeout": self.step_timeout,
                                   "warm_up_tries": tries, "startup_s": phases})
-            records = run_episodes(info, lambda k: self._run_episode(k).record,
+            last = self.episodes - 1
+            records = run_episodes(info, lambda k: self._run_episode(
+                k, then=k + 1 if k < last else None).record,
                                    self.metrics_path, self.policy, log.error, self.progress)
         except GraphConflict as err:
             log.error(f"stopping: {err}")
