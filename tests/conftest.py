@@ -113,6 +113,33 @@ class Client:
         self.spin_until(future.done, timeout, f"response from {name}")
         return future.result()
 
+    def set_parameter(self, node: str, name: str, value, timeout: float = 20.0):
+        """Set one parameter of ``node`` through its parameter service; the SetParametersResult."""
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+
+        cli = self._parameter_client(SetParameters, f"{node}/set_parameters", timeout)
+        future = cli.call_async(SetParameters.Request(
+            parameters=[Parameter(name, value=value).to_parameter_msg()]))
+        self.spin_until(future.done, timeout, f"{node}/set_parameters")
+        return future.result().results[0]
+
+    def get_parameter(self, node: str, name: str, timeout: float = 20.0):
+        """One parameter of ``node`` as a ParameterValue message."""
+        from rcl_interfaces.srv import GetParameters
+
+        cli = self._parameter_client(GetParameters, f"{node}/get_parameters", timeout)
+        future = cli.call_async(GetParameters.Request(names=[name]))
+        self.spin_until(future.done, timeout, f"{node}/get_parameters")
+        return future.result().values[0]
+
+    def _parameter_client(self, srv_type, service: str, timeout: float):
+        clients = self.__dict__.setdefault("_clients", {})
+        if service not in clients:
+            clients[service] = self.node.create_client(srv_type, service)
+        self.spin_until(clients[service].service_is_ready, timeout, f"service {service}")
+        return clients[service]
+
     def close(self) -> None:
         self.executor.shutdown()
         self.node.destroy_node()

@@ -7,8 +7,6 @@ import subprocess
 
 import pytest
 from rcl_interfaces.msg import ParameterType
-from rcl_interfaces.srv import GetParameters, SetParameters
-from rclpy.parameter import Parameter
 
 from conftest import executable
 
@@ -37,43 +35,27 @@ def test_a_bad_start_up_parameter_is_one_fatal_line_and_exit_1(exe, params, reas
 
 def test_a_running_planner_takes_its_budget_and_objective_and_refuses_the_rest(start_node, client):
     start_node("tissue-planner", "--ros-args", "-p", "num_candidates:=123")
-    cli = client.node.create_client(SetParameters, "tissue_planner/set_parameters")
-    client.spin_until(cli.service_is_ready, 30, "the planner's parameter service")
 
     def set_one(name: str, value):
-        future = cli.call_async(SetParameters.Request(
-            parameters=[Parameter(name, value=value).to_parameter_msg()]))
-        client.spin_until(future.done, 20, "the set_parameters answer")
-        return future.result().results[0]
-
-    def get(name: str):
-        got = client.node.create_client(GetParameters, "tissue_planner/get_parameters")
-        client.spin_until(got.service_is_ready, 30, "get_parameters")
-        future = got.call_async(GetParameters.Request(names=[name]))
-        client.spin_until(future.done, 20, "the get_parameters answer")
-        return future.result().values[0]
+        return client.set_parameter("tissue_planner", name, value)
 
     refused = set_one("seed", 7)
     assert not refused.successful and "read-only" in refused.reason
     bad = set_one("num_candidates", 0)
     assert not bad.successful and "num_candidates must be >= 1" in bad.reason
-    assert get("num_candidates").integer_value == 123  # a refused value is not taken
+    # A refused value is not taken.
+    assert client.get_parameter("tissue_planner", "num_candidates").integer_value == 123
     assert not set_one("objective", "bogus").successful
     assert set_one("num_candidates", 500).successful and set_one("objective", "mean").successful
-    value = get("num_candidates")
+    value = client.get_parameter("tissue_planner", "num_candidates")
     assert value.type == ParameterType.PARAMETER_INTEGER and value.integer_value == 500
 
 
 def test_a_running_estimator_switches_method_and_refuses_what_it_cannot_load(start_node, client):
     est = start_node("tissue-estimator", "--ros-args", "-p", "method:=gaussian")
-    cli = client.node.create_client(SetParameters, "tissue_estimator/set_parameters")
-    client.spin_until(cli.service_is_ready, 30, "the estimator's parameter service")
 
     def set_one(name: str, value):
-        future = cli.call_async(SetParameters.Request(
-            parameters=[Parameter(name, value=value).to_parameter_msg()]))
-        client.spin_until(future.done, 20, "the set_parameters answer")
-        return future.result().results[0]
+        return client.set_parameter("tissue_estimator", name, value)
 
     unknown = set_one("method", "bogus")
     assert not unknown.successful and "unknown method 'bogus'" in unknown.reason
@@ -90,14 +72,9 @@ def test_the_simulator_takes_pulls_per_episode_at_run_time_and_refuses_the_rest(
     from tissue_sim.codecs import decode_reset_reply
 
     start_node("tissue-sim", "--ros-args", "-p", "seed:=2")
-    cli = client.node.create_client(SetParameters, "tissue_sim/set_parameters")
-    client.spin_until(cli.service_is_ready, 30, "the simulator's parameter service")
 
     def set_one(name: str, value):
-        future = cli.call_async(SetParameters.Request(
-            parameters=[Parameter(name, value=value).to_parameter_msg()]))
-        client.spin_until(future.done, 20, "the set_parameters answer")
-        return future.result().results[0]
+        return client.set_parameter("tissue_sim", name, value)
 
     assert decode_reset_reply(client.call(Trigger, ifc.RESET_SERVICE).message).pulls_per_episode == 0
     assert set_one("pulls_per_episode", 3).successful

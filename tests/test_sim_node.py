@@ -75,29 +75,6 @@ def test_sim_node_over_dds(start_node, client):
     assert "missed grasp" in sim.log()
 
 
-def _set(client, name: str, value: int):
-    """Set one of the simulator's parameters through its parameter service."""
-    from rcl_interfaces.srv import SetParameters
-    from rclpy.parameter import Parameter
-
-    cli = client.node.create_client(SetParameters, "/tissue_sim/set_parameters")
-    client.spin_until(cli.service_is_ready, 20, "the simulator's parameter service")
-    future = cli.call_async(SetParameters.Request(
-        parameters=[Parameter(name, value=value).to_parameter_msg()]))
-    client.spin_until(future.done, 20, "set_parameters")
-    return future.result().results[0]
-
-
-def _get(client, name: str):
-    from rcl_interfaces.srv import GetParameters
-
-    cli = client.node.create_client(GetParameters, "/tissue_sim/get_parameters")
-    client.spin_until(cli.service_is_ready, 20, "the simulator's parameter service")
-    future = cli.call_async(GetParameters.Request(names=[name]))
-    client.spin_until(future.done, 20, "get_parameters")
-    return future.result().values[0].integer_value
-
-
 def test_next_episode_rewinds_the_next_reset_once(start_node, client):
     """How the runner repeats its warm-up episode: the reset after ``next_episode`` = K starts
     episode K with the same state, once; the parameter then reads -1 again."""
@@ -110,12 +87,12 @@ def test_next_episode_rewinds_the_next_reset_once(start_node, client):
     assert [r.split()[0] for r in replies] == ["episode=0", "episode=1", "episode=2"]
     client.spin_until(lambda: len(meshes) == 3, 20, "three first meshes")
 
-    assert _set(client, "next_episode", 1).successful
+    assert client.set_parameter("tissue_sim", "next_episode", 1).successful
     assert "episode=1 " in client.call(Trigger, ifc.RESET_SERVICE).message
-    assert _get(client, "next_episode") == -1
+    assert client.get_parameter("tissue_sim", "next_episode").integer_value == -1
     assert "episode=2 " in client.call(Trigger, ifc.RESET_SERVICE).message  # once only
     client.spin_until(lambda: len(meshes) == 5, 20, "the rewound meshes")
     np.testing.assert_array_equal(decode_mesh(meshes[3]), decode_mesh(meshes[1]))
 
-    refused = _set(client, "next_episode", -2)
+    refused = client.set_parameter("tissue_sim", "next_episode", -2)
     assert not refused.successful and "next_episode" in refused.reason
