@@ -27,8 +27,9 @@ from tqdm import tqdm
 
 from .graph import interrupt_on_signal, run_graph
 from .session import Session
-from .params import condition_params, load_params
+from .params import condition_params, load_params, params_digest
 from .report import build_report
+from .shard import SHARD_KEY, Shard, parse_shard, shard_plan, shard_record
 from .study import SCENARIO_ORDER, Condition, condition_names, conditions
 
 
@@ -60,11 +61,14 @@ def _completed(folder: Path) -> int:
 def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str],
                    jobs: int = 1, params_file: Path | None = None,
                    only: list[str] | None = None, stop: threading.Event | None = None,
-                   chosen: list[Condition] | None = None, fresh_graphs: bool = False) -> dict:
+                   chosen: list[Condition] | None = None, fresh_graphs: bool = False,
+                   shard: Shard | None = None) -> dict:
     """Run every condition (or those named in ``only``) of every scenario; returns the
     experiment record, also written to experiment.json. ``chosen``: these conditions instead
-    of the study's (a custom study, tests). Setting ``stop`` (Ctrl-C) stops the running graphs
-    and starts no more. Each worker keeps its simulator, estimator and planner running across
+    of the study's (a custom study, tests). ``shard``: only that shard's part of the plan
+    (``shard.shard_plan``; ValueError if the plan has fewer runs than shards); the record keeps
+    the full plan in ``conditions`` and the shard's runs under ``shard``. Setting ``stop``
+    (Ctrl-C) stops the running graphs and starts no more. Each worker keeps its simulator, estimator and planner running across
     the conditions of a scenario (``session.Session``); ``fresh_graphs``: one whole graph per
     condition instead."""
     stop = stop or threading.Event()
@@ -74,9 +78,13 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
     plan = [(s, c) for s in scenarios for c in chosen]
     record: dict[str, Any] = {"seed": seed, "episodes": episodes, "scenarios": scenarios,
               "conditions": {s: [c.name for c in chosen] for s in scenarios},
+              "params_sha256": params_digest(base),
               "elapsed_s": {}, "exit_codes": {}, "machine": machine(),
               "started": datetime.now().isoformat(timespec="seconds"), "jobs": jobs,
               "graphs": "one per condition" if fresh_graphs else "sessions"}
+    if shard is not None:
+        plan = shard_plan(plan, shard, episodes)
+        record[SHARD_KEY] = shard_record(shard, plan)
     run_dir.mkdir(parents=True, exist_ok=True)
     # Each concurrent graph gets its own DDS domain so their topics never mix.
     base_domain = int(os.environ.get("ROS_DOMAIN_ID", "0"))
@@ -155,6 +163,13 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
     return record
 
 
+def _shard_argument(text: str) -> Shard:
+    try:
+        return parse_shard(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -171,19 +186,29 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--fresh-graphs", action="store_true",
                         help="start a whole graph per condition (default: each worker keeps its "
                              "simulator, estimator and planner across a scenario's conditions)")
+    parser.add_argument("--shard", type=_shard_argument, metavar="I/N",
+                        help="run only shard I of N of the plan (numbered from 1; every shard "
+                             "with the same other arguments); `tissue-report --merge` puts the "
+                             "N shard folders together")
     args = parser.parse_args(argv)
     episodes = 10 if args.quick else args.episodes
     try:
         load_params(args.params)  # a bad file is one error line, before any graph starts
     except (OSError, ValueError) as err:
         parser.error(str(err))
-    run_dir = args.root / (args.run or f"experiment-{datetime.now():%Y%m%d-%H%M%S}")
+    runs = len(set(args.scenarios)) * len(set(args.conditions or condition_names()))
+    if args.shard and args.shard.count > runs:
+        parser.error(f"--shard {args.shard}: the plan has {runs} run(s) (scenarios x "
+                     f"conditions), so at most {runs} shards")
+    suffix = f"-shard{args.shard.index}of{args.shard.count}" if args.shard else ""
+    run_dir = args.root / (args.run or f"experiment-{datetime.now():%Y%m%d-%H%M%S}{suffix}")
     if run_dir.exists() and any(run_dir.iterdir()):
         parser.error(f"{run_dir} exists and is not empty; choose another --run")
     signal.signal(signal.SIGTERM, interrupt_on_signal)
     try:
         record = run_experiment(run_dir, episodes, args.seed, args.scenarios, args.jobs,
-                                args.params, args.conditions, fresh_graphs=args.fresh_graphs)
+                                args.params, args.conditions, fresh_graphs=args.fresh_graphs,
+                                shard=args.shard)
     except KeyboardInterrupt:
         print(f"interrupted; what ran is in {run_dir}")
         raise SystemExit(130) from None

@@ -6,6 +6,7 @@ Every function returns a new dict; the input is never changed.
 from __future__ import annotations
 
 import copy
+import hashlib
 from pathlib import Path
 from typing import Any
 
@@ -140,3 +141,8 @@ def format_node_parameter(node: str, name: str, value: bool | int | float | str)
     """The ``NODE.PARAM=VALUE`` entry ``parse_node_parameter`` reads back as (node, name, value)."""
     text = yaml.safe_dump(value, default_flow_style=True).strip()
     return f"{node}.{name}={text.removesuffix('...').strip()}"
+
+
+def params_digest(params: Params) -> str:
+    """sha256 of the parameters' content (key order aside): shards of one study must agree."""
+    return hashlib.sha256(yaml.safe_dump(params, sort_keys=True).encode()).hexdigest()

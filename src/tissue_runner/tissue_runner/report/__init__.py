@@ -21,7 +21,8 @@ Where the numbers come from, so anyone can recompute them:
 The package runs downward: load (files) -> stats -> accuracy, effects -> summary (typed,
 schema), targets -> text (sections), plots.
 
-``python -m tissue_runner.report RUN_DIR``
+``python -m tissue_runner.report RUN_DIR``; ``tissue-report --merge SHARD_DIR... --output RUN_DIR``
+merges the folders of ``tissue-experiment --shard i/n`` into one run folder first (``merge``).
 """
 from __future__ import annotations
 
@@ -34,12 +35,14 @@ from ..metrics import load_metrics
 from ..steplog import StepLog
 from .findings import paper_inconsistencies
 from .load import BAG_FOLDER, METRICS_FILE, exposures_from_log
+from .merge import MergeError, merge_shards
 from .plots import draw_plots
 from .schema import RunSummary, to_dict
 from .summary import summarise_folder
 from .text import report_text
 
-__all__ = ["RunSummary", "build_report", "main", "paper_inconsistencies",
+__all__ = ["MergeError", "RunSummary", "build_report", "main", "merge_shards",
+           "paper_inconsistencies",
            "recompute_metrics_from_bag", "summarise_run", "to_dict"]
 
 
@@ -79,13 +82,31 @@ def build_report(run_dir: Path) -> RunSummary:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("run_dir", type=Path,
+    parser.add_argument("run_dir", type=Path, nargs="?",
                         help="run folder holding <scenario>/<condition>/metrics.json")
+    parser.add_argument("--merge", type=Path, nargs="+", metavar="SHARD_DIR",
+                        help="the folders of every shard of one study (tissue-experiment "
+                             "--shard i/n): merged into --output, then reported")
+    parser.add_argument("--output", type=Path, help="with --merge: the merged run folder "
+                                                    "(new or empty)")
     args = parser.parse_args(argv)
-    if not args.run_dir.is_dir():
-        parser.error(f"{args.run_dir} is not a folder")
-    summary = build_report(args.run_dir)
+    if args.merge:
+        if args.run_dir is not None or args.output is None:
+            parser.error("--merge SHARD_DIR... takes --output RUN_DIR instead of a run folder")
+        try:
+            merge_shards(args.merge, args.output)
+        except MergeError as err:
+            parser.error(str(err))
+        print(f"merged {len(args.merge)} shards into {args.output}")
+        run_dir = args.output
+    elif args.run_dir is None or args.output is not None:
+        parser.error("give a run folder, or --merge SHARD_DIR... --output RUN_DIR")
+    else:
+        run_dir = args.run_dir
+    if not run_dir.is_dir():
+        parser.error(f"{run_dir} is not a folder")
+    summary = build_report(run_dir)
     failed = [c.check for s in summary.scenarios.values() for c in s.consistency
               if c.passed is False]
-    print(f"wrote {args.run_dir / 'report.md'}, summary.json and plots/ "
+    print(f"wrote {run_dir / 'report.md'}, summary.json and plots/ "
           f"({len(summary.scenarios)} scenario(s), {len(failed)} failed check(s))")

@@ -45,6 +45,11 @@ class Settings:
     jobs: Any = None
     elapsed_s: Any = None
     exit_codes: Any = None
+    shard: Any = None
+    """This run is one shard of a study: ``{"index", "count", "runs"}`` (``tissue_runner.shard``)."""
+    merged_from: Any = None
+    """This run was merged from shards (``report.merge``): per shard its index, count, folder
+    name, machine, start, elapsed time, jobs and runs."""
 
 
 @dataclass(frozen=True)

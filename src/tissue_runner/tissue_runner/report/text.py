@@ -8,7 +8,7 @@ from . import fmt, stats
 from .checks import SUCCESS_BOUND
 from .findings import observations, paper_comparison, paper_inconsistencies
 from .paper import PAPER
-from .schema import OMITTED, BagStats, Check, RunSummary, ScenarioSummary
+from .schema import OMITTED, BagStats, Check, RunSummary, ScenarioSummary, Settings
 from .sections import (accuracy_section, comparisons_section, missed_section, recovery_section,
                        targets_section)
 from .summary import NEAR_FULLY_EXPOSED
@@ -170,6 +170,29 @@ def _consistency_section(s: ScenarioSummary) -> list[str]:
     return lines
 
 
+def _shard_rows(st: Settings) -> list[list[str]]:
+    """Where the run is one shard of a study, or was merged from shards."""
+    def runs(shard: dict) -> str:
+        n = len(shard.get("runs") or [])
+        return f"{n} run{'' if n == 1 else 's'}"
+
+    if isinstance(st.shard, dict):
+        return [["shard", f"{st.shard.get('index')} of {st.shard.get('count')}: "
+                 f"{runs(st.shard)}; the other shards run the rest of the study "
+                 "(`tissue-report --merge` puts them together)"]]
+    if not isinstance(st.merged_from, list):
+        return []
+    rows = [["merged from", f"{len(st.merged_from)} shards (`tissue-report --merge`); total "
+             "elapsed is their sum"]]
+    machines = {s.get("machine") for s in st.merged_from}
+    for s in st.merged_from:
+        on = f", on {s.get('machine')}" if len(machines) > 1 else ""
+        rows.append([f"shard {s.get('index')} of {s.get('count')}",
+                     f"`{s.get('folder')}`: {runs(s)}, {s.get('total_elapsed_s')} s from "
+                     f"{s.get('started')}, {s.get('jobs')} at a time{on}"])
+    return rows
+
+
 def _settings_section(summary: RunSummary) -> list[str]:
     st = summary.settings
     total = st.total_elapsed_s
@@ -181,6 +204,7 @@ def _settings_section(summary: RunSummary) -> list[str]:
             ["total elapsed", elapsed],
             ["conditions run concurrently", str(st.jobs or "n/a")],
             ["machine", str(st.machine or "n/a")]]
+    rows += _shard_rows(st)
     exit_codes = st.exit_codes if isinstance(st.exit_codes, dict) else {}
     failed = {k: v for k, v in exit_codes.items() if v != 0}
     if failed:
