@@ -9,6 +9,9 @@ process, with its bag and metrics under ``bags/<run>/<scenario>/<condition>/``, 
 simulator, an estimator and a planner that each worker keeps running across a scenario's
 conditions (``session``;
 ``--fresh-graphs``: a whole graph per condition); the report is ``bags/<run>/report.md``.
+
+``--shard I/N`` runs only shard I of N of those runs (``tissue_runner.shard``: numbered from 1,
+the same split on every machine); ``tissue-report --merge`` puts the N shard folders together.
 """
 from __future__ import annotations
 
