@@ -11,7 +11,7 @@ import pytest
 
 from tissue_runner import experiment, report
 from tissue_runner.experiment import run_experiment
-from tissue_runner.report import build_report, summarise_run, to_dict
+from tissue_runner.report import summarise_run, to_dict
 from tissue_runner.report.merge import (MergeError, ShardFolder, check_shards, merge_shards,
                                         merged_record, read_shard)
 from tissue_runner.report.text import report_text
@@ -120,10 +120,12 @@ def fake_shard(root: Path, shard: Shard, seed: int = 0, runs=None) -> Path:
     return folder
 
 
-def test_merging_puts_every_run_and_every_shards_times_into_one_folder(tmp_path):
+def test_merging_puts_every_run_and_every_shards_times_into_one_folder(tmp_path, capsys):
     folders = [fake_shard(tmp_path, Shard(i, 2)) for i in (2, 1)]  # any order
-    record = merge_shards(folders, tmp_path / "merged")
     merged = tmp_path / "merged"
+    report.main(["--merge", *map(str, folders), "--output", str(merged)])
+    assert f"merged 2 shards into {merged}" in capsys.readouterr().out
+    record = json.loads((merged / "experiment.json").read_text())
     for shard, key in ((s, k) for s in folders for k in json.loads(
             (s / "experiment.json").read_text())["shard"]["runs"]):
         assert json.loads((merged / key / "metrics.json").read_text()) == {"run": key}
@@ -132,14 +134,13 @@ def test_merging_puts_every_run_and_every_shards_times_into_one_folder(tmp_path)
         assert (merged / key / "metrics.json").stat().st_ino == (
             shard / key / "metrics.json").stat().st_ino
     assert [(merged / f"runner-shard{i}.log").read_text() for i in (1, 2)] == ["log 1", "log 2"]
-    assert json.loads((merged / "experiment.json").read_text()) == record
     assert list(record["exit_codes"]) == [run_key(*r) for r in PLAN]  # plan order
     assert record["planned"] == 3 and record["total_elapsed_s"] == 60.0
     assert record["machine"] == "machine 1; machine 2" and record["started"] == "2026-01-01T00:00:00"
     assert [(s["index"], s["folder"], s["machine"]) for s in record["merged_from"]] == [
         (1, "shard1", "machine 1"), (2, "shard2", "machine 2")]
     assert "shard" not in record
-    text = (build_report(merged), (merged / "report.md").read_text())[1]
+    text = (merged / "report.md").read_text()
     assert "| merged from | 2 shards" in text
     assert "| shard 2 of 2 | `shard2`: 1 run, 30.0 s from 2026-01-02T00:00:00, 1 at a time, on " \
            "machine 2 |" in text
@@ -177,6 +178,9 @@ def test_a_refused_merge_writes_nothing_and_tissue_report_says_why(tmp_path, cap
     with pytest.raises(SystemExit):
         report.main(["--merge", str(one)])  # no --output
     assert "--output" in capsys.readouterr().err
+    good = [fake_shard(tmp_path / "c", Shard(i, 2)) for i in (1, 2)]
+    with pytest.raises(MergeError, match="exists and is not an empty folder"):
+        merge_shards(good, good[0])
 
 
 def test_the_merged_record_sums_times_only_where_every_shard_has_one(tmp_path):

@@ -62,7 +62,8 @@ def read_shard(folder: Path) -> ShardFolder:
     """A shard folder; MergeError if it has no experiment.json or that records no shard."""
     folder = Path(folder)
     if not (folder / EXPERIMENT_FILE).is_file():
-        raise MergeError(f"{folder}: no {EXPERIMENT_FILE} (not a tissue-experiment run folder)")
+        raise MergeError(f"{folder}: no {EXPERIMENT_FILE} (not a tissue-experiment run "
+                         f"folder, or one interrupted before its end)")
     record = read_json(folder / EXPERIMENT_FILE)
     entry = record.get(SHARD_KEY)
     if not (isinstance(entry, dict) and isinstance(entry.get("index"), int)
