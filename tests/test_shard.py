@@ -4,7 +4,6 @@ unsharded run (timing aside)."""
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
 import pytest
@@ -55,7 +54,7 @@ def test_the_experiment_refuses_a_bad_shard_before_any_graph_starts(argv, says, 
 def test_the_experiment_passes_its_shard_on_and_names_the_run_after_it(tmp_path, monkeypatch):
     calls = []
 
-    def fake_run(run_dir, *args, shard=None):
+    def fake_run(run_dir, *args, shard=None, **kwargs):
         calls.append((run_dir, args, shard))
         return {"exit_codes": {}, "planned": 0, "total_elapsed_s": 0.0}
 
@@ -76,8 +75,8 @@ def test_the_shards_split_the_study_disjoint_covering_and_balanced(count):
     costs = [sum(expected_cost(STUDY[i][1], 200) for i in s) for s in shards]
     mean = sum(costs) / count
     assert max(costs) - mean <= max(expected_cost(c, 200) for _, c in STUDY)
-    if count in (2, 3):  # many runs of similar cost: within 2% of the mean
-        assert max(costs) <= 1.02 * mean
+    if count <= 5:  # many runs of similar cost: close to the mean (the study's 2-5: <= 2.7%)
+        assert max(costs) <= 1.05 * mean
     for i, s in enumerate(shards, 1):
         assert shard_plan(STUDY, Shard(i, count), 200) == [STUDY[k] for k in s]
 
@@ -98,7 +97,7 @@ def test_a_plan_with_fewer_runs_than_shards_is_refused():
 # ---------------------------------------------------------------- merging shard folders
 
 NAMES = ["oracle_1step", "pca_map_1step", "naive_1step"]  # in the study's order
-SCENARIO = "beyond_edge"
+SCENARIO = "paper"
 PLAN = [(SCENARIO, condition_named(n)) for n in NAMES]
 
 
@@ -116,6 +115,8 @@ def fake_shard(root: Path, shard: Shard, seed: int = 0, runs=None) -> Path:
         (folder / key / "bag").mkdir(parents=True)
         (folder / key / "metrics.json").write_text(f'{{"run": "{key}"}}')
     (folder / "runner.log").write_text(f"log {shard.index}")
+    (folder / "sessions" / f"{SCENARIO}-worker0-1").mkdir(parents=True)
+    (folder / "sessions" / f"{SCENARIO}-worker0-1" / "tissue-sim.log").write_text(f"sim {shard.index}")
     (folder / "experiment.json").write_text(json.dumps(record))
     return folder
 
@@ -134,6 +135,8 @@ def test_merging_puts_every_run_and_every_shards_times_into_one_folder(tmp_path,
         assert (merged / key / "metrics.json").stat().st_ino == (
             shard / key / "metrics.json").stat().st_ino
     assert [(merged / f"runner-shard{i}.log").read_text() for i in (1, 2)] == ["log 1", "log 2"]
+    assert [(merged / "sessions" / f"shard{i}" / f"{SCENARIO}-worker0-1" / "tissue-sim.log")
+            .read_text() for i in (1, 2)] == ["sim 1", "sim 2"]
     assert list(record["exit_codes"]) == [run_key(*r) for r in PLAN]  # plan order
     assert record["planned"] == 3 and record["total_elapsed_s"] == 60.0
     assert record["machine"] == "machine 1; machine 2" and record["started"] == "2026-01-01T00:00:00"
@@ -192,29 +195,9 @@ def test_the_merged_record_sums_times_only_where_every_shard_has_one(tmp_path):
 # ---------------------------------------------------------------- sharded equals unsharded
 
 EPISODES = 2
-
-
-STARTUP_ATTEMPTS = 3
-
-
-def _lost_at_startup(run_dir: Path) -> list[str]:
-    """Runs of a run folder whose first episode never heard from a node: the graph start-up
-    race under load (README, BENCHMARKS), which has nothing to do with sharding."""
-    return [str(path.parent.relative_to(run_dir)) for path in run_dir.glob("*/*/metrics.json")
-            if "never heard" in str(json.loads(path.read_text())["episode_records"][0]["failed"])]
-
-
-def _run_until_started(run_dir: Path, run) -> None:
-    """``run()`` fills run_dir; run it again (from an empty folder) while a graph of it lost
-    its first episode to the start-up race, so the comparison below compares outcomes."""
-    for _ in range(STARTUP_ATTEMPTS - 1):
-        run()
-        lost = _lost_at_startup(run_dir)
-        if not lost:
-            return
-        print(f"{run_dir.name}: {', '.join(lost)} lost its first episode at start-up; again")
-        shutil.rmtree(run_dir)
-    run()
+SEED = 3
+"""Seed 3's first two ``paper`` episodes start improvable (exposure 0.52 and 0.80), so the pulls
+decide the outcomes compared (seed 0's first two in ``beyond_edge`` start fully exposed)."""
 
 
 @pytest.fixture(scope="module")
@@ -224,20 +207,26 @@ def runs(tmp_path_factory):
     above), merged with merge_shards; summaries without plots (the numbers of summary.json)."""
     root = tmp_path_factory.mktemp("shards")
     chosen = [c for _, c in PLAN]
-    _run_until_started(root / "whole", lambda: run_experiment(
-        root / "whole", EPISODES, 0, [SCENARIO], jobs=1, chosen=chosen))
+    run_experiment(root / "whole", EPISODES, SEED, [SCENARIO], jobs=1, chosen=chosen)
     for i in (1, 2):
-        _run_until_started(root / f"shard{i}", lambda i=i: run_experiment(
-            root / f"shard{i}", EPISODES, 0, [SCENARIO], jobs=1, chosen=chosen,
-            shard=Shard(i, 2)))
+        run_experiment(root / f"shard{i}", EPISODES, SEED, [SCENARIO], jobs=1, chosen=chosen,
+                       shard=Shard(i, 2))
     merge_shards([root / "shard1", root / "shard2"], root / "merged")
     return root, {f: summarise_run(root / f) for f in ("whole", "shard1", "shard2", "merged")}
 
 
-def _without_stamps(metrics: dict) -> dict:
-    """metrics.json less the header stamps (the simulator's clock: timing, not outcome)."""
-    records = [{k: v for k, v in r.items() if k != "stamps"} for r in metrics["episode_records"]]
-    return {**metrics, "episode_records": records}
+RECORD_TIMING = {"stamps", "reset_ns"}
+"""Episode record fields from the clock (the simulator's stamps, the reset's receive time)."""
+EXTRA_TIMING = {"warm_up_tries"}
+"""How many warm-up episodes the loop took to answer: start-up timing, not outcome."""
+
+
+def _outcomes(metrics: dict) -> dict:
+    """metrics.json less its timing fields."""
+    records = [{k: v for k, v in r.items() if k not in RECORD_TIMING}
+               for r in metrics["episode_records"]]
+    extra = {k: v for k, v in metrics["extra"].items() if k not in EXTRA_TIMING}
+    return {**metrics, "episode_records": records, "extra": extra}
 
 
 def test_each_shard_ran_its_part_and_recorded_the_full_plan(runs):
@@ -258,20 +247,23 @@ def test_each_shard_ran_its_part_and_recorded_the_full_plan(runs):
 def test_the_merged_shards_equal_the_unsharded_run(runs):
     runs, summaries = runs
     whole, merged = (to_dict(summaries[f]) for f in ("whole", "merged"))
-    assert merged["settings"]["seed"] == whole["settings"]["seed"] == 0
+    assert merged["settings"]["seed"] == whole["settings"]["seed"] == SEED
     records = [json.loads((runs / f / "experiment.json").read_text()) for f in ("whole", "merged")]
     for key in ("seed", "episodes", "scenarios", "conditions", "params_sha256"):
         assert records[0][key] == records[1][key], key
     assert records[0]["exit_codes"] == records[1]["exit_codes"] == {run_key(*r): 0 for r in PLAN}
     assert len(merged["settings"]["merged_from"]) == 2
     assert set(merged["scenarios"][SCENARIO]["conditions"]) == set(NAMES)
-    assert set(merged) == set(whole) == {"run", "settings", "definitions", "paper", "scenarios",
-                                         "targets"}
-    for key in ("scenarios", "targets", "definitions", "paper"):
+    timing = {"run", "settings", "latency"}  # the folder's name, the clock, receive times
+    assert set(merged) == set(whole) and {"scenarios", "targets"} < set(whole) - timing
+    for key in set(whole) - timing:
         assert merged[key] == whole[key], key
+    improvements = {}
     for name in NAMES:
         got, want = (json.loads((runs / f / SCENARIO / name / "metrics.json").read_text())
                      for f in ("merged", "whole"))
         assert len(got["episode_records"]) == EPISODES
-        assert _without_stamps(got) == _without_stamps(want)
+        assert _outcomes(got) == _outcomes(want)
+        improvements[name] = [r["exposures"][-1] - r["exposures"][0] for r in got["episode_records"]]
+    assert all(gain > 0.05 for gain in improvements["oracle_1step"])  # the pulls did something
     assert "| merged from | 2 shards" in report_text(summaries["merged"])

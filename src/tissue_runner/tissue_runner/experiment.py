@@ -71,9 +71,9 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
     of the study's (a custom study, tests). ``shard``: only that shard's part of the plan
     (``shard.shard_plan``; ValueError if the plan has fewer runs than shards); the record keeps
     the full plan in ``conditions`` and the shard's runs under ``shard``. Setting ``stop``
-    (Ctrl-C) stops the running graphs and starts no more. Each worker keeps its simulator, estimator and planner running across
-    the conditions of a scenario (``session.Session``); ``fresh_graphs``: one whole graph per
-    condition instead."""
+    (Ctrl-C) stops the running graphs and starts no more. Each worker keeps its simulator,
+    estimator and planner running across the conditions of a scenario (``session.Session``);
+    ``fresh_graphs``: one whole graph per condition instead."""
     stop = stop or threading.Event()
     base = load_params(params_file)
     chosen = [c for c in (conditions() if chosen is None else chosen)

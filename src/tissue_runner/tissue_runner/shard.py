@@ -27,11 +27,13 @@ SHARD_KEY = "shard"
 MERGED_KEY = "merged_from"
 """A merged experiment.json's list of the shards it was merged from (``report.merge``)."""
 
-# Expected cost of a run, for balancing only (relative sizes matter, not seconds). From the
-# study-time table in BENCHMARKS.md (2-core machine under load): about 9.5 s to start a graph,
-# about 0.22 s per step at 200 candidates and 0.49 s at 1,000 (single step, oracle), so a
-# step's cost is roughly a fixed part plus a part proportional to the candidates.
-GRAPH_START_S = 9.5
+# Expected cost of a run, for balancing only (relative sizes matter, not seconds), on the 2-core
+# machine under load. Start: about 2.5 s for a condition's runner and its warm-up in a running
+# session (tests/test_shard.py's runs, load about 8; a whole graph, --fresh-graphs, about 9.5 s;
+# a session's own start, about 4 s per scenario and worker, is shared and left out). Steps: the
+# study-time table in BENCHMARKS.md, about 0.22 s per step at 200 candidates and 0.49 s at 1,000
+# (single step, oracle), so a fixed part plus a part proportional to the candidates.
+RUN_START_S = 2.5
 STEP_S = 0.15
 CANDIDATE_S = 0.27 / 800
 
@@ -71,7 +73,7 @@ def parse_shard(text: str) -> Shard:
 def expected_cost(condition: Condition, episodes: int) -> float:
     """A run's expected cost in seconds of the 2-core machine under load (for balancing)."""
     step = STEP_S + CANDIDATE_S * condition.num_candidates
-    return GRAPH_START_S + episodes * condition.steps * step
+    return RUN_START_S + episodes * condition.steps * step
 
 
 def assign(plan: Sequence[Run], count: int, episodes: int) -> list[list[int]]:

@@ -8,7 +8,8 @@ from 1 to n once, and every run of the plan in exactly one shard. Anything else 
 
 The merged folder holds each run's ``<scenario>/<condition>/`` (files hard-linked where the
 file system allows, copied otherwise, so the shard folders may be deleted afterwards), each
-shard's ``runner.log`` as ``runner-shard<i>.log``, and an experiment.json with the study's
+shard's ``runner.log`` as ``runner-shard<i>.log`` and its ``sessions/`` logs under
+``sessions/shard<i>/``, and an experiment.json with the study's
 settings, every run's elapsed time and exit code, and per shard its machine, start, elapsed
 time and runs (``shard.MERGED_KEY``).
 """
@@ -29,6 +30,8 @@ EXPERIMENT_FILE = "experiment.json"
 STUDY_KEYS = ("seed", "episodes", "scenarios", "conditions", "params_sha256")
 """What every shard of one study has alike in its experiment.json."""
 RUN_LOG = "runner.log"
+SESSIONS = "sessions"
+"""The session nodes' logs (``tissue_runner.session``), one folder per session."""
 
 
 class MergeError(ValueError):
@@ -134,15 +137,17 @@ def merged_record(shards: Sequence[ShardFolder]) -> dict[str, Any]:
     record["machine"] = "; ".join(dict.fromkeys(str(m) for m in machines if m))
     started = [s.record["started"] for s in shards if isinstance(s.record.get("started"), str)]
     record["started"] = min(started) if started else None
-    jobs = {s.record.get("jobs") for s in shards}
-    record["jobs"] = jobs.pop() if len(jobs) == 1 else None
+    for key in ("jobs", "graphs"):  # how the shards ran, where they all ran alike
+        alike = {s.record.get(key) for s in shards}
+        record[key] = alike.pop() if len(alike) == 1 else None
     elapsed = [e for s in shards if isinstance(e := s.record.get("total_elapsed_s"), (int, float))]
     record["total_elapsed_s"] = round(sum(elapsed), 1) if len(elapsed) == len(shards) else None
     record["planned"] = len(plan)
     record[MERGED_KEY] = [{"index": s.index, "count": s.count, "folder": s.folder.name,
                            "machine": s.record.get("machine"), "started": s.record.get("started"),
                            "total_elapsed_s": s.record.get("total_elapsed_s"),
-                           "jobs": s.record.get("jobs"), "runs": s.runs} for s in shards]
+                           "jobs": s.record.get("jobs"), "graphs": s.record.get("graphs"),
+                           "runs": s.runs} for s in shards]
     return record
 
 
@@ -169,6 +174,9 @@ def merge_shards(folders: Sequence[Path], output: Path) -> dict[str, Any]:
                 shutil.copytree(s.folder / run, output / run, copy_function=_link_or_copy)
         if (s.folder / RUN_LOG).is_file():
             _link_or_copy(str(s.folder / RUN_LOG), str(output / f"runner-shard{s.index}.log"))
+        if (s.folder / SESSIONS).is_dir():  # every shard names its sessions alike
+            shutil.copytree(s.folder / SESSIONS, output / SESSIONS / f"shard{s.index}",
+                            copy_function=_link_or_copy)
     record = merged_record(shards)
     (output / EXPERIMENT_FILE).write_text(json.dumps(record, indent=1))
     return record
