@@ -217,8 +217,9 @@ def runs(tmp_path_factory):
 
 RECORD_TIMING = {"stamps", "reset_ns"}
 """Episode record fields from the clock (the simulator's stamps, the reset's receive time)."""
-EXTRA_TIMING = {"warm_up_tries"}
-"""How many warm-up episodes the loop took to answer: start-up timing, not outcome."""
+EXTRA_TIMING = {"warm_up_tries", "startup_s"}
+"""How many warm-up episodes the loop took to answer and when each start-up phase was done:
+start-up timing, not outcome."""
 
 
 def _outcomes(metrics: dict) -> dict:
