@@ -157,3 +157,23 @@ def test_world_rewind_repeats_an_episode_exactly():
     assert world.reset().episode == 1
     with pytest.raises(ValueError, match=">= 0"):
         world.rewind(-1)
+
+
+def test_without_modes_keeps_mean_and_covariance_bit_for_bit():
+    from tissue_sim.codecs import (decode_mesh_covariance, decode_mesh_modes, encode_mesh,
+                                   ns_to_stamp, without_modes)
+
+    rng = np.random.default_rng(3)
+    mesh = rng.normal(size=(30, 30, 2)).astype(np.float32)
+    cov = rng.uniform(1e-4, 1e-3, size=(30, 30, 3)).astype(np.float32)
+    cov[..., 1] = 0.0  # xy: positive semi-definite
+    modes = rng.normal(size=(8, 30, 30, 2)).astype(np.float32)
+    full = encode_mesh(mesh, ns_to_stamp(7), "tissue", cov, modes)
+    stripped = without_modes(full)
+    assert decode_mesh_modes(stripped) is None and stripped.point_step == 24
+    assert stripped.header == full.header
+    np.testing.assert_array_equal(decode_mesh(stripped), mesh)
+    np.testing.assert_array_equal(decode_mesh_covariance(stripped), cov)
+    assert bytes(stripped.data) == bytes(encode_mesh(mesh, ns_to_stamp(7), "tissue", cov).data)
+    plain = encode_mesh(mesh, ns_to_stamp(7), "tissue", cov)
+    assert without_modes(plain) is plain

@@ -73,6 +73,9 @@ def test_bag_opens_and_matches_metrics(graph_run):
     assert EPISODES * STEPS <= len(msgs["/tissue/pull_command"]) <= meshes
     assert len(msgs["/tissue/target"]) == 1
     assert "/tissue/markers" not in msgs  # a view of the others: published, not recorded
+    # Estimates without their posterior modes (the planner's input), covariance kept.
+    fields = {f.name for f in msgs["/tissue/mesh_estimate"][0].fields}
+    assert {"x", "y", "z", "cov_xx", "cov_xy", "cov_yy"} == fields
     # Exposures recomputed from the bag's true meshes equal metrics.json's.
     _, records = load_metrics(graph_run / "metrics.json")
     target = get_scenario("paper").target

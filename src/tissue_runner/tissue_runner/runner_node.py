@@ -2,7 +2,8 @@
 
 A thin node around plain pieces: ``recorder.BagRecorder`` (every message but its own markers,
 as the CDR bytes that arrived, into one rosbag2 bag, MCAP storage with zstd chunks, at
-``<output>/bag``, under the resolved topic names, checkpointed after every episode),
+``<output>/bag``, under the resolved topic names, checkpointed after every episode; estimates
+without their posterior modes unless ``record_modes``),
 ``steplog.StepLog`` (the messages by stamp), ``episode.EpisodeMachine`` (one episode),
 ``loop.run_episodes`` (failure policy, ``<output>/metrics.json`` after every episode, progress
 bar) and ``remote_params.RemoteParameters`` (the other nodes' parameters). Before the first
@@ -29,13 +30,13 @@ from nav_msgs.msg import Path as PathMsg
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.task import Future
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import PointCloud2
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from tissue_sim import interfaces as ifc
-from tissue_sim.codecs import MessageError, ns_to_stamp
+from tissue_sim.codecs import MessageError, ns_to_stamp, without_modes
 from tissue_sim.throttle import ThrottledWarnings
 
 from .episode import EpisodeMachine, Expected, GraphConflict, Silence
@@ -123,6 +124,10 @@ class RunnerNode(Node):
         self.record_markers = p("record_markers", False,
                                 "record /tissue/markers too (a view of the recorded topics that about "
                                 "doubles a bag; tissue-replay --markers regenerates them)")
+        self.record_modes = p("record_modes", False,
+                              "record the estimates' posterior modes too (the planner's input, "
+                              "nothing the report reads, 72% of a gaussian step's bytes); "
+                              "without, estimates are recorded with mean and covariance only")
         self.startup_timeout = p("startup_timeout", 30.0,
                                  "seconds to wait for the other nodes before the first episode")
         if self.steps < 1 or self.episodes < 0:
@@ -172,14 +177,20 @@ class RunnerNode(Node):
         def on_message(data: bytes) -> None:
             self._silence.heard(topic, time.monotonic())
             received_ns = self.get_clock().now().nanoseconds
-            if self._recording:
-                self.recorder.write(self._resolved[topic], received_ns, data)
-            if topic == ifc.MARKERS_TOPIC:
-                return  # our own
+            if topic == ifc.MARKERS_TOPIC:  # our own
+                if self._recording:
+                    self.recorder.write(self._resolved[topic], received_ns, data)
+                return
+            msg = deserialize_message(data, cls)
             try:
-                self.steplog.add(topic, deserialize_message(data, cls), received_ns)
+                self.steplog.add(topic, msg, received_ns)
+                if topic == ifc.MESH_ESTIMATE_TOPIC and not self.record_modes:
+                    stripped = without_modes(msg)
+                    data = data if stripped is msg else serialize_message(stripped)
             except MessageError as err:
                 self._warnings.warn(f"{self._resolved[topic]}: unusable message recorded: {err}")
+            if self._recording:
+                self.recorder.write(self._resolved[topic], received_ns, data)
         return on_message
 
     # --- waiting ---------------------------------------------------------------------------

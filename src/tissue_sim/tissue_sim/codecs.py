@@ -241,6 +241,16 @@ def decode_mesh_modes(msg: PointCloud2) -> np.ndarray | None:
     return np.ascontiguousarray(np.moveaxis(modes.reshape(ROWS, COLS, rank, 2), 2, 0))
 
 
+def without_modes(msg: PointCloud2) -> PointCloud2:
+    """The mesh cloud without its posterior modes: x, y, z and the covariance fields kept bit
+    for bit, as an estimator publishing no modes would send them; ``msg`` itself when it has no
+    modes. MessageError where ``decode_mesh`` or ``decode_mesh_covariance`` refuses it."""
+    if not any(re.fullmatch(r"mode\d+_[xy]", f.name) for f in msg.fields):
+        return msg
+    return encode_mesh(decode_mesh(msg), msg.header.stamp, msg.header.frame_id,
+                       decode_mesh_covariance(msg))
+
+
 def _pose(point: np.ndarray, stamp: Time, frame_id: str) -> PoseStamped:
     pose = PoseStamped(header=_header(stamp, frame_id))
     pose.pose.position.x, pose.pose.position.y = float(point[0]), float(point[1])
