@@ -45,6 +45,7 @@ CONDITIONS = {  # name -> PlannerConfig fields, and "modes": the estimator's pos
     "mean": dict(objective="mean"),
     "mean, miss <= 0.10": dict(objective="mean", max_miss_probability=0.10),
     "expected": dict(objective="expected"),
+    "expected, grasp vertex held in samples": dict(objective="expected", grasp_nearest=False),
     "expected, miss <= 0.10": dict(objective="expected", max_miss_probability=0.10),
     "expected, risk_aversion 0.5": dict(objective="expected", risk_aversion=0.5),
     "expected, top_k 8": dict(objective="expected", top_k=8),
@@ -54,8 +55,16 @@ CONDITIONS = {  # name -> PlannerConfig fields, and "modes": the estimator's pos
                                                       modes=0),
     "mean, miss <= 0.05": dict(objective="mean", max_miss_probability=0.05),
     "mean, miss <= 0.25": dict(objective="mean", max_miss_probability=0.25),
+    "expected, grasp vertex held, top_k 32": dict(objective="expected", grasp_nearest=False,
+                                                 top_k=32),
+    "expected, samples 8": dict(objective="expected", num_samples=8),
 }
-DEFAULT_CONDITIONS = list(CONDITIONS)[:9]
+DEFAULT_CONDITIONS = list(CONDITIONS)[:10]
+SEED_CONDITIONS = ["mean", "expected", "expected, grasp vertex held in samples",
+                   "expected, top_k 8", "expected, top_k 32", "expected, samples 8",
+                   "expected, grasp vertex held, top_k 32"]
+"""``--planner-seeds``' default conditions: the planner's own draws move a 200-episode
+recovery in ``beyond_edge`` by +-2 points, so close variants are compared over seeds."""
 
 
 class TimedPlanner:
@@ -126,7 +135,8 @@ def timing(scenarios: list[str], count: int) -> dict:
                 "wall": percentiles(wall), "cpu": percentiles(cpu), "message_bytes": len(msg.data)}
             if modes == 8:
                 with_modes = estimates
-        for name in ("mean", "mean, miss <= 0.10", "expected", "expected, top_k 32, samples 8"):
+        for name in ("mean", "mean, miss <= 0.10", "expected", "expected, grasp vertex held in samples",
+                     "expected, top_k 8", "expected, top_k 32, samples 8"):
             planner = TimedPlanner(Planner(sc.target, PlannerConfig(**CONDITIONS[name])))
             planner.plan(with_modes[0].mesh, with_modes[0].covariance, with_modes[0].modes)
             planner.wall.clear(), planner.cpu.clear()
@@ -149,11 +159,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, action="append", choices=(1, 2))
     ap.add_argument("--condition", action="append", choices=tuple(CONDITIONS))
     ap.add_argument("--out", type=Path, default=RESULTS / "uncertainty.json")
+    ap.add_argument("--planner-seeds", type=int, default=0, metavar="N",
+                    help="run each condition with PlannerConfig.seed 0..N-1 (default conditions: "
+                         "SEED_CONDITIONS) -> recovery per seed and its mean")
     ap.add_argument("--timing", type=int, default=0, metavar="N",
                     help="only time plan() and estimate_full() on N first-step estimates")
     args = ap.parse_args(argv)
     scenarios = args.scenario or ["paper", "beyond_edge"]
-    conditions = args.condition or DEFAULT_CONDITIONS
+    conditions = args.condition or (SEED_CONDITIONS if args.planner_seeds else
+                                    DEFAULT_CONDITIONS)
     result = {"machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
                           "python": sys.version.split()[0], "numpy": np.__version__,
                           "load_average_start": list(os.getloadavg())},
@@ -168,6 +182,11 @@ def main(argv: list[str] | None = None) -> int:
         args.out.write_text(json.dumps(result, indent=1) + "\n")
         print(f"wrote {args.out}")
         return 0
+    if args.planner_seeds:
+        with threadpool_limits(1):
+            result["results"] = seed_sweep(scenarios, args.steps or [1], args.episodes,
+                                           args.method, conditions, args.planner_seeds)
+        return write(result, args.out, started)
     with threadpool_limits(1):
         for scenario in scenarios:
             for steps in args.steps or [1, 2]:
@@ -194,12 +213,45 @@ def main(argv: list[str] | None = None) -> int:
                           f"p99 {row['plan_wall']['p99_ms']:.1f})",
                           flush=True)
                 result["results"][key] = rows
+    return write(result, args.out, started)
+
+
+def write(result: dict, out: Path, started: float) -> int:
     result["machine"]["load_average_end"] = list(os.getloadavg())
     result["seconds"] = round(time.perf_counter() - started, 1)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1) + "\n")
-    print(f"wrote {args.out} in {result['seconds']} s")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=1) + "\n")
+    print(f"wrote {out} in {result['seconds']} s")
     return 0
+
+
+def seed_sweep(scenarios: list[str], steps_list: list[int], episodes: int, method: str,
+               conditions: list[str], seeds: int) -> dict:
+    """Oracle recovery of each condition with planner seeds 0..seeds-1 (the oracle with the
+    default seed, as in the main table), their mean and the planning CPU p50 per seed."""
+    out: dict = {}
+    for scenario in scenarios:
+        for steps in steps_list:
+            key = f"{scenario} {steps} step"
+            oracle = run_condition(scenario, steps, episodes, "oracle",
+                                   PlannerConfig(objective="mean"))["mean_improvement"]
+            rows: dict = {"oracle_mean_improvement": oracle}
+            for name in conditions:
+                fields = dict(CONDITIONS[name])
+                modes = fields.pop("modes", 8)
+                recovery, cpu = [], []
+                for seed in range(seeds):
+                    row = run_condition(scenario, steps, episodes, method,
+                                        PlannerConfig(seed=seed, **fields), modes)
+                    recovery.append(row["mean_improvement"] / oracle)
+                    cpu.append(row["plan_cpu"]["p50_ms"])
+                rows[f"{method} {name}"] = {"recovery": recovery,
+                                            "mean_recovery": float(np.mean(recovery)),
+                                            "plan_cpu_p50_ms": cpu}
+                print(f"{key:22s} {name:40s} recovery " + " ".join(f"{r:.3f}" for r in recovery)
+                      + f" mean {np.mean(recovery):.3f}", flush=True)
+            out[key] = rows
+    return out
 
 
 if __name__ == "__main__":

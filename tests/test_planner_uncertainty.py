@@ -9,11 +9,12 @@ from builtin_interfaces.msg import Time
 from tissue_estimator.estimators import make_estimator
 from tissue_estimator.gaussian import _psd_cholesky
 from tissue_planner.planner import NOOP_VERTEX, Planner, PlannerConfig
-from tissue_planner.uncertainty import draw_samples, miss_flags
+from tissue_planner.uncertainty import draw_samples, miss_flags, sample_gains
 from tissue_sim.codecs import (MessageError, decode_mesh, decode_mesh_covariance,
                                decode_mesh_modes, encode_mesh)
-from tissue_sim.exposure import exposure
-from tissue_sim.grid import COLS, NUM_VERTICES, REFERENCE, ROWS, vertex_index
+from tissue_sim.exposure import DEFAULT_RASTER, Target, exposure
+from tissue_sim.grid import COLS, NUM_VERTICES, REFERENCE, ROWS, SPACING, vertex_index
+from tissue_sim.physics import NOMINAL_RELAXATION, nearest_vertex, pull
 from tissue_sim.observation import observe
 from tissue_sim.scenarios import get_scenario, make_episode, observation_rng
 
@@ -105,6 +106,32 @@ def test_a_grasp_with_large_covariance_at_the_edge_is_avoided():
         assert expected.is_noop or expected.miss_probability < risk
         checked += 1
     assert checked >= 3
+
+
+def test_in_a_sample_the_pull_moves_the_vertex_nearest_the_grasp_point():
+    # One mode: the whole sheet shifted by three row spacings beyond its free edge. In that
+    # sample the vertex under the grasp point (the mean's free-edge vertex g) is three rows into
+    # the sheet, and the simulator's gripper closes on it. A rigid shift passes through the relaxation
+    # unchanged, so the sample's predicted gain is exactly what the simulator does to it.
+    mode = np.zeros((1, ROWS, COLS, 2), dtype=np.float32)
+    mode[0, ..., 1] = 3 * SPACING
+    eps = np.ones((1, 1))
+    target = Target(0.3, 0.7, 0.95, 1.1)
+    g = vertex_index(ROWS - 1, COLS // 2)
+    shifted = REFERENCE + mode[0]
+    u, distance = nearest_vertex(shifted, REFERENCE.reshape(-1, 2)[g])
+    assert u == g - 3 * COLS and distance < 1e-6
+    disp = np.array([[0.0, -0.2], [0.1, -0.15], [-0.12, -0.2], [0.0, -0.25]])
+    grasp = np.full(disp.shape[0], g)
+    miss = np.zeros((disp.shape[0], 1), dtype=bool)
+    args = (REFERENCE, mode, eps, grasp, disp, miss, target, NOMINAL_RELAXATION, DEFAULT_RASTER)
+    nearest, held = sample_gains(*args, nearest=True)[:, 0], sample_gains(*args)[:, 0]
+    before = exposure(shifted, target)
+    for k, d in enumerate(disp):
+        simulated = exposure(pull(shifted, u, d, NOMINAL_RELAXATION), target) - before
+        assert nearest[k] == pytest.approx(simulated, abs=2 / 4096)  # a pixel or two
+    # Pulling g's patch instead (the free edge) predicts other gains.
+    assert np.abs(nearest - held).max() > 0.01
 
 
 # --- without uncertainty: as before ------------------------------------------------------------

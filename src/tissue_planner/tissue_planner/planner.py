@@ -32,8 +32,10 @@ candidates are drawn and predicted on the mean as always; then
   vertex; candidates above ``max_miss_probability`` are not chosen;
 - ``objective = expected`` with modes: the ``top_k`` candidates best on the mean are predicted
   on ``num_samples`` coherent samples ``mesh + eps @ modes`` (a pull that misses a sample leaves
-  it as it is), and the one with the highest mean gain over the no-op in the same samples, less
-  ``risk_aversion`` times its spread, is chosen if that is > 0 (the no-op rule on the samples);
+  it as it is; with ``grasp_nearest``, the default, it moves the patch of the sample's vertex
+  nearest the grasp point, as the simulator's gripper does), and the one with the highest mean
+  gain over the no-op in the same samples, less ``risk_aversion`` times its spread, is chosen
+  if that is > 0 (the no-op rule on the samples);
 - ``objective = expected`` without modes: the mean's objective, or with ``miss_discount`` the
   mean's gain times (1 - miss probability), since a missed grasp leaves the sheet as it is
   (measured worse than the mean in ``beyond_edge``, so off by default).
@@ -54,18 +56,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from tissue_sim.exposure import DEFAULT_RASTER, Raster, Target, exposure_batch_planar
-from tissue_sim.grid import COLS, DTYPE, NUM_VERTICES, PINNED_ROW, REFERENCE, ROWS, vertex_index
-from tissue_sim.physics import (MAX_PULL_DISPLACEMENT, NOMINAL_RELAXATION, LinearPulls, Relaxation,
-                                patch_responses, relax_held_by)
+from tissue_sim.grid import COLS, DTYPE, NUM_VERTICES, PINNED_ROW, ROWS, vertex_index
+from tissue_sim.physics import MAX_PULL_DISPLACEMENT, NOMINAL_RELAXATION, LinearPulls, Relaxation
 from tissue_sim.world import GRASP_TOLERANCE
 
-from .uncertainty import Samples, draw_samples, miss_flags, sample_meshes
+from .uncertainty import Samples, draw_samples, miss_flags, sample_gains
 
 PROPOSALS = ("uniform", "target_weighted")
 """The candidate distributions ``PlannerConfig.proposal`` can name (module docstring)."""
 OBJECTIVES = ("mean", "expected")
 """What ``PlannerConfig.objective`` can name (module docstring, "Uncertainty")."""
-_REFERENCE_PLANAR = np.ascontiguousarray(np.moveaxis(REFERENCE, -1, 0))
 
 NOOP_VERTEX = vertex_index(ROWS // 2, COLS // 2)
 """The grasp vertex of a no-op pull: the sheet's centre, whose estimate lies well inside the
@@ -102,6 +102,9 @@ class PlannerConfig:
     """Candidates whose grasp misses the sheet with a higher probability are not chosen (1: off)."""
     top_k: int = 16
     """expected, with modes: the candidates best on the mean that are scored on samples."""
+    grasp_nearest: bool = True
+    """expected, with modes: in each sample the pull holds the sample's vertex nearest the grasp
+    point, as the simulator's gripper does (else the grasp vertex itself)."""
     num_samples: int = 16
     """expected, with modes: coherent samples each of the top_k candidates is predicted on."""
     miss_samples: int = 64
@@ -198,11 +201,14 @@ class Planner:
         """Grasp vertices (N,) and displacements (N, 2) float64 (float32-exact, so the pull the
         simulator executes is the one predicted). ``rng``: the mesh's generator (default)."""
         mesh = _as_mesh(mesh)
-        cfg = self.config
         rng = self._rng(mesh) if rng is None else rng
-        draws = rng.random((cfg.num_candidates, 3))  # row k: candidate k
+        return self._from_draws(rng.random((self.config.num_candidates, 3)), mesh)
+
+    def _from_draws(self, draws: np.ndarray, mesh: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Candidates from uniform draws (n, 3) (row k: candidate k), grasps proposed on mesh."""
+        cfg = self.config
         group = cfg.displacements_per_grasp
-        grasp_draw = draws[(np.arange(cfg.num_candidates) // group) * group, 0]
+        grasp_draw = draws[(np.arange(draws.shape[0]) // group) * group, 0]
         cdf = np.cumsum(self.grasp_probabilities(mesh))
         slot = np.searchsorted(cdf, grasp_draw * cdf[-1], side="right")
         grasp = _FREE_VERTICES[np.minimum(slot, _FREE_VERTICES.size - 1)]
@@ -245,102 +251,88 @@ class Planner:
         mesh = _as_mesh(mesh)
         cfg = self.config
         rng = self._rng(mesh)
-        grasp, disp = self.candidates(mesh, rng)
+        draws = rng.random((cfg.num_candidates, 3))
+        modes = _as_modes(modes)
+        if covariance is not None:
+            covariance = np.asarray(covariance, dtype=DTYPE).reshape(ROWS, COLS, 3)
+        if cfg.objective == "expected" and modes is not None:
+            return self._plan_sampled(mesh, covariance, modes, rng, draws)
+        flat = mesh.reshape(NUM_VERTICES, 2).astype(np.float64)
+        grasp, disp = self._from_draws(draws, mesh)
         exposures = self._predict(mesh, grasp, disp)
         current, predicted = float(exposures[0]), exposures[1:]
-        flat = mesh.reshape(NUM_VERTICES, 2).astype(np.float64)
-        modes = _as_modes(modes)
-        sampled = cfg.objective == "expected" and modes is not None
-        discount = cfg.objective == "expected" and cfg.miss_discount and not sampled
+        discount = cfg.objective == "expected" and cfg.miss_discount
         if (covariance is None and modes is None) or not (
-                sampled or discount or cfg.max_miss_probability < 1.0):
+                discount or cfg.max_miss_probability < 1.0):
             best = int(np.argmax(predicted))
             if predicted[best] > current:
                 point = flat[grasp[best]]
                 return Plan(int(grasp[best]), point, point + disp[best], float(predicted[best]),
                             current)
             return self._noop(flat, current)
-        if covariance is not None:
-            covariance = np.asarray(covariance, dtype=DTYPE).reshape(ROWS, COLS, 3)
+        # The mean's gain under the miss limit; with miss_discount (expected without modes)
+        # times 1 - p_miss, since a miss leaves the sheet as it is.
         samples = draw_samples(rng, cfg.miss_samples, 0 if modes is None else modes.shape[0])
-        order = np.argsort(-predicted, kind="stable")
-        if cfg.max_miss_probability < 1.0 or not sampled:
-            # Miss probabilities of every candidate (miss_samples samples): the limit needs them.
-            distinct, which = np.unique(grasp, return_inverse=True)
-            miss = miss_flags(mesh, distinct, samples, cfg.grasp_tolerance, covariance,
-                              modes)[which]
-            p_miss = miss.mean(axis=1)
-            allowed = p_miss <= cfg.max_miss_probability
-            top = order[allowed[order]][:cfg.top_k]
-        else:
-            # No limit: only the top_k candidates' grasps, on the num_samples samples.
-            top = order[:cfg.top_k]
-            distinct, which = np.unique(grasp[top], return_inverse=True)
-            few = Samples(None if samples.eps is None else samples.eps[:cfg.num_samples],
-                          samples.shift[:cfg.num_samples])
-            miss = np.zeros((grasp.size, cfg.num_samples), dtype=bool)
-            miss[top] = miss_flags(mesh, distinct, few, cfg.grasp_tolerance, covariance,
-                                   modes)[which]
-            p_miss = miss.mean(axis=1)
-        gain: float | None
-        if sampled:
-            assert modes is not None  # sampled means the estimate has modes
-            if top.size == 0:
-                return self._noop(flat, current)
-            gains = self._sample_gains(mesh, modes, samples, grasp[top], disp[top],
-                                       miss[top, :cfg.num_samples])
-            score = gains.mean(axis=1) - cfg.risk_aversion * gains.std(axis=1)
-            k = int(np.argmax(score))
-            if not score[k] > 0.0:
-                return self._noop(flat, current)
-            best = int(top[k])
-            gain = float(score[k])
-        else:
-            # The mean's gain under the miss limit; with miss_discount (expected without modes)
-            # times 1 - p_miss, since a miss leaves the sheet as it is.
-            weight = 1.0 - p_miss if discount else 1.0
-            score = np.where(allowed, weight * (predicted - current), -np.inf)
-            best = int(np.argmax(score))
-            if not score[best] > 0.0:
-                return self._noop(flat, current)
-            gain = float(score[best]) if discount else None
+        p_miss = self._miss_probabilities(mesh, grasp, samples, covariance, modes).mean(axis=1)
+        weight = 1.0 - p_miss if discount else 1.0
+        score = np.where(p_miss <= cfg.max_miss_probability, weight * (predicted - current),
+                         -np.inf)
+        best = int(np.argmax(score))
+        if not score[best] > 0.0:
+            return self._noop(flat, current)
         point = flat[grasp[best]]
         return Plan(int(grasp[best]), point, point + disp[best], float(predicted[best]), current,
-                    miss_probability=float(p_miss[best]), expected_gain=gain)
+                    miss_probability=float(p_miss[best]),
+                    expected_gain=float(score[best]) if discount else None)
+
+    def _plan_sampled(self, mesh: np.ndarray, covariance: np.ndarray | None, modes: np.ndarray,
+                      rng: np.random.Generator, draws: np.ndarray) -> Plan:
+        """``objective = expected`` with modes: the ``top_k`` candidates best on the mean (under
+        the miss limit) are scored by their mean gain over ``num_samples`` coherent samples."""
+        cfg = self.config
+        flat = mesh.reshape(NUM_VERTICES, 2).astype(np.float64)
+        grasp, disp = self._from_draws(draws, mesh)
+        exposures = self._predict(mesh, grasp, disp)
+        current, predicted = float(exposures[0]), exposures[1:]
+        samples = draw_samples(rng, cfg.miss_samples, modes.shape[0])
+        assert samples.eps is not None  # drawn with the modes' rank
+        order = np.argsort(-predicted, kind="stable")
+        few = Samples(samples.eps[:cfg.num_samples], samples.shift[:cfg.num_samples])
+        if cfg.max_miss_probability < 1.0:
+            # Miss probabilities of every candidate (miss_samples samples): the limit needs them.
+            miss = self._miss_probabilities(mesh, grasp, samples, covariance, modes)
+            p_miss = miss.mean(axis=1)
+            top = order[p_miss[order] <= cfg.max_miss_probability][:cfg.top_k]
+            if top.size == 0:
+                return self._noop(flat, current)
+            top_miss, top_p = miss[top, :cfg.num_samples], p_miss[top]
+        else:  # no limit: only the top_k candidates' grasps, on the num_samples samples
+            top = order[:cfg.top_k]
+            top_miss = self._miss_probabilities(mesh, grasp[top], few, covariance, modes)
+            top_p = top_miss.mean(axis=1)
+        gains = sample_gains(mesh, modes, few.eps, grasp[top], disp[top], top_miss, self.target,
+                             cfg.relaxation, cfg.raster, cfg.grasp_nearest)
+        score = gains.mean(axis=1) - cfg.risk_aversion * gains.std(axis=1)
+        k = int(np.argmax(score))
+        if not score[k] > 0.0:
+            return self._noop(flat, current)
+        best = int(top[k])
+        point = flat[grasp[best]]
+        return Plan(int(grasp[best]), point, point + disp[best], float(predicted[best]), current,
+                    miss_probability=float(top_p[k]), expected_gain=float(score[k]))
+
+    def _miss_probabilities(self, mesh: np.ndarray, grasp: np.ndarray, samples: Samples,
+                            covariance: np.ndarray | None,
+                            modes: np.ndarray | None) -> np.ndarray:
+        """(N, S) miss flags of each candidate's grasp in each sample (once per distinct vertex)."""
+        distinct, which = np.unique(grasp, return_inverse=True)
+        return miss_flags(mesh, distinct, samples, self.config.grasp_tolerance, covariance,
+                          modes)[which]
 
     @staticmethod
     def _noop(flat: np.ndarray, current: float) -> Plan:
         point = flat[NOOP_VERTEX]
         return Plan(NOOP_VERTEX, point, point.copy(), current, current)
-
-    def _sample_gains(self, mesh: np.ndarray, modes: np.ndarray, samples: Samples,
-                      grasp: np.ndarray, disp: np.ndarray, miss: np.ndarray) -> np.ndarray:
-        """(K, S) exposure gain of each pull over the no-op in each of the first S coherent
-        samples; a pull that misses a sample leaves it as it is (gain 0). By linearity
-        ``R_g(x_s - REF) = R_g(mesh - REF) + sum_j eps_sj R_g(mode_j)``, so each distinct grasp
-        vertex relaxes the mean and the r modes once, whatever S. The pull holds the grasp
-        vertex of the mean in every sample (the gripper may close on a neighbour there)."""
-        cfg = self.config
-        assert samples.eps is not None  # drawn with the modes' rank
-        eps = samples.eps[:cfg.num_samples].astype(DTYPE)
-        rank, count = modes.shape[0], eps.shape[0]
-        current = exposure_batch_planar(sample_meshes(mesh, modes, eps), self.target, cfg.raster)
-        distinct, which = np.unique(grasp, return_inverse=True)
-        # One relaxation call for all: per distinct vertex the mean's offset, then the r modes.
-        fields = np.empty((distinct.size, rank + 1, 2, ROWS, COLS), dtype=DTYPE)
-        fields[:, 0] = np.moveaxis(mesh, -1, 0) - _REFERENCE_PLANAR
-        fields[:, 1:] = np.moveaxis(modes, -1, 1)
-        relax_held_by(fields.reshape(-1, 2, ROWS, COLS), np.repeat(distinct, rank + 1),
-                      cfg.relaxation)
-        bases = np.matmul(eps, fields[:, 1:].reshape(distinct.size, rank, -1))  # (G, S, 2RC)
-        bases = bases.reshape(distinct.size, count, 2, ROWS, COLS)
-        bases += (fields[:, 0] + _REFERENCE_PLANAR)[:, None]
-        response = patch_responses(cfg.relaxation)[grasp]  # (K, ROWS, COLS)
-        states = bases[which]  # (K, S, 2, ROWS, COLS)
-        states += response[:, None, None] * disp.astype(DTYPE)[:, None, :, None, None]
-        predicted = exposure_batch_planar(states.reshape(-1, 2, ROWS, COLS), self.target,
-                                          cfg.raster).reshape(grasp.size, count)
-        return np.where(miss, 0.0, predicted - current[None, :])
 
 
 def _as_modes(modes: np.ndarray | None) -> np.ndarray | None:

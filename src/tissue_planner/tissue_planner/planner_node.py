@@ -61,6 +61,9 @@ class PlannerNode(Node):
             top_k=p("top_k", defaults.top_k, "expected: candidates scored on posterior samples"),
             num_samples=p("num_samples", defaults.num_samples,
                           "expected: posterior samples each of them is scored on"),
+            grasp_nearest=p("grasp_nearest", defaults.grasp_nearest,
+                            "expected: in each sample the pull moves the sample's vertex "
+                            "nearest the grasp point, as the gripper does (else the grasp vertex)"),
             miss_samples=p("miss_samples", defaults.miss_samples,
                            "samples a grasp's miss probability is estimated from"),
             risk_aversion=p("risk_aversion", defaults.risk_aversion,

@@ -29,15 +29,22 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tissue_sim.grid import COLS, NUM_VERTICES, ROWS
+from tissue_sim.exposure import Raster, Target, exposure_batch_planar
+from tissue_sim.grid import COLS, DTYPE, NUM_VERTICES, REFERENCE, ROWS
+from tissue_sim.physics import Relaxation, patch_responses, relax_held_by
 
 MISS_WINDOW = 3
 """Grid steps around the grasp vertex searched for a vertex within the grasp tolerance."""
+
+NEAREST_WINDOW = 6
+"""Grid steps around the grasp vertex searched for a sample's vertex nearest the grasp point
+(``sample_gains``); a fold brings another layer within reach a few rows away."""
 
 _BOUNDARY = np.zeros((ROWS, COLS), dtype=bool)
 _BOUNDARY[[0, -1]] = True
 _BOUNDARY[:, [0, -1]] = True
 _BOUNDARY = _BOUNDARY.reshape(-1)
+_REFERENCE_PLANAR = np.ascontiguousarray(np.moveaxis(REFERENCE, -1, 0))
 
 
 @dataclass(frozen=True)
@@ -115,3 +122,47 @@ def sample_meshes(mesh: np.ndarray, modes: np.ndarray, eps: np.ndarray) -> np.nd
     out = (eps.astype(np.float32) @ m).reshape(eps.shape[0], 2, ROWS, COLS)
     out += planar
     return out
+
+
+def sample_gains(mesh: np.ndarray, modes: np.ndarray, eps: np.ndarray, grasp: np.ndarray,
+                 disp: np.ndarray, miss: np.ndarray, target: Target, relaxation: Relaxation,
+                 raster: Raster, nearest: bool = False) -> np.ndarray:
+    """(K, S) exposure gain of each pull (grasp (K,), disp (K, 2)) over the no-op in each
+    coherent sample ``mesh + eps[s] @ modes`` (eps (S, r)); a pull that misses a sample (miss
+    (K, S)) leaves it as it is (gain 0).
+
+    The pull grasps at the mean's position of its grasp vertex g. In each sample it moves the
+    patch of g (``nearest`` False) or, as the simulator's gripper does, of the sample's vertex u
+    nearest the grasp point (``nearest``: near the free edge, or on a fold, that is another
+    vertex), and relaxes holding g's patch: ``R_g(x_s - REF) + d R_u(w_u)``. Holding u's patch
+    instead gave the same recovery, misses and no-ops in ``beyond_edge`` (4 planner seeds x 200
+    episodes, BENCHMARKS.md) and costs a relaxation per distinct u. By linearity
+    ``R_g(x_s - REF) = R_g(mesh - REF) + sum_j eps_sj R_g(mode_j)``, so each distinct grasp
+    vertex relaxes the mean and the r modes once, whatever S."""
+    eps = np.asarray(eps, dtype=DTYPE)
+    rank, count = modes.shape[0], eps.shape[0]
+    sampled = sample_meshes(mesh, modes, eps)  # (S, 2, ROWS, COLS)
+    current = exposure_batch_planar(sampled, target, raster)
+    grasp = np.asarray(grasp, dtype=np.intp)
+    patch = np.broadcast_to(grasp[:, None], (grasp.size, count))
+    if nearest:
+        point = np.asarray(mesh, dtype=DTYPE).reshape(NUM_VERTICES, 2)[grasp]  # (K, 2)
+        win = window_indices(grasp, NEAREST_WINDOW)  # (K, W)
+        pos = sampled.reshape(count, 2, NUM_VERTICES)[:, :, win]  # (S, 2, K, W)
+        d2 = (pos[:, 0] - point[:, 0, None]) ** 2 + (pos[:, 1] - point[:, 1, None]) ** 2
+        patch = np.take_along_axis(win, d2.argmin(-1).T, axis=1)  # (K, S)
+    distinct, which = np.unique(grasp, return_inverse=True)
+    # One relaxation call for all: per distinct vertex the mean's offset, then the r modes.
+    fields = np.empty((distinct.size, rank + 1, 2, ROWS, COLS), dtype=DTYPE)
+    fields[:, 0] = np.moveaxis(mesh, -1, 0) - _REFERENCE_PLANAR
+    fields[:, 1:] = np.moveaxis(modes, -1, 1)
+    relax_held_by(fields.reshape(-1, 2, ROWS, COLS), np.repeat(distinct, rank + 1), relaxation)
+    bases = np.matmul(eps, fields[:, 1:].reshape(distinct.size, rank, -1))  # (G, S, 2RC)
+    bases = bases.reshape(distinct.size, count, 2, ROWS, COLS)
+    bases += (fields[:, 0] + _REFERENCE_PLANAR)[:, None]
+    states = bases[which]  # (K, S, 2, ROWS, COLS)
+    response = patch_responses(relaxation)[patch]  # (K, S, ROWS, COLS)
+    states += response[:, :, None] * np.asarray(disp, dtype=DTYPE)[:, None, :, None, None]
+    predicted = exposure_batch_planar(states.reshape(-1, 2, ROWS, COLS), target,
+                                      raster).reshape(grasp.size, count)
+    return np.where(miss, 0.0, predicted - current[None, :])
