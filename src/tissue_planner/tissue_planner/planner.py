@@ -296,8 +296,9 @@ class Planner:
         current, predicted = float(exposures[0]), exposures[1:]
         samples = draw_samples(rng, cfg.miss_samples, modes.shape[0])
         assert samples.eps is not None  # drawn with the modes' rank
+        eps = samples.eps[:cfg.num_samples]
         order = np.argsort(-predicted, kind="stable")
-        few = Samples(samples.eps[:cfg.num_samples], samples.shift[:cfg.num_samples])
+        few = Samples(eps, samples.shift[:cfg.num_samples])
         if cfg.max_miss_probability < 1.0:
             # Miss probabilities of every candidate (miss_samples samples): the limit needs them.
             miss = self._miss_probabilities(mesh, grasp, samples, covariance, modes)
@@ -310,7 +311,7 @@ class Planner:
             top = order[:cfg.top_k]
             top_miss = self._miss_probabilities(mesh, grasp[top], few, covariance, modes)
             top_p = top_miss.mean(axis=1)
-        gains = sample_gains(mesh, modes, few.eps, grasp[top], disp[top], top_miss, self.target,
+        gains = sample_gains(mesh, modes, eps, grasp[top], disp[top], top_miss, self.target,
                              cfg.relaxation, cfg.raster, cfg.grasp_nearest)
         score = gains.mean(axis=1) - cfg.risk_aversion * gains.std(axis=1)
         k = int(np.argmax(score))
