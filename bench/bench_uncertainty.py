@@ -60,6 +60,10 @@ CONDITIONS = {  # name -> PlannerConfig fields, and "modes": the estimator's pos
     "expected, samples 8": dict(objective="expected", num_samples=8),
 }
 DEFAULT_CONDITIONS = list(CONDITIONS)[:10]
+TIMED_CONDITIONS = ["mean", "mean, miss <= 0.10", "expected",
+                    "expected, grasp vertex held in samples", "expected, top_k 8",
+                    "expected, top_k 32", "expected, samples 8"]
+"""What ``--timing`` times, round robin over the same estimates."""
 SEED_CONDITIONS = ["mean", "expected", "expected, grasp vertex held in samples",
                    "expected, top_k 8", "expected, top_k 32", "expected, samples 8",
                    "expected, grasp vertex held, top_k 32"]
@@ -135,18 +139,23 @@ def timing(scenarios: list[str], count: int) -> dict:
                 "wall": percentiles(wall), "cpu": percentiles(cpu), "message_bytes": len(msg.data)}
             if modes == 8:
                 with_modes = estimates
-        for name in ("mean", "mean, miss <= 0.10", "expected", "expected, grasp vertex held in samples",
-                     "expected, top_k 8", "expected, top_k 32, samples 8"):
-            planner = TimedPlanner(Planner(sc.target, PlannerConfig(**CONDITIONS[name])))
+        # Round robin: every estimate is planned by each config in turn, so a change of load
+        # from other jobs during the run falls on all configs alike.
+        planners = {name: TimedPlanner(Planner(sc.target, PlannerConfig(**CONDITIONS[name])))
+                    for name in TIMED_CONDITIONS}
+        for planner in planners.values():
             planner.plan(with_modes[0].mesh, with_modes[0].covariance, with_modes[0].modes)
             planner.wall.clear(), planner.cpu.clear()
-            for e in with_modes:
+        for e in with_modes:
+            for planner in planners.values():
                 planner.plan(e.mesh, e.covariance, e.modes)
+        for name, planner in planners.items():
             rows[f"plan, {name}"] = {"wall": percentiles(planner.wall),
                                      "cpu": percentiles(planner.cpu)}
-            wall = rows[f"plan, {name}"]["wall"]
-            print(f"{scenario:12s} plan {name:32s} p50 {wall['p50_ms']:.2f} ms "
-                  f"p99 {wall['p99_ms']:.2f}", flush=True)
+            cell = rows[f"plan, {name}"]
+            print(f"{scenario:12s} plan {name:40s} wall p50 {cell['wall']['p50_ms']:.2f} ms "
+                  f"p99 {cell['wall']['p99_ms']:.2f}, cpu p50 {cell['cpu']['p50_ms']:.2f}",
+                  flush=True)
         out[scenario] = rows
     return out
 

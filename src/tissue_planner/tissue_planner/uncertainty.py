@@ -144,7 +144,6 @@ def sample_gains(mesh: np.ndarray, modes: np.ndarray, eps: np.ndarray, grasp: np
     sampled = sample_meshes(mesh, modes, eps)  # (S, 2, ROWS, COLS)
     current = exposure_batch_planar(sampled, target, raster)
     grasp = np.asarray(grasp, dtype=np.intp)
-    patch = np.broadcast_to(grasp[:, None], (grasp.size, count))
     if nearest:
         point = np.asarray(mesh, dtype=DTYPE).reshape(NUM_VERTICES, 2)[grasp]  # (K, 2)
         win = window_indices(grasp, NEAREST_WINDOW)  # (K, W)
@@ -161,8 +160,12 @@ def sample_gains(mesh: np.ndarray, modes: np.ndarray, eps: np.ndarray, grasp: np
     bases = bases.reshape(distinct.size, count, 2, ROWS, COLS)
     bases += (fields[:, 0] + _REFERENCE_PLANAR)[:, None]
     states = bases[which]  # (K, S, 2, ROWS, COLS)
-    response = patch_responses(relaxation)[patch]  # (K, S, ROWS, COLS)
-    states += response[:, :, None] * np.asarray(disp, dtype=DTYPE)[:, None, :, None, None]
+    response = patch_responses(relaxation)
+    d = np.asarray(disp, dtype=DTYPE)[:, :, None, None]  # (K, 2, 1, 1)
+    states += response[grasp][:, None, None] * d[:, None]
+    if nearest:  # the (pull, sample) pairs whose gripper closes on another vertex, anew
+        k, j = np.nonzero(patch != grasp[:, None])
+        states[k, j] = bases[which[k], j] + response[patch[k, j]][:, None] * d[k]
     predicted = exposure_batch_planar(states.reshape(-1, 2, ROWS, COLS), target,
                                       raster).reshape(grasp.size, count)
     return np.where(miss, 0.0, predicted - current[None, :])
