@@ -5,11 +5,16 @@
     .venv/bin/python bench/bench_uncertainty.py --method learned --condition mean ...
     .venv/bin/python bench/bench_uncertainty.py --timing 200 --out timing.json
 
-The committed ``uncertainty.json`` merges one run per scenario (run at once, as two processes);
+The committed ``uncertainty.json`` merges one run per scenario (run at once, as two processes)
+and adds, per setting, the default's paired difference from the held grasp vertex;
 ``uncertainty_learned.json`` is ``--method learned`` with the conditions mean, mean miss <= 0.05
 / 0.10 / 0.25 and the covariance-only miss discount (measured as ``objective=expected`` before
-``miss_discount`` existed; the same computation, renamed); ``uncertainty_timing.json`` is
-``--timing 200``.
+``miss_discount`` existed; the same computation, renamed); ``uncertainty_residual_mlp.json`` is
+``--method residual_mlp`` with mean, expected and the held grasp vertex;
+``uncertainty_seeds.json`` is ``--scenario beyond_edge --steps 1 --planner-seeds 4`` with the
+five ``expected`` conditions of ``SEED_CONDITIONS``; ``uncertainty_timing.json`` is
+``--timing 200 --out bench/results/uncertainty_timing.json`` (without ``--out`` a run writes
+``uncertainty.json``).
 
 For each scenario and number of steps (1, 2): the in-process closed loop
 (``tissue_runner.inprocess.run_inprocess``, seed 0, the same seeded episodes for every
