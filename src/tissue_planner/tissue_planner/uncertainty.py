@@ -22,6 +22,11 @@ A sample of the window is
   neighbour in reach, one on the free edge does not).
 
 The miss probability of a grasp vertex is the share of samples that miss.
+
+Expected gain (``sample_gains``): each candidate pull predicted on each coherent sample, by
+linearity from one relaxation of the mean and the modes per distinct grasp vertex; in a sample
+the gripper may close on another vertex than the planned one (``nearest``), as the simulator's
+does on the true sheet.
 """
 from __future__ import annotations
 
