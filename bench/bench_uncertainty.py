@@ -64,10 +64,15 @@ CONDITIONS = {  # name -> PlannerConfig fields, and "modes": the estimator's pos
                                                  top_k=32),
     "expected, samples 8": dict(objective="expected", num_samples=8),
 }
+CONDITIONS["expected, refine"] = dict(objective="expected", refine=True)
+CONDITIONS["expected, refine, top_k 8"] = dict(objective="expected", refine=True, top_k=8)
+for _fields in CONDITIONS.values():  # measured before refine was the default: without it
+    _fields.setdefault("refine", False)
 DEFAULT_CONDITIONS = list(CONDITIONS)[:10]
 TIMED_CONDITIONS = ["mean", "mean, miss <= 0.10", "expected",
                     "expected, grasp vertex held in samples", "expected, top_k 8",
-                    "expected, top_k 32", "expected, samples 8"]
+                    "expected, top_k 32", "expected, samples 8", "expected, refine",
+                    "expected, refine, top_k 8"]
 """What ``--timing`` times, round robin over the same estimates."""
 SEED_CONDITIONS = ["mean", "expected", "expected, grasp vertex held in samples",
                    "expected, top_k 8", "expected, top_k 32", "expected, samples 8",

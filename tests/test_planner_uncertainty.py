@@ -134,6 +134,24 @@ def test_in_a_sample_the_pull_moves_the_vertex_nearest_the_grasp_point():
     assert np.abs(nearest - held).max() > 0.01
 
 
+def test_refinement_keeps_the_grasp_and_never_lowers_the_expected_gain():
+    cfg = PlannerConfig()
+    changed = 0
+    for e in gaussian_estimates(BEYOND, 8):
+        refined = Planner(BEYOND.target, cfg).plan(e.mesh, e.covariance, e.modes)
+        plain = Planner(BEYOND.target, PlannerConfig(refine=False)).plan(e.mesh, e.covariance,
+                                                                         e.modes)
+        assert refined.is_noop == plain.is_noop
+        if plain.is_noop:
+            continue
+        assert refined.grasp_vertex == plain.grasp_vertex
+        assert refined.expected_gain >= plain.expected_gain
+        length = float(np.hypot(*refined.displacement))
+        assert cfg.min_displacement - 1e-6 <= length <= cfg.max_displacement + 1e-6
+        changed += not np.array_equal(refined.release_point, plain.release_point)
+    assert changed >= 1  # a turned or rescaled pull did better somewhere
+
+
 # --- without uncertainty: as before ------------------------------------------------------------
 
 @pytest.mark.parametrize("scenario", [PAPER, BEYOND])

@@ -35,7 +35,9 @@ candidates are drawn and predicted on the mean as always; then
   it as it is; with ``grasp_nearest``, the default, it moves the patch of the sample's vertex
   nearest the grasp point, as the simulator's gripper does), and the one with the highest mean
   gain over the no-op in the same samples, less ``risk_aversion`` times its spread, is chosen
-  if that is > 0 (the no-op rule on the samples);
+  if that is > 0 (the no-op rule on the samples); with ``refine`` (default) 6 displacements
+  around the chosen one (turned by +-10 and +-20 degrees, 0.8 and 1.2 times as long) are scored
+  on the same samples with the same grasp (no relaxation more) and the best of the 7 is taken;
 - ``objective = expected`` without modes: the mean's objective, or with ``miss_discount`` the
   mean's gain times (1 - miss probability), since a missed grasp leaves the sheet as it is
   (measured worse than the mean in ``beyond_edge``, so off by default).
@@ -60,7 +62,7 @@ from tissue_sim.grid import COLS, DTYPE, NUM_VERTICES, PINNED_ROW, ROWS, vertex_
 from tissue_sim.physics import MAX_PULL_DISPLACEMENT, NOMINAL_RELAXATION, LinearPulls, Relaxation
 from tissue_sim.world import GRASP_TOLERANCE
 
-from .uncertainty import Samples, draw_samples, miss_flags, sample_gains
+from .uncertainty import SampledPulls, Samples, draw_samples, miss_flags
 
 PROPOSALS = ("uniform", "target_weighted")
 """The candidate distributions ``PlannerConfig.proposal`` can name (module docstring)."""
@@ -107,6 +109,9 @@ class PlannerConfig:
     point, as the simulator's gripper does (else the grasp vertex itself)."""
     num_samples: int = 16
     """expected, with modes: coherent samples each of the top_k candidates is predicted on."""
+    refine: bool = True
+    """expected, with modes: also score 6 displacements around the chosen pull's (turned,
+    shortened, lengthened; same grasp vertex, so no relaxation more) and take the best."""
     miss_samples: int = 64
     """Samples of the grasp neighbourhood a miss probability is estimated from."""
     risk_aversion: float = 0.0
@@ -311,14 +316,25 @@ class Planner:
             top = order[:cfg.top_k]
             top_miss = self._miss_probabilities(mesh, grasp[top], few, covariance, modes)
             top_p = top_miss.mean(axis=1)
-        gains = sample_gains(mesh, modes, eps, grasp[top], disp[top], top_miss, self.target,
-                             cfg.relaxation, cfg.raster, cfg.grasp_nearest)
+        pulls = SampledPulls(mesh, modes, eps, self.target, cfg.relaxation, cfg.raster,
+                             cfg.grasp_nearest)
+        gains = pulls.gains(grasp[top], disp[top], top_miss)
         score = gains.mean(axis=1) - cfg.risk_aversion * gains.std(axis=1)
         k = int(np.argmax(score))
         if not score[k] > 0.0:
             return self._noop(flat, current)
         best = int(top[k])
         point = flat[grasp[best]]
+        if cfg.refine:
+            variants = _refinements(disp[best], cfg)
+            g = np.full(variants.shape[0], grasp[best])
+            more = pulls.gains(g, variants, np.broadcast_to(top_miss[k], (g.size, eps.shape[0])))
+            more_score = more.mean(axis=1) - cfg.risk_aversion * more.std(axis=1)
+            j = int(np.argmax(more_score))
+            if more_score[j] > score[k]:
+                pred = float(self.predict(mesh, g[:1], variants[j:j + 1])[0])
+                return Plan(int(grasp[best]), point, point + variants[j], pred, current,
+                            miss_probability=float(top_p[k]), expected_gain=float(more_score[j]))
         return Plan(int(grasp[best]), point, point + disp[best], float(predicted[best]), current,
                     miss_probability=float(top_p[k]), expected_gain=float(score[k]))
 
@@ -334,6 +350,18 @@ class Planner:
     def _noop(flat: np.ndarray, current: float) -> Plan:
         point = flat[NOOP_VERTEX]
         return Plan(NOOP_VERTEX, point, point.copy(), current, current)
+
+
+def _refinements(disp: np.ndarray, cfg: PlannerConfig) -> np.ndarray:
+    """Displacements around ``disp``: turned by +-10 and +-20 degrees, and 0.8 / 1.2 times as
+    long (within the proposal's length range), float32-exact."""
+    length = float(np.hypot(*disp))
+    angle = float(np.arctan2(disp[1], disp[0]))
+    turns = np.deg2rad([-20.0, -10.0, 10.0, 20.0, 0.0, 0.0])
+    lengths = np.clip(length * np.array([1.0, 1.0, 1.0, 1.0, 0.8, 1.2]), cfg.min_displacement,
+                      cfg.max_displacement)
+    out = lengths[:, None] * np.stack([np.cos(angle + turns), np.sin(angle + turns)], axis=1)
+    return out.astype(DTYPE).astype(np.float64)
 
 
 def _as_modes(modes: np.ndarray | None) -> np.ndarray | None:

@@ -64,6 +64,8 @@ class PlannerNode(Node):
             grasp_nearest=p("grasp_nearest", defaults.grasp_nearest,
                             "expected: in each sample the pull moves the sample's vertex "
                             "nearest the grasp point, as the gripper does (else the grasp vertex)"),
+            refine=p("refine", defaults.refine,
+                     "expected: also score 6 displacements around the chosen pull's"),
             miss_samples=p("miss_samples", defaults.miss_samples,
                            "samples a grasp's miss probability is estimated from"),
             risk_aversion=p("risk_aversion", defaults.risk_aversion,

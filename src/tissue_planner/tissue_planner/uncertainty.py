@@ -144,33 +144,60 @@ def sample_gains(mesh: np.ndarray, modes: np.ndarray, eps: np.ndarray, grasp: np
     episodes, BENCHMARKS.md) and costs a relaxation per distinct u. By linearity
     ``R_g(x_s - REF) = R_g(mesh - REF) + sum_j eps_sj R_g(mode_j)``, so each distinct grasp
     vertex relaxes the mean and the r modes once, whatever S."""
-    eps = np.asarray(eps, dtype=DTYPE)
-    rank, count = modes.shape[0], eps.shape[0]
-    sampled = sample_meshes(mesh, modes, eps)  # (S, 2, ROWS, COLS)
-    current = exposure_batch_planar(sampled, target, raster)
-    grasp = np.asarray(grasp, dtype=np.intp)
-    if nearest:
-        point = np.asarray(mesh, dtype=DTYPE).reshape(NUM_VERTICES, 2)[grasp]  # (K, 2)
-        win = window_indices(grasp, NEAREST_WINDOW)  # (K, W)
-        pos = sampled.reshape(count, 2, NUM_VERTICES)[:, :, win]  # (S, 2, K, W)
-        d2 = (pos[:, 0] - point[:, 0, None]) ** 2 + (pos[:, 1] - point[:, 1, None]) ** 2
-        patch = np.take_along_axis(win, d2.argmin(-1).T, axis=1)  # (K, S)
-    distinct, which = np.unique(grasp, return_inverse=True)
-    # One relaxation call for all: per distinct vertex the mean's offset, then the r modes.
-    fields = np.empty((distinct.size, rank + 1, 2, ROWS, COLS), dtype=DTYPE)
-    fields[:, 0] = np.moveaxis(mesh, -1, 0) - _REFERENCE_PLANAR
-    fields[:, 1:] = np.moveaxis(modes, -1, 1)
-    relax_held_by(fields.reshape(-1, 2, ROWS, COLS), np.repeat(distinct, rank + 1), relaxation)
-    bases = np.matmul(eps, fields[:, 1:].reshape(distinct.size, rank, -1))  # (G, S, 2RC)
-    bases = bases.reshape(distinct.size, count, 2, ROWS, COLS)
-    bases += (fields[:, 0] + _REFERENCE_PLANAR)[:, None]
-    states = bases[which]  # (K, S, 2, ROWS, COLS)
-    response = patch_responses(relaxation)
-    d = np.asarray(disp, dtype=DTYPE)[:, :, None, None]  # (K, 2, 1, 1)
-    states += response[grasp][:, None, None] * d[:, None]
-    if nearest:  # the (pull, sample) pairs whose gripper closes on another vertex, anew
-        k, j = np.nonzero(patch != grasp[:, None])
-        states[k, j] = bases[which[k], j] + response[patch[k, j]][:, None] * d[k]
-    predicted = exposure_batch_planar(states.reshape(-1, 2, ROWS, COLS), target,
-                                      raster).reshape(grasp.size, count)
-    return np.where(miss, 0.0, predicted - current[None, :])
+    return SampledPulls(mesh, modes, eps, target, relaxation, raster, nearest).gains(grasp, disp,
+                                                                                   miss)
+
+
+class SampledPulls:
+    """``sample_gains`` for several batches of pulls on the same samples: the samples' exposures
+    and each grasp vertex's relaxed mean and modes are computed once."""
+
+    def __init__(self, mesh: np.ndarray, modes: np.ndarray, eps: np.ndarray, target: Target,
+                 relaxation: Relaxation, raster: Raster, nearest: bool = False) -> None:
+        self.mesh, self.modes = mesh, modes
+        self.eps = np.asarray(eps, dtype=DTYPE)
+        self.target, self.relaxation, self.raster, self.nearest = target, relaxation, raster, nearest
+        self.sampled = sample_meshes(mesh, modes, self.eps)  # (S, 2, ROWS, COLS)
+        self.current = exposure_batch_planar(self.sampled, target, raster)
+        self._bases: dict[int, np.ndarray] = {}
+
+    def _relaxed(self, vertices: np.ndarray) -> None:
+        """Cache ``R_g(x_s - REF) + REF`` (S, 2, ROWS, COLS) for the vertices not seen yet."""
+        new = np.array([v for v in vertices if int(v) not in self._bases], dtype=np.intp)
+        if new.size == 0:
+            return
+        rank, count = self.modes.shape[0], self.eps.shape[0]
+        # One relaxation call for all: per distinct vertex the mean's offset, then the r modes.
+        fields = np.empty((new.size, rank + 1, 2, ROWS, COLS), dtype=DTYPE)
+        fields[:, 0] = np.moveaxis(self.mesh, -1, 0) - _REFERENCE_PLANAR
+        fields[:, 1:] = np.moveaxis(self.modes, -1, 1)
+        relax_held_by(fields.reshape(-1, 2, ROWS, COLS), np.repeat(new, rank + 1),
+                      self.relaxation)
+        bases = np.matmul(self.eps, fields[:, 1:].reshape(new.size, rank, -1))  # (G, S, 2RC)
+        bases = bases.reshape(new.size, count, 2, ROWS, COLS)
+        bases += (fields[:, 0] + _REFERENCE_PLANAR)[:, None]
+        for v, b in zip(new, bases):
+            self._bases[int(v)] = b
+
+    def gains(self, grasp: np.ndarray, disp: np.ndarray, miss: np.ndarray) -> np.ndarray:
+        """(K, S): see ``sample_gains``."""
+        grasp = np.asarray(grasp, dtype=np.intp)
+        count = self.eps.shape[0]
+        distinct, which = np.unique(grasp, return_inverse=True)
+        self._relaxed(distinct)
+        bases = np.stack([self._bases[int(v)] for v in distinct])
+        states = bases[which]  # (K, S, 2, ROWS, COLS)
+        response = patch_responses(self.relaxation)
+        d = np.asarray(disp, dtype=DTYPE)[:, :, None, None]  # (K, 2, 1, 1)
+        states += response[grasp][:, None, None] * d[:, None]
+        if self.nearest:  # the (pull, sample) pairs whose gripper closes on another vertex, anew
+            point = np.asarray(self.mesh, dtype=DTYPE).reshape(NUM_VERTICES, 2)[grasp]  # (K, 2)
+            win = window_indices(grasp, NEAREST_WINDOW)  # (K, W)
+            pos = self.sampled.reshape(count, 2, NUM_VERTICES)[:, :, win]  # (S, 2, K, W)
+            d2 = (pos[:, 0] - point[:, 0, None]) ** 2 + (pos[:, 1] - point[:, 1, None]) ** 2
+            patch = np.take_along_axis(win, d2.argmin(-1).T, axis=1)  # (K, S)
+            k, j = np.nonzero(patch != grasp[:, None])
+            states[k, j] = bases[which[k], j] + response[patch[k, j]][:, None] * d[k]
+        predicted = exposure_batch_planar(states.reshape(-1, 2, ROWS, COLS), self.target,
+                                          self.raster).reshape(grasp.size, count)
+        return np.where(miss, 0.0, predicted - self.current[None, :])
