@@ -5,11 +5,16 @@
     .venv/bin/python bench/bench_uncertainty.py --method learned --condition mean ...
     .venv/bin/python bench/bench_uncertainty.py --timing 200 --out timing.json
 
-The committed ``uncertainty.json`` merges one run per scenario (run at once, as two processes);
+The committed ``uncertainty.json`` merges one run per scenario (run at once, as two processes)
+and adds, per setting, the default's paired difference from the held grasp vertex;
 ``uncertainty_learned.json`` is ``--method learned`` with the conditions mean, mean miss <= 0.05
 / 0.10 / 0.25 and the covariance-only miss discount (measured as ``objective=expected`` before
-``miss_discount`` existed; the same computation, renamed); ``uncertainty_timing.json`` is
-``--timing 200``.
+``miss_discount`` existed; the same computation, renamed); ``uncertainty_residual_mlp.json`` is
+``--method residual_mlp`` with mean, expected and the held grasp vertex;
+``uncertainty_seeds.json`` is ``--scenario beyond_edge --steps 1 --planner-seeds 4`` with the
+five ``expected`` conditions of ``SEED_CONDITIONS``; ``uncertainty_timing.json`` is
+``--timing 200 --out bench/results/uncertainty_timing.json`` (without ``--out`` a run writes
+``uncertainty.json``).
 
 For each scenario and number of steps (1, 2): the in-process closed loop
 (``tissue_runner.inprocess.run_inprocess``, seed 0, the same seeded episodes for every
@@ -45,6 +50,7 @@ CONDITIONS = {  # name -> PlannerConfig fields, and "modes": the estimator's pos
     "mean": dict(objective="mean"),
     "mean, miss <= 0.10": dict(objective="mean", max_miss_probability=0.10),
     "expected": dict(objective="expected"),
+    "expected, grasp vertex held in samples": dict(objective="expected", grasp_nearest=False),
     "expected, miss <= 0.10": dict(objective="expected", max_miss_probability=0.10),
     "expected, risk_aversion 0.5": dict(objective="expected", risk_aversion=0.5),
     "expected, top_k 8": dict(objective="expected", top_k=8),
@@ -54,8 +60,25 @@ CONDITIONS = {  # name -> PlannerConfig fields, and "modes": the estimator's pos
                                                       modes=0),
     "mean, miss <= 0.05": dict(objective="mean", max_miss_probability=0.05),
     "mean, miss <= 0.25": dict(objective="mean", max_miss_probability=0.25),
+    "expected, grasp vertex held, top_k 32": dict(objective="expected", grasp_nearest=False,
+                                                 top_k=32),
+    "expected, samples 8": dict(objective="expected", num_samples=8),
 }
-DEFAULT_CONDITIONS = list(CONDITIONS)[:9]
+CONDITIONS["expected, refine"] = dict(objective="expected", refine=True)
+CONDITIONS["expected, refine, top_k 8"] = dict(objective="expected", refine=True, top_k=8)
+for _fields in CONDITIONS.values():  # measured before refine was the default: without it
+    _fields.setdefault("refine", False)
+DEFAULT_CONDITIONS = list(CONDITIONS)[:10]
+TIMED_CONDITIONS = ["mean", "mean, miss <= 0.10", "expected",
+                    "expected, grasp vertex held in samples", "expected, top_k 8",
+                    "expected, top_k 32", "expected, samples 8", "expected, refine",
+                    "expected, refine, top_k 8"]
+"""What ``--timing`` times, round robin over the same estimates."""
+SEED_CONDITIONS = ["mean", "expected", "expected, grasp vertex held in samples",
+                   "expected, top_k 8", "expected, top_k 32", "expected, samples 8",
+                   "expected, grasp vertex held, top_k 32"]
+"""``--planner-seeds``' default conditions: the planner's own draws move a 200-episode
+recovery in ``beyond_edge`` by +-2 points, so close variants are compared over seeds."""
 
 
 class TimedPlanner:
@@ -126,17 +149,23 @@ def timing(scenarios: list[str], count: int) -> dict:
                 "wall": percentiles(wall), "cpu": percentiles(cpu), "message_bytes": len(msg.data)}
             if modes == 8:
                 with_modes = estimates
-        for name in ("mean", "mean, miss <= 0.10", "expected", "expected, top_k 32, samples 8"):
-            planner = TimedPlanner(Planner(sc.target, PlannerConfig(**CONDITIONS[name])))
+        # Round robin: every estimate is planned by each config in turn, so a change of load
+        # from other jobs during the run falls on all configs alike.
+        planners = {name: TimedPlanner(Planner(sc.target, PlannerConfig(**CONDITIONS[name])))
+                    for name in TIMED_CONDITIONS}
+        for planner in planners.values():
             planner.plan(with_modes[0].mesh, with_modes[0].covariance, with_modes[0].modes)
             planner.wall.clear(), planner.cpu.clear()
-            for e in with_modes:
+        for e in with_modes:
+            for planner in planners.values():
                 planner.plan(e.mesh, e.covariance, e.modes)
+        for name, planner in planners.items():
             rows[f"plan, {name}"] = {"wall": percentiles(planner.wall),
                                      "cpu": percentiles(planner.cpu)}
-            wall = rows[f"plan, {name}"]["wall"]
-            print(f"{scenario:12s} plan {name:32s} p50 {wall['p50_ms']:.2f} ms "
-                  f"p99 {wall['p99_ms']:.2f}", flush=True)
+            cell = rows[f"plan, {name}"]
+            print(f"{scenario:12s} plan {name:40s} wall p50 {cell['wall']['p50_ms']:.2f} ms "
+                  f"p99 {cell['wall']['p99_ms']:.2f}, cpu p50 {cell['cpu']['p50_ms']:.2f}",
+                  flush=True)
         out[scenario] = rows
     return out
 
@@ -149,11 +178,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, action="append", choices=(1, 2))
     ap.add_argument("--condition", action="append", choices=tuple(CONDITIONS))
     ap.add_argument("--out", type=Path, default=RESULTS / "uncertainty.json")
+    ap.add_argument("--planner-seeds", type=int, default=0, metavar="N",
+                    help="run each condition with PlannerConfig.seed 0..N-1 (default conditions: "
+                         "SEED_CONDITIONS) -> recovery per seed and its mean")
     ap.add_argument("--timing", type=int, default=0, metavar="N",
                     help="only time plan() and estimate_full() on N first-step estimates")
     args = ap.parse_args(argv)
     scenarios = args.scenario or ["paper", "beyond_edge"]
-    conditions = args.condition or DEFAULT_CONDITIONS
+    conditions = args.condition or (SEED_CONDITIONS if args.planner_seeds else
+                                    DEFAULT_CONDITIONS)
     result = {"machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
                           "python": sys.version.split()[0], "numpy": np.__version__,
                           "load_average_start": list(os.getloadavg())},
@@ -168,6 +201,11 @@ def main(argv: list[str] | None = None) -> int:
         args.out.write_text(json.dumps(result, indent=1) + "\n")
         print(f"wrote {args.out}")
         return 0
+    if args.planner_seeds:
+        with threadpool_limits(1):
+            result["results"] = seed_sweep(scenarios, args.steps or [1], args.episodes,
+                                           args.method, conditions, args.planner_seeds)
+        return write(result, args.out, started)
     with threadpool_limits(1):
         for scenario in scenarios:
             for steps in args.steps or [1, 2]:
@@ -194,12 +232,45 @@ def main(argv: list[str] | None = None) -> int:
                           f"p99 {row['plan_wall']['p99_ms']:.1f})",
                           flush=True)
                 result["results"][key] = rows
+    return write(result, args.out, started)
+
+
+def write(result: dict, out: Path, started: float) -> int:
     result["machine"]["load_average_end"] = list(os.getloadavg())
     result["seconds"] = round(time.perf_counter() - started, 1)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1) + "\n")
-    print(f"wrote {args.out} in {result['seconds']} s")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=1) + "\n")
+    print(f"wrote {out} in {result['seconds']} s")
     return 0
+
+
+def seed_sweep(scenarios: list[str], steps_list: list[int], episodes: int, method: str,
+               conditions: list[str], seeds: int) -> dict:
+    """Oracle recovery of each condition with planner seeds 0..seeds-1 (the oracle with the
+    default seed, as in the main table), their mean and the planning CPU p50 per seed."""
+    out: dict = {}
+    for scenario in scenarios:
+        for steps in steps_list:
+            key = f"{scenario} {steps} step"
+            oracle = run_condition(scenario, steps, episodes, "oracle",
+                                   PlannerConfig(objective="mean"))["mean_improvement"]
+            rows: dict = {"oracle_mean_improvement": oracle}
+            for name in conditions:
+                fields = dict(CONDITIONS[name])
+                modes = fields.pop("modes", 8)
+                recovery, cpu = [], []
+                for seed in range(seeds):
+                    row = run_condition(scenario, steps, episodes, method,
+                                        PlannerConfig(seed=seed, **fields), modes)
+                    recovery.append(row["mean_improvement"] / oracle)
+                    cpu.append(row["plan_cpu"]["p50_ms"])
+                rows[f"{method} {name}"] = {"recovery": recovery,
+                                            "mean_recovery": float(np.mean(recovery)),
+                                            "plan_cpu_p50_ms": cpu}
+                print(f"{key:22s} {name:40s} recovery " + " ".join(f"{r:.3f}" for r in recovery)
+                      + f" mean {np.mean(recovery):.3f}", flush=True)
+            out[key] = rows
+    return out
 
 
 if __name__ == "__main__":
