@@ -65,6 +65,8 @@ def measure(method: str, episodes: int, steps: int, transports: str | None,
             domain: str, runner_on_robot: bool = True) -> dict:
     params = with_overrides(load_params(), episodes=episodes, steps=steps, seed=0, method=method)
     node_params(params, RUNNER)["progress"] = False
+    # The estimates as they crossed the wire, posterior modes included, for the byte counts.
+    node_params(params, RUNNER)["record_modes"] = True
     with tempfile.TemporaryDirectory() as tmp, HostPair.create() as pair:
         write_params(params, Path(tmp) / "params.yaml")
         out = Path(tmp) / "run"

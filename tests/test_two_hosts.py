@@ -48,6 +48,8 @@ def test_graph_over_two_hosts_equals_one_host(hosts, tmp_path):
     params = with_overrides(load_params(), episodes=EPISODES, steps=STEPS, seed=SEED,
                             method="gaussian", num_candidates=200)
     node_params(params, RUNNER)["progress"] = False
+    # The estimates as they crossed the wire, posterior modes included, for the byte counts.
+    node_params(params, RUNNER)["record_modes"] = True
     params_file = tmp_path / "params.yaml"
     write_params(params, params_file)
 
