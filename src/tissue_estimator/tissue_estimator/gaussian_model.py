@@ -61,16 +61,47 @@ class GaussianModel:
     config: dict[str, Any] = field(default_factory=dict)
     info: dict[str, Any] = field(default_factory=dict)
 
+    def tensors(self) -> dict[str, np.ndarray]:
+        """The model's arrays, float64, by their names in a model file (``TENSORS``)."""
+        arrays = {"prior.mean": self.prior.mean, "prior.factor": self.prior.factor,
+                  "prior.residual": self.prior.residual,
+                  "process_noise.bin_edges": self.process_noise.bin_edges,
+                  "process_noise.profile": self.process_noise.profile}
+        return {k: np.ascontiguousarray(v, dtype=np.float64) for k, v in arrays.items()}
+
+    def metadata(self) -> dict[str, str]:
+        """The model's other fields as model-file metadata strings."""
+        return {"config": json.dumps(self.config, sort_keys=True),
+                "info": json.dumps(self.info, sort_keys=True),
+                "covariance_scale": repr(float(self.covariance_scale))}
+
     def save(self, path: str | Path) -> None:
-        tensors = {"prior.mean": self.prior.mean, "prior.factor": self.prior.factor,
-                   "prior.residual": self.prior.residual,
-                   "process_noise.bin_edges": self.process_noise.bin_edges,
-                   "process_noise.profile": self.process_noise.profile}
-        tensors = {k: np.ascontiguousarray(v, dtype=np.float64) for k, v in tensors.items()}
-        metadata = {"format": FORMAT, "config": json.dumps(self.config, sort_keys=True),
-                    "info": json.dumps(self.info, sort_keys=True),
-                    "covariance_scale": repr(float(self.covariance_scale))}
-        write_model_file(path, tensors, metadata)
+        write_model_file(path, self.tensors(), {"format": FORMAT, **self.metadata()})
+
+
+TENSORS = ("prior.mean", "prior.factor", "prior.residual", "process_noise.bin_edges",
+           "process_noise.profile")
+"""The names of ``GaussianModel.tensors``; a residual_mlp file holds them prefixed."""
+
+
+def gaussian_from_parts(tensors: dict[str, np.ndarray], metadata: dict[str, str]) -> GaussianModel:
+    """The model of ``GaussianModel.tensors`` and ``.metadata`` (``info`` may be missing),
+    checked; KeyError, ValueError (naming what is wrong) otherwise."""
+    prior = GaussianPrior(mean=tensors["prior.mean"], factor=tensors["prior.factor"],
+                          residual=tensors["prior.residual"])
+    noise = ProcessNoise(bin_edges=tensors["process_noise.bin_edges"],
+                         profile=tensors["process_noise.profile"])
+    scale = float(metadata["covariance_scale"])
+    dim = 2 * NUM_VERTICES
+    if prior.mean.shape != (dim,) or prior.factor.ndim != 2 or prior.factor.shape[0] != dim \
+            or prior.residual.shape != (dim,):
+        raise ValueError("prior tensors have inconsistent shapes")
+    if noise.bin_edges.shape != (noise.profile.size + 1,):
+        raise ValueError("process noise tensors have inconsistent shapes")
+    if not (np.isfinite(prior.factor).all() and (prior.residual > 0).all() and scale > 0):
+        raise ValueError("non-finite factor, non-positive residual or scale")
+    return GaussianModel(prior, noise, scale, json.loads(metadata["config"]),
+                         json.loads(metadata.get("info", "{}")))
 
 
 def load_gaussian(path: str | Path) -> GaussianModel:
@@ -80,21 +111,7 @@ def load_gaussian(path: str | Path) -> GaussianModel:
         raise FileNotFoundError(f"model file {path} does not exist")
     try:
         tensors, metadata = read_model_file(path, FORMAT)
-        prior = GaussianPrior(mean=tensors["prior.mean"], factor=tensors["prior.factor"],
-                              residual=tensors["prior.residual"])
-        noise = ProcessNoise(bin_edges=tensors["process_noise.bin_edges"],
-                             profile=tensors["process_noise.profile"])
-        scale = float(metadata["covariance_scale"])
-        dim = 2 * NUM_VERTICES
-        if prior.mean.shape != (dim,) or prior.factor.ndim != 2 or prior.factor.shape[0] != dim \
-                or prior.residual.shape != (dim,):
-            raise ValueError("prior tensors have inconsistent shapes")
-        if noise.bin_edges.shape != (noise.profile.size + 1,):
-            raise ValueError("process noise tensors have inconsistent shapes")
-        if not (np.isfinite(prior.factor).all() and (prior.residual > 0).all() and scale > 0):
-            raise ValueError("non-finite factor, non-positive residual or scale")
-        model = GaussianModel(prior, noise, scale, json.loads(metadata["config"]),
-                              json.loads(metadata.get("info", "{}")))
+        model = gaussian_from_parts(tensors, metadata)
     except Exception as err:  # safetensors, JSON and key errors all mean "not a usable model"
         raise ValueError(f"model file {path} is corrupt or not a gaussian model: "
                          f"{type(err).__name__}: {err}") from err

@@ -42,8 +42,9 @@ from tissue_sim.observation import NOISE_STD, NUM_OBSERVED, Observation
 
 from .model_file import read_model_file, write_model_file
 from .estimate import Estimate, check_indices, propagate_pull
-from .gaussian import STATE_DIM, Belief, GaussianPrior, ProcessNoise, condition
-from .gaussian_model import GaussianModel
+from .gaussian import STATE_DIM, Belief, GaussianPrior, condition
+from .gaussian_model import TENSORS as GAUSSIAN_TENSORS
+from .gaussian_model import GaussianModel, gaussian_from_parts
 
 FORMAT = "tissue_estimator.residual_mlp/1"
 CHANNELS = 3
@@ -54,8 +55,8 @@ VERTEX_FEATURES = NUM_VERTICES * CHANNELS
 EXTRA_FEATURES = 2
 """log(noise_std / NOISE_STD), num_observed / NUM_OBSERVED."""
 LAYERS = ("mlp.0", "mlp.2", "mlp.4")
-_GAUSSIAN_KEYS = ("prior.mean", "prior.factor", "prior.residual", "process_noise.bin_edges",
-                  "process_noise.profile")
+GAUSSIAN = "gaussian."
+"""The prefix of the gaussian model's tensors and metadata in a residual_mlp file."""
 
 
 def movable_mask() -> np.ndarray:
@@ -113,19 +114,13 @@ class ResidualModel:
     info: dict[str, Any] = field(default_factory=dict)
 
     def save(self, path: str | Path) -> None:
-        g = self.gaussian
-        tensors = {"gaussian.prior.mean": g.prior.mean, "gaussian.prior.factor": g.prior.factor,
-                   "gaussian.prior.residual": g.prior.residual,
-                   "gaussian.process_noise.bin_edges": g.process_noise.bin_edges,
-                   "gaussian.process_noise.profile": g.process_noise.profile}
-        tensors = {k: np.ascontiguousarray(v, dtype=np.float64) for k, v in tensors.items()}
+        # The gaussian model's own fields, prefixed "gaussian.".
+        tensors = {f"{GAUSSIAN}{k}": v for k, v in self.gaussian.tensors().items()}
         tensors.update({k: np.ascontiguousarray(v, dtype=np.float32)
                         for k, v in self.weights.items()})
         metadata = {"format": FORMAT, "config": json.dumps(self.config, sort_keys=True),
                     "info": json.dumps(self.info, sort_keys=True),
-                    "gaussian.config": json.dumps(g.config, sort_keys=True),
-                    "gaussian.info": json.dumps(g.info, sort_keys=True),
-                    "gaussian.covariance_scale": repr(float(g.covariance_scale))}
+                    **{f"{GAUSSIAN}{k}": v for k, v in self.gaussian.metadata().items()}}
         write_model_file(path, tensors, metadata)
 
 
@@ -136,14 +131,9 @@ def load_residual(path: str | Path) -> ResidualModel:
         raise FileNotFoundError(f"model file {path} does not exist")
     try:
         tensors, metadata = read_model_file(path, FORMAT)
-        g = {k: tensors.pop(f"gaussian.{k}") for k in _GAUSSIAN_KEYS}
-        prior = GaussianPrior(mean=g["prior.mean"], factor=g["prior.factor"],
-                              residual=g["prior.residual"])
-        noise = ProcessNoise(bin_edges=g["process_noise.bin_edges"],
-                             profile=g["process_noise.profile"])
-        gaussian = GaussianModel(prior, noise, float(metadata["gaussian.covariance_scale"]),
-                                 json.loads(metadata["gaussian.config"]),
-                                 json.loads(metadata.get("gaussian.info", "{}")))
+        gaussian = gaussian_from_parts(
+            {k: tensors.pop(f"{GAUSSIAN}{k}") for k in GAUSSIAN_TENSORS},
+            {k.removeprefix(GAUSSIAN): v for k, v in metadata.items() if k.startswith(GAUSSIAN)})
         weights = {f"{layer}.{kind}": tensors.pop(f"{layer}.{kind}")
                    for layer in LAYERS for kind in ("weight", "bias")}
         config = json.loads(metadata["config"])
@@ -156,13 +146,8 @@ def load_residual(path: str | Path) -> ResidualModel:
 
 
 def _check(gaussian: GaussianModel, weights: dict[str, np.ndarray], config: dict[str, Any]) -> None:
-    prior = gaussian.prior
-    if prior.mean.shape != (STATE_DIM,) or prior.factor.ndim != 2 \
-            or prior.factor.shape[0] != STATE_DIM or prior.residual.shape != (STATE_DIM,):
-        raise ValueError("prior tensors have inconsistent shapes")
-    if not ((prior.residual > 0).all() and np.isfinite(prior.factor).all()):
-        raise ValueError("non-finite factor or non-positive residual")
-    width = num_inputs(prior.rank)
+    """The MLP's layers and scales (``gaussian_from_parts`` checked the gaussian model)."""
+    width = num_inputs(gaussian.prior.rank)
     for layer in LAYERS:
         w, b = weights[f"{layer}.weight"], weights[f"{layer}.bias"]
         if w.ndim != 2 or w.shape[1] != width or b.shape != (w.shape[0],):
