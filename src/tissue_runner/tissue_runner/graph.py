@@ -82,15 +82,8 @@ def run_graph(params: dict[str, Any], output: Path, quiet: bool = False,
                 pump = threading.Thread(target=_pump, args=(procs[role].stdout, role), daemon=True)
                 pump.start()
                 pumps.append(pump)
-        watched = [procs["runner"]] if "runner" in procs else list(procs.values())
-        while all(proc.poll() is None for proc in watched):
-            if stop is not None and stop.is_set():
-                return 130
-            try:
-                watched[0].wait(timeout=0.5)
-            except subprocess.TimeoutExpired:
-                pass
-        return next(proc.returncode for proc in watched if proc.returncode is not None)
+        return wait_for_exit([procs["runner"]] if "runner" in procs else list(procs.values()),
+                             stop)
     except KeyboardInterrupt:
         return 130
     finally:
@@ -109,6 +102,19 @@ def run_graph(params: dict[str, Any], output: Path, quiet: bool = False,
         finally:
             for sig, handler in saved.items():
                 signal.signal(sig, handler)
+
+
+def wait_for_exit(watched: list[subprocess.Popen], stop: threading.Event | None = None) -> int:
+    """Wait until one of ``watched`` exits and return its exit code; 130 as soon as ``stop``
+    is set (the processes are left running: the caller stops them)."""
+    while all(proc.poll() is None for proc in watched):
+        if stop is not None and stop.is_set():
+            return 130
+        try:
+            watched[0].wait(timeout=0.5)
+        except subprocess.TimeoutExpired:
+            pass
+    return next(proc.returncode for proc in watched if proc.returncode is not None)
 
 
 def recover_bag(bag: Path) -> None:

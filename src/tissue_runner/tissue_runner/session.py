@@ -23,7 +23,7 @@ import yaml
 
 from tissue_estimator.fusion import DEFAULT_FUSE_PULLS
 
-from .graph import node_command, recover_bag, stop_process, stop_processes
+from .graph import node_command, recover_bag, stop_process, stop_processes, wait_for_exit
 from .params import (ESTIMATOR, PARAMS_FILE, PLANNER, RUNNER, SIM, Params, consistent,
                      format_node_parameter, node_params, node_value, write_params)
 from .study import DEFAULT_OBJECTIVE
@@ -115,14 +115,7 @@ class Session:
         runner = subprocess.Popen(node_command("runner", params_file), start_new_session=True,
                                   env=self._env, stdout=runner_output, stderr=runner_output)
         try:
-            while runner.poll() is None:
-                if stop is not None and stop.is_set():
-                    return 130
-                try:
-                    runner.wait(timeout=0.5)
-                except subprocess.TimeoutExpired:
-                    pass
-            return runner.returncode
+            return wait_for_exit([runner], stop)
         finally:
             stop_process(runner)
             recover_bag(output / "bag")
