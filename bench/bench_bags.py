@@ -22,12 +22,12 @@ from rosbags.highlevel import AnyReader
 
 from tissue_estimator.estimators import METHODS, make_estimator
 
+from tissue_contract.topics import MARKERS_TOPIC, OBSERVATION_TOPIC, resolve
 from tissue_runner.experiment import machine
 from tissue_runner.graph import load_params, run_graph
 from tissue_runner.metrics import load_metrics
 from tissue_runner.recorder import TYPESTORE, BagRecorder
 from tissue_runner.study import PAPER_METHOD, SCENARIO_ORDER, conditions
-from tissue_sim.topics import MARKERS_TOPIC, OBSERVATION_TOPIC, resolve
 
 MARKERS, OBSERVATION = resolve(MARKERS_TOPIC), resolve(OBSERVATION_TOPIC)
 

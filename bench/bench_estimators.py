@@ -33,16 +33,16 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from estimator_timing import latency_fused, latency_in_process, latency_node
-from tissue_estimator.estimators import (METHODS, LatentEstimator, default_model_path,
-                                         make_estimator)
+from tissue_contract.observation import Observation
+from tissue_estimator.estimators import METHODS, LatentEstimator, default_model_path, make_estimator
 from tissue_estimator.gaussian import observed_coordinates
 from tissue_estimator.gaussian_model import STREAM_PRIOR, inside_ellipse, load_gaussian
 from tissue_estimator.model import load_model
 from tissue_estimator.pca import MapSolver
 from tissue_estimator.rollouts import rollouts
 from tissue_estimator.train import per_vertex_rmse
-from tissue_sim.observation import NOISE_STD, NUM_OBSERVED, Observation, observe
-from tissue_sim.scenarios import SCENARIOS, get_scenario, sample_states
+from tissue_model.observation import NOISE_STD, NUM_OBSERVED, observe
+from tissue_model.scenarios import SCENARIOS, get_scenario, sample_states
 
 REPO = Path(__file__).resolve().parents[1]
 BENCH_STREAM = 7001  # disjoint from every stream tissue-train draws from

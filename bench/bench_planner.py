@@ -26,10 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
+from tissue_model.exposure import exposure, exposure_batch_pixelwise
+from tissue_model.physics import pull, pull_batch
+from tissue_model.scenarios import SCENARIOS, make_episode
 from tissue_planner.planner import Planner, PlannerConfig
-from tissue_sim.exposure import exposure, exposure_batch_pixelwise
-from tissue_sim.physics import pull, pull_batch
-from tissue_sim.scenarios import SCENARIOS, make_episode
 
 RESULTS = Path(__file__).resolve().parent / "results"
 CANDIDATES = (200, 2000)

@@ -31,15 +31,16 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from tissue_contract.grid import NUM_VERTICES
 from tissue_estimator.estimators import make_estimator
+from tissue_model.exposure import exposure, exposure_batch_planar
+from tissue_model.grasp import GRASP_TOLERANCE
+from tissue_model.observation import observe
+from tissue_model.physics import LinearPulls
+from tissue_model.scenarios import get_scenario, make_episode, observation_rng
 from tissue_planner.planner import Planner, PlannerConfig
-from tissue_planner.uncertainty import Samples, draw_samples, miss_flags, sample_gains, sample_meshes
-from tissue_sim.exposure import exposure, exposure_batch_planar
-from tissue_sim.grid import NUM_VERTICES
-from tissue_sim.observation import observe
-from tissue_sim.physics import LinearPulls
-from tissue_sim.scenarios import get_scenario, make_episode, observation_rng
-from tissue_sim.world import GRASP_TOLERANCE
+from tissue_planner.uncertainty import (Samples, draw_samples, miss_flags, sample_gains,
+                                        sample_meshes)
 
 RESULTS = Path(__file__).resolve().parent / "results"
 SAMPLES = 16

@@ -27,6 +27,7 @@ from pathlib import Path
 from threadpoolctl import threadpool_limits
 
 from tissue_estimator.estimators import make_estimator
+from tissue_model.scenarios import get_scenario
 from tissue_planner.planner import Planner, PlannerConfig
 from tissue_runner.experiment import machine
 from tissue_runner.graph import load_params, run_graph
@@ -34,7 +35,6 @@ from tissue_runner.inprocess import run_inprocess
 from tissue_runner.latency import stage_samples, summarise_stages
 from tissue_runner.metrics import load_metrics
 from tissue_runner.steplog import StepLog
-from tissue_sim.scenarios import get_scenario
 
 
 def graph_run(episodes: int, steps: int, method: str, candidates: int, scenario: str) -> dict:

@@ -41,9 +41,9 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from tissue_estimator.estimators import make_estimator
+from tissue_model.scenarios import get_scenario
 from tissue_planner.planner import Planner, PlannerConfig
 from tissue_runner.inprocess import run_inprocess
-from tissue_sim.scenarios import get_scenario
 
 RESULTS = Path(__file__).resolve().parent / "results"
 CONDITIONS = {  # name -> PlannerConfig fields, and "modes": the estimator's posterior_modes (8)
@@ -124,9 +124,9 @@ def timing(scenarios: list[str], count: int) -> dict:
     scenario (nothing else running in this process): plan() per config, estimate_full() with and
     without modes, and the bytes of one /tissue/mesh_estimate."""
     from builtin_interfaces.msg import Time
-    from tissue_sim.codecs import encode_mesh
-    from tissue_sim.observation import observe
-    from tissue_sim.scenarios import make_episode, observation_rng
+    from tissue_contract.codecs import encode_mesh
+    from tissue_model.observation import observe
+    from tissue_model.scenarios import make_episode, observation_rng
 
     out: dict = {}
     for scenario in scenarios:

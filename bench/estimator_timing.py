@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from tissue_contract.observation import Observation
 from tissue_estimator.estimators import make_estimator
 from tissue_estimator.rollouts import Rollouts
-from tissue_sim.observation import Observation
 
 
 def percentiles(samples: list[float], scale: float, unit: str) -> dict:
@@ -78,8 +78,8 @@ def latency_node(methods: list[str], observations: list[Observation], truths: np
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import PointCloud2
 
-    from tissue_sim import interfaces as ifc
-    from tissue_sim.codecs import encode_mesh, encode_observation, ns_to_stamp, stamp_to_ns
+    from tissue_contract import qos, topics
+    from tissue_contract.codecs import encode_mesh, encode_observation, ns_to_stamp, stamp_to_ns
 
     exe = str(Path(sys.executable).parent / "tissue-estimator")
     context = rclpy.Context()
@@ -87,13 +87,13 @@ def latency_node(methods: list[str], observations: list[Observation], truths: np
     node = rclpy.create_node("bench_estimators", context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    obs_pub = node.create_publisher(PointCloud2, ifc.OBSERVATION_TOPIC, ifc.RELIABLE)
-    mesh_pub = node.create_publisher(PointCloud2, ifc.MESH_TRUE_TOPIC, ifc.RELIABLE)
+    obs_pub = node.create_publisher(PointCloud2, topics.OBSERVATION_TOPIC, qos.reliable())
+    mesh_pub = node.create_publisher(PointCloud2, topics.MESH_TRUE_TOPIC, qos.reliable())
     received: dict[int, int] = {}
     node.create_subscription(
-        PointCloud2, ifc.MESH_ESTIMATE_TOPIC,
+        PointCloud2, topics.MESH_ESTIMATE_TOPIC,
         lambda m: received.setdefault(stamp_to_ns(m.header.stamp), time.perf_counter_ns()),
-        ifc.RELIABLE)
+        qos.reliable())
 
     def spin_until(done, timeout: float) -> bool:
         deadline = time.monotonic() + timeout
@@ -111,7 +111,7 @@ def latency_node(methods: list[str], observations: list[Observation], truths: np
                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             try:
                 if not spin_until(lambda: obs_pub.get_subscription_count() > 0
-                                  and node.count_publishers(ifc.MESH_ESTIMATE_TOPIC) > 0, 30):
+                                  and node.count_publishers(topics.MESH_ESTIMATE_TOPIC) > 0, 30):
                     raise RuntimeError(f"tissue-estimator ({method}) did not join the graph")
                 time.sleep(0.5)  # let discovery settle before timing
                 samples, lost = [], 0
@@ -139,7 +139,7 @@ def latency_node(methods: list[str], observations: list[Observation], truths: np
                 except subprocess.TimeoutExpired:
                     proc.kill()
                     proc.wait()
-            while node.count_publishers(ifc.MESH_ESTIMATE_TOPIC) > 0:
+            while node.count_publishers(topics.MESH_ESTIMATE_TOPIC) > 0:
                 executor.spin_once(timeout_sec=0.05)
     finally:
         executor.shutdown()

@@ -13,7 +13,8 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-for pkg in ("tissue_sim", "tissue_estimator", "tissue_planner", "tissue_runner"):
+for pkg in ("tissue_contract", "tissue_model", "tissue_sim", "tissue_estimator", "tissue_planner",
+            "tissue_runner"):
     sys.path.insert(0, str(REPO / "src" / pkg))
 
 # Isolate this run's DDS traffic before rclpy is imported anywhere: a domain of its own and

@@ -13,12 +13,12 @@ import pytest
 from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader, AnyReaderError
 
+from tissue_contract.codecs import stamp_to_ns
 from tissue_runner.metrics import load_metrics
 from tissue_runner.recorder import TYPESTORE, BagRecorder
 from tissue_runner.reindex import reindex
 from tissue_runner.report.load import exposures_from_log
 from tissue_runner.steplog import StepLog
-from tissue_sim.codecs import stamp_to_ns
 
 from conftest import executable
 

@@ -6,12 +6,12 @@ import pytest
 from nav_msgs.msg import Path
 from sensor_msgs.msg import PointField
 
-from tissue_sim.codecs import (MessageError, decode_mesh, decode_observation, decode_pull,
-                               decode_target, encode_mesh, encode_observation, encode_pull,
-                               encode_target, ns_to_stamp, stamp_to_ns)
-from tissue_sim.grid import REFERENCE, vertex_index
-from tissue_sim.observation import Observation
-from tissue_sim.scenarios import get_scenario
+from tissue_contract.codecs import (MessageError, decode_mesh, decode_observation, decode_pull,
+                                    decode_target, encode_mesh, encode_observation, encode_pull,
+                                    encode_target, ns_to_stamp, stamp_to_ns)
+from tissue_contract.grid import REFERENCE, vertex_index
+from tissue_contract.observation import Observation
+from tissue_model.scenarios import get_scenario
 from tissue_sim.world import PullBudgetSpent, PullRejected, SheetWorld
 
 STAMP = ns_to_stamp(1_234_567_890_123)
@@ -160,8 +160,8 @@ def test_world_rewind_repeats_an_episode_exactly():
 
 
 def test_without_modes_keeps_mean_and_covariance_bit_for_bit():
-    from tissue_sim.codecs import (decode_mesh_covariance, decode_mesh_modes, encode_mesh,
-                                   ns_to_stamp, without_modes)
+    from tissue_contract.codecs import (decode_mesh_covariance, decode_mesh_modes, encode_mesh,
+                                        ns_to_stamp, without_modes)
 
     rng = np.random.default_rng(3)
     mesh = rng.normal(size=(30, 30, 2)).astype(np.float32)

@@ -11,7 +11,8 @@ import pytest
 
 from conftest import REPO
 
-ENTRY_POINTS = {"tissue_sim": ["tissue-sim"], "tissue_estimator": ["tissue-estimator", "tissue-train"],
+ENTRY_POINTS = {"tissue_contract": [], "tissue_model": [], "tissue_sim": ["tissue-sim"],
+                "tissue_estimator": ["tissue-estimator", "tissue-train"],
                 "tissue_planner": ["tissue-planner"],
                 "tissue_runner": ["tissue-runner", "tissue-graph", "tissue-replay", "tissue-experiment",
                                   "tissue-report"]}

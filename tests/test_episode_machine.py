@@ -8,15 +8,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tissue_contract.codecs import ResetReply, encode_reset_reply
+from tissue_contract.grid import REFERENCE
+from tissue_contract.topics import MESH_ESTIMATE_TOPIC, RESET_SERVICE
+from tissue_model.exposure import exposure
+from tissue_model.scenarios import get_scenario
 from tissue_runner.episode import EpisodeMachine, Expected, GraphConflict, Phase, Silence
 from tissue_runner.loop import FailurePolicy, exit_status, run_episodes
 from tissue_runner.metrics import EpisodeRecord, RunInfo
 from tissue_runner.steplog import StepLog
-from tissue_sim.codecs import ResetReply, encode_reset_reply
-from tissue_sim.exposure import exposure
-from tissue_sim.grid import REFERENCE
-from tissue_sim.scenarios import get_scenario
-from tissue_sim.topics import MESH_ESTIMATE_TOPIC, RESET_SERVICE
 
 TARGET = get_scenario("paper").target
 EXPECTED = Expected(seed=4, scenario="paper", pulls_per_episode=2)

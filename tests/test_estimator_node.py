@@ -12,17 +12,17 @@ import pytest
 from sensor_msgs.msg import PointCloud2, PointField
 from std_srvs.srv import Trigger
 
+from tissue_contract import qos, topics
 from tissue_estimator.estimators import METHODS, default_model_path
-from tissue_sim import interfaces as ifc
 from nav_msgs.msg import Path
 
-from tissue_estimator.fusion import FusionTracker
+from tissue_contract.codecs import (MessageError, decode_mesh, decode_mesh_covariance,
+                                    decode_observation, encode_observation, encode_pull,
+                                    ns_to_stamp, stamp_to_ns)
+from tissue_contract.grid import REFERENCE
+from tissue_contract.observation import Observation
 from tissue_estimator.estimators import make_estimator
-from tissue_sim.codecs import (MessageError, decode_mesh, decode_mesh_covariance,
-                               decode_observation, encode_observation, encode_pull, ns_to_stamp,
-                               stamp_to_ns)
-from tissue_sim.grid import REFERENCE
-from tissue_sim.observation import Observation
+from tissue_estimator.fusion import FusionTracker
 
 
 def _good(n: int = 8, stamp_ns: int = 1) -> PointCloud2:
@@ -133,17 +133,17 @@ def test_every_method_answers_every_observation_and_survives_malformed_clouds(
     sim = start_node("tissue-sim", "--ros-args", "-p", "seed:=5", "-p", "scenario:=beyond_edge")
     nodes = {m: _start_estimator(start_node, tmp_path / m, "-p", f"method:={m}",
                                  "-p", "scenario:=beyond_edge", "-r", f"__node:=estimator_{m}",
-                                 "-r", f"{ifc.MESH_ESTIMATE_TOPIC}:={_estimate_topic(m)}")
+                                 "-r", f"{topics.MESH_ESTIMATE_TOPIC}:={_estimate_topic(m)}")
              for m in METHODS}
     observations: list[PointCloud2] = []
     truths: list[PointCloud2] = []
     estimates: dict[str, list[PointCloud2]] = {m: [] for m in METHODS}
     node = client.node
-    node.create_subscription(PointCloud2, ifc.OBSERVATION_TOPIC, observations.append, ifc.RELIABLE)
-    node.create_subscription(PointCloud2, ifc.MESH_TRUE_TOPIC, truths.append, ifc.RELIABLE)
+    node.create_subscription(PointCloud2, topics.OBSERVATION_TOPIC, observations.append, qos.reliable())
+    node.create_subscription(PointCloud2, topics.MESH_TRUE_TOPIC, truths.append, qos.reliable())
     for m in METHODS:
-        node.create_subscription(PointCloud2, _estimate_topic(m), estimates[m].append, ifc.RELIABLE)
-    bad_pub = node.create_publisher(PointCloud2, ifc.OBSERVATION_TOPIC, ifc.RELIABLE)
+        node.create_subscription(PointCloud2, _estimate_topic(m), estimates[m].append, qos.reliable())
+    bad_pub = node.create_publisher(PointCloud2, topics.OBSERVATION_TOPIC, qos.reliable())
 
     # Wait until every estimator has joined the graph (subscribed to observations); this
     # client's own observation subscription matches bad_pub too, hence the + 1.
@@ -157,7 +157,7 @@ def test_every_method_answers_every_observation_and_survives_malformed_clouds(
 
     def reset_and_collect() -> int:
         before = len(observations)
-        assert client.call(Trigger, ifc.RESET_SERVICE).success
+        assert client.call(Trigger, topics.RESET_SERVICE).success
         client.spin_until(lambda: len(observations) > before, 20, "observation")
         stamp = stamp_to_ns(observations[-1].header.stamp)
         client.spin_until(lambda: all(any(stamp_to_ns(e.header.stamp) == stamp for e in estimates[m])
@@ -232,20 +232,20 @@ def test_fusion_over_dds_equals_the_tracker_and_survives_bad_pulls(start_node, c
     nodes = {fuse: _start_estimator(start_node, tmp_path / str(fuse), "-p", "method:=gaussian",
                                     "-p", "scenario:=beyond_edge", "-p", f"fuse_pulls:={fuse}",
                                     "-r", f"__node:=estimator_{fuse}",
-                                    "-r", f"{ifc.MESH_ESTIMATE_TOPIC}:=/test/estimate_{fuse}")
+                                    "-r", f"{topics.MESH_ESTIMATE_TOPIC}:=/test/estimate_{fuse}")
              for fuse in ("true", "false")}
     node = client.node
     observations: list[PointCloud2] = []
     estimates: dict[str, list[PointCloud2]] = {f: [] for f in nodes}
-    node.create_subscription(PointCloud2, ifc.OBSERVATION_TOPIC, observations.append, ifc.RELIABLE)
+    node.create_subscription(PointCloud2, topics.OBSERVATION_TOPIC, observations.append, qos.reliable())
     for f in nodes:
         node.create_subscription(PointCloud2, f"/test/estimate_{f}", estimates[f].append,
-                                 ifc.RELIABLE)
-    commands = node.create_publisher(Path, ifc.PULL_COMMAND_TOPIC, ifc.RELIABLE)
-    fake_executed = node.create_publisher(Path, ifc.PULL_EXECUTED_TOPIC, ifc.RELIABLE)
+                                 qos.reliable())
+    commands = node.create_publisher(Path, topics.PULL_COMMAND_TOPIC, qos.reliable())
+    fake_executed = node.create_publisher(Path, topics.PULL_EXECUTED_TOPIC, qos.reliable())
     # A probe publisher on the observation topic: once it has matched both estimators, the
     # simulator's (discovered at about the same time) has too, give or take a moment.
-    probe = node.create_publisher(PointCloud2, ifc.OBSERVATION_TOPIC, ifc.RELIABLE)
+    probe = node.create_publisher(PointCloud2, topics.OBSERVATION_TOPIC, qos.reliable())
     client.spin_until(lambda: fake_executed.get_subscription_count() >= 1
                       and commands.get_subscription_count() >= 1
                       and probe.get_subscription_count() >= 3
@@ -257,7 +257,7 @@ def test_fusion_over_dds_equals_the_tracker_and_survives_bad_pulls(start_node, c
         client.spin_until(lambda: all(len(estimates[f]) >= count for f in nodes), 40,
                           f"{count} estimate(s) from both")
 
-    assert client.call(Trigger, ifc.RESET_SERVICE).success
+    assert client.call(Trigger, topics.RESET_SERVICE).success
     answered(1)
     first = observations[-1]
     grasp = decode_mesh(estimates["true"][-1])[25, 15].astype(np.float64)
@@ -284,7 +284,7 @@ def test_fusion_over_dds_equals_the_tracker_and_survives_bad_pulls(start_node, c
         plain, make_estimator("gaussian", "beyond_edge").estimate(decode_observation(second).observation))
 
     # A reset: back to the prior for both.
-    assert client.call(Trigger, ifc.RESET_SERVICE).success
+    assert client.call(Trigger, topics.RESET_SERVICE).success
     answered(3)
     np.testing.assert_array_equal(decode_mesh(estimates["true"][-1]),
                                   decode_mesh(estimates["false"][-1]))

@@ -8,14 +8,16 @@ import numpy as np
 import pytest
 import torch
 
+from tissue_contract.grid import NUM_VERTICES, REFERENCE, SPACING
+from tissue_contract.observation import Observation
 from tissue_estimator import losses
 from tissue_estimator.estimators import METHODS, Estimator, default_model_path, make_estimator
 from tissue_estimator.model import LearnedInference, encode_batch, load_model
 from tissue_estimator.pca import MapSolver, fit_pca
-from tissue_estimator.train import LatentNet, TrainConfig, main as train_main, per_vertex_rmse, train
-from tissue_sim.grid import NUM_VERTICES, REFERENCE, SPACING
-from tissue_sim.observation import Observation, observe, observe_batch
-from tissue_sim.scenarios import SCENARIOS, get_scenario, sample_states
+from tissue_estimator.train import (LatentNet, TrainConfig, main as train_main, per_vertex_rmse,
+                                    train)
+from tissue_model.observation import observe, observe_batch
+from tissue_model.scenarios import SCENARIOS, get_scenario, sample_states
 
 H = SPACING  # reference edge length, 1/29
 NUM_EDGES = 2 * 30 * 29

@@ -6,18 +6,19 @@ import numpy as np
 import pytest
 from sensor_msgs.msg import PointField
 
+from tissue_contract.codecs import (COVARIANCE_FIELDS, MessageError, decode_mesh,
+                                    decode_mesh_covariance, encode_mesh, ns_to_stamp)
+from tissue_contract.observation import Observation
 from tissue_estimator.estimators import GaussianEstimator, make_estimator
 from tissue_estimator.fusion import FusionTracker
 from tissue_estimator.gaussian import (ZERO_PROCESS_NOISE, Belief, condition, fit_prior,
                                        observed_coordinates, propagate)
 from tissue_estimator.gaussian_model import (GaussianConfig, fit_gaussian, inside_ellipse,
                                              load_gaussian)
+from tissue_model.observation import observe_batch
+from tissue_model.physics import NOMINAL_RELAXATION, pull
+from tissue_model.scenarios import get_scenario, sample_states
 from tissue_planner.planner import Planner
-from tissue_sim.codecs import (COVARIANCE_FIELDS, MessageError, decode_mesh, decode_mesh_covariance,
-                               encode_mesh, ns_to_stamp)
-from tissue_sim.observation import Observation, observe_batch
-from tissue_sim.physics import NOMINAL_RELAXATION, pull
-from tissue_sim.scenarios import get_scenario, sample_states
 from tissue_sim.world import SheetWorld
 
 SIGMA = 0.02

@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import pytest
 
+from tissue_contract.topics import MESH_ESTIMATE_TOPIC, OBSERVATION_TOPIC, PULL_COMMAND_TOPIC
 from tissue_runner.latency import STAGES, merge_samples, stage_samples, summarise_stages
 from tissue_runner.metrics import EpisodeRecord
-from tissue_sim.topics import MESH_ESTIMATE_TOPIC, OBSERVATION_TOPIC, PULL_COMMAND_TOPIC
 
 MS = 1_000_000
 

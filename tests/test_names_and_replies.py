@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import pytest
 
-from tissue_sim import topics
-from tissue_sim.codecs import MessageError, ResetReply, decode_reset_reply, encode_reset_reply
+from tissue_contract import topics
+from tissue_contract.codecs import MessageError, ResetReply, decode_reset_reply, encode_reset_reply
 
 
 def test_reset_reply_round_trip():

@@ -68,18 +68,18 @@ def test_a_running_estimator_switches_method_and_refuses_what_it_cannot_load(sta
 def test_the_simulator_takes_pulls_per_episode_at_run_time_and_refuses_the_rest(start_node, client):
     from std_srvs.srv import Trigger
 
-    from tissue_sim import interfaces as ifc
-    from tissue_sim.codecs import decode_reset_reply
+    from tissue_contract import topics
+    from tissue_contract.codecs import decode_reset_reply
 
     start_node("tissue-sim", "--ros-args", "-p", "seed:=2")
 
     def set_one(name: str, value):
         return client.set_parameter("tissue_sim", name, value)
 
-    assert decode_reset_reply(client.call(Trigger, ifc.RESET_SERVICE).message).pulls_per_episode == 0
+    assert decode_reset_reply(client.call(Trigger, topics.RESET_SERVICE).message).pulls_per_episode == 0
     assert set_one("pulls_per_episode", 3).successful
     refused = set_one("pulls_per_episode", -1)
     assert not refused.successful and "integer >= 0" in refused.reason
     assert not set_one("seed", 5).successful  # read-only
-    reply = decode_reset_reply(client.call(Trigger, ifc.RESET_SERVICE).message)
+    reply = decode_reset_reply(client.call(Trigger, topics.RESET_SERVICE).message)
     assert (reply.episode, reply.seed, reply.pulls_per_episode) == (1, 2, 3)  # from the next reset

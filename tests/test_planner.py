@@ -6,11 +6,12 @@ import dataclasses
 import numpy as np
 import pytest
 
+from tissue_contract.grid import COLS, NUM_VERTICES, PINNED_ROW, REFERENCE, ROWS
+from tissue_contract.target import Target
+from tissue_model.exposure import exposure, exposure_batch
+from tissue_model.physics import NOMINAL_RELAXATION, pull, pull_batch
+from tissue_model.scenarios import get_scenario, make_episode
 from tissue_planner.planner import NOOP_VERTEX, PROPOSALS, Planner, PlannerConfig
-from tissue_sim.exposure import Target, exposure, exposure_batch
-from tissue_sim.grid import NUM_VERTICES, PINNED_ROW, REFERENCE, ROWS, COLS
-from tissue_sim.physics import NOMINAL_RELAXATION, pull, pull_batch
-from tissue_sim.scenarios import get_scenario, make_episode
 
 PAPER = get_scenario("paper")
 BEYOND = get_scenario("beyond_edge")

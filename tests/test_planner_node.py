@@ -7,10 +7,10 @@ from nav_msgs.msg import Path
 from sensor_msgs.msg import PointCloud2, PointField
 from std_srvs.srv import Trigger
 
+from tissue_contract import qos, topics
+from tissue_contract.codecs import decode_mesh, decode_pull, encode_mesh, ns_to_stamp, stamp_to_ns
+from tissue_model.scenarios import get_scenario
 from tissue_planner.planner import Planner, PlannerConfig
-from tissue_sim import interfaces as ifc
-from tissue_sim.codecs import decode_mesh, decode_pull, encode_mesh, ns_to_stamp, stamp_to_ns
-from tissue_sim.scenarios import get_scenario
 
 
 def malformed_meshes(good: PointCloud2) -> list[PointCloud2]:
@@ -31,12 +31,12 @@ def malformed_meshes(good: PointCloud2) -> list[PointCloud2]:
 def test_planner_node_answers_estimates_and_the_sim_applies_its_pulls(start_node, client):
     node = client.node
     meshes, pulls, targets, observations = [], [], [], []
-    mesh_sub = node.create_subscription(PointCloud2, ifc.MESH_TRUE_TOPIC, meshes.append, ifc.RELIABLE)
-    obs_sub = node.create_subscription(PointCloud2, ifc.OBSERVATION_TOPIC, observations.append,
-                                       ifc.RELIABLE)
-    node.create_subscription(Path, ifc.PULL_COMMAND_TOPIC, pulls.append, ifc.RELIABLE)
-    node.create_subscription(PolygonStamped, ifc.TARGET_TOPIC, targets.append, ifc.LATCHED)
-    estimates = node.create_publisher(PointCloud2, ifc.MESH_ESTIMATE_TOPIC, ifc.RELIABLE)
+    mesh_sub = node.create_subscription(PointCloud2, topics.MESH_TRUE_TOPIC, meshes.append, qos.reliable())
+    obs_sub = node.create_subscription(PointCloud2, topics.OBSERVATION_TOPIC, observations.append,
+                                       qos.reliable())
+    node.create_subscription(Path, topics.PULL_COMMAND_TOPIC, pulls.append, qos.reliable())
+    node.create_subscription(PolygonStamped, topics.TARGET_TOPIC, targets.append, qos.latched())
+    estimates = node.create_publisher(PointCloud2, topics.MESH_ESTIMATE_TOPIC, qos.reliable())
 
     # Before any target exists the planner drops estimates (with a warning) and stays up.
     planner = start_node("tissue-planner", "--ros-args", "-p", "seed:=5", "-p", "num_candidates:=300")
@@ -51,7 +51,7 @@ def test_planner_node_answers_estimates_and_the_sim_applies_its_pulls(start_node
     # Reset only once the simulator's publishers have matched ours (DDS discovery).
     client.spin_until(lambda: mesh_sub.get_publisher_count() and obs_sub.get_publisher_count(), 30,
                       "the simulator's publishers")
-    assert client.call(Trigger, ifc.RESET_SERVICE).success
+    assert client.call(Trigger, topics.RESET_SERVICE).success
     client.spin_until(lambda: meshes and targets and observations, 30, "first true mesh and target")
     truth = meshes[-1]
     client.spin_until(lambda: "target x [" in planner.log(), 30, "planner to receive the target")

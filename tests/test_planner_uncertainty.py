@@ -6,17 +6,18 @@ import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
 
+from tissue_contract.codecs import (MessageError, decode_mesh, decode_mesh_covariance,
+                                    decode_mesh_modes, encode_mesh)
+from tissue_contract.grid import COLS, NUM_VERTICES, REFERENCE, ROWS, SPACING, vertex_index
+from tissue_contract.target import Target
 from tissue_estimator.estimators import make_estimator
 from tissue_estimator.gaussian import _psd_cholesky
+from tissue_model.exposure import DEFAULT_RASTER, exposure
+from tissue_model.observation import observe
+from tissue_model.physics import NOMINAL_RELAXATION, nearest_vertex, pull
+from tissue_model.scenarios import get_scenario, make_episode, observation_rng
 from tissue_planner.planner import NOOP_VERTEX, Planner, PlannerConfig
 from tissue_planner.uncertainty import draw_samples, miss_flags, sample_gains
-from tissue_sim.codecs import (MessageError, decode_mesh, decode_mesh_covariance,
-                               decode_mesh_modes, encode_mesh)
-from tissue_sim.exposure import DEFAULT_RASTER, Target, exposure
-from tissue_sim.grid import COLS, NUM_VERTICES, REFERENCE, ROWS, SPACING, vertex_index
-from tissue_sim.physics import NOMINAL_RELAXATION, nearest_vertex, pull
-from tissue_sim.observation import observe
-from tissue_sim.scenarios import get_scenario, make_episode, observation_rng
 
 BEYOND = get_scenario("beyond_edge")
 PAPER = get_scenario("paper")

@@ -9,9 +9,9 @@ from nav_msgs.msg import Path as PathMsg
 from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import MarkerArray
 
+from tissue_contract import qos
+from tissue_contract.codecs import stamp_to_ns
 from tissue_runner.replay import estimate_offline, split_ros_args
-from tissue_sim import interfaces as ifc
-from tissue_sim.codecs import stamp_to_ns
 
 from conftest import executable
 from test_runner_graph import read_bag
@@ -44,7 +44,7 @@ def test_offline_re_estimation_writes_an_estimate_per_observation(recorded, tmp_
 def test_live_replay_drives_a_new_estimator(recorded, start_node, client):
     estimates: list[PointCloud2] = []
     sub = client.node.create_subscription(PointCloud2, "/replayed/estimate", estimates.append,
-                                          ifc.RELIABLE)
+                                          qos.reliable())
     estimator = start_node("tissue-estimator", "--ros-args", "-p", "method:=pca_map",
                            "-r", "/tissue/observation:=/replayed/observation",
                            "-r", "/tissue/mesh_estimate:=/replayed/estimate")
@@ -100,8 +100,8 @@ def test_replay_at_rate_10_keeps_the_order_and_loses_nothing(recorded, start_nod
     for topic, cls in RELIABLE_TOPICS.items():  # subscribed as the contract's consumers do
         client.node.create_subscription(
             cls, "/rr" + topic, lambda m, t=topic: got[t].append(stamp_to_ns(m.header.stamp)),
-            ifc.RELIABLE)
-    client.node.create_subscription(MarkerArray, "/rr/tissue/markers", markers.append, ifc.RELIABLE)
+            qos.reliable())
+    client.node.create_subscription(MarkerArray, "/rr/tissue/markers", markers.append, qos.reliable())
     replay = start_node("tissue-replay", str(recorded), "--topics", *RELIABLE_TOPICS,
                         "--remap", *[f"{t}:=/rr{t}" for t in RELIABLE_TOPICS], "--rate", "10",
                         "--markers", "--ros-args", "-r", "__ns:=/rr")

@@ -13,13 +13,13 @@ from scipy import stats
 
 from fixtures import make_report_golden
 
+from tissue_contract.codecs import encode_mesh, encode_pull, encode_target, ns_to_stamp
+from tissue_model.exposure import exposure
+from tissue_model.physics import nearest_vertex, pull
+from tissue_model.scenarios import get_scenario, make_episode
 from tissue_runner import params, report, study
 from tissue_runner.metrics import EpisodeRecord, RunInfo, write_metrics
 from tissue_runner.recorder import BagRecorder
-from tissue_sim.codecs import encode_mesh, encode_pull, encode_target, ns_to_stamp
-from tissue_sim.exposure import exposure
-from tissue_sim.physics import nearest_vertex, pull
-from tissue_sim.scenarios import get_scenario, make_episode
 
 SEED = 0
 SCENARIO = get_scenario("paper")

@@ -8,29 +8,17 @@ import numpy as np
 import pytest
 import torch
 from threadpoolctl import threadpool_limits
+from tissue_contract.observation import Observation
 from tissue_estimator.estimators import default_model_path, make_estimator
 from tissue_estimator.gaussian import condition
 from tissue_estimator.gaussian_model import inside_ellipse, load_gaussian
-from tissue_estimator.residual import (
-    ResidualEstimator,
-    ResidualInference,
-    ResidualModel,
-    encode_batch,
-    input_scale,
-    load_residual,
-    whitening,
-)
-from tissue_estimator.residual_train import (
-    OUTPUT_SCALE,
-    BatchedGaussian,
-    ResidualConfig,
-    ResidualNet,
-    dense_inputs,
-    train_residual,
-)
+from tissue_estimator.residual import (ResidualEstimator, ResidualInference, ResidualModel,
+                                       encode_batch, input_scale, load_residual, whitening)
+from tissue_estimator.residual_train import (OUTPUT_SCALE, BatchedGaussian, ResidualConfig,
+                                             ResidualNet, dense_inputs, train_residual)
 from tissue_estimator.rollouts import rollouts
-from tissue_sim.observation import Observation, observe_batch
-from tissue_sim.scenarios import get_scenario, sample_states
+from tissue_model.observation import observe_batch
+from tissue_model.scenarios import get_scenario, sample_states
 
 TINY = ResidualConfig(scenario="paper", hidden=16, epochs=2, steps_per_epoch=2, batch_size=8,
                       pool_initial=40, pool_rollouts=2, refresh_initial=5, refresh_rollouts=1,

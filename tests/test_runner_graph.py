@@ -12,12 +12,12 @@ import pytest
 from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 
+from tissue_contract.codecs import stamp_to_ns
+from tissue_contract.grid import COLS, ROWS
+from tissue_model.exposure import exposure
+from tissue_model.scenarios import get_scenario
 from tissue_runner.metrics import load_metrics
 from tissue_runner.recorder import TYPESTORE
-from tissue_sim.codecs import stamp_to_ns
-from tissue_sim.exposure import exposure
-from tissue_sim.grid import COLS, ROWS
-from tissue_sim.scenarios import get_scenario
 
 from conftest import executable
 
@@ -173,10 +173,10 @@ def test_markers_are_published_while_a_viewer_subscribes(client, tmp_path):
     first episodes may run before it has)."""
     from visualization_msgs.msg import MarkerArray
 
-    from tissue_sim import interfaces as ifc
+    from tissue_contract import qos, topics
 
     markers: list = []
-    client.node.create_subscription(MarkerArray, ifc.MARKERS_TOPIC, markers.append, ifc.RELIABLE)
+    client.node.create_subscription(MarkerArray, topics.MARKERS_TOPIC, markers.append, qos.reliable())
     cmd = [executable("tissue-graph"), "--episodes", "30", "--steps", "1", "--method", "gaussian",
            "--output", str(tmp_path / "run"), "--quiet"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)

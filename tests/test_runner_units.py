@@ -9,13 +9,13 @@ from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.highlevel import AnyReader
 from sensor_msgs.msg import PointCloud2
 
-from tissue_runner.params import consistent, load_params
+from tissue_contract.codecs import decode_mesh, encode_mesh, ns_to_stamp
+from tissue_contract.grid import REFERENCE
+from tissue_model.scenarios import get_scenario
 from tissue_runner.markers import step_markers
 from tissue_runner.metrics import EpisodeRecord, RunInfo, load_metrics, summarise, write_metrics
+from tissue_runner.params import consistent, load_params
 from tissue_runner.recorder import TYPESTORE, BagRecorder
-from tissue_sim.codecs import decode_mesh, encode_mesh, ns_to_stamp
-from tissue_sim.grid import REFERENCE
-from tissue_sim.scenarios import get_scenario
 
 
 def test_summary_of_known_records(tmp_path: Path):

@@ -4,15 +4,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tissue_sim.exposure import (Raster, Target, exposure, exposure_batch, exposure_batch_pixelwise,
-                                 exposure_batch_planar)
-from tissue_sim.grid import (COLS, NEIGHBOUR_COUNT, NUM_VERTICES, PINNED_ROW, REFERENCE, ROWS,
-                             TRIANGLES, vertex_index)
-from tissue_sim.observation import observe
-from tissue_sim.physics import (HOLD_WEIGHT, NOMINAL_RELAXATION, LinearPulls, Relaxation,
-                                patch_responses, pull, pull_batch, pull_weights,
-                                relax)
-from tissue_sim.scenarios import SCENARIOS, get_scenario, make_episode, sample_states
+from tissue_contract.grid import (COLS, NEIGHBOUR_COUNT, NUM_VERTICES, PINNED_ROW, REFERENCE, ROWS,
+                                  TRIANGLES, vertex_index)
+from tissue_contract.target import Target
+from tissue_model.exposure import (Raster, exposure, exposure_batch, exposure_batch_pixelwise,
+                                   exposure_batch_planar)
+from tissue_model.observation import observe
+from tissue_model.physics import (HOLD_WEIGHT, NOMINAL_RELAXATION, LinearPulls, Relaxation,
+                                  patch_responses, pull, pull_batch, pull_weights, relax)
+from tissue_model.scenarios import SCENARIOS, get_scenario, make_episode, sample_states
 
 FINE = Raster(600, 600)
 

@@ -7,11 +7,11 @@ from nav_msgs.msg import Path
 from sensor_msgs.msg import PointCloud2
 from std_srvs.srv import Trigger
 
-from tissue_sim import interfaces as ifc
-from tissue_sim.codecs import (decode_mesh, decode_observation, decode_target, encode_pull,
-                               stamp_to_ns)
-from tissue_sim.grid import vertex_index
-from tissue_sim.scenarios import get_scenario
+from tissue_contract import qos, topics
+from tissue_contract.codecs import (decode_mesh, decode_observation, decode_target, encode_pull,
+                                    stamp_to_ns)
+from tissue_contract.grid import vertex_index
+from tissue_model.scenarios import get_scenario
 
 from conftest import REPO
 
@@ -23,16 +23,16 @@ def test_sim_node_over_dds(start_node, client):
     observations, meshes, targets = [], [], []
     node = client.node
     # A best-effort (sensor-data) subscriber must receive observations too.
-    obs_sub = node.create_subscription(PointCloud2, ifc.OBSERVATION_TOPIC, observations.append,
-                                       ifc.SENSOR_DATA)
-    mesh_sub = node.create_subscription(PointCloud2, ifc.MESH_TRUE_TOPIC, meshes.append, ifc.RELIABLE)
-    node.create_subscription(PolygonStamped, ifc.TARGET_TOPIC, targets.append, ifc.LATCHED)
-    pulls = node.create_publisher(Path, ifc.PULL_COMMAND_TOPIC, ifc.RELIABLE)
+    obs_sub = node.create_subscription(PointCloud2, topics.OBSERVATION_TOPIC, observations.append,
+                                       qos.sensor_data())
+    mesh_sub = node.create_subscription(PointCloud2, topics.MESH_TRUE_TOPIC, meshes.append, qos.reliable())
+    node.create_subscription(PolygonStamped, topics.TARGET_TOPIC, targets.append, qos.latched())
+    pulls = node.create_publisher(Path, topics.PULL_COMMAND_TOPIC, qos.reliable())
     # Discovery: reset only once the simulator's publishers and subscriber have matched ours.
     client.spin_until(lambda: obs_sub.get_publisher_count() and mesh_sub.get_publisher_count()
                       and pulls.get_subscription_count(), 20, "the simulator's endpoints")
 
-    resp = client.call(Trigger, ifc.RESET_SERVICE)
+    resp = client.call(Trigger, topics.RESET_SERVICE)
     assert resp.success and "episode=0" in resp.message and "seed=3" in resp.message
     client.spin_until(lambda: observations and meshes and targets, 20, "first observation")
     obs = decode_observation(observations[-1]).observation
@@ -80,17 +80,17 @@ def test_next_episode_rewinds_the_next_reset_once(start_node, client):
     episode K with the same state, once; the parameter then reads -1 again."""
     start_node("tissue-sim", "--ros-args", "-p", "seed:=3")
     meshes: list[PointCloud2] = []
-    sub = client.node.create_subscription(PointCloud2, ifc.MESH_TRUE_TOPIC, meshes.append,
-                                          ifc.RELIABLE)
+    sub = client.node.create_subscription(PointCloud2, topics.MESH_TRUE_TOPIC, meshes.append,
+                                          qos.reliable())
     client.spin_until(lambda: sub.get_publisher_count(), 20, "the simulator's mesh publisher")
-    replies = [client.call(Trigger, ifc.RESET_SERVICE).message for _ in range(3)]
+    replies = [client.call(Trigger, topics.RESET_SERVICE).message for _ in range(3)]
     assert [r.split()[0] for r in replies] == ["episode=0", "episode=1", "episode=2"]
     client.spin_until(lambda: len(meshes) == 3, 20, "three first meshes")
 
     assert client.set_parameter("tissue_sim", "next_episode", 1).successful
-    assert "episode=1 " in client.call(Trigger, ifc.RESET_SERVICE).message
+    assert "episode=1 " in client.call(Trigger, topics.RESET_SERVICE).message
     assert client.get_parameter("tissue_sim", "next_episode").integer_value == -1
-    assert "episode=2 " in client.call(Trigger, ifc.RESET_SERVICE).message  # once only
+    assert "episode=2 " in client.call(Trigger, topics.RESET_SERVICE).message  # once only
     client.spin_until(lambda: len(meshes) == 5, 20, "the rewound meshes")
     np.testing.assert_array_equal(decode_mesh(meshes[3]), decode_mesh(meshes[1]))
 

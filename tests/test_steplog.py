@@ -7,13 +7,14 @@ import numpy as np
 import pytest
 from rclpy.serialization import serialize_message
 
+from tissue_contract.codecs import (MessageError, encode_mesh, encode_observation, encode_pull,
+                                    encode_target, ns_to_stamp)
+from tissue_model.grasp import PullOutcome, classify_pull
+from tissue_model.observation import observe
+from tissue_model.scenarios import get_scenario, make_episode
 from tissue_runner.recorder import BagRecorder
 from tissue_runner.steplog import StepLog
-from tissue_sim.codecs import (MessageError, encode_mesh, encode_observation, encode_pull,
-                               encode_target, ns_to_stamp)
-from tissue_sim.observation import observe
-from tissue_sim.scenarios import get_scenario, make_episode
-from tissue_sim.world import PullOutcome, SheetWorld, classify_pull
+from tissue_sim.world import SheetWorld
 
 SCENARIO = get_scenario("paper")
 TYPES = {"mesh_true": "sensor_msgs/msg/PointCloud2", "mesh_estimate": "sensor_msgs/msg/PointCloud2",
@@ -140,15 +141,15 @@ def test_a_live_runs_log_equals_the_log_of_its_bag(start_node, client, tmp_path:
     from nav_msgs.msg import Path as PathMsg
     from sensor_msgs.msg import PointCloud2
 
-    from tissue_sim import interfaces as ifc
+    from tissue_contract import qos, topics
 
     live = StepLog()
-    topics = {ifc.OBSERVATION_TOPIC: PointCloud2, ifc.MESH_TRUE_TOPIC: PointCloud2,
-              ifc.MESH_ESTIMATE_TOPIC: PointCloud2, ifc.PULL_COMMAND_TOPIC: PathMsg}
+    classes = {topics.OBSERVATION_TOPIC: PointCloud2, topics.MESH_TRUE_TOPIC: PointCloud2,
+               topics.MESH_ESTIMATE_TOPIC: PointCloud2, topics.PULL_COMMAND_TOPIC: PathMsg}
     subs = [client.node.create_subscription(cls, topic, lambda m, t=topic: live.add(t, m),
-                                            ifc.RELIABLE) for topic, cls in topics.items()]
-    client.node.create_subscription(PolygonStamped, ifc.TARGET_TOPIC,
-                                    lambda m: live.add(ifc.TARGET_TOPIC, m), ifc.LATCHED)
+                                            qos.reliable()) for topic, cls in classes.items()]
+    client.node.create_subscription(PolygonStamped, topics.TARGET_TOPIC,
+                                    lambda m: live.add(topics.TARGET_TOPIC, m), qos.latched())
     start_node("tissue-sim")
     start_node("tissue-estimator", "--ros-args", "-p", "method:=naive")
     start_node("tissue-planner")

@@ -9,9 +9,9 @@ import pytest
 
 from conftest import REPO
 from tissue_estimator.estimators import METHODS
+from tissue_model.scenarios import SCENARIOS
 from tissue_runner import params, study
 from tissue_runner.study import Condition
-from tissue_sim.scenarios import SCENARIOS
 
 
 def test_conditions_are_typed_values_whose_names_read_back():
@@ -117,7 +117,8 @@ def _imports(path: Path, package: str) -> set[str]:
 
 def test_project_imports_have_no_cycles():
     modules: dict[str, set[str]] = {}
-    for package in ("tissue_sim", "tissue_estimator", "tissue_planner", "tissue_runner"):
+    for package in ("tissue_contract", "tissue_model", "tissue_sim", "tissue_estimator",
+                    "tissue_planner", "tissue_runner"):
         for path in (REPO / "src" / package / package).rglob("*.py"):
             name = ".".join(path.relative_to(REPO / "src" / package).with_suffix("").parts)
             modules[name.removesuffix(".__init__")] = _imports(path, package)

@@ -7,7 +7,8 @@
   <maintainer email="maintainers@tissue-retraction.invalid">tissue retraction maintainers</maintainer>
   <license>Apache-2.0</license>
   <exec_depend>rclpy</exec_depend>
-  <exec_depend>tissue_sim</exec_depend>
+  <exec_depend>tissue_contract</exec_depend>
+  <exec_depend>tissue_model</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>

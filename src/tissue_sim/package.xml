@@ -3,16 +3,16 @@
 <package format="3">
   <name>tissue_sim</name>
   <version>0.1.0</version>
-  <description>The deformable sheet world and its simulator node</description>
+  <description>The simulator: the sheet world (SheetWorld) and its node</description>
   <maintainer email="maintainers@tissue-retraction.invalid">tissue retraction maintainers</maintainer>
   <license>Apache-2.0</license>
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>tissue_contract</exec_depend>
+  <exec_depend>tissue_model</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
-  <exec_depend>builtin_interfaces</exec_depend>
-  <exec_depend>std_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <test_depend>python3-pytest</test_depend>

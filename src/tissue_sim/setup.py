@@ -16,7 +16,7 @@ setup(
     ],
     install_requires=["setuptools"],
     zip_safe=True,
-    description="The deformable sheet world and its simulator node",
+    description="The simulator: the sheet world (SheetWorld) and its node",
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

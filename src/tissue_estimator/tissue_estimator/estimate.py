@@ -8,8 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tissue_sim.grid import NUM_VERTICES
-from tissue_sim.observation import Observation
+from tissue_contract.grid import NUM_VERTICES
+from tissue_contract.observation import Observation
 
 from .gaussian import Belief, propagate
 from .gaussian_model import GaussianModel

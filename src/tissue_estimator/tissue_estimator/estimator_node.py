@@ -19,7 +19,7 @@ new estimator first and refuses the change, naming why, if it cannot (an unknown
 missing model file); the belief starts again from the scenario prior. The study's experiment
 switches them between conditions this way, keeping one estimator process per scenario.
 
-Bad clouds never stop the node: see ``tissue_sim.codecs.decode_observation`` for what is dropped
+Bad clouds never stop the node: see ``tissue_contract.codecs.decode_observation`` for what is dropped
 whole and what is reduced to its valid points; each fault is logged as a warning rate-limited
 per kind of fault, so a burst of different faults still names every one.
 """
@@ -37,12 +37,13 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import PointCloud2
 from threadpoolctl import threadpool_limits
 
-from tissue_sim import interfaces as ifc
-from tissue_sim.codecs import (MessageError, decode_mesh, decode_observation, decode_pull,
-                               encode_mesh, stamp_to_ns)
-from tissue_sim.observation import NOISE_STD, Observation
-from tissue_sim.scenarios import SCENARIOS
-from tissue_sim.throttle import WARN_PERIOD, RateLimiter, fault_kind
+from tissue_contract import qos, ros_node, topics
+from tissue_contract.codecs import (MessageError, decode_mesh, decode_observation, decode_pull,
+                                    encode_mesh, stamp_to_ns)
+from tissue_contract.observation import Observation
+from tissue_contract.throttle import WARN_PERIOD, RateLimiter, fault_kind
+from tissue_model.observation import NOISE_STD
+from tissue_model.scenarios import SCENARIOS
 
 from .estimators import DEFAULT_POSTERIOR_MODES, METHODS, make_estimator
 from .fusion import DEFAULT_FUSE_PULLS, FusionTracker
@@ -57,7 +58,7 @@ class EstimatorNode(Node):
 
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
-        p = partial(ifc.declare, self)
+        p = partial(ros_node.declare, self)
         method = p("method", METHODS[0], "estimator: " + " | ".join(METHODS)
                    + " (settable at run time)", read_only=False)
         scenario = p("scenario", "paper", "state distribution, picks the shipped model: "
@@ -71,7 +72,7 @@ class EstimatorNode(Node):
                  read_only=False)
         modes = p("posterior_modes", DEFAULT_POSTERIOR_MODES,
                   "coherent posterior modes published as mode{j}_x, mode{j}_y (gaussian; 0 = none)")
-        self.frame_id = p("frame_id", ifc.FRAME_ID, "frame of the published estimate")
+        self.frame_id = p("frame_id", topics.FRAME_ID, "frame of the published estimate")
         # Small BLAS calls per estimate: more threads only contend (10x slower on 2 busy cores).
         self._blas_limit = threadpool_limits(1)
         self._build = partial(make_estimator, scenario=scenario, model_path=model_path or None,
@@ -79,13 +80,13 @@ class EstimatorNode(Node):
         self._model_label = model_path or "shipped"
         self._scenario = scenario
         self._warnings = RateLimiter(WARN_PERIOD)
-        self._pub = self.create_publisher(PointCloud2, ifc.MESH_ESTIMATE_TOPIC, ifc.RELIABLE)
+        self._pub = self.create_publisher(PointCloud2, topics.MESH_ESTIMATE_TOPIC, qos.reliable())
         # Created before the observation subscription, so when a pull and the observation it
         # led to are both waiting, the executor takes the pull first. Always there: fusion can
         # be switched on at run time (an unfused tracker ignores the pulls).
-        self.create_subscription(Path, ifc.PULL_EXECUTED_TOPIC, self._on_pull, ifc.RELIABLE)
-        self.create_subscription(PointCloud2, ifc.OBSERVATION_TOPIC, self._on_observation,
-                                 ifc.SENSOR_DATA)
+        self.create_subscription(Path, topics.PULL_EXECUTED_TOPIC, self._on_pull, qos.reliable())
+        self.create_subscription(PointCloud2, topics.OBSERVATION_TOPIC, self._on_observation,
+                                 qos.sensor_data())
         self._waiting_obs: OrderedDict[int, PointCloud2] = OrderedDict()
         self._waiting_mesh: OrderedDict[int, np.ndarray] = OrderedDict()
         self._true_mesh_sub = None
@@ -104,12 +105,12 @@ class EstimatorNode(Node):
         self._waiting_obs.clear()
         self._waiting_mesh.clear()
         if estimator.needs_true_mesh and self._true_mesh_sub is None:
-            self._true_mesh_sub = self.create_subscription(PointCloud2, ifc.MESH_TRUE_TOPIC,
-                                                           self._on_true_mesh, ifc.RELIABLE)
+            self._true_mesh_sub = self.create_subscription(PointCloud2, topics.MESH_TRUE_TOPIC,
+                                                           self._on_true_mesh, qos.reliable())
         source = "" if method == "oracle" else f", model {self._model_label}"
-        fusing = f", fusing {ifc.PULL_EXECUTED_TOPIC}" if self.tracker.fuse else ""
+        fusing = f", fusing {topics.PULL_EXECUTED_TOPIC}" if self.tracker.fuse else ""
         self.get_logger().info(f"method {method}, scenario {self._scenario}{source}{fusing}; "
-                               f"answering {ifc.OBSERVATION_TOPIC}")
+                               f"answering {topics.OBSERVATION_TOPIC}")
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         # Read-only parameters never get here; the types are checked by rclpy.
@@ -197,7 +198,7 @@ def _remember(waiting: OrderedDict, stamp: int, value) -> None:
 
 
 def main(args: list[str] | None = None) -> None:
-    ifc.spin_node(EstimatorNode, args, name=NODE_NAME)
+    ros_node.spin_node(EstimatorNode, args, name=NODE_NAME)
 
 
 if __name__ == "__main__":

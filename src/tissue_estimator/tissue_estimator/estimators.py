@@ -29,9 +29,10 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from tissue_sim.grid import COLS, DTYPE, NUM_VERTICES, REFERENCE, ROWS
-from tissue_sim.observation import NOISE_STD, Observation
-from tissue_sim.scenarios import get_scenario
+from tissue_contract.grid import COLS, DTYPE, NUM_VERTICES, REFERENCE, ROWS
+from tissue_contract.observation import Observation
+from tissue_model.observation import NOISE_STD
+from tissue_model.scenarios import get_scenario
 
 from .estimate import Estimate, check_indices, propagate_pull
 from .gaussian import Belief, condition

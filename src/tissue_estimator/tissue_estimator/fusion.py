@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tissue_sim.observation import Observation
+from tissue_contract.observation import Observation
 
 from .estimators import Estimate, Estimator
 from .gaussian import Belief

@@ -28,8 +28,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.linalg import cho_solve, cholesky, solve_triangular
 
-from tissue_sim.grid import COLS, NUM_VERTICES, REFERENCE, ROWS
-from tissue_sim.physics import NOMINAL_RELAXATION, Relaxation, patch_responses, relax_held_by
+from tissue_contract.grid import COLS, NUM_VERTICES, REFERENCE, ROWS
+from tissue_model.physics import NOMINAL_RELAXATION, Relaxation, patch_responses, relax_held_by
 
 STATE_DIM = 2 * NUM_VERTICES
 DEFAULT_RANK = 64

@@ -24,10 +24,10 @@ from typing import Any
 
 import numpy as np
 
-from tissue_sim.grid import NUM_VERTICES, REFERENCE
-from tissue_sim.observation import observe_batch
-from tissue_sim.physics import NOMINAL_RELAXATION, LinearPulls
-from tissue_sim.scenarios import get_scenario, sample_states
+from tissue_contract.grid import NUM_VERTICES, REFERENCE
+from tissue_model.observation import observe_batch
+from tissue_model.physics import NOMINAL_RELAXATION, LinearPulls
+from tissue_model.scenarios import get_scenario, sample_states
 
 from .model_file import read_model_file, write_model_file
 from .gaussian import DEFAULT_RANK, GaussianPrior, ProcessNoise, condition, fit_prior

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import torch
 
-from tissue_sim.grid import REFERENCE
+from tissue_contract.grid import REFERENCE
 
 SMOOTHNESS_WEIGHT = 0.1
 STRETCH_WEIGHT = 0.1

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from tissue_sim.grid import NUM_VERTICES
+from tissue_contract.grid import NUM_VERTICES
 
 from .model_file import read_model_file, write_model_file
 from .pca import MapSolver, PCABasis

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tissue_sim.grid import COLS, NUM_VERTICES, ROWS
+from tissue_contract.grid import COLS, NUM_VERTICES, ROWS
 
 STATE_DIM = NUM_VERTICES * 2
 

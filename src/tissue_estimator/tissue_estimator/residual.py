@@ -37,8 +37,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tissue_sim.grid import COLS, NUM_VERTICES, ROWS
-from tissue_sim.observation import NOISE_STD, NUM_OBSERVED, Observation
+from tissue_contract.grid import COLS, NUM_VERTICES, ROWS
+from tissue_contract.observation import Observation
+from tissue_model.observation import NOISE_STD, NUM_OBSERVED
 
 from .model_file import read_model_file, write_model_file
 from .estimate import Estimate, check_indices, propagate_pull

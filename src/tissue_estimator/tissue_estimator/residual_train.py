@@ -39,9 +39,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tissue_sim.grid import COLS, NUM_VERTICES, ROWS
-from tissue_sim.observation import observe_batch
-from tissue_sim.scenarios import get_scenario, sample_states
+from tissue_contract.grid import COLS, NUM_VERTICES, ROWS
+from tissue_model.observation import observe_batch
+from tissue_model.scenarios import get_scenario, sample_states
 from torch import nn
 from tqdm import tqdm
 
@@ -360,7 +360,7 @@ def _evaluate(model: ResidualModel, config: ResidualConfig, rng: np.random.Gener
               count: int) -> dict:
     """Numpy-inference errors, covariances and RMSEs on ``count`` rollouts (nominal sensor)."""
     from threadpoolctl import threadpool_limits
-    from tissue_sim.observation import Observation
+    from tissue_contract.observation import Observation
 
     states = _rollout_states(config, model.gaussian.prior, rng, count)
     estimator = ResidualEstimator(model, config.noise_std)

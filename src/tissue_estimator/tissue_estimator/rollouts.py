@@ -13,11 +13,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tissue_contract.observation import Observation
+from tissue_model.grasp import GRASP_TOLERANCE, PullOutcome, pull_outcome
+from tissue_model.observation import NOISE_STD, NUM_OBSERVED, observe
+from tissue_model.physics import nearest_vertex, pull
+from tissue_model.scenarios import Scenario, sample_states
 from tissue_planner.planner import Planner, PlannerConfig
-from tissue_sim.observation import NOISE_STD, NUM_OBSERVED, Observation, observe
-from tissue_sim.physics import nearest_vertex, pull
-from tissue_sim.scenarios import Scenario, sample_states
-from tissue_sim.world import GRASP_TOLERANCE, PullOutcome, pull_outcome
 
 MeshEstimator = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """(indices (M,), points (M, 2)) -> estimated (ROWS, COLS, 2) mesh the planner plans on."""

@@ -30,8 +30,8 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from tissue_sim.observation import observe_batch
-from tissue_sim.scenarios import SCENARIOS, get_scenario, sample_states
+from tissue_model.observation import observe_batch
+from tissue_model.scenarios import SCENARIOS, get_scenario, sample_states
 
 from .losses import geometry_regularised_loss
 from .model import LearnedInference, LearnedModel, encode_batch, input_scale, num_inputs

@@ -1,9 +1,9 @@
 """The sampling planner: propose candidate pulls on the estimated mesh, predict the exposure of
 each with the simulator's own sheet model, return the best. No rclpy here.
 
-Prediction uses ``tissue_sim.physics.LinearPulls`` (the batch pull by linearity, one relaxation
+Prediction uses ``tissue_model.physics.LinearPulls`` (the batch pull by linearity, one relaxation
 per distinct grasp vertex) with the *nominal* relaxation (the true alpha and steps of an episode
-are unknown to the planner) and ``tissue_sim.exposure.exposure_batch_planar``.
+are unknown to the planner) and ``tissue_model.exposure.exposure_batch_planar``.
 
 Proposals (``PlannerConfig.proposal``). Every candidate k is a grasp vertex and a displacement,
 drawn from one ``rng.random((N, 3))`` block by inverse CDF: candidate k's displacement from row
@@ -57,10 +57,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tissue_sim.exposure import DEFAULT_RASTER, Raster, Target, exposure_batch_planar
-from tissue_sim.grid import COLS, DTYPE, NUM_VERTICES, PINNED_ROW, ROWS, vertex_index
-from tissue_sim.physics import MAX_PULL_DISPLACEMENT, NOMINAL_RELAXATION, LinearPulls, Relaxation
-from tissue_sim.world import GRASP_TOLERANCE
+from tissue_contract.grid import COLS, DTYPE, NUM_VERTICES, PINNED_ROW, ROWS, vertex_index
+from tissue_contract.target import Target
+from tissue_model.exposure import DEFAULT_RASTER, Raster, exposure_batch_planar
+from tissue_model.grasp import GRASP_TOLERANCE
+from tissue_model.physics import MAX_PULL_DISPLACEMENT, NOMINAL_RELAXATION, LinearPulls, Relaxation
 
 from .uncertainty import SampledPulls, Samples, draw_samples, miss_flags
 

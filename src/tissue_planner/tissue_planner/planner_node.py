@@ -20,11 +20,11 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import PointCloud2
 from threadpoolctl import threadpool_limits
 
-from tissue_sim import interfaces as ifc
-from tissue_sim.codecs import (MessageError, decode_mesh, decode_mesh_covariance,
-                               decode_mesh_modes, decode_target, encode_pull, stamp_to_ns)
-from tissue_sim.exposure import Target
-from tissue_sim.throttle import ThrottledWarnings
+from tissue_contract import qos, ros_node, topics
+from tissue_contract.codecs import (MessageError, decode_mesh, decode_mesh_covariance,
+                                    decode_mesh_modes, decode_target, encode_pull, stamp_to_ns)
+from tissue_contract.target import Target
+from tissue_contract.throttle import ThrottledWarnings
 
 from .planner import OBJECTIVES, PROPOSALS, Planner, PlannerConfig
 
@@ -38,7 +38,7 @@ class PlannerNode(Node):
 
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
-        p = partial(ifc.declare, self)
+        p = partial(ros_node.declare, self)
         defaults = PlannerConfig()
         # Every field but the relaxation (nominal by design) and the raster (the simulator's).
         self.config = PlannerConfig(
@@ -82,16 +82,16 @@ class PlannerNode(Node):
                             "probability (else the mean's objective)"),
             grasp_tolerance=p("grasp_tolerance", defaults.grasp_tolerance,
                               "the simulator's grasp tolerance (sheet units)"))
-        self.frame_id = p("frame_id", ifc.FRAME_ID, "frame of the published pull commands")
+        self.frame_id = p("frame_id", topics.FRAME_ID, "frame of the published pull commands")
         # Small BLAS calls per plan: more threads only contend (10x slower on 2 busy cores).
         self._blas_limit = threadpool_limits(1)
         self.planner: Planner | None = None
         self._warnings = ThrottledWarnings(self.get_logger().warning)
-        self._pull_pub = self.create_publisher(Path, ifc.PULL_COMMAND_TOPIC, ifc.RELIABLE)
-        self._target_sub = self.create_subscription(PolygonStamped, ifc.TARGET_TOPIC,
-                                                    self._on_target, ifc.LATCHED)
-        self.create_subscription(PointCloud2, ifc.MESH_ESTIMATE_TOPIC, self._on_estimate,
-                                 ifc.RELIABLE)
+        self._pull_pub = self.create_publisher(Path, topics.PULL_COMMAND_TOPIC, qos.reliable())
+        self._target_sub = self.create_subscription(PolygonStamped, topics.TARGET_TOPIC,
+                                                    self._on_target, qos.latched())
+        self.create_subscription(PointCloud2, topics.MESH_ESTIMATE_TOPIC, self._on_estimate,
+                                 qos.reliable())
         self.add_on_set_parameters_callback(self._on_set_parameters)
         fields = ", ".join(f"{f.name}={getattr(self.config, f.name)}"
                            for f in dataclasses.fields(self.config)
@@ -155,7 +155,7 @@ def _describe(target: Target) -> str:
 
 
 def main(args: list[str] | None = None) -> None:
-    ifc.spin_node(PlannerNode, args, name=NODE_NAME)
+    ros_node.spin_node(PlannerNode, args, name=NODE_NAME)
 
 
 if __name__ == "__main__":

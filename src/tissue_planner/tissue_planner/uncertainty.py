@@ -5,7 +5,7 @@ posterior modes (``modes``, (r, ROWS, COLS, 2): a sample is ``mesh + sum_j eps_j
 ``eps ~ N(0, I_r)``); see docs/interfaces.md.
 
 Missed grasp. The simulator's gripper closes on the TRUE vertex nearest the grasp point and on
-nothing when that is farther than ``GRASP_TOLERANCE`` (``tissue_sim.world.classify_pull``). The
+nothing when that is farther than ``GRASP_TOLERANCE`` (``tissue_model.grasp.classify_pull``). The
 planner grasps at the estimated position of the grasp vertex g, so in a posterior sample the pull
 misses when no sampled vertex lies within the tolerance of that point. Vertices are searched in
 a window of ``MISS_WINDOW`` grid steps around g, and a sample misses when the nearest of them is
@@ -34,9 +34,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tissue_sim.exposure import Raster, Target, exposure_batch_planar
-from tissue_sim.grid import COLS, DTYPE, NUM_VERTICES, REFERENCE, ROWS
-from tissue_sim.physics import Relaxation, patch_responses, relax_held_by
+from tissue_contract.grid import COLS, DTYPE, NUM_VERTICES, REFERENCE, ROWS
+from tissue_contract.target import Target
+from tissue_model.exposure import Raster, exposure_batch_planar
+from tissue_model.physics import Relaxation, patch_responses, relax_held_by
 
 MISS_WINDOW = 3
 """Grid steps around the grasp vertex searched for a vertex within the grasp tolerance."""

@@ -13,10 +13,10 @@ import enum
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from tissue_sim.codecs import MessageError, ResetReply, decode_reset_reply
-from tissue_sim.exposure import exposure
-from tissue_sim.topics import (MESH_ESTIMATE_TOPIC, MESH_TRUE_TOPIC, PULL_COMMAND_TOPIC,
-                               RESET_SERVICE)
+from tissue_contract.codecs import MessageError, ResetReply, decode_reset_reply
+from tissue_contract.topics import (MESH_ESTIMATE_TOPIC, MESH_TRUE_TOPIC, PULL_COMMAND_TOPIC,
+                                    RESET_SERVICE)
+from tissue_model.exposure import exposure
 
 from .metrics import EpisodeRecord
 from .steplog import StepLog

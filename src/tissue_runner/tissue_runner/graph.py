@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from tissue_estimator.estimators import METHODS
-from tissue_sim.scenarios import SCENARIOS
+from tissue_model.scenarios import SCENARIOS
 
 from .params import (DEFAULT_PARAMS, NODE_NAMES, PARAMS_FILE, consistent, load_params,
                      with_overrides, write_params)

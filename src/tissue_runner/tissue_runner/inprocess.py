@@ -11,10 +11,10 @@ from tqdm import tqdm
 
 from tissue_estimator.estimators import Estimator
 from tissue_estimator.fusion import FusionTracker
+from tissue_model.exposure import exposure
+from tissue_model.observation import NOISE_STD, NUM_OBSERVED
+from tissue_model.scenarios import get_scenario
 from tissue_planner.planner import Planner
-from tissue_sim.exposure import exposure
-from tissue_sim.observation import NOISE_STD, NUM_OBSERVED
-from tissue_sim.scenarios import get_scenario
 from tissue_sim.world import SheetWorld
 
 from .metrics import EpisodeRecord

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tissue_sim.topics import MESH_ESTIMATE_TOPIC, OBSERVATION_TOPIC, PULL_COMMAND_TOPIC
+from tissue_contract.topics import MESH_ESTIMATE_TOPIC, OBSERVATION_TOPIC, PULL_COMMAND_TOPIC
 
 from .metrics import EpisodeRecord
 

@@ -12,10 +12,10 @@ from geometry_msgs.msg import Point
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
-from tissue_sim.codecs import MessageError, ns_to_stamp, stamp_to_ns
-from tissue_sim.exposure import Target
-from tissue_sim.grid import COLS, ROWS
-from tissue_sim.topics import PULL_COMMAND_TOPIC, contract_name, resolve
+from tissue_contract.codecs import MessageError, ns_to_stamp, stamp_to_ns
+from tissue_contract.grid import COLS, ROWS
+from tissue_contract.target import Target
+from tissue_contract.topics import PULL_COMMAND_TOPIC, contract_name, resolve
 
 from .steplog import StepLog
 

@@ -19,15 +19,17 @@ from pathlib import Path
 
 from rosbags.highlevel import AnyReader
 
+from tissue_contract.codecs import MessageError, encode_mesh, ns_to_stamp, stamp_to_ns
+from tissue_contract.qos import latched
+from tissue_contract.topics import FRAME_ID, MARKERS_TOPIC
+from tissue_contract.topics import MESH_ESTIMATE_TOPIC as MESH_ESTIMATE
+from tissue_contract.topics import MESH_TRUE_TOPIC as MESH_TRUE
+from tissue_contract.topics import OBSERVATION_TOPIC as OBSERVATION
+from tissue_contract.topics import PULL_EXECUTED_TOPIC as PULL_EXECUTED
+from tissue_contract.topics import TARGET_TOPIC, contract_name, resolve
 from tissue_estimator.estimators import METHODS, make_estimator
 from tissue_estimator.fusion import FusionTracker
-from tissue_sim.codecs import MessageError, encode_mesh, ns_to_stamp, stamp_to_ns
-from tissue_sim.scenarios import SCENARIOS
-from tissue_sim.topics import MESH_ESTIMATE_TOPIC as MESH_ESTIMATE
-from tissue_sim.topics import MESH_TRUE_TOPIC as MESH_TRUE
-from tissue_sim.topics import OBSERVATION_TOPIC as OBSERVATION
-from tissue_sim.topics import PULL_EXECUTED_TOPIC as PULL_EXECUTED
-from tissue_sim.topics import TARGET_TOPIC, contract_name, resolve
+from tissue_model.scenarios import SCENARIOS
 
 from .markers import MarkerReplay
 from .recorder import TYPESTORE, BagRecorder
@@ -83,8 +85,6 @@ def replay_live(bag: Path, topics: list[str] | None, remaps: dict[str, str], rat
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from visualization_msgs.msg import MarkerArray
 
-    from tissue_sim import interfaces as ifc
-
     # Reliable and KEEP_ALL: a burst at a high --rate waits for acknowledgements instead of
     # overwriting unacknowledged messages (KEEP_LAST 10 would drop them).
     keep_all = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
@@ -101,11 +101,11 @@ def replay_live(bag: Path, topics: list[str] | None, remaps: dict[str, str], rat
             pubs = {}
             for c in conns:
                 if c.topic not in pubs:
-                    qos = ifc.LATCHED if contract_name(c.topic) == TARGET_TOPIC else keep_all
+                    qos = latched() if contract_name(c.topic) == TARGET_TOPIC else keep_all
                     pubs[c.topic] = node.create_publisher(message_class(c.msgtype),
                                                           remaps.get(c.topic, c.topic), qos)
-            regenerated = MarkerReplay(ifc.FRAME_ID) if markers else None
-            marker_pub = (node.create_publisher(MarkerArray, ifc.MARKERS_TOPIC, keep_all)
+            regenerated = MarkerReplay(FRAME_ID) if markers else None
+            marker_pub = (node.create_publisher(MarkerArray, MARKERS_TOPIC, keep_all)
                           if markers else None)
             deadline = time.monotonic() + wait
             while (time.monotonic() < deadline

@@ -16,14 +16,14 @@ from typing import Any
 import numpy as np
 from rosbags.highlevel import AnyReader
 
-from tissue_sim.codecs import (MessageError, decode_mesh, decode_mesh_covariance,
-                               decode_observation, decode_pull, decode_target, stamp_to_ns)
-from tissue_sim.exposure import Target
-from tissue_sim.observation import Observation
-from tissue_sim.topics import (MESH_ESTIMATE_TOPIC, MESH_TRUE_TOPIC, OBSERVATION_TOPIC,
-                               PULL_COMMAND_TOPIC, PULL_EXECUTED_TOPIC, TARGET_TOPIC,
-                               contract_name, resolve)
-from tissue_sim.world import classify_pull
+from tissue_contract.codecs import (MessageError, decode_mesh, decode_mesh_covariance,
+                                    decode_observation, decode_pull, decode_target, stamp_to_ns)
+from tissue_contract.observation import Observation
+from tissue_contract.target import Target
+from tissue_contract.topics import (MESH_ESTIMATE_TOPIC, MESH_TRUE_TOPIC, OBSERVATION_TOPIC,
+                                    PULL_COMMAND_TOPIC, PULL_EXECUTED_TOPIC, TARGET_TOPIC,
+                                    contract_name, resolve)
+from tissue_model.grasp import classify_pull
 
 from .recorder import TYPESTORE
 
@@ -131,7 +131,7 @@ class StepLog:
 
     def pull_outcome(self, stamp: int, tolerance: float) -> str:
         """What the simulator did with the pull answering ``stamp``, by its own rule
-        (``tissue_sim.world.classify_pull``): 'moved', 'noop' or 'missed'; 'absent' when the
+        (``tissue_model.grasp.classify_pull``): 'moved', 'noop' or 'missed'; 'absent' when the
         log lacks the pull or the true mesh it was applied to."""
         pull, mesh = self.pulls.get(stamp), self.true.get(stamp)
         if pull is None or mesh is None:

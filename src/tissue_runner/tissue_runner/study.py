@@ -9,8 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from tissue_estimator.estimators import METHODS
+from tissue_model.scenarios import SCENARIOS
 from tissue_planner.planner import PlannerConfig
-from tissue_sim.scenarios import SCENARIOS
 
 DEFAULT_CANDIDATES = 200
 """The paper's planning budget: candidate pulls per step in the main conditions."""

@@ -1,4 +1,4 @@
-"""The sheet world: grid geometry, physics, exposure, scenarios, the wire contract and the simulator node.
+"""The simulator: ``world.SheetWorld`` (episodes, observations, pulls) and its node ``sim_node``.
 
-Everything here except ``sim_node`` and ``interfaces`` is plain numpy with no ``rclpy`` import.
+``world`` is plain numpy on top of ``tissue_model``; ``sim_node`` is the ROS shell around it.
 """

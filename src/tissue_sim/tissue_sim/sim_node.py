@@ -20,13 +20,15 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import PointCloud2
 from std_srvs.srv import Trigger
 
-from . import interfaces as ifc
-from .codecs import (MessageError, ResetReply, decode_pull, encode_mesh, encode_observation,
-                     encode_reset_reply, encode_target, ns_to_stamp, stamp_to_ns)
-from .observation import NOISE_STD, NUM_OBSERVED
-from .physics import MAX_PULL_DISPLACEMENT
-from .scenarios import SCENARIOS, get_scenario
-from .world import GRASP_TOLERANCE, PullBudgetSpent, PullRejected, SheetWorld, Step
+from tissue_contract import qos, ros_node, topics
+from tissue_contract.codecs import (MessageError, ResetReply, decode_pull, encode_mesh,
+                                    encode_observation, encode_reset_reply, encode_target,
+                                    ns_to_stamp, stamp_to_ns)
+from tissue_model.grasp import GRASP_TOLERANCE
+from tissue_model.observation import NOISE_STD, NUM_OBSERVED
+from tissue_model.physics import MAX_PULL_DISPLACEMENT
+from tissue_model.scenarios import SCENARIOS, get_scenario
+from .world import PullBudgetSpent, PullRejected, SheetWorld, Step
 
 NODE_NAME = "tissue_sim"
 PULLS_PER_EPISODE = "pulls_per_episode"
@@ -39,7 +41,7 @@ class SimNode(Node):
 
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
-        p = partial(ifc.declare, self)
+        p = partial(ros_node.declare, self)
         scenario = get_scenario(p("scenario", "paper",
                                   "target placement: " + " | ".join(SCENARIOS)))
         pulls = p(PULLS_PER_EPISODE, 0,
@@ -58,18 +60,18 @@ class SimNode(Node):
                               "max distance from a grasp point to the nearest true vertex"),
             max_displacement=p("max_displacement", MAX_PULL_DISPLACEMENT,
                                "longest pull accepted"))
-        self.frame_id = p("frame_id", ifc.FRAME_ID, "frame of every published message")
+        self.frame_id = p("frame_id", topics.FRAME_ID, "frame of every published message")
         p(NEXT_EPISODE, -1, "if >= 0, the episode the next reset starts (once; then -1 again): "
                             "how the runner rewinds after its warm-up episode", read_only=False)
         self._next_pulls_per_episode = pulls
         self._rewind_to: int | None = None
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        self._obs_pub = self.create_publisher(PointCloud2, ifc.OBSERVATION_TOPIC, ifc.RELIABLE)
-        self._mesh_pub = self.create_publisher(PointCloud2, ifc.MESH_TRUE_TOPIC, ifc.RELIABLE)
-        self._executed_pub = self.create_publisher(Path, ifc.PULL_EXECUTED_TOPIC, ifc.RELIABLE)
-        target_pub = self.create_publisher(PolygonStamped, ifc.TARGET_TOPIC, ifc.LATCHED)
-        self.create_subscription(Path, ifc.PULL_COMMAND_TOPIC, self._on_pull, ifc.RELIABLE)
-        reset = self.create_service(Trigger, ifc.RESET_SERVICE, self._on_reset)
+        self._obs_pub = self.create_publisher(PointCloud2, topics.OBSERVATION_TOPIC, qos.reliable())
+        self._mesh_pub = self.create_publisher(PointCloud2, topics.MESH_TRUE_TOPIC, qos.reliable())
+        self._executed_pub = self.create_publisher(Path, topics.PULL_EXECUTED_TOPIC, qos.reliable())
+        target_pub = self.create_publisher(PolygonStamped, topics.TARGET_TOPIC, qos.latched())
+        self.create_subscription(Path, topics.PULL_COMMAND_TOPIC, self._on_pull, qos.reliable())
+        reset = self.create_service(Trigger, topics.RESET_SERVICE, self._on_reset)
         self._latest_ns: int | None = None
         target_pub.publish(encode_target(scenario.target, self.get_clock().now().to_msg(),
                                          self.frame_id))
@@ -158,7 +160,7 @@ def _check_next_episode(value: object) -> None:
 
 
 def main(args: list[str] | None = None) -> None:
-    ifc.spin_node(SimNode, args, name=NODE_NAME)
+    ros_node.spin_node(SimNode, args, name=NODE_NAME)
 
 
 if __name__ == "__main__":

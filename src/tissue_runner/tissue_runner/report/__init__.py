@@ -50,7 +50,7 @@ def recompute_metrics_from_bag(condition_dir: Path) -> list[list[float]]:
     """Each episode's exposures (metrics.json order) recomputed from the bag's true meshes.
 
     The true mesh of each recorded stamp is decoded from ``bag/`` (float32, as the runner
-    decodes it) and scored with ``tissue_sim.exposure.exposure`` against the target decoded
+    decodes it) and scored with ``tissue_model.exposure.exposure`` against the target decoded
     from the bag's ``/tissue/target``: the result must equal metrics.json exactly. ValueError
     if the bag lacks the target or a recorded stamp.
     """

@@ -1,7 +1,7 @@
 """Estimation error and calibration per observation of the episodes, from a condition's bag.
 
 Calibration: the share of true vertices inside the 95% ellipse of the covariance the estimator
-published with its estimate (``tissue_sim.codecs.decode_mesh_covariance``), judged with the
+published with its estimate (``tissue_contract.codecs.decode_mesh_covariance``), judged with the
 estimator package's own rule (``tissue_estimator.gaussian_model.inside_ellipse``, numpy only).
 """
 from __future__ import annotations

@@ -10,9 +10,9 @@ from typing import Any
 
 from rosbags.highlevel import AnyReaderError
 
-from tissue_sim.exposure import exposure
-from tissue_sim.topics import MESH_TRUE_TOPIC, TARGET_TOPIC
-from tissue_sim.world import GRASP_TOLERANCE
+from tissue_contract.topics import MESH_TRUE_TOPIC, TARGET_TOPIC
+from tissue_model.exposure import exposure
+from tissue_model.grasp import GRASP_TOLERANCE
 
 from ..metrics import EpisodeRecord, RunInfo, metrics_from_json
 from ..params import SIM, Params, node_value, run_params

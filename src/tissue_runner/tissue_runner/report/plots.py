@@ -12,8 +12,8 @@ from matplotlib.collections import LineCollection, PolyCollection
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
-from tissue_sim.exposure import Target
-from tissue_sim.grid import TRIANGLES
+from tissue_contract.grid import TRIANGLES
+from tissue_contract.target import Target
 
 from ..metrics import IMPROVABLE_BELOW, SUCCESS_THRESHOLD, EpisodeRecord
 from ..steplog import StepLog

@@ -1,26 +1,15 @@
-"""The sensor model: a random subset of vertices, seen with Gaussian noise."""
-from __future__ import annotations
+"""The nominal sensor model: a random subset of vertices, seen with Gaussian noise.
 
-from dataclasses import dataclass
+What it produces is the contract's ``tissue_contract.observation.Observation``."""
+from __future__ import annotations
 
 import numpy as np
 
-from .grid import DTYPE, NUM_VERTICES
+from tissue_contract.grid import DTYPE, NUM_VERTICES
+from tissue_contract.observation import Observation
 
 NUM_OBSERVED = 40
 NOISE_STD = 0.02
-
-
-@dataclass(frozen=True)
-class Observation:
-    """Observed vertex indices (M,) uint32 and their noisy positions (M, 2) float32."""
-
-    indices: np.ndarray
-    points: np.ndarray
-
-    def __post_init__(self) -> None:
-        if self.indices.shape[0] != self.points.shape[0]:
-            raise ValueError("indices and points differ in length")
 
 
 def observe(state: np.ndarray, rng: np.random.Generator, num_observed: int = NUM_OBSERVED,

@@ -17,7 +17,7 @@ from nav_msgs.msg import Path
 from sensor_msgs.msg import PointCloud2, PointField
 from std_msgs.msg import Header
 
-from .exposure import Target
+from .target import Target
 from .grid import COLS, DTYPE, NUM_VERTICES, ROWS
 from .observation import Observation
 

@@ -1,8 +1,9 @@
-"""The wire contract's ROS side: QoS profiles and the node entry helper, plus the names.
+"""The node entry helper every node shares: parameter declaration and ``spin_node``.
 
-Every node imports its names and QoS from here; ``docs/interfaces.md`` documents each message.
-This is ROS plumbing (it imports ``rclpy``); the names themselves live in the rclpy-free
-``topics`` (for offline tools) and the message codecs in ``codecs``.
+The one module of ``tissue_contract`` that imports ``rclpy`` (and the one its ``__init__`` does
+not import): it is ROS plumbing, not contract, but every node package needs it, and here they
+share it without importing the simulator. Names are in ``topics``, QoS in ``qos``, messages in
+``codecs``.
 """
 from __future__ import annotations
 
@@ -16,28 +17,8 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
-                       qos_profile_sensor_data)
-
-
-from .topics import (FRAME_ID, MARKERS_TOPIC, MESH_ESTIMATE_TOPIC, MESH_TRUE_TOPIC,  # noqa: F401
-                     OBSERVATION_TOPIC, PULL_COMMAND_TOPIC, PULL_EXECUTED_TOPIC, RESET_SERVICE,
-                     TARGET_TOPIC)
 
 N = TypeVar("N", bound=Node)
-
-RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE)
-"""Publishers of the loop's topics: reliable, so both reliable and best-effort readers match."""
-
-SENSOR_DATA = qos_profile_sensor_data
-"""Subscribers to observations: best effort, so a best-effort real sensor matches too."""
-
-LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                     reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
-"""The target: late joiners receive the last one."""
 
 
 def declare(node: Node, name: str, default: Any, description: str, *,

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .exposure import Target
-from .grid import COLS, DTYPE, NUM_VERTICES, REFERENCE, ROWS
+from tissue_contract.target import Target
+from tissue_contract.grid import COLS, DTYPE, NUM_VERTICES, REFERENCE, ROWS
 from .physics import Relaxation, held_mask, pull_weights, relax
 
 

@@ -1,0 +1,7 @@
+"""The wire contract: grid geometry, topic names, QoS profiles, message codecs, the observation
+and target types, and the warning throttle every node uses.
+
+Nothing here imports ``rclpy`` at module level or any other project package, so a sensor
+driver or a third-party estimator depends on this package alone. The one exception is
+``ros_node`` (the nodes' entry helper, ROS plumbing), which this ``__init__`` does not import.
+"""

@@ -1,0 +1,15 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>tissue_model</name>
+  <version>0.1.0</version>
+  <description>The sheet model: physics, exposure, scenarios, sensor model, grasp rule</description>
+  <maintainer email="maintainers@tissue-retraction.invalid">tissue retraction maintainers</maintainer>
+  <license>Apache-2.0</license>
+  <exec_depend>tissue_contract</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <test_depend>python3-pytest</test_depend>
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

@@ -1,0 +1,5 @@
+"""The sheet model shared by simulator, estimator and planner: physics (pulls and relaxation),
+rasterised exposure, scenarios, the nominal sensor model and the grasp rule.
+
+Plain numpy; it depends on ``tissue_contract`` only.
+"""

@@ -1,0 +1,109 @@
+"""The package layering: the contract imports without rclpy or any other project package, the
+estimator and planner never load the simulator, and package imports run downward only
+(contract <- model <- sim, planner <- estimator <- runner)."""
+from __future__ import annotations
+
+import ast
+import json
+import os
+import pkgutil
+import subprocess
+import sys
+from pathlib import Path
+
+from conftest import REPO
+
+PACKAGES = ("tissue_contract", "tissue_model", "tissue_sim", "tissue_estimator", "tissue_planner",
+            "tissue_runner")
+ROS_MODULE = "tissue_contract.ros_node"
+"""The one module of the contract that imports rclpy (the nodes' entry helper)."""
+
+ALLOWED = {
+    "tissue_contract": set(),
+    "tissue_model": {"tissue_contract"},
+    "tissue_sim": {"tissue_contract", "tissue_model"},
+    "tissue_planner": {"tissue_contract", "tissue_model"},
+    "tissue_estimator": {"tissue_contract", "tissue_model", "tissue_planner"},
+    "tissue_runner": {"tissue_contract", "tissue_model", "tissue_sim", "tissue_estimator",
+                      "tissue_planner"},
+}
+"""The project packages each package may import (tissue_estimator's rollouts use the planner)."""
+
+
+def _modules(package: str) -> list[str]:
+    root = REPO / "src" / package / package
+    names = [package]
+    for info in pkgutil.walk_packages([str(root)], prefix=package + "."):
+        if not info.name.endswith("__main__"):
+            names.append(info.name)
+    return sorted(names)
+
+
+def _loaded_after_importing(modules: list[str]) -> list[str]:
+    """The names in sys.modules of a fresh interpreter after importing ``modules``."""
+    code = ("import importlib, json, sys\n"
+            f"for name in {modules!r}:\n"
+            "    importlib.import_module(name)\n"
+            "print(json.dumps(sorted(sys.modules)))\n")
+    path = os.pathsep.join(str(REPO / "src" / p) for p in PACKAGES)
+    env = {**os.environ, "PYTHONPATH": path + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return json.loads(proc.stdout.splitlines()[-1])
+
+
+def test_the_contract_imports_without_rclpy_or_other_project_packages():
+    modules = [m for m in _modules("tissue_contract") if m != ROS_MODULE]
+    assert {"tissue_contract.codecs", "tissue_contract.qos", "tissue_contract.grid",
+            "tissue_contract.topics", "tissue_contract.target",
+            "tissue_contract.throttle"} <= set(modules)
+    loaded = _loaded_after_importing(modules)
+    assert not [m for m in loaded if m == "rclpy" or m.startswith("rclpy.")]
+    assert not [m for m in loaded if m.startswith("tissue_") and m.split(".")[0] != "tissue_contract"]
+    assert set(modules) <= set(loaded)
+
+
+def test_the_estimator_and_planner_never_load_the_simulator():
+    modules = _modules("tissue_estimator") + _modules("tissue_planner")
+    assert "tissue_estimator.estimator_node" in modules and "tissue_planner.planner_node" in modules
+    loaded = _loaded_after_importing(modules)
+    assert set(modules) <= set(loaded)
+    assert [m for m in loaded if m.split(".")[0] == "tissue_sim"] == []
+
+
+def _project_imports(path: Path) -> set[str]:
+    """The project packages a module imports by absolute name."""
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and not node.level and node.module:
+            out.add(node.module.split(".")[0])
+        elif isinstance(node, ast.Import):
+            out |= {a.name.split(".")[0] for a in node.names}
+    return {name for name in out if name in PACKAGES}
+
+
+def test_package_imports_run_downward():
+    for package in PACKAGES:
+        for path in (REPO / "src" / package / package).rglob("*.py"):
+            wrong = _project_imports(path) - ALLOWED[package] - {package}
+            assert not wrong, f"{path.relative_to(REPO)} imports {sorted(wrong)}"
+    # Only the in-process loop runs the simulator inside the runner (the graph starts it as a
+    # process); everything else takes the model and the contract.
+    runner = REPO / "src" / "tissue_runner" / "tissue_runner"
+    users = sorted(str(p.relative_to(runner)) for p in runner.rglob("*.py")
+                   if "tissue_sim" in _project_imports(p))
+    assert users == ["inprocess.py"]
+
+
+def test_qos_profiles_are_built_on_first_use_and_shared():
+    from rclpy.qos import DurabilityPolicy, ReliabilityPolicy, qos_profile_sensor_data
+
+    from tissue_contract import qos
+
+    assert qos.reliable() is qos.reliable()
+    assert (qos.reliable().depth, qos.reliable().reliability, qos.reliable().durability) == (
+        10, ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE)
+    assert (qos.latched().depth, qos.latched().reliability, qos.latched().durability) == (
+        1, ReliabilityPolicy.RELIABLE, DurabilityPolicy.TRANSIENT_LOCAL)
+    assert qos.sensor_data() is qos_profile_sensor_data
