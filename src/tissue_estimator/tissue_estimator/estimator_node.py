@@ -19,9 +19,9 @@ new estimator first and refuses the change, naming why, if it cannot (an unknown
 missing model file); the belief starts again from the scenario prior. The study's experiment
 switches them between conditions this way, keeping one estimator process per scenario.
 
-Bad clouds never stop the node: see ``tissue_contract.codecs.decode_observation`` for what is dropped
-whole and what is reduced to its valid points; each fault is logged as a warning rate-limited
-per kind of fault, so a burst of different faults still names every one.
+Bad clouds never stop the node: see ``tissue_contract.codecs.decode_observation`` for what is
+dropped whole and what is reduced to its valid points; each fault is logged as a warning
+rate-limited per kind of fault, so a burst of different faults still names every one.
 """
 from __future__ import annotations
 

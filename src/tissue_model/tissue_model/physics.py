@@ -24,7 +24,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from tissue_contract.grid import COLS, DTYPE, NEIGHBOUR_COUNT, NUM_VERTICES, PINNED_ROW, REFERENCE, ROWS
+from tissue_contract.grid import (COLS, DTYPE, NEIGHBOUR_COUNT, NUM_VERTICES, PINNED_ROW,
+                                  REFERENCE, ROWS)
 
 PULL_RADIUS = 0.10
 """Falloff scale of a pull's patch, in reference units."""
