@@ -1,10 +1,12 @@
 """Where a run's bag bytes go: bytes per step per topic, before (uncompressed, markers recorded)
-and after (zstd chunks, markers not recorded, a checkpoint per episode), and the full main job's
-projected size.
+and after (zstd chunks, markers not recorded, a checkpoint per episode, estimates rounded to the
+runner's recording precision, ``tissue_runner.precision``), and the full main job's projected
+size.
 
-One seeded graph run records every topic, its own markers included (``record_markers``); its
-messages are then rewritten with ``recorder.BagRecorder`` at their recorded times in each
-layout, so every layout holds the same messages. A "step" is one observation of the loop
+One seeded graph run records every topic, its own markers included (``record_markers``) and its
+estimates exactly (``record_estimate_*_bits`` 23); its messages are then rewritten with
+``recorder.BagRecorder`` at their recorded times in each layout, so every layout holds the same
+messages. A "step" is one observation of the loop
 (observation -> estimate -> pull -> true mesh); an episode of S pulls has S + 1. Writes
 bench/results/bags.json. Usage:
     .venv/bin/python bench/bench_bags.py [--episodes 20] [--steps 2] [--method learned]
@@ -18,28 +20,35 @@ import tempfile
 import time
 from pathlib import Path
 
+from rclpy.serialization import deserialize_message
 from rosbags.highlevel import AnyReader
+from sensor_msgs.msg import PointCloud2
 
 from tissue_estimator.estimators import METHODS, make_estimator
 
 from tissue_runner.experiment import machine
 from tissue_runner.graph import load_params, run_graph
 from tissue_runner.metrics import load_metrics
+from tissue_runner.precision import (DEFAULT_COVARIANCE_BITS, DEFAULT_POSITION_BITS,
+                                     reduce_precision_cdr)
 from tissue_runner.recorder import TYPESTORE, BagRecorder
 from tissue_runner.study import PAPER_METHOD, SCENARIO_ORDER, conditions
-from tissue_sim.topics import MARKERS_TOPIC, OBSERVATION_TOPIC, resolve
+from tissue_sim.topics import MARKERS_TOPIC, MESH_ESTIMATE_TOPIC, OBSERVATION_TOPIC, resolve
 
 MARKERS, OBSERVATION = resolve(MARKERS_TOPIC), resolve(OBSERVATION_TOPIC)
+ESTIMATE = resolve(MESH_ESTIMATE_TOPIC)
 
 MAIN_JOB_EPISODES = 200
 LAYOUTS = {
     "before: uncompressed, markers recorded": dict(compress=False, markers=True),
     "zstd, markers recorded": dict(compress=True, markers=True),
     "uncompressed, no markers": dict(compress=False, markers=False),
-    "after: zstd, no markers, checkpoint per episode": dict(compress=True, markers=False,
-                                                            checkpoint=True),
+    "zstd, no markers, checkpoint per episode": dict(compress=True, markers=False,
+                                                     checkpoint=True),
+    "after: the same, estimates rounded": dict(compress=True, markers=False, checkpoint=True,
+                                                rounded=True),
 }
-AFTER = "after: zstd, no markers, checkpoint per episode"
+AFTER = "after: the same, estimates rounded"
 BEFORE = "before: uncompressed, markers recorded"
 
 
@@ -51,7 +60,9 @@ def record_run(out: Path, episodes: int, steps: int, method: str, seed: int) -> 
     """A seeded graph run of the ``paper`` scenario that records its markers too."""
     params = load_params()
     params["tissue_runner"]["ros__parameters"].update(episodes=episodes, steps=steps, seed=seed,
-                                                      progress=False, record_markers=True)
+                                                      progress=False, record_markers=True,
+                                                      record_estimate_position_bits=23,
+                                                      record_estimate_covariance_bits=23)
     params["tissue_estimator"]["ros__parameters"]["method"] = method
     code = run_graph(params, out, quiet=True)
     if code != 0:  # a failed episode (a slow start under load) still records what it got
@@ -66,7 +77,7 @@ def read(bag: Path) -> tuple[dict[str, str], list[tuple[str, int, bytes]]]:
 
 def rewrite(folder: Path, types: dict[str, str], messages: list[tuple[str, int, bytes]],
             episode_starts: set[int], compress: bool, markers: bool,
-            checkpoint: bool = False) -> dict[str, float]:
+            checkpoint: bool = False, rounded: bool = False) -> dict[str, float]:
     """Write the messages in one layout; its size and the time writing (and fsyncing) took."""
     topics = {t: m for t, m in types.items() if markers or t != MARKERS}
     start = time.perf_counter()
@@ -76,6 +87,9 @@ def rewrite(folder: Path, types: dict[str, str], messages: list[tuple[str, int, 
             continue
         if checkpoint and topic == OBSERVATION and stamp in episode_starts:
             rec.checkpoint()  # the runner checkpoints as an episode ends
+        if rounded and topic == ESTIMATE:
+            data = reduce_precision_cdr(data, deserialize_message(data, PointCloud2),
+                                        DEFAULT_POSITION_BITS, DEFAULT_COVARIANCE_BITS)
         rec.write(topic, stamp, data)
     rec.close()
     return {"bytes": folder_bytes(folder), "write_s": round(time.perf_counter() - start, 3)}

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from rclpy.serialization import serialize_message
 
+from tissue_runner.precision import DEFAULT_POSITION_BITS
 from tissue_runner.recorder import BagRecorder
 from tissue_runner.steplog import StepLog
 from tissue_sim.codecs import (MessageError, encode_mesh, encode_observation, encode_pull,
@@ -55,7 +56,9 @@ def _live(messages: list[tuple[str, object]]) -> StepLog:
     return log
 
 
-def _assert_equal(a: StepLog, b: StepLog) -> None:
+def _assert_equal(a: StepLog, b: StepLog, estimate_bits: int = 23) -> None:
+    """Equal logs, except that ``b``'s estimates may be ``a``'s rounded to ``estimate_bits``
+    float32 mantissa bits (the runner's recording precision)."""
     assert a.target == b.target and a.true_order == b.true_order and a.unusable == b.unusable
     for field in ("true", "estimates", "observations"):
         x, y = getattr(a, field), getattr(b, field)
@@ -64,6 +67,8 @@ def _assert_equal(a: StepLog, b: StepLog) -> None:
             if field == "observations":
                 np.testing.assert_array_equal(x[k].indices, y[k].indices)
                 np.testing.assert_array_equal(x[k].points, y[k].points)
+            elif field == "estimates" and estimate_bits < 23:
+                assert np.all(np.abs(y[k] - x[k]) <= 2.0 ** -(estimate_bits + 1) * np.abs(x[k]))
             else:
                 np.testing.assert_array_equal(x[k], y[k])
     assert a.pulls.keys() == b.pulls.keys()
@@ -167,7 +172,9 @@ def test_a_live_runs_log_equals_the_log_of_its_bag(start_node, client, tmp_path:
         for steps in (live.true, live.estimates, live.observations, live.pulls):
             steps.pop(stamp, None)
     live.true_order = live.true_order[len(warm_up):]
-    _assert_equal(live, recorded)
+    # True meshes, observations and pulls recorded exactly; estimates at the recording precision.
+    _assert_equal(live, recorded, estimate_bits=DEFAULT_POSITION_BITS)
+    assert any(not np.array_equal(live.estimates[k], recorded.estimates[k]) for k in live.estimates)
 
 
 def runner_warm_up_tries(run: Path) -> int:

@@ -3,7 +3,9 @@
 A thin node around plain pieces: ``recorder.BagRecorder`` (every message but its own markers,
 as the CDR bytes that arrived, into one rosbag2 bag, MCAP storage with zstd chunks, at
 ``<output>/bag``, under the resolved topic names, checkpointed after every episode; estimates
-without their posterior modes unless ``record_modes``),
+without their posterior modes unless ``record_modes``; estimates rounded to
+``record_estimate_position_bits`` / ``record_estimate_covariance_bits`` float32 mantissa bits,
+``precision``; the true mesh exactly),
 ``steplog.StepLog`` (the messages by stamp), ``episode.EpisodeMachine`` (one episode),
 ``loop.run_episodes`` (failure policy, ``<output>/metrics.json`` after every episode, progress
 bar) and ``remote_params.RemoteParameters`` (the other nodes' parameters). Before the first
@@ -44,6 +46,8 @@ from .loop import ON_FAILURE, FailurePolicy, exit_status, run_episodes
 from .markers import step_markers
 from .metrics import RunInfo
 from .params import parse_node_parameter
+from .precision import (DEFAULT_COVARIANCE_BITS, DEFAULT_POSITION_BITS, FLOAT32_MANTISSA_BITS,
+                        reduce_precision_cdr)
 from .recorder import BagRecorder
 from .remote_params import RemoteParameters
 from .steplog import StepLog
@@ -128,6 +132,17 @@ class RunnerNode(Node):
                               "record the estimates' posterior modes too (the planner's input, "
                               "nothing the report reads, 72% of a gaussian step's bytes); "
                               "without, estimates are recorded with mean and covariance only")
+        self.record_position_bits = p(
+            "record_estimate_position_bits", DEFAULT_POSITION_BITS,
+            "float32 mantissa bits the recorded estimates' x, y, z keep (23: exact; the true "
+            "mesh is always recorded exactly, so exposures recompute from the bag)")
+        self.record_covariance_bits = p(
+            "record_estimate_covariance_bits", DEFAULT_COVARIANCE_BITS,
+            "float32 mantissa bits the recorded estimates' cov_xx, cov_xy, cov_yy keep (23: exact)")
+        for name, bits in (("record_estimate_position_bits", self.record_position_bits),
+                           ("record_estimate_covariance_bits", self.record_covariance_bits)):
+            if not 0 <= bits <= FLOAT32_MANTISSA_BITS:
+                raise ValueError(f"{name} must be in 0..{FLOAT32_MANTISSA_BITS}, got {bits}")
         self.startup_timeout = p("startup_timeout", 30.0,
                                  "seconds to wait for the other nodes before the first episode")
         if self.steps < 1 or self.episodes < 0:
@@ -184,9 +199,13 @@ class RunnerNode(Node):
             msg = deserialize_message(data, cls)
             try:
                 self.steplog.add(topic, msg, received_ns)
-                if topic == ifc.MESH_ESTIMATE_TOPIC and not self.record_modes:
-                    stripped = without_modes(msg)
-                    data = data if stripped is msg else serialize_message(stripped)
+                if topic == ifc.MESH_ESTIMATE_TOPIC:
+                    if not self.record_modes:
+                        stripped = without_modes(msg)
+                        if stripped is not msg:
+                            msg, data = stripped, serialize_message(stripped)
+                    data = reduce_precision_cdr(data, msg, self.record_position_bits,
+                                                self.record_covariance_bits)
             except MessageError as err:
                 self._warnings.warn(f"{self._resolved[topic]}: unusable message recorded: {err}")
             if self._recording:
