@@ -76,30 +76,61 @@ class RandomStates:
         return Relaxation(alpha=float(self.alpha[k]), steps=int(self.steps[k]))
 
 
+@dataclass(frozen=True)
+class InitialDraws:
+    """The random draws behind a batch of initial states: what ``sample_states`` turns into
+    meshes. Benchmarks use them to ask what an estimator could do knowing part of them."""
+
+    alpha: np.ndarray  # (N,) float32
+    steps: np.ndarray  # (N,) int
+    shift: np.ndarray  # (N, 2) float64
+    num_pulls: np.ndarray  # (N,) int
+    grasps: np.ndarray  # (N, P) flat vertex indices, P = the scenario's most initial pulls
+    displacements: np.ndarray  # (N, P, 2) float32, zero for pulls past num_pulls
+
+
+def draw_initial(scenario: Scenario, rng: np.random.Generator, count: int) -> InitialDraws:
+    """Draw the random parameters of ``count`` initial states (the stream ``sample_states`` uses)."""
+    n = int(count)
+    alpha = rng.uniform(*scenario.alpha_range, size=n).astype(DTYPE)
+    steps = rng.integers(scenario.steps_range[0], scenario.steps_range[1] + 1, size=n)
+    shift = np.stack([rng.uniform(*scenario.shift_x, size=n), rng.uniform(*scenario.shift_y, size=n)], 1)
+    num_pulls = rng.integers(scenario.init_pulls[0], scenario.init_pulls[1] + 1, size=n)
+    first_vertex = scenario.init_min_grasp_row * COLS
+    grasps, displacements = [], []
+    for p in range(scenario.init_pulls[1]):
+        grasps.append(rng.integers(first_vertex, NUM_VERTICES, size=n))
+        radius = scenario.init_max_displacement * np.sqrt(rng.uniform(size=n))
+        angle = rng.uniform(0.0, 2.0 * np.pi, size=n)
+        disp = (radius[:, None] * np.stack([np.cos(angle), np.sin(angle)], 1)).astype(DTYPE)
+        disp[p >= num_pulls] = 0.0
+        displacements.append(disp)
+    return InitialDraws(alpha=alpha, steps=steps, shift=shift, num_pulls=num_pulls,
+                        grasps=np.stack(grasps, 1), displacements=np.stack(displacements, 1))
+
+
+def states_from_draws(scenario: Scenario, draws: InitialDraws) -> np.ndarray:
+    """The initial states (N, ROWS, COLS, 2) float32 the draws describe: a rigid shift, then each
+    active pull's patch moved and the sheet relaxed with the episode's alpha and steps."""
+    n = draws.alpha.shape[0]
+    u = np.broadcast_to(draws.shift.astype(DTYPE)[:, None, None, :], (n, ROWS, COLS, 2)).copy()
+    for p in range(draws.grasps.shape[1]):
+        weights = pull_weights(draws.grasps[:, p], scenario.init_patch_radius)
+        u += weights[..., None] * draws.displacements[:, p, None, None, :]
+        active = p < draws.num_pulls
+        relax(u, held_mask(weights), draws.alpha, np.where(active, draws.steps, 0))
+    return (u + REFERENCE).astype(DTYPE)
+
+
 def sample_states(scenario: Scenario, rng: np.random.Generator, count: int) -> RandomStates:
     """Draw ``count`` random initial states, vectorised over the batch.
 
     Each state gets its episode's alpha ~ U(alpha_range) and steps uniform in steps_range, used
     both to relax its initial pulls and, in the simulator, for every later pull.
     """
-    n = int(count)
-    alpha = rng.uniform(*scenario.alpha_range, size=n).astype(DTYPE)
-    steps = rng.integers(scenario.steps_range[0], scenario.steps_range[1] + 1, size=n)
-    shift = np.stack([rng.uniform(*scenario.shift_x, size=n), rng.uniform(*scenario.shift_y, size=n)], 1)
-    num_pulls = rng.integers(scenario.init_pulls[0], scenario.init_pulls[1] + 1, size=n)
-    u = np.broadcast_to(shift.astype(DTYPE)[:, None, None, :], (n, ROWS, COLS, 2)).copy()
-    first_vertex = scenario.init_min_grasp_row * COLS
-    for p in range(scenario.init_pulls[1]):
-        grasp = rng.integers(first_vertex, NUM_VERTICES, size=n)
-        radius = scenario.init_max_displacement * np.sqrt(rng.uniform(size=n))
-        angle = rng.uniform(0.0, 2.0 * np.pi, size=n)
-        disp = (radius[:, None] * np.stack([np.cos(angle), np.sin(angle)], 1)).astype(DTYPE)
-        active = p < num_pulls
-        disp[~active] = 0.0
-        weights = pull_weights(grasp, scenario.init_patch_radius)
-        u += weights[..., None] * disp[:, None, None, :]
-        relax(u, held_mask(weights), alpha, np.where(active, steps, 0))
-    return RandomStates(states=(u + REFERENCE).astype(DTYPE), alpha=alpha, steps=steps)
+    draws = draw_initial(scenario, rng, count)
+    return RandomStates(states=states_from_draws(scenario, draws), alpha=draws.alpha,
+                        steps=draws.steps)
 
 
 # Seed streams: each random draw has its own stream, keyed by (seed, episode, step).
