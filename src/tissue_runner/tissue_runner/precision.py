@@ -109,7 +109,7 @@ def reduce_precision(msg: PointCloud2, position_bits: int, covariance_bits: int)
                           point_step=msg.point_step, row_step=msg.row_step,
                           is_dense=msg.is_dense)
     reduced.data = array.array("B")
-    reduced.data.frombytes(memoryview(words).cast("B"))
+    reduced.data.frombytes(words.tobytes())
     return reduced
 
 
@@ -132,5 +132,5 @@ def reduce_precision_cdr(data: bytes, msg: PointCloud2, position_bits: int,
     words = np.frombuffer(out, dtype="<f4", count=size // 4, offset=start).reshape(
         int(msg.width) * int(msg.height), -1).copy()
     _round_words(words, *layout, position_bits, covariance_bits)
-    out[start:start + size] = memoryview(words).cast("B")
+    out[start:start + size] = words.tobytes()
     return bytes(out)
