@@ -12,6 +12,7 @@ import yaml
 from tissue_runner import params
 from tissue_runner.experiment import run_experiment
 from tissue_runner.report import build_report
+from tissue_runner.report.checks import NODE_SETTINGS
 from tissue_runner.steplog import StepLog
 from tissue_runner.study import Condition
 
@@ -79,4 +80,4 @@ def test_the_report_compares_fusion_and_has_calibration_from_the_covariances(sho
                    for a in accuracy)
     assert s["conditions"][OBJECTIVE.name]["recovery"] is None  # no oracle in this run
     checks = {c["check"]: c["passed"] for c in s["consistency"]}
-    assert checks[f"{UNFUSED.name}: params.yaml sets the condition's fuse_pulls / objective"]
+    assert checks[f"{UNFUSED.name}: {NODE_SETTINGS}"]

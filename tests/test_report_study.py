@@ -16,6 +16,7 @@ from test_report import (CALIBRATION, EPISODES, MISSED_EPISODE, write_bag_condit
 
 from tissue_runner import report
 from tissue_runner.metrics import EpisodeRecord
+from tissue_runner.report.checks import NODE_SETTINGS
 from tissue_runner.report.effects import POWER, POWER_EPISODES, detectable_standardised
 from tissue_runner.steplog import StepLog
 
@@ -52,7 +53,9 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> dict:
             ("learned_1step", "learned", 1, 0.05), ("gaussian_1step", "gaussian", 1, 0.06),
             ("learned_2step", "learned", 2, 0.05), ("gaussian_2step", "gaussian", 2, 0.07),
             ("gaussian_2step_fuse-off", "gaussian", 2, 0.06),
-            ("residual_mlp_1step_objective-mean", "residual_mlp", 1, 0.06)]):
+            ("residual_mlp_1step_objective-mean", "residual_mlp", 1, 0.06),
+            ("residual_mlp_2step_sensor-faulty", "residual_mlp", 2, 0.05),
+            ("residual_mlp_2step_sensor-faulty_robust-off", "residual_mlp", 2, 0.03)]):
         write_synthetic_condition(paper / name, method, steps, initial, gain, 10 + i)
     # beyond_edge: residual_mlp clearly above learned on every episode, below the oracle.
     rng = np.random.default_rng(5)
@@ -104,8 +107,12 @@ def test_comparisons_are_paired_tests_with_their_detectable_difference(run: dict
         ("residual_mlp_1step", "oracle_1step"), ("residual_mlp_2step", "learned_2step"),
         ("residual_mlp_2step", "gaussian_2step"), ("residual_mlp_2step", "oracle_2step"),
         ("gaussian_2step", "gaussian_2step_fuse-off"),
-        ("residual_mlp_1step", "residual_mlp_1step_objective-mean")}
+        ("residual_mlp_1step", "residual_mlp_1step_objective-mean"),
+        ("residual_mlp_2step", "residual_mlp_2step_sensor-faulty"),
+        ("residual_mlp_2step_sensor-faulty", "residual_mlp_2step_sensor-faulty_robust-off")}
     assert by_pair[("gaussian_2step", "gaussian_2step_fuse-off")]["group"] == "fusion"
+    assert by_pair[("residual_mlp_2step", "residual_mlp_2step_sensor-faulty")]["group"] == \
+        "sensor faults"
     for (a, b), c in by_pair.items():
         ia, ib = (_improvements(run["dir"] / "paper" / n) for n in (a, b))
         common = sorted(ia.keys() & ib.keys())
@@ -137,7 +144,8 @@ def test_targets_met_or_missed_with_their_figures(run: dict):
     # paper, 2 steps: the best non-oracle recovery among the 200-candidate 2-step conditions.
     oracle_2 = np.mean(list(_improvements(run["dir"] / "paper" / "oracle_2step").values()))
     recoveries = {n: np.mean(list(_improvements(run["dir"] / "paper" / n).values())) / oracle_2
-                  for n, c in paper.items() if c["steps"] == 2 and c["method"] != "oracle"}
+                  for n, c in paper.items() if c["steps"] == 2 and c["method"] != "oracle"
+                  and "sensor-" not in n}  # the faulty sensor's conditions have a target of their own
     t = next(t for k, t in by.items() if k[0] == "paper" and "98.5%" in k[1])  # none failed
     best = max(recoveries, key=recoveries.get)
     assert t["figure"] == pytest.approx(recoveries[best]) and f"`{best}`" in t["detail"]
@@ -156,6 +164,15 @@ def test_targets_met_or_missed_with_their_figures(run: dict):
     p = stats.ttest_rel([ia[k] for k in sorted(ia)], [ib[k] for k in sorted(ia)]).pvalue
     assert beats[0]["figure"] == pytest.approx(p) and beats[0]["met"] is True and p < 0.01
     assert beats[1]["met"] is None
+    # The faulty sensor: residual_mlp keeps its paired share of the clean mean improvement.
+    faults = {t["scenario"]: t for t in targets if "faulty sensor" in t["target"]}
+    clean, faulty = (_improvements(run["dir"] / "paper" / n)
+                     for n in ("residual_mlp_2step", "residual_mlp_2step_sensor-faulty"))
+    both = sorted(clean.keys() & faulty.keys())
+    kept = np.mean([faulty[k] for k in both]) / np.mean([clean[k] for k in both])
+    assert faults["paper"]["figure"] == pytest.approx(kept)
+    assert faults["paper"]["met"] is bool(kept >= 0.9)
+    assert faults["beyond_edge"]["met"] is None
     one = next(t for k, t in by.items() if k[0] == "beyond_edge" and k[1].endswith("1 step")
                and "oracle" in k[1])
     assert one["figure"] == pytest.approx(np.mean(list(ia.values())) / np.mean(list(
@@ -166,11 +183,12 @@ def test_report_text_has_the_new_sections(run: dict):
     text = (run["dir"] / "report.md").read_text()
     for heading in ("## Targets", "### Oracle recovery, every condition",
                     "### Accuracy and calibration per step", "### Missed grasps",
-                    "### Comparisons: best estimator, fusion, planner objective"):
+                    "### Comparisons: best estimator, fusion, planner objective, sensor faults"):
         assert heading in text
     assert "**missed**" in text and "| met |" in text
     assert "`residual_mlp_1step` | 6 | 1 | 16.7%" in text
     assert "gaussian 2 step: fused vs unfused: RMSE after the first pull" in text
+    assert "residual_mlp 2 step: clean vs faulty: mean improvement" in text
     assert "`residual_mlp_1step_objective-mean` | residual_mlp | 1 | default | mean" in text
 
 
@@ -211,6 +229,27 @@ def test_a_condition_whose_params_lack_its_setting_fails_its_check(tmp_path: Pat
         params.write_params(merged, scen / name / params.PARAMS_FILE)
     checks = {c.check: c.passed for c in report.summarise_run(tmp_path / "run")
               .scenarios["paper"].consistency}
-    kind = "params.yaml sets the condition's fuse_pulls / objective"
+    kind = NODE_SETTINGS
     assert checks[f"gaussian_2step_fuse-off: {kind}"] is False
     assert checks[f"residual_mlp_1step_objective-mean: {kind}"] is True
+
+
+def test_a_faulty_conditions_params_must_carry_its_faults_and_screen(tmp_path: Path):
+    from tissue_runner import params, study
+
+    scen = tmp_path / "run" / "paper"
+    for name, complete in (("residual_mlp_2step_sensor-faulty", False),
+                           ("residual_mlp_2step_sensor-faulty_robust-off", True)):
+        write_synthetic_condition(scen / name, "residual_mlp", 2, [0.5, 0.6], 0.1, 0)
+        merged = params.load_params()
+        faults = dict(study.SENSOR_FAULTS[study.FAULTY])
+        if not complete:
+            faults.pop("swap_share")  # a run that forgot one fault
+        params.node_params(merged, params.SIM).update(faults)
+        if "robust-off" in name:
+            params.node_params(merged, params.ESTIMATOR)[params.ROBUST_PARAMETER] = False
+        params.write_params(merged, scen / name / params.PARAMS_FILE)
+    checks = {c.check: c.passed for c in report.summarise_run(tmp_path / "run")
+              .scenarios["paper"].consistency}
+    assert checks[f"residual_mlp_2step_sensor-faulty: {NODE_SETTINGS}"] is False
+    assert checks[f"residual_mlp_2step_sensor-faulty_robust-off: {NODE_SETTINGS}"] is True

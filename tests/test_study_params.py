@@ -18,7 +18,8 @@ def test_conditions_are_typed_values_whose_names_read_back():
     names = study.condition_names()
     assert len(names) == len(set(names)) == (
         len(METHODS) * len(study.STEP_COUNTS) + len(study.FUSING_METHODS)
-        + (len(study.OBJECTIVES) - 1) * len(study.OBJECTIVE_STEPS) + len(study.BUDGETS))
+        + (len(study.OBJECTIVES) - 1) * len(study.OBJECTIVE_STEPS) + len(study.fault_conditions())
+        + len(study.BUDGETS))
     assert study.condition_named("gaussian_2step_fuse-off") == Condition("gaussian", 2, fuse="off")
     assert study.condition_named("residual_mlp_1step_objective-mean") == Condition(
         "residual_mlp", 1, objective="mean")
@@ -30,6 +31,10 @@ def test_conditions_are_typed_values_whose_names_read_back():
         (study.main_condition(study.BEST_METHOD, s), Condition(study.BEST_METHOD, s, objective="mean"))
         for s in study.OBJECTIVE_STEPS]
     assert {a.method for pair in study.objective_conditions() for a in pair} == {study.BEST_METHOD}
+    # Faults: the clean main condition, then the faulty sensor with the screen on, then off.
+    clean, faulty = study.fault_conditions()[0]
+    assert clean == study.main_condition(study.BEST_METHOD, 2) and faulty == study.fault_conditions()[1][0]
+    assert study.fault_conditions()[1][1].name == "residual_mlp_2step_sensor-faulty_robust-off"
     assert study.BEST_METHOD in METHODS and set(study.FUSING_METHODS) <= set(METHODS)
     for c in study.conditions():
         assert study.condition_named(c.name) == c
@@ -70,6 +75,14 @@ def test_a_conditions_fuse_and_objective_go_into_the_estimator_and_planner_block
     assert params.node_value(mean, params.PLANNER, params.OBJECTIVE_PARAMETER) == "mean"
     with pytest.raises(ValueError, match="fuse must be"):
         params.condition_params(base, "paper", 0, 3, Condition("gaussian", 2, fuse="kalman"))
+    faulty = params.condition_params(base, "paper", 0, 3, Condition(
+        "gaussian", 2, sensor=study.FAULTY, robust=study.ROBUST_OFF))
+    for name, value in study.SENSOR_FAULTS[study.FAULTY].items():
+        assert params.node_value(faulty, params.SIM, name) == value
+    assert params.node_value(faulty, params.ESTIMATOR, params.ROBUST_PARAMETER) is False
+    assert params.node_value(fused, params.SIM, "outlier_share") is None  # clean: the node's 0
+    with pytest.raises(ValueError, match="sensor must be"):
+        params.condition_params(base, "paper", 0, 3, Condition("gaussian", 2, sensor="foggy"))
 
 
 @pytest.mark.parametrize("method", METHODS)

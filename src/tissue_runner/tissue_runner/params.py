@@ -12,7 +12,7 @@ from typing import Any
 
 import yaml
 
-from .study import FUSE_OFF, FUSE_ON, Condition
+from .study import FUSE_OFF, FUSE_ON, ROBUST_OFF, ROBUST_ON, SENSOR_FAULTS, Condition
 
 DEFAULT_PARAMS = Path(__file__).resolve().parent / "config" / "graph.yaml"
 SIM, ESTIMATOR, PLANNER, RUNNER = "tissue_sim", "tissue_estimator", "tissue_planner", "tissue_runner"
@@ -24,6 +24,8 @@ OBJECTIVE_PARAMETER = "objective"
 """The planner node's parameter a condition's ``objective`` sets. A node that does not declare
 a parameter of its params-file block ignores it (rclpy keeps undeclared overrides unused), so
 a condition can name a parameter an older node does not know yet."""
+ROBUST_PARAMETER = "robust"
+"""The estimator node's parameter a condition's ``robust`` sets."""
 PARAMS_FILE = "params.yaml"
 """The merged parameters of one run, written into its folder beside bag/ and metrics.json."""
 
@@ -78,7 +80,8 @@ def with_overrides(params: Params, episodes: int | None = None, steps: int | Non
 def condition_params(base: Params, scenario: str, seed: int, episodes: int,
                      condition: Condition) -> Params:
     """Copy of ``base`` set up for one condition of the study, without a progress bar; its
-    ``fuse`` and ``objective`` (where set) go into the estimator's and the planner's blocks."""
+    ``fuse``, ``robust`` and ``objective`` (where set) go into the estimator's and the
+    planner's blocks, its ``sensor``'s faults into the simulator's."""
     params = with_overrides(base, episodes=episodes, steps=condition.steps, seed=seed,
                             scenario=scenario, method=condition.method,
                             num_candidates=condition.num_candidates)
@@ -89,6 +92,16 @@ def condition_params(base: Params, scenario: str, seed: int, episodes: int,
         node_params(params, ESTIMATOR)[FUSE_PARAMETER] = condition.fuse == FUSE_ON
     if condition.objective is not None:
         node_params(params, PLANNER)[OBJECTIVE_PARAMETER] = condition.objective
+    if condition.sensor is not None:
+        if condition.sensor not in SENSOR_FAULTS:
+            raise ValueError(f"sensor must be one of {sorted(SENSOR_FAULTS)}, got "
+                             f"{condition.sensor!r}")
+        node_params(params, SIM).update(SENSOR_FAULTS[condition.sensor])
+    if condition.robust is not None:
+        if condition.robust not in (ROBUST_ON, ROBUST_OFF):
+            raise ValueError(f"robust must be {ROBUST_ON!r} or {ROBUST_OFF!r}, got "
+                             f"{condition.robust!r}")
+        node_params(params, ESTIMATOR)[ROBUST_PARAMETER] = condition.robust == ROBUST_ON
     return params
 
 

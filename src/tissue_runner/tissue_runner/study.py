@@ -39,6 +39,15 @@ OBJECTIVE_STEPS = STEP_COUNTS
 """The step counts at which the objective conditions run."""
 DEFAULT_OBJECTIVE = PlannerConfig().objective
 """The planner node's default objective, which every condition that sets none plans with."""
+FAULTY = "faulty"
+"""``Condition.sensor`` of the corrupted-observation conditions (None: a clean sensor)."""
+SENSOR_FAULTS: dict[str, dict[str, float]] = {
+    FAULTY: {"outlier_share": 0.1, "swap_share": 0.1, "blind_probability": 0.1}}
+"""Sensor name -> the simulator's fault parameters it sets (issue 10's study setting)."""
+ROBUST_ON, ROBUST_OFF = "on", "off"
+"""``Condition.robust`` values: the estimator node's ``robust`` true / false."""
+FAULT_STEPS = 2
+"""The step count of the corrupted-observation conditions."""
 
 _ROLE_ORDER = (REFERENCE_METHOD, PAPER_METHOD, "pca_map", "naive")
 METHOD_ORDER = tuple(sorted(METHODS, key=lambda m: (_ROLE_ORDER + (m,)).index(m)))
@@ -59,16 +68,21 @@ class Condition:
     objective: str | None = None
     """Planner objective (one of ``OBJECTIVES``), where the condition sets it (None: the
     node's default)."""
+    sensor: str | None = None
+    """A key of ``SENSOR_FAULTS``: the simulator corrupts its observations so (None: clean)."""
+    robust: str | None = None
+    """The estimator's screen of inconsistent points (``ROBUST_ON`` | ``ROBUST_OFF``), where
+    the condition sets it (None: the node's default)."""
 
     @property
     def name(self) -> str:
         """The condition's folder and table name, e.g. ``pca_map_2step``,
         ``oracle_1step_2000cand``, ``gaussian_2step_fuse-off``,
-        ``residual_mlp_1step_objective-mean``."""
+        ``residual_mlp_1step_objective-mean``, ``residual_mlp_2step_sensor-faulty_robust-off``."""
         name = f"{self.method}_{self.steps}step"
         if self.num_candidates != DEFAULT_CANDIDATES:
             name += f"_{self.num_candidates}cand"
-        for key in ("fuse", "objective"):
+        for key in ("fuse", "objective", "sensor", "robust"):
             if getattr(self, key) is not None:
                 name += f"_{key}-{getattr(self, key)}"
         return name
@@ -104,13 +118,24 @@ def objective_conditions() -> list[tuple[Condition, Condition]]:
             for s in OBJECTIVE_STEPS for o in OBJECTIVES if o != DEFAULT_OBJECTIVE]
 
 
+def fault_conditions() -> list[tuple[Condition, Condition]]:
+    """(a, b) pairs of BEST_METHOD at FAULT_STEPS on a faulty sensor: its clean main condition
+    against the same on the ``FAULTY`` sensor (what the faults cost, the robust screen on, the
+    node's default), and that against the screen off (what the screen buys)."""
+    clean = main_condition(BEST_METHOD, FAULT_STEPS)
+    faulty = Condition(BEST_METHOD, FAULT_STEPS, sensor=FAULTY)
+    return [(clean, faulty), (faulty, Condition(BEST_METHOD, FAULT_STEPS, sensor=FAULTY,
+                                                robust=ROBUST_OFF))]
+
+
 def conditions() -> list[Condition]:
     """The study's conditions, in the order they run and are reported: the main ones, fusion
-    off, the planner objective, then the oracle's larger budgets."""
+    off, the planner objective, the faulty sensor, then the oracle's larger budgets."""
     main = [main_condition(m, s) for s in STEP_COUNTS for m in METHOD_ORDER]
     fusion = [off for _, off in fusion_conditions()]
     objective = [other for _, other in objective_conditions()]
-    return main + fusion + objective + budget_conditions()[1:]
+    faults = [b for _, b in fault_conditions()]
+    return main + fusion + objective + faults + budget_conditions()[1:]
 
 
 def condition_names() -> list[str]:

@@ -5,14 +5,17 @@ from __future__ import annotations
 import math
 
 from ..metrics import summarise
-from ..params import (ESTIMATOR, FUSE_PARAMETER, OBJECTIVE_PARAMETER, PLANNER, condition_params,
-                      node_value)
-from ..study import REFERENCE_METHOD, main_condition
+from ..params import (ESTIMATOR, FUSE_PARAMETER, OBJECTIVE_PARAMETER, PLANNER, ROBUST_PARAMETER,
+                      SIM, condition_params, node_value)
+from ..study import REFERENCE_METHOD, SENSOR_FAULTS, main_condition
 from . import fmt
 from .load import LoadedCondition
 from .schema import BagStats, Check, ConditionSummary, TestResult
 
 SUCCESS_BOUND = "success rate <= improvable share"
+NODE_SETTINGS = "params.yaml sets the condition's node settings"
+"""The check that a condition's fuse_pulls / objective / robust / sensor faults are in its
+params.yaml."""
 _STORED_KEYS = ("mean_improvement", "success_rate", "episodes_completed", "episodes_failed")
 
 
@@ -99,16 +102,19 @@ def _records_and_files(cond: LoadedCondition, summary: ConditionSummary) -> list
 
 
 def _node_settings(cond: LoadedCondition) -> list[Check]:
-    """A condition that sets fuse or objective: its params.yaml carries them in the nodes'
-    blocks as the experiment puts them there."""
+    """A condition that sets fuse, objective, robust or a faulty sensor: its params.yaml
+    carries them in the nodes' blocks as the experiment puts them there."""
     c = cond.condition
-    if c is None or (c.fuse is None and c.objective is None):
+    if c is None or (c.fuse is None and c.objective is None and c.sensor is None
+                     and c.robust is None):
         return []
     want = condition_params({}, cond.info.scenario, cond.info.seed, cond.info.episodes, c)
-    keys = [(ESTIMATOR, FUSE_PARAMETER), (PLANNER, OBJECTIVE_PARAMETER)]
+    keys = [(ESTIMATOR, FUSE_PARAMETER), (PLANNER, OBJECTIVE_PARAMETER),
+            (ESTIMATOR, ROBUST_PARAMETER)]
+    keys += sorted({(SIM, name) for faults in SENSOR_FAULTS.values() for name in faults})
     expected = {k: node_value(want, node, k) for node, k in keys}
     got = {k: node_value(cond.params, node, k) for node, k in keys}
-    return [_check("params.yaml sets the condition's fuse_pulls / objective", got == expected,
+    return [_check(NODE_SETTINGS, got == expected,
                    f"params.yaml {got}" + ("" if got == expected else f", expected {expected}"),
                    cond.name)]
 

@@ -1,6 +1,7 @@
 """t-tests between loaded conditions, and the comparisons the study asks for: the best
 estimator against the paper's MLP, ``gaussian`` and the oracle; fusion on against off; the
-planner objective on against off; each with the smallest difference it could detect."""
+planner objective on against off; a clean sensor against a faulty one, and the robust screen
+on against off; each with the smallest difference it could detect."""
 from __future__ import annotations
 
 import math
@@ -11,7 +12,7 @@ from scipy import optimize
 from scipy import stats as sps
 
 from ..study import (BEST_METHOD, PAPER_METHOD, REFERENCE_METHOD, STEP_COUNTS, Condition,
-                     DEFAULT_OBJECTIVE, fusion_conditions, main_condition,
+                     DEFAULT_OBJECTIVE, fault_conditions, fusion_conditions, main_condition,
                      objective_conditions)
 from . import stats
 from .load import LoadedCondition
@@ -22,7 +23,8 @@ POWER_EPISODES = (200, 1000)
 """Episode counts at which the detectable difference is stated (the main job's, --episodes 1000)."""
 BEST_AGAINST = (PAPER_METHOD, "gaussian", REFERENCE_METHOD)
 """The estimators BEST_METHOD is t-tested against."""
-BEST, FUSION, OBJECTIVE = "best estimator", "fusion", "planner objective"
+BEST, FUSION, OBJECTIVE, FAULTS = ("best estimator", "fusion", "planner objective",
+                                   "sensor faults")
 
 Loaded = dict[str, LoadedCondition]
 
@@ -90,7 +92,15 @@ def comparison_plan() -> list[tuple[str, str, Condition, Condition]]:
     plan += [(OBJECTIVE, f"{on.method} {on.steps} step: objective "
               f"{on.objective or DEFAULT_OBJECTIVE} vs {off.objective}", on, off)
              for on, off in objective_conditions()]
+    plan += [(FAULTS, f"{a.method} {a.steps} step: {_sensor_label(a)} vs {_sensor_label(b)}",
+              a, b) for a, b in fault_conditions()]
     return plan
+
+
+def _sensor_label(c: Condition) -> str:
+    if c.sensor is None:
+        return "clean"
+    return f"{c.sensor}" + ("" if c.robust is None else f", robust {c.robust}")
 
 
 def comparisons(conds: Loaded) -> list[Comparison]:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from ..study import DEFAULT_CANDIDATES, condition_named
 from . import fmt, stats
-from .effects import FUSION, POWER, POWER_EPISODES
+from .effects import FAULTS, FUSION, POWER, POWER_EPISODES
 from .schema import BagStats, RunSummary, ScenarioSummary, TargetResult
 
 _MARK = {True: "met", False: "**missed**", None: "n/a"}
@@ -80,7 +80,7 @@ def _rmse_at(s: ScenarioSummary, name: str, observation: int) -> float | None:
 
 
 def comparisons_section(s: ScenarioSummary) -> list[str]:
-    lines = ["### Comparisons: best estimator, fusion, planner objective", "",
+    lines = ["### Comparisons: best estimator, fusion, planner objective, sensor faults", "",
              f"Paired t-tests (scipy.stats.ttest_rel) on the episodes completed in both, a − b. "
              f"Detectable: the smallest true mean difference a two-sided paired t-test at "
              f"alpha {stats.SIGNIFICANCE} detects with power {POWER} with that many episodes, "
@@ -102,4 +102,11 @@ def comparisons_section(s: ScenarioSummary) -> list[str]:
             after = [(_rmse_at(s, name, 1), name) for name in (c.test.a, c.test.b)]
             lines.append(f"- {c.test.name}: RMSE after the first pull (the observation fusion "
                          f"acts on) {fmt.f(after[0][0])} fused vs {fmt.f(after[1][0])} unfused.")
+        if c.group == FAULTS:
+            a, b = (s.conditions.get(name) for name in (c.test.a, c.test.b))
+            if a is not None and b is not None:
+                lines.append(
+                    f"- {c.test.name}: mean improvement {fmt.f(a.mean_improvement)} vs "
+                    f"{fmt.f(b.mean_improvement)}, of the oracle's {fmt.pct(a.recovery)} vs "
+                    f"{fmt.pct(b.recovery)}; RMSE {fmt.f(a.rmse)} vs {fmt.f(b.rmse)}.")
     return lines + [""]

@@ -1,8 +1,9 @@
-"""The study's targets (issue 12), each met or missed with its figure, from the summaries."""
+"""The study's targets (issues 12 and 10), each met or missed with its figure, from the
+summaries."""
 from __future__ import annotations
 
 from ..study import (BEST_METHOD, DEFAULT_CANDIDATES, PAPER_METHOD, REFERENCE_METHOD,
-                     STEP_COUNTS, main_condition)
+                     STEP_COUNTS, fault_conditions, main_condition)
 from . import fmt, stats
 from .load import LoadedCondition
 from .schema import BagStats, ScenarioSummary, TargetResult
@@ -17,6 +18,10 @@ MISSED_GRASPS_AT_MOST = 0.01
 MISSED_GRASP_SCENARIOS = ("paper", "beyond_edge")
 BEATS_PAPER = ("beyond_edge", 0.01)
 """BEST_METHOD beats PAPER_METHOD there with a paired p below this, at every step count."""
+FAULTS_KEEP_AT_LEAST = 0.90
+"""Share of its own clean-sensor mean improvement BEST_METHOD keeps on the faulty sensor
+(``study.fault_conditions``' first pair), per scenario."""
+FAULT_SCENARIOS = ("paper", "beyond_edge")
 
 
 def paired_recovery(cond: LoadedCondition, oracle: LoadedCondition) -> tuple[float | None, int]:
@@ -36,7 +41,7 @@ def _recovery(scenario: str, conds: Loaded, steps: int, least: float) -> TargetR
     for name, cond in conds.items():
         c = cond.condition
         if (oracle is None or c is None or c.method == REFERENCE_METHOD or c.steps != steps
-                or c.num_candidates != DEFAULT_CANDIDATES):
+                or c.num_candidates != DEFAULT_CANDIDATES or c.sensor is not None):
             continue
         recovery, n = paired_recovery(cond, oracle)
         if recovery is not None:
@@ -82,6 +87,23 @@ def _beats(scenario: str, s: ScenarioSummary | None, steps: int, alpha: float) -
     return TargetResult(scenario, target, t.pvalue, alpha, met, detail)
 
 
+def _keeps_under_faults(scenario: str, conds: Loaded) -> TargetResult:
+    clean, faulty = fault_conditions()[0]
+    target = (f"{BEST_METHOD} on the {faulty.sensor} sensor keeps >= "
+              f"{fmt.pct(FAULTS_KEEP_AT_LEAST)} of its clean mean improvement, {faulty.steps} step")
+    a, b = conds.get(faulty.name), conds.get(clean.name)
+    if a is None or b is None:
+        return TargetResult(scenario, target, None, FAULTS_KEEP_AT_LEAST, None,
+                            "no such conditions in this run")
+    kept, n = paired_recovery(a, b)
+    if kept is None:
+        return TargetResult(scenario, target, None, FAULTS_KEEP_AT_LEAST, None,
+                            "no episode completed in both")
+    detail = f"`{faulty.name}` over `{clean.name}` on the {n} episodes completed in both"
+    return TargetResult(scenario, target, kept, FAULTS_KEEP_AT_LEAST,
+                        kept >= FAULTS_KEEP_AT_LEAST, detail)
+
+
 def evaluate_targets(scenarios: dict[str, ScenarioSummary],
                      loaded: dict[str, Loaded]) -> list[TargetResult]:
     """Every target, in the order of the constants above, from the scenarios' summaries and
@@ -91,4 +113,5 @@ def evaluate_targets(scenarios: dict[str, ScenarioSummary],
     out += [_missed(name, scenarios.get(name)) for name in MISSED_GRASP_SCENARIOS]
     name, alpha = BEATS_PAPER
     out += [_beats(name, scenarios.get(name), steps, alpha) for steps in STEP_COUNTS]
+    out += [_keeps_under_faults(name, loaded.get(name, {})) for name in FAULT_SCENARIOS]
     return out
