@@ -16,8 +16,7 @@ from typing import Any
 import numpy as np
 from rosbags.highlevel import AnyReader
 
-from tissue_sim.codecs import (MessageError, decode_mesh, decode_mesh_covariance,
-                               decode_observation, decode_pull, decode_target, stamp_to_ns)
+from tissue_sim.codecs import MessageError, decode_pull, decode_target, stamp_to_ns
 from tissue_sim.exposure import Target
 from tissue_sim.observation import Observation
 from tissue_sim.topics import (MESH_ESTIMATE_TOPIC, MESH_TRUE_TOPIC, OBSERVATION_TOPIC,
@@ -25,6 +24,8 @@ from tissue_sim.topics import (MESH_ESTIMATE_TOPIC, MESH_TRUE_TOPIC, OBSERVATION
                                contract_name, resolve)
 from tissue_sim.world import classify_pull
 
+from .batch_decode import decode_mesh_covariances, decode_meshes, decode_observations
+from .cdr import parse
 from .recorder import TYPESTORE
 
 DECODED_TOPICS = (TARGET_TOPIC, MESH_TRUE_TOPIC, MESH_ESTIMATE_TOPIC, PULL_COMMAND_TOPIC,
@@ -67,42 +68,36 @@ class StepLog:
         ``DECODED_TOPICS`` are ignored. A message the codecs refuse is counted in ``unusable``
         and its ``MessageError`` raised."""
         name = contract_name(resolve(topic))
-        if name not in DECODED_TOPICS:
-            return
-        try:
-            if name == TARGET_TOPIC:
-                self.target = decode_target(msg)
-                return
-            stamp = stamp_to_ns(msg.header.stamp)
-            if received_ns is not None:
-                self.received.setdefault(name, {})[stamp] = int(received_ns)
-            if name == MESH_TRUE_TOPIC:
-                self.true[stamp] = decode_mesh(msg)
-                self.true_order.append(stamp)
-            elif name == MESH_ESTIMATE_TOPIC:
-                self.estimates[stamp] = decode_mesh(msg)
-                self._add_covariance(stamp, msg)
-            elif name == PULL_COMMAND_TOPIC:
-                self.pulls[stamp] = decode_pull(msg)
-            elif name == PULL_EXECUTED_TOPIC:
-                self.executed[stamp] = decode_pull(msg)
-            else:
-                self.observations[stamp] = decode_observation(msg).observation
-        except MessageError:
-            self.unusable += 1
-            raise
+        if name in DECODED_TOPICS:
+            self._store(name, msg, received_ns, _decoded(name, [msg])[0])
 
-    def _add_covariance(self, stamp: int, msg: Any) -> None:
-        """The estimate's covariance fields, where it has usable ones: the mesh stays usable
-        without them (counted in ``bad_covariances`` when they are malformed)."""
-        self.covariances.pop(stamp, None)  # the latest message wins, whole
-        try:
-            cov = decode_mesh_covariance(msg)
-        except MessageError:
-            self.bad_covariances += 1
+    def _store(self, name: str, msg: Any, received_ns: int | None, decoded: Any) -> None:
+        """Keep one message of contract topic ``name`` with what ``_decoded`` made of it."""
+        if name == TARGET_TOPIC:
+            self.target = _value(self, decoded)
             return
-        if cov is not None:
-            self.covariances[stamp] = cov
+        stamp = stamp_to_ns(msg.header.stamp)
+        if received_ns is not None:
+            self.received.setdefault(name, {})[stamp] = int(received_ns)
+        if name == MESH_TRUE_TOPIC:
+            self.true[stamp] = _value(self, decoded)
+            self.true_order.append(stamp)
+        elif name == MESH_ESTIMATE_TOPIC:
+            mesh, cov = decoded
+            self.estimates[stamp] = _value(self, mesh)
+            # The estimate's covariance fields, where it has usable ones: the mesh stays
+            # usable without them (counted in bad_covariances when they are malformed).
+            self.covariances.pop(stamp, None)  # the latest message wins, whole
+            if isinstance(cov, MessageError):
+                self.bad_covariances += 1
+            elif cov is not None:
+                self.covariances[stamp] = cov
+        elif name == PULL_COMMAND_TOPIC:
+            self.pulls[stamp] = _value(self, decoded)
+        elif name == PULL_EXECUTED_TOPIC:
+            self.executed[stamp] = _value(self, decoded)
+        else:
+            self.observations[stamp] = _value(self, decoded)
 
     def clear(self) -> None:
         """Forget the steps (a new episode); the target and the unusable count stay."""
@@ -118,15 +113,29 @@ class StepLog:
     @classmethod
     def from_bag(cls, bag: Path) -> StepLog:
         """The log of a recorded bag folder (rosbag2, MCAP), in recorded order. Raises what
-        rosbags raises for an unreadable bag (``AnyReaderError``, ``OSError``)."""
+        rosbags raises for an unreadable bag (``AnyReaderError``, ``OSError``). The same log
+        as ``add`` of every message in turn, faster: clouds and paths are read from their CDR
+        bytes by ``cdr.parse`` (the same fields; rosbags reads the rest) and each topic's
+        clouds are decoded together (``batch_decode``: the codecs' arrays and errors)."""
         log = cls()
+        items: list[tuple[str, Any, int]] = []
         with AnyReader([Path(bag)], default_typestore=TYPESTORE) as reader:
             conns = [c for c in reader.connections if contract_name(c.topic) in DECODED_TOPICS]
+            names = {c.id: str(contract_name(c.topic)) for c in conns}
             for conn, received_ns, raw in reader.messages(connections=conns):
-                try:
-                    log.add(conn.topic, reader.deserialize(raw, conn.msgtype), received_ns)
-                except MessageError:
-                    pass  # counted in unusable: the runner skipped it as well
+                msg: Any = parse(raw, conn.msgtype)
+                if msg is None:
+                    msg = reader.deserialize(raw, conn.msgtype)
+                items.append((names[conn.id], msg, received_ns))
+        by_topic: dict[str, list[Any]] = {}
+        for name, msg, _ in items:
+            by_topic.setdefault(name, []).append(msg)
+        decoded = {name: iter(_decoded(name, msgs)) for name, msgs in by_topic.items()}
+        for name, msg, received_ns in items:
+            try:
+                log._store(name, msg, received_ns, next(decoded[name]))
+            except MessageError:
+                pass  # counted in unusable: the runner skipped it as well
         return log
 
     def pull_outcome(self, stamp: int, tolerance: float) -> str:
@@ -137,3 +146,31 @@ class StepLog:
         if pull is None or mesh is None:
             return ABSENT
         return classify_pull(mesh, pull[0], pull[1], tolerance).value
+
+
+def _value(log: StepLog, decoded: Any) -> Any:
+    """A decoded value; a ``MessageError`` is counted in the log's ``unusable`` and raised."""
+    if isinstance(decoded, MessageError):
+        log.unusable += 1
+        raise decoded
+    return decoded
+
+
+def _decoded(name: str, msgs: list[Any]) -> list[Any]:
+    """What the codecs make of each message of contract topic ``name``, or their
+    ``MessageError``; an estimate's is (mesh, covariance), each a value or an error."""
+    if name in (MESH_TRUE_TOPIC, MESH_ESTIMATE_TOPIC):
+        meshes = decode_meshes(msgs)
+        return meshes if name == MESH_TRUE_TOPIC else list(zip(meshes,
+                                                               decode_mesh_covariances(msgs)))
+    if name == OBSERVATION_TOPIC:
+        return [d if isinstance(d, MessageError) else d.observation
+                for d in decode_observations(msgs)]
+    decode = decode_target if name == TARGET_TOPIC else decode_pull
+    out: list[Any] = []
+    for msg in msgs:
+        try:
+            out.append(decode(msg))
+        except MessageError as err:
+            out.append(err)
+    return out

@@ -112,8 +112,10 @@ _NUMPY_OF_DATATYPE = {PointField.INT8: "i1", PointField.UINT8: "u1", PointField.
                       PointField.FLOAT32: "f4", PointField.FLOAT64: "f8"}
 
 
-def _records(msg: PointCloud2, required: dict[str, int]) -> np.ndarray:
-    """View a cloud's data as records with the required fields; MessageError if it can't."""
+def cloud_records(msg: PointCloud2, required: dict[str, int]) -> np.ndarray:
+    """View a cloud's data as records with the required fields; MessageError if it can't.
+    The structure's checks: the batch decoders (``tissue_runner.batch_decode``) run them on
+    one cloud of each layout and view all clouds of that layout with the dtype it returns."""
     if msg.is_bigendian:
         raise MessageError("big-endian clouds are not supported")
     fields = {f.name: f for f in msg.fields}
@@ -148,6 +150,10 @@ class DecodedObservation:
     dropped: list[str] = field(default_factory=list)
 
 
+OBSERVATION_FIELDS = {"x": PointField.FLOAT32, "y": PointField.FLOAT32,
+                       "vertex_index": PointField.UINT32}
+
+
 def decode_observation(msg: PointCloud2) -> DecodedObservation:
     """Read an observation cloud.
 
@@ -159,8 +165,7 @@ def decode_observation(msg: PointCloud2) -> DecodedObservation:
     n = int(msg.width) * int(msg.height)
     if n > NUM_VERTICES:
         raise MessageError(f"cloud has {n} points, more than the {NUM_VERTICES} vertices")
-    rec = _records(msg, {"x": PointField.FLOAT32, "y": PointField.FLOAT32,
-                         "vertex_index": PointField.UINT32})
+    rec = cloud_records(msg, OBSERVATION_FIELDS)
     points = np.stack([rec["x"], rec["y"]], axis=1).astype(DTYPE)
     indices = rec["vertex_index"].astype(np.int64)
     dropped = []
@@ -189,11 +194,35 @@ def decode_mesh(msg: PointCloud2) -> np.ndarray:
     """Read an organised ROWS x COLS mesh cloud into a (ROWS, COLS, 2) float32 array."""
     if (int(msg.height), int(msg.width)) != (ROWS, COLS):
         raise MessageError(f"mesh must be organised {ROWS}x{COLS}, got {msg.height}x{msg.width}")
-    rec = _records(msg, {"x": PointField.FLOAT32, "y": PointField.FLOAT32})
-    state = np.stack([rec["x"], rec["y"]], axis=1).astype(DTYPE).reshape(ROWS, COLS, 2)
+    rec = cloud_records(msg, MESH_FIELDS)
+    state = mesh_values(rec[None])[0]
     if not np.isfinite(state).all():
         raise MessageError("mesh has non-finite coordinates")
     return state
+
+
+MESH_FIELDS = {"x": PointField.FLOAT32, "y": PointField.FLOAT32}
+COVARIANCE_TYPES = {n: PointField.FLOAT32 for n in COVARIANCE_FIELDS}
+
+
+def mesh_values(rec: np.ndarray) -> np.ndarray:
+    """(N, ROWS, COLS, 2) float32 meshes of N clouds' records (N, ROWS * COLS)."""
+    return np.stack([rec["x"], rec["y"]], axis=-1).astype(DTYPE).reshape(-1, ROWS, COLS, 2)
+
+
+def covariance_values(rec: np.ndarray) -> np.ndarray:
+    """(N, ROWS, COLS, 3) float32 covariances of N clouds' records (N, ROWS * COLS)."""
+    return np.stack([rec[n] for n in COVARIANCE_FIELDS], axis=-1).astype(DTYPE).reshape(
+        -1, ROWS, COLS, 3)
+
+
+def psd_each(cov: np.ndarray) -> np.ndarray:
+    """(N,) whether each of N finite covariance fields (N, ROWS, COLS, 3) is positive
+    semi-definite at every vertex."""
+    xx, xy, yy = cov[..., 0].astype(np.float64), cov[..., 1].astype(np.float64), cov[..., 2]
+    # float32 rounding may leave a tiny negative determinant on a (near-)degenerate vertex.
+    bad = (xx < 0) | (yy < 0) | (xx * yy - xy**2 < -1e-6 * (xx * yy + 1e-12))
+    return ~bad.reshape(bad.shape[0], -1).any(axis=1)
 
 
 def decode_mesh_covariance(msg: PointCloud2) -> np.ndarray | None:
@@ -208,13 +237,11 @@ def decode_mesh_covariance(msg: PointCloud2) -> np.ndarray | None:
         raise MessageError(f"mesh has {present} but not all of {list(COVARIANCE_FIELDS)}")
     if (int(msg.height), int(msg.width)) != (ROWS, COLS):
         raise MessageError(f"mesh must be organised {ROWS}x{COLS}, got {msg.height}x{msg.width}")
-    rec = _records(msg, {n: PointField.FLOAT32 for n in COVARIANCE_FIELDS})
-    cov = np.stack([rec[n] for n in COVARIANCE_FIELDS], axis=1).astype(DTYPE).reshape(ROWS, COLS, 3)
+    rec = cloud_records(msg, COVARIANCE_TYPES)
+    cov = covariance_values(rec[None])[0]
     if not np.isfinite(cov).all():
         raise MessageError("mesh covariance has non-finite values")
-    xx, xy, yy = cov[..., 0].astype(np.float64), cov[..., 1].astype(np.float64), cov[..., 2]
-    # float32 rounding may leave a tiny negative determinant on a (near-)degenerate vertex.
-    if (xx < 0).any() or (yy < 0).any() or (xx * yy - xy**2 < -1e-6 * (xx * yy + 1e-12)).any():
+    if not psd_each(cov[None])[0]:
         raise MessageError("mesh covariance is not positive semi-definite")
     return cov
 
@@ -234,7 +261,7 @@ def decode_mesh_modes(msg: PointCloud2) -> np.ndarray | None:
                            f"mode{max(rank - 1, 0)}_y, both axes for each mode")
     if (int(msg.height), int(msg.width)) != (ROWS, COLS):
         raise MessageError(f"mesh must be organised {ROWS}x{COLS}, got {msg.height}x{msg.width}")
-    rec = _records(msg, {n: PointField.FLOAT32 for n in expected})
+    rec = cloud_records(msg, {n: PointField.FLOAT32 for n in expected})
     modes = np.stack([rec[n] for n in expected], axis=1).astype(DTYPE)  # (900, 2r)
     if not np.isfinite(modes).all():
         raise MessageError("mesh posterior modes have non-finite values")

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import TypeVar
 
 import numpy as np
@@ -217,7 +218,14 @@ def _to_pixel(value: _Value, origin: np.floating, scale: np.floating) -> _Value:
 
 def _reach_threshold(origin_y: np.float32, scale_y: np.float32) -> np.float32:
     """The smallest float32 y whose pixel y is >= 0. The float32 pixel transform is monotone,
-    so ``y >= it`` is exactly ``pixel y >= 0``; bisection over the float32 values finds it."""
+    so ``y >= it`` is exactly ``pixel y >= 0``; bisection over the float32 values finds it
+    (about 0.1 ms of Python, so once per target: float32 values round-trip through float)."""
+    return _reach_threshold_of(float(origin_y), float(scale_y))
+
+
+@lru_cache(maxsize=64)
+def _reach_threshold_of(origin: float, scale: float) -> np.float32:
+    origin_y, scale_y = np.float32(origin), np.float32(scale)
     estimate = float(origin_y) + 0.5 / float(scale_y)
     low = _ordered(np.float32(estimate - abs(estimate) - 1.0))  # pixel y < 0 here
     high = _ordered(np.float32(estimate + abs(estimate) + 1.0))  # and >= 0 here

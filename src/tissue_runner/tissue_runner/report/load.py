@@ -3,14 +3,19 @@ each read once."""
 from __future__ import annotations
 
 import json
+import multiprocessing
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from rosbags.highlevel import AnyReaderError
 
-from tissue_sim.exposure import exposure
+from tissue_sim.exposure import exposure_batch
 from tissue_sim.topics import MESH_TRUE_TOPIC, TARGET_TOPIC
 from tissue_sim.world import GRASP_TOLERANCE
 
@@ -89,18 +94,48 @@ def load_condition(folder: Path) -> LoadedCondition:
                            stored, log, error, grasp_tolerance(merged), merged)
 
 
-def load_scenario(folder: Path) -> tuple[dict[str, LoadedCondition], dict[str, str]]:
+def _load_or_reason(folder: Path) -> LoadedCondition | str:
+    try:
+        return load_condition(folder)
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        return f"{type(err).__name__}: {err}"
+
+
+Mapper = Callable[[Callable[[Path], LoadedCondition | str], Iterable[Path]],
+                  Iterable[LoadedCondition | str]]
+"""``map`` or a process pool's ``map``: how the conditions' folders are loaded."""
+
+
+def load_scenario(folder: Path, mapper: Mapper = map) -> tuple[dict[str, LoadedCondition],
+                                                                dict[str, str]]:
     """A scenario's conditions (study order, then any others by name) and the unreadable ones
-    with the reason."""
+    with the reason; ``mapper`` loads the folders (``load_conditions_in_parallel``)."""
     loaded, unreadable = {}, {}
-    for path in sorted(folder.glob(f"*/{METRICS_FILE}")) if folder.is_dir() else []:
-        try:
-            loaded[path.parent.name] = load_condition(path.parent)
-        except (OSError, ValueError, KeyError, TypeError) as err:
-            unreadable[path.parent.name] = f"{type(err).__name__}: {err}"
+    folders = [p.parent for p in sorted(folder.glob(f"*/{METRICS_FILE}"))] if folder.is_dir() else []
+    for path, result in zip(folders, mapper(_load_or_reason, folders)):
+        if isinstance(result, str):
+            unreadable[path.name] = result
+        else:
+            loaded[path.name] = result
     names = condition_names()
     order = [n for n in names if n in loaded] + sorted(set(loaded) - set(names))
     return {n: loaded[n] for n in order}, unreadable
+
+
+LOAD_WORKERS = 2
+"""Processes that read the bags (each condition's bag is read by one; the main job's machine
+has 2 cores). The result is the same with any number."""
+
+
+@contextmanager
+def parallel_mapper(workers: int = LOAD_WORKERS) -> Iterator[Mapper]:
+    """A ``Mapper`` over ``workers`` forked processes (plain ``map`` for one worker, or where
+    fork is not available)."""
+    if workers <= 1 or "fork" not in multiprocessing.get_all_start_methods():
+        yield map
+        return
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
+        yield pool.map
 
 
 def scenarios_of(run_dir: Path, experiment: dict[str, Any]) -> list[str]:
@@ -115,13 +150,20 @@ def scenarios_of(run_dir: Path, experiment: dict[str, Any]) -> list[str]:
 
 def exposures_from_log(records: list[EpisodeRecord], log: StepLog) -> list[list[float]]:
     """Each episode's exposures recomputed from the log's true meshes and target; ValueError
-    if the log lacks the target or a recorded stamp."""
+    if the log lacks the target or a recorded stamp. All meshes are scored in one
+    ``exposure_batch`` call (a state's exposure does not depend on its batch)."""
     if log.target is None:
         raise ValueError(f"the bag has no {TARGET_TOPIC}")
-    out = []
     for r in records:
         missing = [s for s in r.stamps if s not in log.true]
         if missing:
             raise ValueError(f"episode {r.index}: no {MESH_TRUE_TOPIC} with stamp {missing[0]}")
-        out.append([exposure(log.true[s], log.target) for s in r.stamps])
+    stamps = [s for r in records for s in r.stamps]
+    if not stamps:
+        return [[] for _ in records]
+    values = exposure_batch(np.stack([log.true[s] for s in stamps]), log.target).tolist()
+    out, start = [], 0
+    for r in records:
+        out.append(values[start:start + len(r.stamps)])
+        start += len(r.stamps)
     return out

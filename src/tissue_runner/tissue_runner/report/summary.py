@@ -22,7 +22,8 @@ from . import stats
 from .accuracy import step_accuracy
 from .checks import consistency
 from .effects import comparisons, t_test_of
-from .load import LoadedCondition, exposures_from_log, load_scenario, read_json, scenarios_of
+from .load import (LoadedCondition, exposures_from_log, load_scenario, parallel_mapper, read_json,
+                   scenarios_of)
 from .paper import PAPER
 from .schema import (BagStats, ConditionSummary, Definitions, Distribution, Histogram,
                      InitialExposures, OracleAnalysis, OraclePoint, RunSummary, ScenarioSummary,
@@ -199,8 +200,11 @@ def summarise_folder(run_dir: Path) -> tuple[RunSummary, dict[str, Loaded]]:
     planned = named if isinstance(named, dict) else {}
     settings = Settings(**{k: experiment.get(k) for k in Settings.__dataclass_fields__})
     scenarios, loaded = {}, {}
-    for scenario in scenarios_of(run_dir, experiment):
-        conds, unreadable = load_scenario(run_dir / scenario)
+    names = scenarios_of(run_dir, experiment)
+    with parallel_mapper() as mapper:
+        read = {s: load_scenario(run_dir / s, mapper) for s in names}
+    for scenario in names:
+        conds, unreadable = read[scenario]
         loaded[scenario] = conds
         expected = planned.get(scenario) or [c.name for c in conditions()]
         scenarios[scenario] = summarise_scenario(conds, unreadable, expected)
