@@ -62,7 +62,7 @@ from tissue_sim.grid import COLS, DTYPE, NUM_VERTICES, PINNED_ROW, ROWS, vertex_
 from tissue_sim.physics import MAX_PULL_DISPLACEMENT, NOMINAL_RELAXATION, LinearPulls, Relaxation
 from tissue_sim.world import GRASP_TOLERANCE
 
-from .uncertainty import SampledPulls, Samples, draw_samples, miss_flags
+from .uncertainty import SampledPulls, Samples, draw_samples, miss_flags, sample_meshes
 
 PROPOSALS = ("uniform", "target_weighted")
 """The candidate distributions ``PlannerConfig.proposal`` can name (module docstring)."""
@@ -225,26 +225,35 @@ class Planner:
     def predict(self, mesh: np.ndarray, grasp_vertices: np.ndarray,
                 displacements: np.ndarray) -> np.ndarray:
         """Predicted exposure after each candidate pull (N,) float64, nominal relaxation."""
-        return self._predict(_as_mesh(mesh), grasp_vertices, displacements)[1:]
+        return self._predict(_as_mesh(mesh), grasp_vertices, displacements)[1][1:]
 
-    def _predict(self, mesh: np.ndarray, grasp_vertices: np.ndarray,
-                 displacements: np.ndarray) -> np.ndarray:
-        """Exposure of the mesh as it is, then of each candidate: (N + 1,). The mesh rides in
-        the first chunk, which saves a separate call's fixed cost."""
+    def _predict(self, mesh: np.ndarray, grasp_vertices: np.ndarray, displacements: np.ndarray,
+                 extra: np.ndarray | None = None) -> tuple[LinearPulls, np.ndarray]:
+        """The candidates' ``LinearPulls`` and the exposures of the mesh as it is, then of each
+        candidate, then of the ``extra`` planar states (E, 2, ROWS, COLS) if given: (N + 1 + E,).
+        The mesh and the extra states ride in the candidates' chunks, which saves separate
+        calls' fixed cost (a state's exposure does not depend on its batch)."""
         pulls = LinearPulls(mesh, grasp_vertices, self.config.relaxation)
         disp = np.asarray(displacements, dtype=DTYPE).reshape(-1, 2)
-        slots = disp.shape[0] + 1  # slot 0: the mesh, slot k: candidate k - 1
+        n = disp.shape[0]
+        # slot 0: the mesh, slot k: candidate k - 1, then the extra states
+        slots = n + 1 + (0 if extra is None else extra.shape[0])
         out = np.empty(slots, dtype=np.float64)
         for start in range(0, slots, _CHUNK):
             stop = min(start + _CHUNK, slots)
             fields = np.empty((stop - start, 2, ROWS, COLS), dtype=DTYPE)
             if start == 0:
                 fields[0] = np.moveaxis(mesh, -1, 0)
-            first = max(start, 1)
-            chunk = slice(first - 1, stop - 1)
-            pulls.states(disp[chunk], chunk, planar=True, out=fields[first - start:])
+            first, last = max(start, 1), min(stop, n + 1)
+            if first < last:
+                chunk = slice(first - 1, last - 1)
+                pulls.states(disp[chunk], chunk, planar=True,
+                             out=fields[first - start:last - start])
+            if extra is not None and stop > n + 1:
+                begin = max(start, n + 1)
+                fields[begin - start:] = extra[begin - n - 1:stop - n - 1]
             out[start:stop] = exposure_batch_planar(fields, self.target, self.config.raster)
-        return out
+        return pulls, out
 
     def plan(self, mesh: np.ndarray, covariance: np.ndarray | None = None,
              modes: np.ndarray | None = None) -> Plan:
@@ -264,7 +273,7 @@ class Planner:
             return self._plan_sampled(mesh, covariance, modes, rng, draws)
         flat = mesh.reshape(NUM_VERTICES, 2).astype(np.float64)
         grasp, disp = self._from_draws(draws, mesh)
-        exposures = self._predict(mesh, grasp, disp)
+        exposures = self._predict(mesh, grasp, disp)[1]
         current, predicted = float(exposures[0]), exposures[1:]
         discount = cfg.objective == "expected" and cfg.miss_discount
         if (covariance is None and modes is None) or not (
@@ -297,11 +306,14 @@ class Planner:
         cfg = self.config
         flat = mesh.reshape(NUM_VERTICES, 2).astype(np.float64)
         grasp, disp = self._from_draws(draws, mesh)
-        exposures = self._predict(mesh, grasp, disp)
-        current, predicted = float(exposures[0]), exposures[1:]
         samples = draw_samples(rng, cfg.miss_samples, modes.shape[0])
         assert samples.eps is not None  # drawn with the modes' rank
         eps = samples.eps[:cfg.num_samples]
+        # The samples' own exposures (the no-op's in each) are scored with the candidates.
+        sampled = sample_meshes(mesh, modes, eps)
+        linear, exposures = self._predict(mesh, grasp, disp, extra=sampled)
+        n = grasp.size
+        current, predicted = float(exposures[0]), exposures[1:n + 1]
         order = np.argsort(-predicted, kind="stable")
         few = Samples(eps, samples.shift[:cfg.num_samples])
         if cfg.max_miss_probability < 1.0:
@@ -317,7 +329,7 @@ class Planner:
             top_miss = self._miss_probabilities(mesh, grasp[top], few, covariance, modes)
             top_p = top_miss.mean(axis=1)
         pulls = SampledPulls(mesh, modes, eps, self.target, cfg.relaxation, cfg.raster,
-                             cfg.grasp_nearest)
+                             cfg.grasp_nearest, linear=linear, current=exposures[n + 1:])
         gains = pulls.gains(grasp[top], disp[top], top_miss)
         score = gains.mean(axis=1) - cfg.risk_aversion * gains.std(axis=1)
         k = int(np.argmax(score))
@@ -328,11 +340,14 @@ class Planner:
         if cfg.refine:
             variants = _refinements(disp[best], cfg)
             g = np.full(variants.shape[0], grasp[best])
-            more = pulls.gains(g, variants, np.broadcast_to(top_miss[k], (g.size, eps.shape[0])))
+            # The variants on the mean too, in the same exposure call (one is reported).
+            on_mean = linear.states(variants, np.full(g.size, best), planar=True)
+            more, mean_exposures = pulls.gains_and_exposures(
+                g, variants, np.broadcast_to(top_miss[k], (g.size, eps.shape[0])), on_mean)
             more_score = more.mean(axis=1) - cfg.risk_aversion * more.std(axis=1)
             j = int(np.argmax(more_score))
             if more_score[j] > score[k]:
-                pred = float(self.predict(mesh, g[:1], variants[j:j + 1])[0])
+                pred = float(mean_exposures[j])
                 return Plan(int(grasp[best]), point, point + variants[j], pred, current,
                             miss_probability=float(top_p[k]), expected_gain=float(more_score[j]))
         return Plan(int(grasp[best]), point, point + disp[best], float(predicted[best]), current,

@@ -36,7 +36,7 @@ import numpy as np
 
 from tissue_sim.exposure import Raster, Target, exposure_batch_planar
 from tissue_sim.grid import COLS, DTYPE, NUM_VERTICES, REFERENCE, ROWS
-from tissue_sim.physics import Relaxation, patch_responses, relax_held_by
+from tissue_sim.physics import LinearPulls, Relaxation, patch_responses, relax_held_by
 
 MISS_WINDOW = 3
 """Grid steps around the grasp vertex searched for a vertex within the grasp tolerance."""
@@ -150,15 +150,23 @@ def sample_gains(mesh: np.ndarray, modes: np.ndarray, eps: np.ndarray, grasp: np
 
 class SampledPulls:
     """``sample_gains`` for several batches of pulls on the same samples: the samples' exposures
-    and each grasp vertex's relaxed mean and modes are computed once."""
+    and each grasp vertex's relaxed mean and modes are computed once.
+
+    ``linear``: the planner's ``LinearPulls`` of the same mesh, whose relaxed mean per grasp
+    vertex (``R_g(mesh - REF) + REF``, the same float32 operations) is reused here, so only the
+    modes are relaxed; ``current``: the samples' exposures, if already computed (the planner
+    scores them in the same call as its candidates on the mean)."""
 
     def __init__(self, mesh: np.ndarray, modes: np.ndarray, eps: np.ndarray, target: Target,
-                 relaxation: Relaxation, raster: Raster, nearest: bool = False) -> None:
+                 relaxation: Relaxation, raster: Raster, nearest: bool = False,
+                 linear: LinearPulls | None = None, current: np.ndarray | None = None) -> None:
         self.mesh, self.modes = mesh, modes
         self.eps = np.asarray(eps, dtype=DTYPE)
         self.target, self.relaxation, self.raster, self.nearest = target, relaxation, raster, nearest
         self.sampled = sample_meshes(mesh, modes, self.eps)  # (S, 2, ROWS, COLS)
-        self.current = exposure_batch_planar(self.sampled, target, raster)
+        self.current = (exposure_batch_planar(self.sampled, target, raster) if current is None
+                        else np.asarray(current, dtype=np.float64))
+        self._linear = linear
         self._bases: dict[int, np.ndarray] = {}
 
     def _relaxed(self, vertices: np.ndarray) -> None:
@@ -167,37 +175,54 @@ class SampledPulls:
         if new.size == 0:
             return
         rank, count = self.modes.shape[0], self.eps.shape[0]
-        # One relaxation call for all: per distinct vertex the mean's offset, then the r modes.
-        fields = np.empty((new.size, rank + 1, 2, ROWS, COLS), dtype=DTYPE)
-        fields[:, 0] = np.moveaxis(self.mesh, -1, 0) - _REFERENCE_PLANAR
-        fields[:, 1:] = np.moveaxis(self.modes, -1, 1)
-        relax_held_by(fields.reshape(-1, 2, ROWS, COLS), np.repeat(new, rank + 1),
+        means = None if self._linear is None else self._linear.bases(new)
+        # One relaxation call for all: per distinct vertex the mean's offset (unless the
+        # planner's LinearPulls has it), then the r modes.
+        first = 0 if means is not None else 1
+        fields = np.empty((new.size, rank + first, 2, ROWS, COLS), dtype=DTYPE)
+        if means is None:
+            fields[:, 0] = np.moveaxis(self.mesh, -1, 0) - _REFERENCE_PLANAR
+        fields[:, first:] = np.moveaxis(self.modes, -1, 1)
+        relax_held_by(fields.reshape(-1, 2, ROWS, COLS), np.repeat(new, rank + first),
                       self.relaxation)
-        bases = np.matmul(self.eps, fields[:, 1:].reshape(new.size, rank, -1))  # (G, S, 2RC)
+        bases = np.matmul(self.eps, fields[:, first:].reshape(new.size, rank, -1))  # (G, S, 2RC)
         bases = bases.reshape(new.size, count, 2, ROWS, COLS)
-        bases += (fields[:, 0] + _REFERENCE_PLANAR)[:, None]
+        bases += (fields[:, 0] + _REFERENCE_PLANAR if means is None else means)[:, None]
         for v, b in zip(new, bases):
             self._bases[int(v)] = b
 
     def gains(self, grasp: np.ndarray, disp: np.ndarray, miss: np.ndarray) -> np.ndarray:
         """(K, S): see ``sample_gains``."""
+        return self.gains_and_exposures(grasp, disp, miss)[0]
+
+    def gains_and_exposures(self, grasp: np.ndarray, disp: np.ndarray, miss: np.ndarray,
+                            extra: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """``gains``, and the exposures of ``extra`` planar states (E, 2, ROWS, COLS), scored
+        in the same call (an exposure call has a fixed cost); (0,) without them."""
         grasp = np.asarray(grasp, dtype=np.intp)
         count = self.eps.shape[0]
-        distinct, which = np.unique(grasp, return_inverse=True)
-        self._relaxed(distinct)
-        bases = np.stack([self._bases[int(v)] for v in distinct])
-        states = bases[which]  # (K, S, 2, ROWS, COLS)
+        self._relaxed(np.unique(grasp))
+        more = 0 if extra is None else extra.shape[0]
+        everything = np.empty((grasp.size * count + more, 2, ROWS, COLS), dtype=DTYPE)
+        states = everything[:grasp.size * count].reshape(grasp.size, count, 2, ROWS, COLS)
+        for k, v in enumerate(grasp):
+            states[k] = self._bases[int(v)]
+        if extra is not None:
+            everything[grasp.size * count:] = extra
         response = patch_responses(self.relaxation)
         d = np.asarray(disp, dtype=DTYPE)[:, :, None, None]  # (K, 2, 1, 1)
-        states += response[grasp][:, None, None] * d[:, None]
-        if self.nearest:  # the (pull, sample) pairs whose gripper closes on another vertex, anew
+        if self.nearest:  # the (pull, sample) pairs whose gripper closes on another vertex
             point = np.asarray(self.mesh, dtype=DTYPE).reshape(NUM_VERTICES, 2)[grasp]  # (K, 2)
             win = window_indices(grasp, NEAREST_WINDOW)  # (K, W)
             pos = self.sampled.reshape(count, 2, NUM_VERTICES)[:, :, win]  # (S, 2, K, W)
             d2 = (pos[:, 0] - point[:, 0, None]) ** 2 + (pos[:, 1] - point[:, 1, None]) ** 2
             patch = np.take_along_axis(win, d2.argmin(-1).T, axis=1)  # (K, S)
             k, j = np.nonzero(patch != grasp[:, None])
-            states[k, j] = bases[which[k], j] + response[patch[k, j]][:, None] * d[k]
-        predicted = exposure_batch_planar(states.reshape(-1, 2, ROWS, COLS), self.target,
-                                          self.raster).reshape(grasp.size, count)
-        return np.where(miss, 0.0, predicted - self.current[None, :])
+            other = states[k, j] + response[patch[k, j]][:, None] * d[k]
+        states += response[grasp][:, None, None] * d[:, None]
+        if self.nearest:
+            states[k, j] = other
+        exposures = exposure_batch_planar(everything, self.target, self.raster)
+        predicted = exposures[:grasp.size * count].reshape(grasp.size, count)
+        return (np.where(miss, 0.0, predicted - self.current[None, :]),
+                exposures[grasp.size * count:])

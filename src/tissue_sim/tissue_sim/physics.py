@@ -214,16 +214,26 @@ class LinearPulls:
     def __init__(self, state: np.ndarray, grasp_vertices: np.ndarray, relaxation: Relaxation,
                  radius: float = PULL_RADIUS) -> None:
         self.grasp_vertices = np.asarray(grasp_vertices, dtype=np.intp).reshape(-1)
-        distinct, self._which = np.unique(self.grasp_vertices, return_inverse=True)
+        self._distinct, self._which = np.unique(self.grasp_vertices, return_inverse=True)
         # Positions without the displacement's part, once per distinct grasp vertex.
-        self._bases = relaxed_offsets(state, distinct, relaxation, radius)
+        self._bases = relaxed_offsets(state, self._distinct, relaxation, radius)
         self._bases += _REFERENCE_PLANAR
         self._responses = patch_responses(relaxation, radius)
 
-    def states(self, displacements: np.ndarray, index: slice = slice(None),
+    def bases(self, vertices: np.ndarray) -> np.ndarray | None:
+        """``R_g(state - REFERENCE) + REFERENCE`` (G, 2, ROWS, COLS) planar for grasp vertices
+        g of this batch (what every pull of g adds its displacement's part to); None if one
+        of ``vertices`` is not a grasp vertex here."""
+        v = np.asarray(vertices, dtype=np.intp).reshape(-1)
+        slot = np.minimum(np.searchsorted(self._distinct, v), self._distinct.size - 1)
+        if not np.array_equal(self._distinct[slot], v):
+            return None
+        return self._bases[slot]
+
+    def states(self, displacements: np.ndarray, index: slice | np.ndarray = slice(None),
                planar: bool = False, out: np.ndarray | None = None) -> np.ndarray:
-        """States after the pulls ``grasp_vertices[index]`` with ``displacements`` (one per
-        pull of ``index``): (n, ROWS, COLS, 2), or with ``planar`` (n, 2, ROWS, COLS), written
+        """States after the pulls ``grasp_vertices[index]`` (a slice or pull indices) with
+        ``displacements`` (one per pull of ``index``): (n, ROWS, COLS, 2), or with ``planar`` (n, 2, ROWS, COLS), written
         to ``out`` if given (planar only)."""
         disp = np.asarray(displacements, dtype=DTYPE).reshape(-1, 2)
         out = np.multiply(self._responses[self.grasp_vertices[index]][:, None],

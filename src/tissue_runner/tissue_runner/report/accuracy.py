@@ -6,14 +6,13 @@ estimator package's own rule (``tissue_estimator.gaussian_model.inside_ellipse``
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from tissue_estimator.gaussian_model import inside_ellipse
 
 from .load import LoadedCondition
 from .schema import StepAccuracy
+from .stats import observation_rmse
 
 
 def step_accuracy(cond: LoadedCondition) -> list[StepAccuracy]:
@@ -22,20 +21,23 @@ def step_accuracy(cond: LoadedCondition) -> list[StepAccuracy]:
     log = cond.log
     if log is None:
         return []
+    pairs = [(k, stamp) for record in cond.completed for k, stamp in enumerate(record.stamps)
+             if stamp in log.estimates and stamp in log.true]
+    rmse = observation_rmse([log.estimates[s] for _, s in pairs], [log.true[s] for _, s in pairs])
     errors: dict[int, list[float]] = {}
+    for (k, _), value in zip(pairs, rmse):
+        errors.setdefault(k, []).append(value)
+    with_cov = [(k, s) for k, s in pairs if s in log.covariances]
     inside: dict[int, list[int]] = {}
     vertices: dict[int, int] = {}
-    for record in cond.completed:
-        for k, stamp in enumerate(record.stamps):
-            estimate, true = log.estimates.get(stamp), log.true.get(stamp)
-            if estimate is None or true is None:
-                continue
-            error = estimate.astype(np.float64) - true.astype(np.float64)
-            errors.setdefault(k, []).append(math.sqrt(float((error ** 2).sum(axis=-1).mean())))
-            cov = log.covariances.get(stamp)
-            if cov is not None:
-                inside.setdefault(k, []).append(int(inside_ellipse(error, cov).sum()))
-                vertices[k] = vertices.get(k, 0) + int(error.shape[0] * error.shape[1])
+    if with_cov:
+        error = (np.stack([log.estimates[s] for _, s in with_cov]).astype(np.float64)
+                 - np.stack([log.true[s] for _, s in with_cov]).astype(np.float64))
+        counts = inside_ellipse(error, np.stack([log.covariances[s] for _, s in with_cov]))
+        per_observation = counts.reshape(len(with_cov), -1).sum(axis=1)
+        for (k, _), count in zip(with_cov, per_observation):
+            inside.setdefault(k, []).append(int(count))
+            vertices[k] = vertices.get(k, 0) + int(error.shape[1] * error.shape[2])
     out = []
     for k in sorted(errors):
         counts = inside.get(k, [])

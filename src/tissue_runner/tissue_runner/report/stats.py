@@ -68,16 +68,21 @@ def change(new: float | None, old: float | None) -> float | None:
     return r - 1.0 if r is not None else None
 
 
+def observation_rmse(estimates: list[np.ndarray], true: list[np.ndarray]) -> list[float]:
+    """Per-vertex RMSE of each estimate against its true mesh (float64), all at once: the same
+    numbers as one at a time (each row's mean is the same pairwise sum of its 900 values)."""
+    if not estimates:
+        return []
+    error = np.stack(estimates).astype(np.float64) - np.stack(true).astype(np.float64)
+    squared = (error ** 2).sum(axis=-1).reshape(len(estimates), -1)
+    return [math.sqrt(float(v)) for v in squared.mean(axis=1)]
+
+
 def rmse(log: StepLog) -> tuple[float | None, int, int]:
     """Mean over observations of the per-vertex RMSE, pairs used, estimates without a true mesh."""
-    per_observation = []
-    unpaired = 0
-    for stamp in sorted(log.estimates):  # sorted: a deterministic summation order
-        true = log.true.get(stamp)
-        if true is None:
-            unpaired += 1
-            continue
-        error = log.estimates[stamp].astype(np.float64) - true.astype(np.float64)
-        per_observation.append(math.sqrt(float((error ** 2).sum(axis=-1).mean())))
+    paired = [s for s in sorted(log.estimates) if s in log.true]  # sorted: a deterministic sum
+    unpaired = len(log.estimates) - len(paired)
+    per_observation = observation_rmse([log.estimates[s] for s in paired],
+                                       [log.true[s] for s in paired])
     mean = float(np.mean(per_observation)) if per_observation else None
     return mean, len(per_observation), unpaired
