@@ -233,8 +233,8 @@ class LinearPulls:
     def states(self, displacements: np.ndarray, index: slice | np.ndarray = slice(None),
                planar: bool = False, out: np.ndarray | None = None) -> np.ndarray:
         """States after the pulls ``grasp_vertices[index]`` (a slice or pull indices) with
-        ``displacements`` (one per pull of ``index``): (n, ROWS, COLS, 2), or with ``planar`` (n, 2, ROWS, COLS), written
-        to ``out`` if given (planar only)."""
+        ``displacements`` (one per pull of ``index``): (n, ROWS, COLS, 2), or with ``planar``
+        (n, 2, ROWS, COLS), written to ``out`` if given (planar only)."""
         disp = np.asarray(displacements, dtype=DTYPE).reshape(-1, 2)
         out = np.multiply(self._responses[self.grasp_vertices[index]][:, None],
                           disp[:, :, None, None], out=out)

@@ -33,8 +33,8 @@ def step_accuracy(cond: LoadedCondition) -> list[StepAccuracy]:
     if with_cov:
         error = (np.stack([log.estimates[s] for _, s in with_cov]).astype(np.float64)
                  - np.stack([log.true[s] for _, s in with_cov]).astype(np.float64))
-        counts = inside_ellipse(error, np.stack([log.covariances[s] for _, s in with_cov]))
-        per_observation = counts.reshape(len(with_cov), -1).sum(axis=1)
+        hits = inside_ellipse(error, np.stack([log.covariances[s] for _, s in with_cov]))
+        per_observation = hits.reshape(len(with_cov), -1).sum(axis=1)
         for (k, _), count in zip(with_cov, per_observation):
             inside.setdefault(k, []).append(int(count))
             vertices[k] = vertices.get(k, 0) + int(error.shape[1] * error.shape[2])
