@@ -319,6 +319,17 @@ def test_summary_is_deterministic(run: dict):
     assert json.loads(json.dumps(report.to_dict(report.summarise_run(run["dir"])))) == built
 
 
+def test_bags_read_by_two_processes_give_the_summary_of_one(run: dict,
+                                                           monkeypatch: pytest.MonkeyPatch):
+    """The report reads the bags in parallel where the machine has a core to spare."""
+    from tissue_runner.report import load
+    summaries = []
+    for workers in (1, 2):
+        monkeypatch.setattr(load, "load_workers", lambda w=workers: w)
+        summaries.append(report.to_dict(report.summarise_run(run["dir"])))
+    assert summaries[0] == summaries[1]
+
+
 def test_report_reproduces_the_golden_outputs(run: dict, tmp_path: Path):
     """summary.json, report.md and the plots' pixels equal those the report made of the same
     synthetic run before its split into a package (tests/fixtures/report_golden)."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import multiprocessing
+import os
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
@@ -123,14 +124,24 @@ def load_scenario(folder: Path, mapper: Mapper = map) -> tuple[dict[str, LoadedC
 
 
 LOAD_WORKERS = 2
-"""Processes that read the bags (each condition's bag is read by one; the main job's machine
-has 2 cores). The result is the same with any number."""
+"""Processes that read the bags at most (each condition's bag is read by one; the main job's
+machine has 2 cores). The result is the same with any number."""
+
+
+def load_workers() -> int:
+    """``LOAD_WORKERS``, or fewer where the machine has no core to spare: the CPUs this
+    process may use less the load average (on a busy machine a second process only adds the
+    cost of sending the logs back, measured about 1 s of the main job's 8 s of reading)."""
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    idle = (cpus or 1) - os.getloadavg()[0]
+    return max(1, min(LOAD_WORKERS, int(idle + 0.5)))
 
 
 @contextmanager
-def parallel_mapper(workers: int = LOAD_WORKERS) -> Iterator[Mapper]:
-    """A ``Mapper`` over ``workers`` forked processes (plain ``map`` for one worker, or where
-    fork is not available)."""
+def parallel_mapper(workers: int | None = None) -> Iterator[Mapper]:
+    """A ``Mapper`` over ``workers`` forked processes (default ``load_workers()``; plain
+    ``map`` for one worker, or where fork is not available)."""
+    workers = load_workers() if workers is None else workers
     if workers <= 1 or "fork" not in multiprocessing.get_all_start_methods():
         yield map
         return
