@@ -319,15 +319,23 @@ def test_summary_is_deterministic(run: dict):
     assert json.loads(json.dumps(report.to_dict(report.summarise_run(run["dir"])))) == built
 
 
-def test_bags_read_by_two_processes_give_the_summary_of_one(run: dict,
-                                                           monkeypatch: pytest.MonkeyPatch):
-    """The report reads the bags in parallel where the machine has a core to spare."""
+def test_two_processes_give_the_report_of_one(run: dict, tmp_path: Path,
+                                              monkeypatch: pytest.MonkeyPatch):
+    """The report reads the bags and draws each scenario's plots in parallel where the machine
+    has a core to spare: summary.json, report.md and the plots' bytes are the same."""
     from tissue_runner.report import load
-    summaries = []
+    outputs = []
     for workers in (1, 2):
         monkeypatch.setattr(load, "load_workers", lambda w=workers: w)
-        summaries.append(report.to_dict(report.summarise_run(run["dir"])))
-    assert summaries[0] == summaries[1]
+        monkeypatch.setattr(report, "load_workers", lambda w=workers: w)
+        run_dir = tmp_path / f"workers{workers}" / "run"
+        shutil.copytree(run["dir"], run_dir, ignore=shutil.ignore_patterns(
+            "summary.json", "report.md", "plots"))
+        report.build_report(run_dir)
+        outputs.append({p.relative_to(run_dir): p.read_bytes() for p in
+                        [run_dir / "summary.json", run_dir / "report.md",
+                         *sorted((run_dir / "plots").glob("*.png"))]})
+    assert len(outputs[0]) > 2 and outputs[0] == outputs[1]
 
 
 def test_report_reproduces_the_golden_outputs(run: dict, tmp_path: Path):

@@ -30,11 +30,12 @@ import argparse
 import json
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 from ..metrics import load_metrics
 from ..steplog import StepLog
 from .findings import paper_inconsistencies
-from .load import BAG_FOLDER, METRICS_FILE, exposures_from_log
+from .load import BAG_FOLDER, METRICS_FILE, exposures_from_log, load_workers, parallel_mapper
 from .merge import MergeError, merge_shards
 from .plots import draw_plots
 from .schema import RunSummary, to_dict
@@ -67,12 +68,32 @@ def summarise_run(run_dir: Path) -> RunSummary:
     return summarise_folder(Path(run_dir))[0]
 
 
+_PLOTTING: tuple[Path, RunSummary, dict[str, Any]] | None = None
+"""What ``build_report`` is drawing (run folder, summary, loaded conditions), for its workers."""
+
+
+def _draw_scenario(name: str) -> dict[str, str]:
+    assert _PLOTTING is not None
+    run_dir, summary, loaded = _PLOTTING
+    return draw_plots(run_dir, name, summary.scenarios[name], loaded[name])
+
+
 def build_report(run_dir: Path) -> RunSummary:
     """Write run_dir/summary.json, run_dir/report.md and run_dir/plots/*.png; return the summary."""
+    global _PLOTTING
     run_dir = Path(run_dir)
     summary, loaded = summarise_folder(run_dir)
-    scenarios = {name: replace(s, plots=draw_plots(run_dir, name, s, loaded[name]))
-                 for name, s in summary.scenarios.items()}
+    names = list(summary.scenarios)
+    # Each scenario's plots in a process of its own where a core is idle: forked after this
+    # assignment, the workers share the loaded logs instead of receiving copies.
+    _PLOTTING = (run_dir, summary, loaded)
+    try:
+        with parallel_mapper(min(load_workers(), len(names))) as mapper:
+            drawn = list(mapper(_draw_scenario, names))
+    finally:
+        _PLOTTING = None
+    scenarios = {name: replace(summary.scenarios[name], plots=plots)
+                 for name, plots in zip(names, drawn)}
     summary = replace(summary, scenarios=scenarios, paper_inconsistencies=paper_inconsistencies())
     (run_dir / "report.md").write_text(report_text(summary))
     (run_dir / "summary.json").write_text(json.dumps(to_dict(summary), indent=1, allow_nan=False))

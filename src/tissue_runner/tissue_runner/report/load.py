@@ -102,9 +102,9 @@ def _load_or_reason(folder: Path) -> LoadedCondition | str:
         return f"{type(err).__name__}: {err}"
 
 
-Mapper = Callable[[Callable[[Path], LoadedCondition | str], Iterable[Path]],
-                  Iterable[LoadedCondition | str]]
-"""``map`` or a process pool's ``map``: how the conditions' folders are loaded."""
+Mapper = Callable[[Callable[[Any], Any], Iterable[Any]], Iterable[Any]]
+"""``map`` or a process pool's ``map``: how the conditions' folders are loaded (and the
+scenarios' plots drawn)."""
 
 
 def load_scenario(folder: Path, mapper: Mapper = map) -> tuple[dict[str, LoadedCondition],
