@@ -98,7 +98,14 @@ def test_batch_decoding_gives_each_message_what_the_codecs_give_it():
     not_psd = encode_mesh(STATE, ns_to_stamp(9), "tissue", COV * np.float32(-1))
     flat = encode_mesh(STATE, ns_to_stamp(9), "tissue", COV)
     flat.height, flat.width = 1, 900  # not organised
-    meshes += [bad_value, not_psd, flat]
+    # A layout of its own (one mode) whose clouds after the first all have non-finite
+    # covariances: nothing left for the bulk value checks.
+    one_mode = [encode_mesh(STATE, ns_to_stamp(9), "tissue", COV, MODES[:1]) for _ in range(3)]
+    for msg in one_mode[1:]:
+        values = np.frombuffer(msg.data, dtype="<f4").copy().reshape(900, 8)
+        values[0, 3] = np.inf
+        msg.data = values.tobytes()
+    meshes += [bad_value, not_psd, flat, *one_mode]
     for decode_all, decode in ((decode_meshes, decode_mesh),
                                (decode_mesh_covariances, decode_mesh_covariance)):
         for got, msg in zip(decode_all(meshes), meshes):

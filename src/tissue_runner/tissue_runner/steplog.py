@@ -121,7 +121,7 @@ class StepLog:
         items: list[tuple[str, Any, int]] = []
         with AnyReader([Path(bag)], default_typestore=TYPESTORE) as reader:
             conns = [c for c in reader.connections if contract_name(c.topic) in DECODED_TOPICS]
-            names = {c.id: str(contract_name(c.topic)) for c in conns}
+            names = {c.id: str(contract_name(resolve(c.topic))) for c in conns}
             for conn, received_ns, raw in reader.messages(connections=conns):
                 msg: Any = parse(raw, conn.msgtype)
                 if msg is None:

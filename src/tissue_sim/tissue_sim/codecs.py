@@ -222,7 +222,7 @@ def psd_each(cov: np.ndarray) -> np.ndarray:
     xx, xy, yy = cov[..., 0].astype(np.float64), cov[..., 1].astype(np.float64), cov[..., 2]
     # float32 rounding may leave a tiny negative determinant on a (near-)degenerate vertex.
     bad = (xx < 0) | (yy < 0) | (xx * yy - xy**2 < -1e-6 * (xx * yy + 1e-12))
-    return ~bad.reshape(bad.shape[0], -1).any(axis=1)
+    return ~bad.any(axis=(1, 2))
 
 
 def decode_mesh_covariance(msg: PointCloud2) -> np.ndarray | None:

@@ -133,7 +133,10 @@ def load_workers() -> int:
     process may use less the load average (on a busy machine a second process only adds the
     cost of sending the logs back, measured about 1 s of the main job's 8 s of reading)."""
     cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    idle = (cpus or 1) - os.getloadavg()[0]
+    try:
+        idle = (cpus or 1) - os.getloadavg()[0]
+    except (AttributeError, OSError):  # no load average here: assume the machine is busy
+        return 1
     return max(1, min(LOAD_WORKERS, int(idle + 0.5)))
 
 
