@@ -26,6 +26,7 @@ from sensor_msgs.msg import PointCloud2
 
 from tissue_estimator.estimators import METHODS, make_estimator
 
+from tissue_contract.topics import MARKERS_TOPIC, MESH_ESTIMATE_TOPIC, OBSERVATION_TOPIC, resolve
 from tissue_runner.experiment import machine
 from tissue_runner.graph import load_params, run_graph
 from tissue_runner.metrics import load_metrics
@@ -33,7 +34,6 @@ from tissue_runner.precision import (DEFAULT_COVARIANCE_BITS, DEFAULT_POSITION_B
                                      reduce_precision_cdr)
 from tissue_runner.recorder import TYPESTORE, BagRecorder
 from tissue_runner.study import PAPER_METHOD, SCENARIO_ORDER, conditions
-from tissue_sim.topics import MARKERS_TOPIC, MESH_ESTIMATE_TOPIC, OBSERVATION_TOPIC, resolve
 
 MARKERS, OBSERVATION = resolve(MARKERS_TOPIC), resolve(OBSERVATION_TOPIC)
 ESTIMATE = resolve(MESH_ESTIMATE_TOPIC)

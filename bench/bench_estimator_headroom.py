@@ -32,11 +32,11 @@ from threadpoolctl import threadpool_limits
 
 from tissue_estimator.estimators import default_model_path
 from tissue_estimator.gaussian import (Belief, GaussianPrior, condition, fit_prior,
-                                      observed_coordinates)
+                                       observed_coordinates)
 from tissue_estimator.gaussian_model import load_gaussian
-from tissue_sim.observation import NOISE_STD, observe_batch
-from tissue_sim.scenarios import (SCENARIOS, InitialDraws, draw_initial, get_scenario,
-                                  sample_states, states_from_draws)
+from tissue_model.observation import NOISE_STD, observe_batch
+from tissue_model.scenarios import (SCENARIOS, InitialDraws, draw_initial, get_scenario,
+                                    sample_states, states_from_draws)
 
 SUPPORT_SAMPLES = 400
 SUPPORT_RANK = 16

@@ -33,9 +33,9 @@ from threadpoolctl import threadpool_limits
 
 from tissue_estimator.estimators import make_estimator
 from tissue_planner.planner import Plan, Planner, PlannerConfig
-from tissue_sim.observation import observe
-from tissue_sim.physics import pull
-from tissue_sim.scenarios import get_scenario, make_episode, observation_rng
+from tissue_model.observation import observe
+from tissue_model.physics import pull
+from tissue_model.scenarios import get_scenario, make_episode, observation_rng
 
 RESULTS = Path(__file__).resolve().parent / "results"
 

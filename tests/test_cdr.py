@@ -10,11 +10,12 @@ from tissue_runner.batch_decode import (decode_mesh_covariances, decode_meshes,
                                         decode_observations)
 from tissue_runner.cdr import parse
 from tissue_runner.recorder import TYPESTORE
-from tissue_sim.codecs import (MessageError, decode_mesh, decode_mesh_covariance,
-                               decode_observation, encode_mesh, encode_observation, encode_pull,
-                               ns_to_stamp)
-from tissue_sim.observation import Observation, observe
-from tissue_sim.scenarios import get_scenario, make_episode
+from tissue_contract.codecs import (MessageError, decode_mesh, decode_mesh_covariance,
+                                    decode_observation, encode_mesh, encode_observation,
+                                    encode_pull, ns_to_stamp)
+from tissue_contract.observation import Observation
+from tissue_model.observation import observe
+from tissue_model.scenarios import get_scenario, make_episode
 
 CLOUD, PATH = "sensor_msgs/msg/PointCloud2", "nav_msgs/msg/Path"
 STATE = make_episode(get_scenario("paper"), 0, 0).state

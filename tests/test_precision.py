@@ -7,10 +7,10 @@ from builtin_interfaces.msg import Time
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import PointCloud2
 
+from tissue_contract.codecs import (decode_mesh, decode_mesh_covariance, decode_mesh_modes,
+                                    encode_mesh)
+from tissue_contract.grid import COLS, REFERENCE, ROWS
 from tissue_runner.precision import reduce_precision, reduce_precision_cdr, round_mantissa
-from tissue_sim.codecs import (decode_mesh, decode_mesh_covariance, decode_mesh_modes,
-                               encode_mesh)
-from tissue_sim.grid import COLS, REFERENCE, ROWS
 
 
 def _estimate(rng: np.random.Generator, modes: bool = False) -> PointCloud2:

@@ -1,5 +1,5 @@
 """The codecs' cloud decoders over many messages at once: the same arrays and the same errors
-as ``tissue_sim.codecs`` message by message, at a fraction of the cost. No rclpy.
+as ``tissue_contract.codecs`` message by message, at a fraction of the cost. No rclpy.
 
 A bag holds thousands of clouds of a handful of layouts (fields, sizes). Clouds of one layout
 pass the codecs' structural checks alike, so the checks run on the first cloud of each layout
@@ -16,12 +16,13 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from tissue_sim.codecs import (COVARIANCE_FIELDS, COVARIANCE_TYPES, MESH_FIELDS,
-                               OBSERVATION_FIELDS, DecodedObservation, MessageError,
-                               cloud_records, covariance_values, decode_mesh,
-                               decode_mesh_covariance, decode_observation, mesh_values, psd_each)
-from tissue_sim.grid import DTYPE, NUM_VERTICES
-from tissue_sim.observation import Observation
+from tissue_contract.codecs import (COVARIANCE_FIELDS, COVARIANCE_TYPES, MESH_FIELDS,
+                                    OBSERVATION_FIELDS, DecodedObservation, MessageError,
+                                    cloud_records, covariance_values, decode_mesh,
+                                    decode_mesh_covariance, decode_observation, mesh_values,
+                                    psd_each)
+from tissue_contract.grid import DTYPE, NUM_VERTICES
+from tissue_contract.observation import Observation
 
 T = TypeVar("T")
 Result = T | MessageError

@@ -4,7 +4,7 @@ A main job's bags hold about 86,000 ``sensor_msgs/PointCloud2`` and ``nav_msgs/P
 rosbags' generic deserialiser builds a dataclass per message, header and point field, which was
 a third of ``tissue-report``'s time. ``parse`` reads the same fields with ``struct`` and gives
 the point data as a ``memoryview`` of the serialised bytes (no copy), in objects whose
-attributes have the names the message classes have, so ``tissue_sim.codecs`` decodes them as it
+attributes have the names the message classes have, so ``tissue_contract.codecs`` decodes them as it
 decodes an rclpy message or a rosbags one: one decoder, the same arrays.
 
 Only little-endian CDR (encapsulation ``00 01``, what ROS 2 writes) is read here; ``parse``
