@@ -56,13 +56,23 @@ def _corrupt(mutate):
     (lambda m: setattr(m, "fields", [f for f in m.fields if f.name != "x"]), "missing field 'x'"),
     (lambda m: setattr(m.fields[0], "datatype", PointField.FLOAT64), "datatype"),
     (lambda m: setattr(m, "is_bigendian", True), "big-endian"),
-    (lambda m: (setattr(m, "width", 0), setattr(m, "row_step", 0), setattr(m, "data", [])), "no points"),
+    (lambda m: (setattr(m, "width", 0), setattr(m, "row_step", 0), setattr(m, "data", []),
+                setattr(m, "fields", m.fields[:3])), "missing field 'vertex_index'"),
     (lambda m: setattr(m, "width", 901), "more than the 900"),
     (lambda m: setattr(m, "data", m.data[:-3]), "data length"),
 ])
 def test_bad_observation_clouds_are_rejected_with_a_reason(mutate, reason):
     with pytest.raises(MessageError, match=reason):
         decode_observation(_corrupt(mutate))
+
+
+def test_a_cloud_without_points_is_a_blind_step():
+    empty = Observation(indices=np.zeros(0, np.uint32), points=np.zeros((0, 2), np.float32))
+    msg = encode_observation(empty, STAMP, "tissue")
+    assert (msg.width, len(msg.data)) == (0, 0)
+    dec = decode_observation(msg)
+    assert dec.observation.indices.shape == (0,) and dec.observation.points.shape == (0, 2)
+    assert dec.dropped == []
 
 
 def test_bad_points_are_dropped_and_named():

@@ -83,11 +83,14 @@ DROPPED = {
     "no vertex_index": (lambda: _mutated(_drop_field("vertex_index")), "missing field 'vertex_index'"),
     "float64 coordinates": (_float64_xy, "field 'x' has datatype 8"),
     "big-endian": (lambda: _mutated(_set("is_bigendian", True)), "big-endian"),
-    "no points": (lambda: _mutated(_empty), "no points"),
+    "no points, short point_step": (lambda: _mutated(lambda m: (_empty(m), _set("point_step", 4)(m))),
+                                    "point_step 4 too small"),
     "more points than vertices": (_too_many, "more than the 900 vertices"),
     "short data": (lambda: _mutated(lambda m: setattr(m, "data", m.data[:-3])), "data length"),
     "only NaN": (lambda: _points(lambda i, p: p.fill(np.nan)), "no valid point left"),
 }
+# A cloud without points is a blind step: answered (with the prior), not dropped.
+BLIND = {"no points": lambda: _mutated(_empty)}
 # Point faults: those points dropped, the rest used.
 REDUCED = {
     "NaN coordinate": (lambda: _points(lambda i, p: p.__setitem__((1, 0), np.nan)), "1 non-finite"),
@@ -182,18 +185,24 @@ def test_every_method_answers_every_observation_and_survives_malformed_clouds(
     for m in ("learned", "pca_map"):
         assert np.sqrt(((decode_mesh(estimates[m][-1]) - truth) ** 2).sum(-1).mean()) < 0.1
 
-    # A burst of malformed clouds: whole-cloud faults get no answer, reduced clouds do.
+    # A burst of malformed clouds: whole-cloud faults get no answer, reduced and empty ones do.
     counts = {m: len(estimates[m]) for m in METHODS}
-    for k, (build, _) in enumerate([*DROPPED.values(), *REDUCED.values()]):
+    answered = len(REDUCED) + len(BLIND)
+    builds = [b for b, _ in [*DROPPED.values(), *REDUCED.values()]] + list(BLIND.values())
+    for k, build in enumerate(builds):
         msg = build()
         msg.header.stamp = ns_to_stamp(1_000 + k)
         bad_pub.publish(msg)
         client.spin_for(0.03)  # keep the best-effort readers' 5-deep queues from overflowing
-    client.spin_until(lambda: len(estimates["naive"]) >= counts["naive"] + len(REDUCED), 10,
-                      "answers to the reduced clouds")
+    client.spin_until(lambda: len(estimates["naive"]) >= counts["naive"] + answered, 10,
+                      "answers to the reduced and empty clouds")
     client.spin_for(0.5)
-    for m in ("learned", "naive", "pca_map"):
-        assert len(estimates[m]) == counts[m] + len(REDUCED), m
+    for m in ("learned", "naive", "pca_map", "gaussian", "residual_mlp"):
+        assert len(estimates[m]) == counts[m] + answered, m
+    # The empty cloud (the last one sent) is answered with the scenario prior.
+    prior = make_estimator("gaussian", "beyond_edge").estimate_full(
+        Observation(np.zeros(0, np.uint32), np.zeros((0, 2), np.float32)))
+    np.testing.assert_array_equal(decode_mesh(estimates["gaussian"][-1]), prior.mesh)
     assert len(estimates["oracle"]) == counts["oracle"]  # no true mesh has those stamps
 
     stamps.append(reset_and_collect())  # still answers good observations afterwards

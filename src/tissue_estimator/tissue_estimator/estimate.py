@@ -30,6 +30,8 @@ class Estimate:
     ``mesh + sum_j eps_j modes[j]`` (``eps ~ N(0, I_r)``) samples the posterior (gaussian:
     ``Belief.covariances_and_modes``, scaled like ``covariance``). What ``mode{j}_x``,
     ``mode{j}_y`` carry on the wire; None for estimators without a joint posterior."""
+    discounted: int = 0
+    """Observed points a robust estimator discounted as inconsistent (``robust``)."""
 
 
 def check_indices(observation: Observation) -> np.ndarray:

@@ -14,7 +14,13 @@ a pull answering the node's previous estimate on that estimate's posterior pushe
 pull, and anything else on the scenario prior. Pulls that answer nothing (stale, another graph's)
 and malformed pulls are logged and ignored.
 
-``method`` and ``fuse_pulls`` can be set at run time (``set_parameters``): the node builds the
+Robustness (``robust``, gaussian and residual_mlp): points the leave-one-out gate finds
+inconsistent with the others (``robust.py``) are discounted; how many, of how many valid points,
+goes to the debug log and, stamped like the estimate, to ``/tissue/estimate_diagnostics``
+(``diagnostic_msgs/DiagnosticArray``, which the runner records). A cloud with no points (a blind
+step) is answered with the prior: the fused prediction after a pull, else the scenario prior.
+
+``method``, ``fuse_pulls`` and ``robust`` can be set at run time (``set_parameters``): the node builds the
 new estimator first and refuses the change, naming why, if it cannot (an unknown method, a
 missing model file); the belief starts again from the scenario prior. The study's experiment
 switches them between conditions this way, keeping one estimator process per scenario.
@@ -38,16 +44,19 @@ from sensor_msgs.msg import PointCloud2
 from threadpoolctl import threadpool_limits
 
 from tissue_sim import interfaces as ifc
-from tissue_sim.codecs import (MessageError, decode_mesh, decode_observation, decode_pull,
-                               encode_mesh, stamp_to_ns)
+from diagnostic_msgs.msg import DiagnosticArray
+from tissue_sim.codecs import (EstimateReport, MessageError, decode_mesh, decode_observation,
+                               decode_pull, encode_estimate_report, encode_mesh, stamp_to_ns)
 from tissue_sim.observation import NOISE_STD, Observation
 from tissue_sim.scenarios import SCENARIOS
 from tissue_sim.throttle import WARN_PERIOD, RateLimiter, fault_kind
 
-from .estimators import DEFAULT_POSTERIOR_MODES, METHODS, make_estimator
+from .estimators import DEFAULT_POSTERIOR_MODES, DEFAULT_ROBUST, METHODS, make_estimator
 from .fusion import DEFAULT_FUSE_PULLS, FusionTracker
 
 NODE_NAME = "tissue_estimator"
+RUNTIME = ("method", "fuse_pulls", "robust")
+"""The parameters that may change at run time (the study's conditions set them)."""
 PENDING_STEPS = 16
 """Oracle: how many unmatched observations / true meshes are kept waiting for their partner."""
 
@@ -69,6 +78,9 @@ class EstimatorNode(Node):
                  "condition an observation after an executed pull on the previous posterior "
                  "pushed through it (gaussian, residual_mlp; settable at run time)",
                  read_only=False)
+        robust = p("robust", DEFAULT_ROBUST,
+                   "discount observed points inconsistent with the others (gaussian, "
+                   "residual_mlp; settable at run time)", read_only=False)
         modes = p("posterior_modes", DEFAULT_POSTERIOR_MODES,
                   "coherent posterior modes published as mode{j}_x, mode{j}_y (gaussian; 0 = none)")
         self.frame_id = p("frame_id", ifc.FRAME_ID, "frame of the published estimate")
@@ -80,6 +92,8 @@ class EstimatorNode(Node):
         self._scenario = scenario
         self._warnings = RateLimiter(WARN_PERIOD)
         self._pub = self.create_publisher(PointCloud2, ifc.MESH_ESTIMATE_TOPIC, ifc.RELIABLE)
+        self._diagnostics = self.create_publisher(DiagnosticArray, ifc.ESTIMATE_DIAGNOSTICS_TOPIC,
+                                                  ifc.RELIABLE)
         # Created before the observation subscription, so when a pull and the observation it
         # led to are both waiting, the executor takes the pull first. Always there: fusion can
         # be switched on at run time (an unfused tracker ignores the pulls).
@@ -90,15 +104,15 @@ class EstimatorNode(Node):
         self._waiting_mesh: OrderedDict[int, np.ndarray] = OrderedDict()
         self._true_mesh_sub = None
         # A missing or corrupt model file, an unknown method: spin_node makes it one FATAL line.
-        self._use(method, fuse)
+        self._use(method, fuse, robust)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
-    def _use(self, method: str, fuse: bool) -> None:
-        """Switch to ``method`` with fusion ``fuse``; raises what ``make_estimator`` raises,
-        leaving the current estimator in place."""
+    def _use(self, method: str, fuse: bool, robust: bool) -> None:
+        """Switch to ``method`` with fusion ``fuse`` and screen ``robust``; raises what
+        ``make_estimator`` raises, leaving the current estimator in place."""
         if method not in METHODS:
             raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
-        estimator = self._build(method)
+        estimator = self._build(method, robust=bool(robust))
         self.estimator = estimator
         self.tracker = FusionTracker(estimator, fuse)
         self._waiting_obs.clear()
@@ -108,18 +122,19 @@ class EstimatorNode(Node):
                                                            self._on_true_mesh, ifc.RELIABLE)
         source = "" if method == "oracle" else f", model {self._model_label}"
         fusing = f", fusing {ifc.PULL_EXECUTED_TOPIC}" if self.tracker.fuse else ""
-        self.get_logger().info(f"method {method}, scenario {self._scenario}{source}{fusing}; "
+        screen = "" if getattr(estimator, "robustness", None) is None else ", robust"
+        self.get_logger().info(f"method {method}, scenario {self._scenario}{source}{fusing}"
+                               f"{screen}; "
                                f"answering {ifc.OBSERVATION_TOPIC}")
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         # Read-only parameters never get here; the types are checked by rclpy.
         new = {param.name: param.value for param in params}
-        if not {"method", "fuse_pulls"} & new.keys():
+        if not set(RUNTIME) & new.keys():
             return SetParametersResult(successful=True)
-        method = new.get("method", self.get_parameter("method").value)
-        fuse = new.get("fuse_pulls", self.get_parameter("fuse_pulls").value)
+        method, fuse, robust = (new.get(name, self.get_parameter(name).value) for name in RUNTIME)
         try:
-            self._use(method, fuse)
+            self._use(method, fuse, robust)
         except (ValueError, FileNotFoundError, OSError) as err:
             return SetParametersResult(successful=False, reason=str(err))
         return SetParametersResult(successful=True)
@@ -185,8 +200,12 @@ class EstimatorNode(Node):
             return
         self._pub.publish(encode_mesh(result.mesh, msg.header.stamp, self.frame_id,
                                       result.covariance, result.modes))
-        if self.tracker.fused_last:
-            self.get_logger().debug(f"stamp {stamp_to_ns(msg.header.stamp)}: fused prior")
+        report = EstimateReport(points=int(observation.indices.size),
+                                discounted=result.discounted, fused=self.tracker.fused_last)
+        self._diagnostics.publish(encode_estimate_report(report, msg.header.stamp, self.frame_id))
+        self.get_logger().debug(f"stamp {stamp_to_ns(msg.header.stamp)}: {report.discounted} of "
+                                f"{report.points} point(s) discounted"
+                                + (", fused prior" if report.fused else ""))
 
 
 def _remember(waiting: OrderedDict, stamp: int, value) -> None:

@@ -34,13 +34,17 @@ from tissue_sim.observation import NOISE_STD, Observation
 from tissue_sim.scenarios import get_scenario
 
 from .estimate import Estimate, check_indices, propagate_pull
-from .gaussian import Belief, condition
+from .gaussian import Belief
 from .gaussian_model import GaussianModel, load_gaussian
 from .model import LearnedInference, load_model
 from .pca import MapSolver
+from .robust import Robustness, robust_condition
 
 METHODS = ("residual_mlp", "gaussian", "learned", "pca_map", "naive", "oracle")
 """Every estimator; the first is the node's default."""
+DEFAULT_ROBUST = True
+"""The estimator node's ``robust`` default: gaussian and residual_mlp discount inconsistent
+points (``robust.Robustness``, the leave-one-out gate)."""
 DEFAULT_POSTERIOR_MODES = 8
 """Posterior modes the gaussian estimator hands over by default (the node's ``posterior_modes``)."""
 MODELS_DIR = Path(__file__).resolve().parent / "models"
@@ -136,7 +140,9 @@ class LatentEstimator(_MeshOnly):
     def estimate_full(self, observation: Observation, true_mesh: np.ndarray | None = None,
                       prior: Belief | None = None) -> Estimate:
         idx = check_indices(observation)
-        z = self.latent_model.latent(idx, observation.points)
+        # Nothing seen (a blind step): the PCA prior's mean; the network never saw M = 0.
+        z = (self.latent_model.latent(idx, observation.points) if idx.size
+             else np.zeros(self.latent_model.pca.num_components))
         mesh = self.latent_model.pca.reconstruct(z)[0]
         return Estimate(mesh, self.posterior.vertex_covariances(idx))
 
@@ -149,7 +155,8 @@ class GaussianEstimator:
     fuses = True
 
     def __init__(self, model: GaussianModel, noise_std: float = NOISE_STD,
-                 posterior_modes: int = DEFAULT_POSTERIOR_MODES) -> None:
+                 posterior_modes: int = DEFAULT_POSTERIOR_MODES,
+                 robustness: Robustness | None = None) -> None:
         if not noise_std > 0:
             raise ValueError(f"noise_std must be > 0, got {noise_std}")
         if not 0 <= posterior_modes <= model.prior.rank:
@@ -158,20 +165,29 @@ class GaussianEstimator:
         self.model = model
         self.noise_std = float(noise_std)
         self.posterior_modes = int(posterior_modes)
+        self.robustness = robustness
+        """The screen that discounts inconsistent points; None: every point is conditioned on."""
         self._prior = model.prior.belief()
 
+    def screened_posterior(self, observation: Observation,
+                           prior: Belief | None = None) -> tuple[Belief, int]:
+        """The posterior and how many points the screen discounted."""
+        belief, _, discounted = robust_condition(
+            self._prior if prior is None else prior, check_indices(observation),
+            observation.points, self.noise_std, self.robustness)
+        return belief, discounted
+
     def posterior(self, observation: Observation, prior: Belief | None = None) -> Belief:
-        return condition(self._prior if prior is None else prior, check_indices(observation),
-                         observation.points, self.noise_std)
+        return self.screened_posterior(observation, prior)[0]
 
     def estimate_full(self, observation: Observation, true_mesh: np.ndarray | None = None,
                       prior: Belief | None = None) -> Estimate:
-        belief = self.posterior(observation, prior)
+        belief, discounted = self.screened_posterior(observation, prior)
         cov, modes = belief.covariances_and_modes(self.posterior_modes)
         scale = np.float32(self.model.covariance_scale)
         if modes is not None:
             modes *= np.sqrt(scale)
-        return Estimate(belief.mesh(), cov * scale, belief, modes)
+        return Estimate(belief.mesh(), cov * scale, belief, modes, discounted)
 
     def estimate(self, observation: Observation, true_mesh: np.ndarray | None = None) -> np.ndarray:
         return self.posterior(observation).mesh()
@@ -185,14 +201,17 @@ class GaussianEstimator:
 
 def make_estimator(method: str, scenario: str = "paper", model_path: str | Path | None = None,
                    noise_std: float = NOISE_STD,
-                   posterior_modes: int = DEFAULT_POSTERIOR_MODES) -> Estimator:
+                   posterior_modes: int = DEFAULT_POSTERIOR_MODES,
+                   robust: bool | Robustness = DEFAULT_ROBUST) -> Estimator:
     """Build an estimator; ``model_path`` defaults to the shipped model of ``scenario`` and
     ``method`` (``default_model_path``).
 
     ``noise_std`` is the observation noise the closed-form methods assume (the learned models
     were trained at the sigma in their config). ``posterior_modes``: how many coherent
-    posterior modes (``Estimate.modes``) the gaussian estimator hands over (0 = none). A
-    missing or corrupt model file raises FileNotFoundError or ValueError naming the file.
+    posterior modes (``Estimate.modes``) the gaussian estimator hands over (0 = none).
+    ``robust`` (gaussian, residual_mlp): discount inconsistent points with the default screen
+    (True), a given ``Robustness``, or condition on every point (False). A missing or corrupt
+    model file raises FileNotFoundError or ValueError naming the file.
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; known: {', '.join(METHODS)}")
@@ -203,12 +222,13 @@ def make_estimator(method: str, scenario: str = "paper", model_path: str | Path 
     if method == "naive":
         gaussian = load_gaussian(path).prior.belief()
         return NaiveEstimator(gaussian.vertex_covariances(), noise_std)
+    robustness = (Robustness() if robust is True else robust) or None
     if method == "gaussian":
-        return GaussianEstimator(load_gaussian(path), noise_std, posterior_modes)
+        return GaussianEstimator(load_gaussian(path), noise_std, posterior_modes, robustness)
     if method == "residual_mlp":
         from .residual import ResidualEstimator, load_residual
 
-        return ResidualEstimator(load_residual(path), noise_std, posterior_modes)
+        return ResidualEstimator(load_residual(path), noise_std, posterior_modes, robustness)
     model = load_model(path)
     posterior = MapSolver(model.pca, noise_std)
     if method == "pca_map":

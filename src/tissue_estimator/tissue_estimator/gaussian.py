@@ -187,10 +187,25 @@ def observed_coordinates(indices: np.ndarray) -> np.ndarray:
     return (2 * idx[:, None] + np.arange(2)).reshape(-1)
 
 
+def predictive(belief: Belief, indices: np.ndarray,
+               points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The observed coordinates' prior predictive: (rows of the factor (2M, k), innovation
+    ``points - predicted mean`` (2M,), covariance of the true coordinates ``K`` (2M, 2M),
+    without the observation noise). What ``condition`` and the robust screens share."""
+    obs = observed_coordinates(indices)
+    y = np.asarray(points, dtype=np.float64).reshape(-1)
+    rows = belief.factor[obs]  # (2M, k)
+    innovation = y - belief.offset[obs] - rows @ belief.z_mean
+    k = (rows @ belief.z_cov) @ rows.T
+    k[np.diag_indices_from(k)] += belief.noise[obs]
+    return rows, innovation, k
+
+
 def condition(belief: Belief, indices: np.ndarray, points: np.ndarray,
-              noise_std: float) -> Belief:
+              noise_std: float, noise_scale: np.ndarray | None = None) -> Belief:
     """The posterior given observed vertices ``indices`` (M,) at ``points`` (M, 2) with
-    independent N(0, noise_std^2) noise per coordinate. M = 0 returns the belief unchanged."""
+    independent N(0, noise_std^2) noise per coordinate (times ``noise_scale`` (M,) per point, if
+    given: how a reweighting screen discounts a point). M = 0 returns the belief unchanged."""
     if not noise_std > 0:
         raise ValueError(f"noise_std must be > 0, got {noise_std}")
     obs = observed_coordinates(indices)
@@ -199,10 +214,12 @@ def condition(belief: Belief, indices: np.ndarray, points: np.ndarray,
     y = np.asarray(points, dtype=np.float64).reshape(-1)
     rows = belief.factor[obs]  # (2M, k)
     innovation = y - belief.offset[obs] - rows @ belief.z_mean
+    noise_var = np.full(obs.size, noise_std**2) if noise_scale is None else \
+        noise_std**2 * np.repeat(np.asarray(noise_scale, dtype=np.float64), 2)
     e_var = belief.noise[obs]
     spread = rows @ belief.z_cov  # (2M, k)
     s = spread @ rows.T
-    s[np.diag_indices_from(s)] += e_var + noise_std**2
+    s[np.diag_indices_from(s)] += e_var + noise_var
     chol = cholesky(s, lower=True, check_finite=False)
     # alpha = S^-1 innovation, gain^T = S^-1 spread
     alpha = cho_solve((chol, True), innovation, check_finite=False)

@@ -108,7 +108,7 @@ class MapSolver:
         ``W_v P W_v^T`` plus the PCA residual variance, ``P`` the latent posterior covariance
         given vertices ``indices`` observed (it does not depend on where they were seen)."""
         idx = np.asarray(indices, dtype=np.intp).reshape(-1)
-        basis = self._basis[idx].reshape(2 * idx.size, -1)
+        basis = self._basis[idx].reshape(2 * idx.size, self.pca.num_components)
         weight = self._weight[idx].reshape(-1)
         normal = (basis * weight[:, None]).T @ basis + self._prior_precision
         spread = self._basis @ np.linalg.cholesky(np.linalg.inv(normal))  # (V, 2, K)

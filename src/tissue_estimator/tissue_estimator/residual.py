@@ -41,8 +41,9 @@ from tissue_sim.grid import COLS, NUM_VERTICES, ROWS
 from tissue_sim.observation import NOISE_STD, NUM_OBSERVED, Observation
 
 from .model_file import read_model_file, write_model_file
+from .robust import Robustness, robust_condition
 from .estimate import Estimate, check_indices, propagate_pull
-from .gaussian import STATE_DIM, Belief, GaussianPrior, condition
+from .gaussian import STATE_DIM, Belief, GaussianPrior
 from .gaussian_model import TENSORS as GAUSSIAN_TENSORS
 from .gaussian_model import GaussianModel, gaussian_from_parts
 
@@ -208,14 +209,17 @@ class ResidualEstimator:
     """``residual_mlp``: the gaussian posterior, corrected by the network, with its own
     per-vertex covariance; fuses pulls like ``gaussian``. On a fused prior the correction and
     head are applied only if the model's ``correct_fused`` says so (measured at training);
-    otherwise the fused gaussian posterior is returned with the gaussian's calibration."""
+    otherwise the fused gaussian posterior is returned with the gaussian's calibration. With
+    ``robustness`` the points its screen discounts are left out of the conditioning and of the
+    network's input alike. With no points (a blind step) the answer is the prior itself (the
+    network never saw M = 0), with the gaussian's calibration."""
 
     method = "residual_mlp"
     needs_true_mesh = False
     fuses = True
 
     def __init__(self, model: ResidualModel, noise_std: float = NOISE_STD,
-                 posterior_modes: int = 0) -> None:
+                 posterior_modes: int = 0, robustness: Robustness | None = None) -> None:
         if not noise_std > 0:
             raise ValueError(f"noise_std must be > 0, got {noise_std}")
         if not 0 <= posterior_modes <= model.gaussian.prior.rank:
@@ -224,35 +228,39 @@ class ResidualEstimator:
         self.model = model
         self.noise_std = float(noise_std)
         self.posterior_modes = int(posterior_modes)
+        self.robustness = robustness
         self.network = ResidualInference(model)
         self.correct_fused = bool(model.config.get("correct_fused", True))
         self._cov_scale = np.float32(model.config["covariance_scale"])
         self._prior = model.gaussian.prior.belief()
 
     def posterior(self, observation: Observation,
-                  prior: Belief | None = None) -> tuple[Belief, np.ndarray]:
-        """The corrected belief and the (ROWS, COLS, 1) scale of its vertex covariances."""
+                  prior: Belief | None = None) -> tuple[Belief, np.ndarray, int]:
+        """The corrected belief, the (ROWS, COLS, 1) scale of its vertex covariances and how
+        many points the screen discounted."""
         idx = check_indices(observation)
-        belief = condition(self._prior if prior is None else prior, idx, observation.points,
-                           self.noise_std)
-        if prior is not None and not self.correct_fused:
+        belief, kept, discounted = robust_condition(
+            self._prior if prior is None else prior, idx, observation.points, self.noise_std,
+            self.robustness)
+        if (prior is not None and not self.correct_fused) or not kept.any():
             return belief, np.full((ROWS, COLS, 1), self.model.gaussian.covariance_scale,
-                                   np.float32)
-        delta, log_scale = self.network(idx, observation.points, belief.posterior_mean(),
-                                        self.noise_std)
+                                   np.float32), discounted
+        delta, log_scale = self.network(idx[kept], observation.points[kept],
+                                        belief.posterior_mean(), self.noise_std)
         base = belief.observed_correction
         belief = replace(belief, observed_correction=delta if base is None else base + delta)
         scale = self._cov_scale * np.exp(np.clip(log_scale, -8.0, 8.0))  # as in training
-        return belief, scale.reshape(ROWS, COLS, 1).astype(np.float32)
+        return belief, scale.reshape(ROWS, COLS, 1).astype(np.float32), discounted
 
     def estimate_full(self, observation: Observation, true_mesh: np.ndarray | None = None,
                       prior: Belief | None = None) -> Estimate:
-        belief, scale = self.posterior(observation, prior)
+        belief, scale, discounted = self.posterior(observation, prior)
         if not self.posterior_modes:
-            return Estimate(belief.mesh(), belief.vertex_covariances() * scale, belief)
+            return Estimate(belief.mesh(), belief.vertex_covariances() * scale, belief,
+                            discounted=discounted)
         cov, modes = belief.covariances_and_modes(self.posterior_modes)
         modes *= np.sqrt(scale)[None]  # per vertex: the modes' marginals follow the covariance
-        return Estimate(belief.mesh(), cov * scale, belief, modes)
+        return Estimate(belief.mesh(), cov * scale, belief, modes, discounted)
 
     def estimate(self, observation: Observation, true_mesh: np.ndarray | None = None) -> np.ndarray:
         return self.posterior(observation)[0].mesh()

@@ -13,6 +13,7 @@ from tissue_estimator.estimators import Estimator
 from tissue_estimator.fusion import FusionTracker
 from tissue_planner.planner import Planner
 from tissue_sim.exposure import exposure
+from tissue_sim.faults import NO_FAULTS, SensorFaults
 from tissue_sim.observation import NOISE_STD, NUM_OBSERVED
 from tissue_sim.scenarios import get_scenario
 from tissue_sim.world import SheetWorld
@@ -23,16 +24,20 @@ from .metrics import EpisodeRecord
 def run_inprocess(scenario: str, seed: int, episodes: int, steps: int, estimator: Estimator,
                   planner: Planner, num_observed: int = NUM_OBSERVED, noise_std: float = NOISE_STD,
                   first_episode: int = 0, progress: bool = False,
-                  fuse: bool = True, pull_log: list | None = None) -> list[EpisodeRecord]:
+                  fuse: bool = True, pull_log: list | None = None,
+                  faults: SensorFaults = NO_FAULTS) -> list[EpisodeRecord]:
     """Run ``episodes`` episodes of ``steps`` pulls; exposures as the graph's runner measures them.
 
     Fusion as the estimator node does it (``FusionTracker``, ``fuse`` = its ``fuse_pulls``): every
     executed pull is handed over with the stamp of the observation it answered; stamps here are a
     step counter, increasing like the simulator's. ``pull_log``, if given, gets one
     ``(plan, missed_grasp)`` per pull (``Step.missed_grasp``: why it grasped nothing, else None).
+    ``faults``: the simulator's sensor faults (its ``outlier_share``, ``swap_share``,
+    ``blind_probability``); a blind step's empty observation is estimated like any other, as
+    the estimator node does with an empty cloud.
     """
     world = SheetWorld(get_scenario(scenario), seed, num_observed=num_observed, noise_std=noise_std,
-                       pulls_per_episode=steps, first_episode=first_episode)
+                       pulls_per_episode=steps, first_episode=first_episode, faults=faults)
     target = planner.target
     tracker = FusionTracker(estimator, fuse)
     stamp = 0

@@ -2,7 +2,7 @@
 
 A graph's start-up (four Python processes, DDS discovery, the warm-up) costs seconds, as much
 as 200 episodes. The study's conditions of one scenario differ only in values the running
-nodes take at run time: the estimator's ``method`` and ``fuse_pulls``, the planner's
+nodes take at run time: the estimator's ``method``, ``fuse_pulls`` and ``robust``, the planner's
 ``num_candidates`` and ``objective``, and the simulator's ``pulls_per_episode`` and
 ``next_episode``. So the experiment starts those three nodes once per scenario and worker and
 runs one runner process per condition. Each runner sets its condition's values
@@ -21,6 +21,7 @@ from typing import Any
 
 import yaml
 
+from tissue_estimator.estimators import DEFAULT_ROBUST
 from tissue_estimator.fusion import DEFAULT_FUSE_PULLS
 
 from .graph import node_command, recover_bag, stop_process, stop_processes, wait_for_exit
@@ -29,7 +30,7 @@ from .params import (ESTIMATOR, PARAMS_FILE, PLANNER, RUNNER, SIM, Params, consi
 from .study import DEFAULT_OBJECTIVE
 
 RUNTIME_PARAMETERS: dict[str, dict[str, Any]] = {
-    ESTIMATOR: {"method": None, "fuse_pulls": DEFAULT_FUSE_PULLS},
+    ESTIMATOR: {"method": None, "fuse_pulls": DEFAULT_FUSE_PULLS, "robust": DEFAULT_ROBUST},
     PLANNER: {"num_candidates": None, "objective": DEFAULT_OBJECTIVE},
 }
 """Node -> the parameters a running node takes -> its default where a condition's params do

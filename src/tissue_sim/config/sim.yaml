@@ -10,3 +10,7 @@ tissue_sim:
     grasp_tolerance: 0.05   # a grasp farther than this from every vertex is off the sheet
     max_displacement: 0.30  # longest pull accepted
     frame_id: tissue
+    # Sensor faults (docs/interfaces.md), each drawn from its own seeded stream; 0 = none.
+    outlier_share: 0.0      # share of points moved to uniform random positions in the workspace
+    swap_share: 0.0         # share of points carrying a random unobserved vertex's index
+    blind_probability: 0.0  # probability that a step's observation has no points

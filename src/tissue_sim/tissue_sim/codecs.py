@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point32, PolygonStamped, PoseStamped
 from nav_msgs.msg import Path
 from sensor_msgs.msg import PointCloud2, PointField
@@ -112,8 +113,9 @@ _NUMPY_OF_DATATYPE = {PointField.INT8: "i1", PointField.UINT8: "u1", PointField.
                       PointField.FLOAT32: "f4", PointField.FLOAT64: "f8"}
 
 
-def _records(msg: PointCloud2, required: dict[str, int]) -> np.ndarray:
-    """View a cloud's data as records with the required fields; MessageError if it can't."""
+def _records(msg: PointCloud2, required: dict[str, int], allow_empty: bool = False) -> np.ndarray:
+    """View a cloud's data as records with the required fields; MessageError if it can't
+    (a cloud without points too, unless ``allow_empty``)."""
     if msg.is_bigendian:
         raise MessageError("big-endian clouds are not supported")
     fields = {f.name: f for f in msg.fields}
@@ -125,7 +127,7 @@ def _records(msg: PointCloud2, required: dict[str, int]) -> np.ndarray:
             raise MessageError(f"field {name!r} has datatype {f.datatype} x{f.count}, "
                                f"expected {datatype} x1")
     n = int(msg.width) * int(msg.height)
-    if n == 0:
+    if n == 0 and not allow_empty:
         raise MessageError("cloud has no points")
     step = int(msg.point_step)
     need = max(fields[name].offset + 4 for name in required)
@@ -151,16 +153,19 @@ class DecodedObservation:
 def decode_observation(msg: PointCloud2) -> DecodedObservation:
     """Read an observation cloud.
 
-    Whole-cloud faults (missing x/y/vertex_index, other datatypes, big-endian, no points, more
-    points than vertices, inconsistent sizes) raise ``MessageError``. Point faults (non-finite
-    coordinates, index >= NUM_VERTICES, a repeated index: the first occurrence is kept) drop
-    those points and are listed in ``dropped``; if no point survives, ``MessageError``.
+    A cloud with zero points (width x height = 0, no data) but the observation's fields is a
+    valid "nothing seen" (a blind step): an empty ``Observation``, which the estimators answer
+    with their prior. Whole-cloud faults (missing x/y/vertex_index, other datatypes,
+    big-endian, more points than vertices, inconsistent sizes) raise ``MessageError``. Point
+    faults (non-finite coordinates, index >= NUM_VERTICES, a repeated index: the first
+    occurrence is kept) drop those points and are listed in ``dropped``; if a cloud had points
+    and none survives, ``MessageError`` (a sensor that saw nothing sends no points).
     """
     n = int(msg.width) * int(msg.height)
     if n > NUM_VERTICES:
         raise MessageError(f"cloud has {n} points, more than the {NUM_VERTICES} vertices")
     rec = _records(msg, {"x": PointField.FLOAT32, "y": PointField.FLOAT32,
-                         "vertex_index": PointField.UINT32})
+                         "vertex_index": PointField.UINT32}, allow_empty=True)
     points = np.stack([rec["x"], rec["y"]], axis=1).astype(DTYPE)
     indices = rec["vertex_index"].astype(np.int64)
     dropped = []
@@ -179,7 +184,7 @@ def decode_observation(msg: PointCloud2) -> DecodedObservation:
     if repeated.any():
         dropped.append(f"{int(repeated.sum())} repeated vertex_index")
     keep &= first
-    if not keep.any():
+    if n and not keep.any():
         raise MessageError("no valid point left: " + ", ".join(dropped))
     obs = Observation(indices=indices[keep].astype(np.uint32), points=points[keep])
     return DecodedObservation(observation=obs, dropped=dropped)
@@ -249,6 +254,49 @@ def without_modes(msg: PointCloud2) -> PointCloud2:
         return msg
     return encode_mesh(decode_mesh(msg), msg.header.stamp, msg.header.frame_id,
                        decode_mesh_covariance(msg))
+
+
+@dataclass(frozen=True)
+class EstimateReport:
+    """What the estimator did with one observation (``ESTIMATE_DIAGNOSTICS_TOPIC``, stamped
+    like the observation and its estimate)."""
+
+    points: int
+    """Valid points of the observation (0: a blind step, answered with the prior)."""
+    discounted: int
+    """Of those, how many the robust screen discounted as inconsistent."""
+    fused: bool
+    """Whether the prior was the previous posterior pushed through a pull."""
+
+
+ESTIMATE_STATUS_NAME = "tissue_estimator: estimate"
+_REPORT_KEYS = ("points", "discounted", "fused")
+
+
+def encode_estimate_report(report: EstimateReport, stamp: Time,
+                           frame_id: str) -> DiagnosticArray:
+    """One ``DiagnosticStatus`` (OK; WARN when points were discounted or none were seen) with
+    the report's values as key/value pairs."""
+    level = DiagnosticStatus.WARN if report.discounted or not report.points else DiagnosticStatus.OK
+    text = (f"{report.discounted} of {report.points} point(s) discounted" if report.points
+            else "blind step: answered with the prior")
+    values = [KeyValue(key=k, value=str(getattr(report, k)).lower()) for k in _REPORT_KEYS]
+    return DiagnosticArray(header=_header(stamp, frame_id), status=[DiagnosticStatus(
+        level=level, name=ESTIMATE_STATUS_NAME, message=text, values=values)])
+
+
+def decode_estimate_report(msg: DiagnosticArray) -> EstimateReport:
+    """The report in an estimate diagnostics message; MessageError if it has none."""
+    for status in msg.status:
+        if status.name == ESTIMATE_STATUS_NAME:
+            values = {kv.key: kv.value for kv in status.values}
+            try:
+                return EstimateReport(points=int(values["points"]),
+                                      discounted=int(values["discounted"]),
+                                      fused=values["fused"] == "true")
+            except (KeyError, ValueError) as err:
+                raise MessageError(f"estimate diagnostics: bad values {values}: {err}") from None
+    raise MessageError(f"no {ESTIMATE_STATUS_NAME!r} status in the diagnostics")
 
 
 def _pose(point: np.ndarray, stamp: Time, frame_id: str) -> PoseStamped:

@@ -20,9 +20,9 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityP
                        qos_profile_sensor_data)
 
 
-from .topics import (FRAME_ID, MARKERS_TOPIC, MESH_ESTIMATE_TOPIC, MESH_TRUE_TOPIC,  # noqa: F401
-                     OBSERVATION_TOPIC, PULL_COMMAND_TOPIC, PULL_EXECUTED_TOPIC, RESET_SERVICE,
-                     TARGET_TOPIC)
+from .topics import (ESTIMATE_DIAGNOSTICS_TOPIC, FRAME_ID, MARKERS_TOPIC,  # noqa: F401
+                     MESH_ESTIMATE_TOPIC, MESH_TRUE_TOPIC, OBSERVATION_TOPIC,
+                     PULL_COMMAND_TOPIC, PULL_EXECUTED_TOPIC, RESET_SERVICE, TARGET_TOPIC)
 
 N = TypeVar("N", bound=Node)
 

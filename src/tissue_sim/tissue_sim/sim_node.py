@@ -23,6 +23,7 @@ from std_srvs.srv import Trigger
 from . import interfaces as ifc
 from .codecs import (MessageError, ResetReply, decode_pull, encode_mesh, encode_observation,
                      encode_reset_reply, encode_target, ns_to_stamp, stamp_to_ns)
+from .faults import SensorFaults
 from .observation import NOISE_STD, NUM_OBSERVED
 from .physics import MAX_PULL_DISPLACEMENT
 from .scenarios import SCENARIOS, get_scenario
@@ -57,7 +58,14 @@ class SimNode(Node):
             grasp_tolerance=p("grasp_tolerance", GRASP_TOLERANCE,
                               "max distance from a grasp point to the nearest true vertex"),
             max_displacement=p("max_displacement", MAX_PULL_DISPLACEMENT,
-                               "longest pull accepted"))
+                               "longest pull accepted"),
+            faults=SensorFaults(
+                outlier_share=p("outlier_share", 0.0, "share of points moved to uniform random "
+                                                      "positions in the workspace (index kept)"),
+                swap_share=p("swap_share", 0.0, "share of points carrying a random unobserved "
+                                                "vertex's index (position kept)"),
+                blind_probability=p("blind_probability", 0.0,
+                                    "probability that a step's observation has no points")))
         self.frame_id = p("frame_id", ifc.FRAME_ID, "frame of every published message")
         p(NEXT_EPISODE, -1, "if >= 0, the episode the next reset starts (once; then -1 again): "
                             "how the runner rewinds after its warm-up episode", read_only=False)
@@ -73,7 +81,11 @@ class SimNode(Node):
         self._latest_ns: int | None = None
         target_pub.publish(encode_target(scenario.target, self.get_clock().now().to_msg(),
                                          self.frame_id))
-        self.get_logger().info(f"scenario {scenario.name}, seed {self.world.seed}; "
+        faults = self.world.faults
+        faulty = "" if faults.clean else (
+            f", faults: outliers {faults.outlier_share:g}, swaps {faults.swap_share:g}, "
+            f"blind {faults.blind_probability:g}")
+        self.get_logger().info(f"scenario {scenario.name}, seed {self.world.seed}{faulty}; "
                                f"waiting for {reset.srv_name}")
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:

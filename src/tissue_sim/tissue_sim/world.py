@@ -10,6 +10,7 @@ from enum import Enum
 
 import numpy as np
 
+from .faults import NO_FAULTS, SensorFaults, corrupt, fault_rng
 from .observation import NOISE_STD, NUM_OBSERVED, Observation, observe
 from .physics import MAX_PULL_DISPLACEMENT, nearest_vertex, pull
 from .scenarios import Episode, Scenario, make_episode, observation_rng
@@ -72,7 +73,8 @@ class SheetWorld:
     def __init__(self, scenario: Scenario, seed: int, num_observed: int = NUM_OBSERVED,
                  noise_std: float = NOISE_STD, pulls_per_episode: int = 0,
                  first_episode: int = 0, grasp_tolerance: float = GRASP_TOLERANCE,
-                 max_displacement: float = MAX_PULL_DISPLACEMENT) -> None:
+                 max_displacement: float = MAX_PULL_DISPLACEMENT,
+                 faults: SensorFaults = NO_FAULTS) -> None:
         self.scenario = scenario
         self.seed = int(seed)
         self.num_observed = int(num_observed)
@@ -80,6 +82,8 @@ class SheetWorld:
         self.pulls_per_episode = int(pulls_per_episode)
         self.grasp_tolerance = float(grasp_tolerance)
         self.max_displacement = float(max_displacement)
+        self.faults = faults
+        """Sensor faults (``faults``), drawn from their own stream: none leaves every draw as is."""
         self._next_episode = int(first_episode)
         self._episode: Episode | None = None
         self._state: np.ndarray | None = None
@@ -108,6 +112,8 @@ class SheetWorld:
         assert self._episode is not None and self._state is not None
         rng = observation_rng(self.seed, self._episode.index, self._step)
         obs = observe(self._state, rng, self.num_observed, self.noise_std)
+        if not self.faults.clean:
+            obs = corrupt(obs, self.faults, fault_rng(self.seed, self._episode.index, self._step))
         return Step(self._episode.index, self._step, self._state.copy(), obs, missed_grasp)
 
     def check_pull(self, grasp_point: np.ndarray,

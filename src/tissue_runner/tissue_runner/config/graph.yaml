@@ -6,6 +6,9 @@ tissue_sim:
     scenario: paper
     num_observed: 40
     noise_std: 0.02
+    outlier_share: 0.0      # sensor faults (docs/interfaces.md); recorded in every run's params
+    swap_share: 0.0
+    blind_probability: 0.0
 tissue_estimator:
   ros__parameters:
     method: learned
