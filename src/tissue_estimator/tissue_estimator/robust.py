@@ -28,7 +28,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import cho_solve, cholesky
+from scipy.linalg import cho_solve, cholesky, lapack
 
 from .gaussian import Belief, condition, predictive
 
@@ -93,6 +93,19 @@ class Robustness:
         return Screened(np.ones(m, dtype=bool), 1.0 / weights, int((weights < 0.5).sum()))
 
 
+def _spd_inverse(s: np.ndarray) -> np.ndarray:
+    """The inverse of a symmetric positive-definite matrix from its Cholesky factor (LAPACK
+    potrf + potri: half the work of solving against the identity)."""
+    chol, info = lapack.dpotrf(s, lower=True, clean=False)
+    if info:
+        raise np.linalg.LinAlgError("the predictive covariance is not positive definite")
+    inv, info = lapack.dpotri(chol, lower=True)
+    if info:
+        raise np.linalg.LinAlgError("the predictive covariance is singular")
+    lower = np.tril(inv)
+    return lower + np.tril(inv, -1).T
+
+
 def _block_distances(s_inv: np.ndarray, alpha: np.ndarray) -> np.ndarray:
     """Per point, ``a_i^T B_i^-1 a_i`` with ``B_i`` the 2 x 2 diagonal blocks of ``s_inv``."""
     bxx = np.diagonal(s_inv)[0::2]
@@ -112,8 +125,7 @@ def gate(belief: Belief, indices: np.ndarray, points: np.ndarray, noise_std: flo
     _, innovation, k = predictive(belief, indices, points)
     s = k.copy()
     s.flat[:: s.shape[0] + 1] += noise_std**2
-    s_inv = cho_solve((cholesky(s, lower=True, check_finite=False), True), np.eye(s.shape[0]),
-                      check_finite=False)
+    s_inv = _spd_inverse(s)
     alpha = s_inv @ innovation
     m = s.shape[0] // 2
     kept = np.ones(m, dtype=bool)
