@@ -41,7 +41,7 @@ from tissue_estimator.rollouts import rollouts
 from tissue_estimator.train import per_vertex_rmse
 from tissue_sim.faults import WORKSPACE, SensorFaults, corrupt_batch
 from tissue_sim.observation import Observation, observe
-from tissue_sim.scenarios import SCENARIOS, get_scenario
+from tissue_sim.scenarios import SCENARIOS, get_scenario, sample_states
 
 REPO = Path(__file__).resolve().parents[1]
 BENCH_STREAM = 7101  # disjoint from bench_estimators' 7001 and every training stream
@@ -205,9 +205,25 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--states", type=int, default=None, help="held-out states per scenario")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=REPO / "bench" / "results" / "robust.json")
+    parser.add_argument("--cost-only", action="store_true",
+                        help="re-measure (d) only, on 200 fresh states, into the existing --out")
     args = parser.parse_args(argv)
     count = args.states or (200 if args.quick else 1000)
     started = time.perf_counter()
+    if args.cost_only:
+        result = json.loads(args.out.read_text())
+        with threadpool_limits(1):
+            states = sample_states(get_scenario("paper"), _rng(args.seed, 6), 200).states
+            observations = [observe(s, _rng(args.seed, 7, k)) for k, s in enumerate(states)]
+            idx, pts, _ = corrupt_batch(np.stack([o.indices for o in observations]),
+                                        np.stack([o.points for o in observations]), FAULTS,
+                                        _rng(args.seed, 8))
+            faulty = [Observation(i.astype(np.uint32), p) for i, p in zip(idx, pts)]
+            result["cost"] = cost(observations, faulty, 600 if args.quick else 4000)
+        result["cost_machine"] = _machine()
+        args.out.write_text(json.dumps(result, indent=2) + "\n")
+        print(f"updated the cost in {args.out}")
+        return
     result: dict = {"machine": _machine(),
                     "config": {"states": count, "seed": args.seed, "quick": args.quick,
                                "faults": {"outlier_share": FAULTS.outlier_share,

@@ -39,7 +39,8 @@ def test_a_scenarios_conditions_share_a_session_and_other_settings_do_not():
 def test_every_runtime_value_is_set_defaults_included():
     assert runner_settings(_params(Condition("gaussian", 2, fuse="off"), seed=1)) == [
         "tissue_estimator.method=gaussian", "tissue_estimator.fuse_pulls=false",
-        "tissue_estimator.robust=true", "tissue_planner.num_candidates=200", "tissue_planner.objective=expected"]
+        "tissue_estimator.robust=true", "tissue_planner.num_candidates=200",
+        "tissue_planner.objective=expected"]
     unfused_then_default = runner_settings(_params(Condition("naive", 1, objective="mean")))
     assert "tissue_estimator.fuse_pulls=true" in unfused_then_default
     assert "tissue_planner.objective=mean" in unfused_then_default

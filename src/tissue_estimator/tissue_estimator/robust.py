@@ -42,8 +42,8 @@ observations)."""
 SOFT_THRESHOLD = 9.0
 """A point the gate keeps with a squared distance d2 beyond this counts with its noise variance
 times d2 / SOFT_THRESHOLD (a Huber-like taper; 0 = off): the far inliers and the swaps too close
-to call weigh less (BENCHMARKS.md: on ``beyond_edge`` it takes the corrupted RMSE from 1.15x to
-1.14x the clean one)."""
+to call weigh less (BENCHMARKS.md: with 10% outliers and swaps, on ``beyond_edge``, RMSE 0.0268
+instead of 0.0272 without the taper)."""
 WORST_SHARE = 0.25
 """A gate round removes every point beyond the threshold and beyond this share of the worst."""
 STUDENT_DOF = 4.0
