@@ -191,7 +191,7 @@ def predictive(belief: Belief, indices: np.ndarray,
                points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The observed coordinates' prior predictive: (rows of the factor (2M, k), innovation
     ``points - predicted mean`` (2M,), covariance of the true coordinates ``K`` (2M, 2M),
-    without the observation noise). What ``condition`` and the robust screens share."""
+    without the observation noise): what the robust screens (``robust``) judge points by."""
     obs = observed_coordinates(indices)
     y = np.asarray(points, dtype=np.float64).reshape(-1)
     rows = belief.factor[obs]  # (2M, k)
