@@ -17,6 +17,7 @@ from tissue_planner.planner import Planner, PlannerConfig
 from tissue_runner.inprocess import run_inprocess
 from tissue_runner.metrics import load_metrics
 from tissue_runner.params import SIM, load_params, node_params, write_params
+from tissue_runner.precision import DEFAULT_POSITION_BITS, round_mantissa
 from tissue_sim.codecs import (decode_estimate_report, decode_mesh, decode_observation,
                                decode_pull, stamp_to_ns)
 from tissue_sim.faults import SensorFaults, fault_rng
@@ -59,7 +60,12 @@ def test_the_faults_are_recorded_and_blind_steps_answered(faulty_run):
     observations = {stamp_to_ns(m.header.stamp): decode_observation(m).observation
                     for m in msgs["/tissue/observation"]}
     assert sum(o.indices.size == 0 for o in observations.values()) == len(blind)
+    # Estimates are recorded at the runner's stated precision (``precision``): compare at it.
     estimates = {stamp_to_ns(m.header.stamp): decode_mesh(m) for m in msgs["/tissue/mesh_estimate"]}
+
+    def recorded(mesh: np.ndarray) -> np.ndarray:
+        return round_mantissa(mesh, DEFAULT_POSITION_BITS)
+
     assert estimates.keys() == observations.keys()  # every step answered, blind ones too
     reports = {stamp_to_ns(m.header.stamp): decode_estimate_report(m)
                for m in msgs["/tissue/estimate_diagnostics"]}
@@ -69,8 +75,8 @@ def test_the_faults_are_recorded_and_blind_steps_answered(faulty_run):
     # The first observation of episode 0 is blind: the scenario prior.
     first = min(observations)
     assert observations[first].indices.size == 0
-    np.testing.assert_array_equal(estimates[first],
-                                  make_estimator("gaussian", "paper").estimate_full(EMPTY).mesh)
+    np.testing.assert_array_equal(
+        estimates[first], recorded(make_estimator("gaussian", "paper").estimate_full(EMPTY).mesh))
     # Every estimate, blind ones after a pull too, is what the tracker makes of the same messages.
     executed = {stamp_to_ns(m.header.stamp): decode_pull(m) for m in msgs["/tissue/pull_executed"]}
     tracker = FusionTracker(make_estimator("gaussian", "paper"))
@@ -80,7 +86,7 @@ def test_the_faults_are_recorded_and_blind_steps_answered(faulty_run):
         if previous in executed:
             tracker.on_pull(previous, *executed[previous])
         want = tracker.on_observation(stamp, observations[stamp])
-        np.testing.assert_array_equal(estimates[stamp], want.mesh)
+        np.testing.assert_array_equal(estimates[stamp], recorded(want.mesh))
         assert reports[stamp].fused == tracker.fused_last
         fused_blind += tracker.fused_last and observations[stamp].indices.size == 0
         previous = stamp
