@@ -243,7 +243,8 @@ def main(argv: list[str] | None = None) -> None:
             result["corrupted"][name], faulty = corrupted(name, observations, truths, args.seed)
             result["one_far_point"][name] = one_far_point(
                 name, observations, args.seed,
-                ["residual_mlp", "gaussian", "gaussian_student_t", "gaussian_gate_soft2"], count)
+                ["residual_mlp", "gaussian", "gaussian_student_t", "gaussian_gate_soft2",
+                 "gaussian_plain"], count)
             result["blind"][name] = blind(name, rolled, args.seed)
             paper = (observations, faulty) if name == "paper" else paper
         assert paper is not None
