@@ -40,8 +40,9 @@ from tissue_estimator.robust import Robustness
 from tissue_estimator.rollouts import rollouts
 from tissue_estimator.train import per_vertex_rmse
 from tissue_sim.faults import WORKSPACE, SensorFaults, corrupt_batch
-from tissue_sim.observation import Observation, observe
-from tissue_sim.scenarios import SCENARIOS, get_scenario, sample_states
+from tissue_contract.observation import Observation
+from tissue_model.observation import observe
+from tissue_model.scenarios import SCENARIOS, get_scenario, sample_states
 
 REPO = Path(__file__).resolve().parents[1]
 BENCH_STREAM = 7101  # disjoint from bench_estimators' 7001 and every training stream

@@ -18,11 +18,11 @@ from tissue_runner.inprocess import run_inprocess
 from tissue_runner.metrics import load_metrics
 from tissue_runner.params import SIM, load_params, node_params, write_params
 from tissue_runner.precision import DEFAULT_POSITION_BITS, round_mantissa
-from tissue_sim.codecs import (decode_estimate_report, decode_mesh, decode_observation,
-                               decode_pull, stamp_to_ns)
+from tissue_contract.codecs import (decode_estimate_report, decode_mesh, decode_observation,
+                                    decode_pull, stamp_to_ns)
 from tissue_sim.faults import SensorFaults, fault_rng
-from tissue_sim.observation import Observation
-from tissue_sim.scenarios import get_scenario
+from tissue_contract.observation import Observation
+from tissue_model.scenarios import get_scenario
 
 from conftest import executable
 from test_runner_graph import read_bag

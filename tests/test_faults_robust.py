@@ -8,11 +8,12 @@ import pytest
 from tissue_estimator.estimators import METHODS, make_estimator
 from tissue_estimator.fusion import FusionTracker
 from tissue_estimator.robust import Robustness, gate
-from tissue_sim.codecs import (EstimateReport, MessageError, decode_estimate_report,
-                               encode_estimate_report, ns_to_stamp)
+from tissue_contract.codecs import (EstimateReport, MessageError, decode_estimate_report,
+                                    encode_estimate_report, ns_to_stamp)
 from tissue_sim.faults import (NO_FAULTS, WORKSPACE, SensorFaults, corrupt_batch, fault_counts)
-from tissue_sim.observation import Observation, observe
-from tissue_sim.scenarios import get_scenario, observation_rng
+from tissue_contract.observation import Observation
+from tissue_model.observation import observe
+from tissue_model.scenarios import get_scenario, observation_rng
 from tissue_sim.world import SheetWorld
 
 EMPTY = Observation(indices=np.zeros(0, np.uint32), points=np.zeros((0, 2), np.float32))

@@ -7,11 +7,13 @@
   <maintainer email="maintainers@tissue-retraction.invalid">tissue retraction maintainers</maintainer>
   <license>Apache-2.0</license>
   <exec_depend>rclpy</exec_depend>
-  <exec_depend>tissue_sim</exec_depend>
+  <exec_depend>tissue_contract</exec_depend>
+  <exec_depend>tissue_model</exec_depend>
   <exec_depend>tissue_planner</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-torch</exec_depend>
   <test_depend>python3-pytest</test_depend>

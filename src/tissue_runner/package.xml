@@ -7,10 +7,13 @@
   <maintainer email="maintainers@tissue-retraction.invalid">tissue retraction maintainers</maintainer>
   <license>Apache-2.0</license>
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>tissue_contract</exec_depend>
+  <exec_depend>tissue_model</exec_depend>
   <exec_depend>tissue_sim</exec_depend>
   <exec_depend>tissue_estimator</exec_depend>
   <exec_depend>tissue_planner</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>

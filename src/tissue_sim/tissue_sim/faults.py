@@ -21,8 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .grid import DTYPE, NUM_VERTICES
-from .observation import Observation
+from tissue_contract.grid import DTYPE, NUM_VERTICES
+from tissue_contract.observation import Observation
 
 WORKSPACE = ((-0.25, 1.25), (-0.25, 1.5))
 """(x range, y range) where outliers land: the reference sheet's unit square padded by 0.25,
