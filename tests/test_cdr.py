@@ -120,6 +120,8 @@ def test_batch_decoding_gives_each_message_what_the_codecs_give_it():
     clouds += [encode_observation(Observation(indices=np.array([5, 900, 901], dtype=np.uint32),
                                               points=np.zeros((3, 2), dtype=np.float32)),
                                   ns_to_stamp(9), "tissue")]
+    blind = Observation(indices=np.zeros(0, dtype=np.uint32), points=np.zeros((0, 2), np.float32))
+    clouds += [encode_observation(blind, ns_to_stamp(k), "tissue") for k in (10, 11)]  # a layout
     for got, msg in zip(decode_observations(clouds), clouds):
         _same(got, _single(decode_observation, msg))
     # Clouds read from CDR (memoryview data) decode as the message classes do.

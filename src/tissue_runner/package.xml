@@ -13,6 +13,7 @@
   <exec_depend>tissue_estimator</exec_depend>
   <exec_depend>tissue_planner</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>

@@ -66,7 +66,8 @@ def _batched(msgs: Sequence[Any], decode: Callable[[Any], T],
 
 def _records(first: Any, msgs: list[Any], required: dict[str, int]) -> np.ndarray:
     """(N, points) records of clouds with ``first``'s layout, which passed the checks."""
-    dtype, n = cloud_records(first, required).dtype, int(first.width) * int(first.height)
+    dtype = cloud_records(first, required, allow_empty=True).dtype
+    n = int(first.width) * int(first.height)
     data = b"".join(memoryview(m.data).cast("B") for m in msgs)
     return np.frombuffer(data, dtype=dtype, count=n * len(msgs)).reshape(len(msgs), n)
 
