@@ -222,13 +222,18 @@ def covariance_values(rec: np.ndarray) -> np.ndarray:
         -1, ROWS, COLS, 3)
 
 
+def psd_vertices(cov: np.ndarray) -> np.ndarray:
+    """Whether each finite 2x2 covariance (..., 3) (xx, xy, yy) is positive semi-definite, the
+    codec's rule; shape (...)."""
+    xx, xy, yy = cov[..., 0].astype(np.float64), cov[..., 1].astype(np.float64), cov[..., 2]
+    # float32 rounding may leave a tiny negative determinant on a (near-)degenerate vertex.
+    return ~((xx < 0) | (yy < 0) | (xx * yy - xy**2 < -1e-6 * (xx * yy + 1e-12)))
+
+
 def psd_each(cov: np.ndarray) -> np.ndarray:
     """(N,) whether each of N finite covariance fields (N, ROWS, COLS, 3) is positive
     semi-definite at every vertex."""
-    xx, xy, yy = cov[..., 0].astype(np.float64), cov[..., 1].astype(np.float64), cov[..., 2]
-    # float32 rounding may leave a tiny negative determinant on a (near-)degenerate vertex.
-    bad = (xx < 0) | (yy < 0) | (xx * yy - xy**2 < -1e-6 * (xx * yy + 1e-12))
-    return ~bad.any(axis=(1, 2))
+    return np.asarray(psd_vertices(cov).all(axis=(1, 2)))
 
 
 def decode_mesh_covariance(msg: PointCloud2) -> np.ndarray | None:

@@ -18,7 +18,7 @@ import array
 import numpy as np
 from sensor_msgs.msg import PointCloud2, PointField
 
-from tissue_contract.codecs import COVARIANCE_FIELDS
+from tissue_contract.codecs import COVARIANCE_FIELDS, psd_vertices
 
 FLOAT32_MANTISSA_BITS = 23
 POSITION_FIELDS = ("x", "y", "z")
@@ -50,12 +50,6 @@ def round_mantissa(values: np.ndarray, keep: int) -> np.ndarray:
     return rounded
 
 
-def _psd(cov: np.ndarray) -> np.ndarray:
-    """Per row (xx, xy, yy): positive semi-definite within the codec's float32 tolerance."""
-    xx, xy, yy = (cov[:, k].astype(np.float64) for k in range(3))
-    return (xx >= 0) & (yy >= 0) & (xx * yy - xy**2 >= -1e-6 * (xx * yy + 1e-12))
-
-
 def _layout(msg: PointCloud2) -> tuple[list[int], list[int]] | None:
     """The float32 word columns of a cloud's positions and covariances; None when there is
     nothing this module rounds, or the cloud's layout is not one it can read."""
@@ -80,9 +74,9 @@ def _round_words(words: np.ndarray, positions: list[int], covariances: list[int]
     if covariances:
         exact = words[:, covariances]
         rounded = round_mantissa(exact, covariance_bits)
-        broken = ~_psd(rounded)
+        broken = ~psd_vertices(rounded)
         if broken.any():
-            keep_exact = broken & _psd(exact)
+            keep_exact = broken & psd_vertices(exact)
             rounded[keep_exact] = exact[keep_exact]
         words[:, covariances] = rounded
 
