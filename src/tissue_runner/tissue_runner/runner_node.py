@@ -48,7 +48,7 @@ from .markers import step_markers
 from .metrics import RunInfo
 from .params import parse_node_parameter
 from .precision import (DEFAULT_COVARIANCE_BITS, DEFAULT_POSITION_BITS, FLOAT32_MANTISSA_BITS,
-                        reduce_precision_cdr)
+                        reduce_precision, reduce_precision_cdr)
 from .recorder import BagRecorder
 from .remote_params import RemoteParameters
 from .steplog import StepLog
@@ -202,12 +202,12 @@ class RunnerNode(Node):
             try:
                 self.steplog.add(topic, msg, received_ns)
                 if topic == topics.MESH_ESTIMATE_TOPIC:
-                    if not self.record_modes:
-                        stripped = without_modes(msg)
-                        if stripped is not msg:
-                            msg, data = stripped, serialize_message(stripped)
-                    data = reduce_precision_cdr(data, msg, self.record_position_bits,
-                                                self.record_covariance_bits)
+                    bits = (self.record_position_bits, self.record_covariance_bits)
+                    stripped = msg if self.record_modes else without_modes(msg)
+                    if stripped is msg:  # the bytes as received, rounded where they lie
+                        data = reduce_precision_cdr(data, msg, *bits)
+                    else:  # re-encoded anyway: round the new message, serialise it once
+                        data = serialize_message(reduce_precision(stripped, *bits))
             except MessageError as err:
                 self._warnings.warn(f"{self._resolved[topic]}: unusable message recorded: {err}")
             if self._recording:
