@@ -338,6 +338,29 @@ def test_two_processes_give_the_report_of_one(run: dict, tmp_path: Path,
     assert len(outputs[0]) > 2 and outputs[0] == outputs[1]
 
 
+def test_folders_read_in_the_background_give_the_same_report(run: dict, tmp_path: Path):
+    """The experiment's BackgroundLoader reads some folders during the study; the report made
+    with them (the rest read as usual) has the same bytes as one that reads every folder."""
+    from tissue_runner.report.preload import BackgroundLoader
+    outputs = []
+    for preload in (False, True):
+        run_dir = tmp_path / f"preload{preload}" / "run"
+        shutil.copytree(run["dir"], run_dir, ignore=shutil.ignore_patterns(
+            "summary.json", "report.md", "plots"))
+        loader = BackgroundLoader()
+        try:
+            folders = sorted(p.parent for p in run_dir.glob("*/*/metrics.json"))
+            for folder in folders[::2] if preload else []:
+                loader.submit(folder)
+            report.build_report(run_dir, workers=1, preloaded=loader)
+        finally:
+            loader.close()
+        outputs.append({p.relative_to(run_dir): p.read_bytes() for p in
+                        [run_dir / "summary.json", run_dir / "report.md",
+                         *sorted((run_dir / "plots").glob("*.png"))]})
+    assert len(folders) > 2 and outputs[0] == outputs[1]
+
+
 def test_report_reproduces_the_golden_outputs(run: dict, tmp_path: Path):
     """summary.json, report.md and the plots' pixels equal those the report made of the same
     synthetic run before its split into a package (tests/fixtures/report_golden)."""

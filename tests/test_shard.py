@@ -59,7 +59,7 @@ def test_the_experiment_passes_its_shard_on_and_names_the_run_after_it(tmp_path,
         return {"exit_codes": {}, "planned": 0, "total_elapsed_s": 0.0}
 
     monkeypatch.setattr(experiment, "run_experiment", fake_run)
-    monkeypatch.setattr(experiment, "build_report", lambda run_dir: None)
+    monkeypatch.setattr(experiment, "build_report", lambda run_dir, **kwargs: None)
     monkeypatch.setattr(experiment.signal, "signal", lambda *args: None)
     experiment.main(["--shard", "2/3", "--root", str(tmp_path), "--episodes", "7"])
     run_dir, args, shard = calls[0]

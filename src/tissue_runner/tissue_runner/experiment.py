@@ -22,6 +22,7 @@ import platform
 import signal
 import threading
 import time
+from collections.abc import Callable
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -32,6 +33,8 @@ from .graph import interrupt_on_signal, run_graph
 from .session import Session
 from .params import condition_params, load_params, params_digest
 from .report import build_report
+from .report.load import LOAD_WORKERS
+from .report.preload import BackgroundLoader
 from .shard import SHARD_KEY, Shard, parse_shard, shard_plan, shard_record
 from .study import SCENARIO_ORDER, Condition, condition_names, conditions
 
@@ -65,7 +68,8 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
                    jobs: int = 1, params_file: Path | None = None,
                    only: list[str] | None = None, stop: threading.Event | None = None,
                    chosen: list[Condition] | None = None, fresh_graphs: bool = False,
-                   shard: Shard | None = None) -> dict:
+                   shard: Shard | None = None,
+                   on_finished: Callable[[Path], None] | None = None) -> dict:
     """Run every condition (or those named in ``only``) of every scenario; returns the
     experiment record, also written to experiment.json. ``chosen``: these conditions instead
     of the study's (a custom study, tests). ``shard``: only that shard's part of the plan
@@ -73,7 +77,8 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
     the full plan in ``conditions`` and the shard's runs under ``shard``. Setting ``stop``
     (Ctrl-C) stops the running graphs and starts no more. Each worker keeps its simulator,
     estimator and planner running across the conditions of a scenario (``session.Session``);
-    ``fresh_graphs``: one whole graph per condition instead."""
+    ``fresh_graphs``: one whole graph per condition instead. ``on_finished`` is called with
+    each condition's folder once its runner has ended (the report's ``BackgroundLoader``)."""
     stop = stop or threading.Event()
     base = load_params(params_file)
     chosen = [c for c in (conditions() if chosen is None else chosen)
@@ -137,6 +142,8 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
                         record["exit_codes"][key] = code
                         del active[key]
                         finished[0] += _completed(folder)
+                    if on_finished is not None and (folder / "metrics.json").exists():
+                        on_finished(folder)
         finally:
             if session is not None:
                 session.close()
@@ -208,16 +215,24 @@ def main(argv: list[str] | None = None) -> None:
     if run_dir.exists() and any(run_dir.iterdir()):
         parser.error(f"{run_dir} exists and is not empty; choose another --run")
     signal.signal(signal.SIGTERM, interrupt_on_signal)
+    loader = BackgroundLoader()  # reads each finished condition's folder while the rest run
     try:
-        record = run_experiment(run_dir, episodes, args.seed, args.scenarios, args.jobs,
-                                args.params, args.conditions, fresh_graphs=args.fresh_graphs,
-                                shard=args.shard)
-    except KeyboardInterrupt:
-        print(f"interrupted; what ran is in {run_dir}")
-        raise SystemExit(130) from None
-    build_report(run_dir)
+        try:
+            record = run_experiment(run_dir, episodes, args.seed, args.scenarios, args.jobs,
+                                    args.params, args.conditions, fresh_graphs=args.fresh_graphs,
+                                    shard=args.shard, on_finished=loader.submit)
+        except KeyboardInterrupt:
+            print(f"interrupted; what ran is in {run_dir}")
+            raise SystemExit(130) from None
+        started = time.monotonic()
+        # The study's processes have all ended, though the load average shows them for a
+        # minute yet: every core the report may use is free.
+        build_report(run_dir, workers=LOAD_WORKERS, preloaded=loader)
+    finally:
+        loader.close()
     failed = {k: v for k, v in record["exit_codes"].items() if v != 0}
-    print(f"report: {run_dir / 'report.md'} ({record['total_elapsed_s']:.0f} s)")
+    print(f"report: {run_dir / 'report.md'} (study {record['total_elapsed_s']:.0f} s, "
+          f"report {time.monotonic() - started:.0f} s)")
     if failed or len(record["exit_codes"]) < record["planned"]:
         print(f"conditions with failed episodes or errors: {failed} {record.get('errors', '')}")
         raise SystemExit(1)

@@ -38,6 +38,7 @@ from .findings import paper_inconsistencies
 from .load import BAG_FOLDER, METRICS_FILE, exposures_from_log, load_workers, parallel_mapper
 from .merge import MergeError, merge_shards
 from .plots import draw_plots
+from .preload import BackgroundLoader
 from .schema import RunSummary, to_dict
 from .summary import summarise_folder
 from .text import report_text
@@ -78,17 +79,25 @@ def _draw_scenario(name: str) -> dict[str, str]:
     return draw_plots(run_dir, name, summary.scenarios[name], loaded[name])
 
 
-def build_report(run_dir: Path) -> RunSummary:
-    """Write run_dir/summary.json, run_dir/report.md and run_dir/plots/*.png; return the summary."""
+def build_report(run_dir: Path, workers: int | None = None,
+                 preloaded: BackgroundLoader | None = None) -> RunSummary:
+    """Write run_dir/summary.json, run_dir/report.md and run_dir/plots/*.png; return the summary.
+    ``workers``: processes reading the bags and drawing (default ``load.load_workers()``, from
+    the load average); ``preloaded``: the folders it has read already (the experiment's)."""
     global _PLOTTING
     run_dir = Path(run_dir)
-    summary, loaded = summarise_folder(run_dir)
+    workers = load_workers() if workers is None else workers
+    if preloaded is None:
+        summary, loaded = summarise_folder(run_dir, workers)
+    else:
+        with preloaded.mapper(workers) as mapper:
+            summary, loaded = summarise_folder(run_dir, mapper=mapper)
     names = list(summary.scenarios)
     # Each scenario's plots in a process of its own where a core is idle: forked after this
     # assignment, the workers share the loaded logs instead of receiving copies.
     _PLOTTING = (run_dir, summary, loaded)
     try:
-        with parallel_mapper(min(load_workers(), len(names))) as mapper:
+        with parallel_mapper(min(workers, len(names))) as mapper:
             drawn = list(mapper(_draw_scenario, names))
     finally:
         _PLOTTING = None

@@ -95,7 +95,7 @@ def load_condition(folder: Path) -> LoadedCondition:
                            stored, log, error, grasp_tolerance(merged), merged)
 
 
-def _load_or_reason(folder: Path) -> LoadedCondition | str:
+def load_or_reason(folder: Path) -> LoadedCondition | str:
     try:
         return load_condition(folder)
     except (OSError, ValueError, KeyError, TypeError) as err:
@@ -113,7 +113,7 @@ def load_scenario(folder: Path, mapper: Mapper = map) -> tuple[dict[str, LoadedC
     with the reason; ``mapper`` loads the folders (``load_conditions_in_parallel``)."""
     loaded, unreadable = {}, {}
     folders = [p.parent for p in sorted(folder.glob(f"*/{METRICS_FILE}"))] if folder.is_dir() else []
-    for path, result in zip(folders, mapper(_load_or_reason, folders)):
+    for path, result in zip(folders, mapper(load_or_reason, folders)):
         if isinstance(result, str):
             unreadable[path.name] = result
         else:

@@ -22,8 +22,8 @@ from . import stats
 from .accuracy import step_accuracy
 from .checks import consistency
 from .effects import comparisons, t_test_of
-from .load import (LoadedCondition, exposures_from_log, load_scenario, parallel_mapper, read_json,
-                   scenarios_of)
+from .load import (LoadedCondition, Mapper, exposures_from_log, load_scenario, parallel_mapper,
+                   read_json, scenarios_of)
 from .paper import PAPER
 from .schema import (BagStats, ConditionSummary, Definitions, Distribution, Histogram,
                      InitialExposures, OracleAnalysis, OraclePoint, RunSummary, ScenarioSummary,
@@ -193,16 +193,22 @@ def definitions() -> Definitions:
                        stats.CONFIDENCE)
 
 
-def summarise_folder(run_dir: Path) -> tuple[RunSummary, dict[str, Loaded]]:
-    """The run's summary and its loaded conditions by scenario (for the plots)."""
+def summarise_folder(run_dir: Path, workers: int | None = None,
+                     mapper: Mapper | None = None) -> tuple[RunSummary, dict[str, Loaded]]:
+    """The run's summary and its loaded conditions by scenario (for the plots); the folders
+    are read by ``mapper`` if given, else by ``workers`` processes (default
+    ``load.load_workers()``)."""
     experiment = read_json(run_dir / "experiment.json")
     named = experiment.get("conditions")
     planned = named if isinstance(named, dict) else {}
     settings = Settings(**{k: experiment.get(k) for k in Settings.__dataclass_fields__})
     scenarios, loaded = {}, {}
     names = scenarios_of(run_dir, experiment)
-    with parallel_mapper() as mapper:
+    if mapper is not None:
         read = {s: load_scenario(run_dir / s, mapper) for s in names}
+    else:
+        with parallel_mapper(workers) as pool:
+            read = {s: load_scenario(run_dir / s, pool) for s in names}
     for scenario in names:
         conds, unreadable = read[scenario]
         loaded[scenario] = conds

@@ -1,0 +1,56 @@
+"""Reading the conditions' folders while the study still runs, for the report at its end.
+
+The main job is CPU-bound but not saturated: each worker's graph waits on DDS and on its start-
+up now and then. ``BackgroundLoader`` reads each condition's folder as soon as its runner has
+ended (``load.load_condition``, the same function the report uses otherwise, so the numbers are
+the same) in one process at low priority (nice 10), which takes only what the study leaves
+idle. ``mapper`` then hands the report those results and reads any other folder as
+``load.parallel_mapper`` would.
+"""
+from __future__ import annotations
+
+import multiprocessing
+import os
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import Future, ProcessPoolExecutor
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from .load import Mapper, load_or_reason, parallel_mapper
+
+NICENESS = 10
+"""How much lower than the study the loading process runs."""
+
+
+class BackgroundLoader:
+    """One low-priority process reading finished conditions' folders; ``close`` when done."""
+
+    def __init__(self, niceness: int = NICENESS) -> None:
+        # spawn, not fork: the experiment runs threads (workers, progress bar) when it forks.
+        self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
+                                         initializer=os.nice, initargs=(niceness,))
+        self._futures: dict[Path, Future] = {}
+
+    def submit(self, folder: Path) -> None:
+        """Read ``folder`` (a condition's, its runner ended) in the background."""
+        self._futures[Path(folder).resolve()] = self._pool.submit(load_or_reason, Path(folder))
+
+    @contextmanager
+    def mapper(self, workers: int | None = None) -> Iterator[Mapper]:
+        """A ``load.Mapper`` that serves the folders read in the background and reads the rest
+        with ``workers`` processes (``parallel_mapper``)."""
+        with parallel_mapper(workers) as fallback:
+            def mapped(fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]:
+                items = list(items)
+                ready = {} if fn is not load_or_reason else {
+                    i: self._futures[Path(i).resolve()] for i in items
+                    if Path(i).resolve() in self._futures}
+                rest = dict(zip([i for i in items if i not in ready],
+                                fallback(fn, [i for i in items if i not in ready])))
+                for item in items:
+                    yield ready[item].result() if item in ready else rest[item]
+            yield mapped
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
