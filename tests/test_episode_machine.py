@@ -60,7 +60,7 @@ def test_an_episode_measures_every_true_mesh_and_publishes_markers_per_step():
     log.true_order.append(300)
     # Both remaining steps complete in one poll; markers for each step's observation.
     assert m.poll(0.5) == [100, 200] and m.phase is Phase.GRACE
-    log.estimates[300], log.pulls[300] = mesh(0.08), PULL
+    log.estimates[300] = mesh(0.08)  # the final observation's: no pull answers it
     assert m.poll(0.6) == [300] and m.done
     assert m.record.failed is None and m.record.stamps == [100, 200, 300]
     assert m.record.exposures == [exposure(mesh(s), TARGET) for s in (0.0, 0.05, 0.08)]

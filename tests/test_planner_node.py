@@ -5,6 +5,7 @@ import numpy as np
 from geometry_msgs.msg import PolygonStamped
 from nav_msgs.msg import Path
 from sensor_msgs.msg import PointCloud2, PointField
+from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 
 from tissue_contract import qos, topics
@@ -82,3 +83,13 @@ def test_planner_node_answers_estimates_and_the_sim_applies_its_pulls(start_node
     if not expected.is_noop:
         assert np.abs(decode_mesh(meshes[-1]) - decode_mesh(truth)).max() > 1e-3
     assert planner.alive() and sim.alive()
+
+    # An estimate of an observation announced final gets no pull (none would be applied).
+    final = node.create_publisher(Header, topics.FINAL_OBSERVATION_TOPIC, qos.reliable())
+    client.spin_until(lambda: final.get_subscription_count() >= 1, 30, "the planner's subscription")
+    answered = len(pulls)
+    final.publish(Header(stamp=meshes[-1].header.stamp, frame_id="tissue"))
+    client.spin_for(0.5)
+    estimates.publish(meshes[-1])
+    client.spin_for(1.0)
+    assert len(pulls) == answered and planner.alive()

@@ -70,7 +70,11 @@ def test_bag_opens_and_matches_metrics(graph_run):
     assert len(msgs["/tissue/mesh_true"]) == meshes
     assert len(msgs["/tissue/observation"]) == meshes
     assert len(msgs["/tissue/mesh_estimate"]) == meshes
-    assert EPISODES * STEPS <= len(msgs["/tissue/pull_command"]) <= meshes
+    # The simulator announces each episode's final observation; the planner does not plan on it.
+    _, records = load_metrics(graph_run / "metrics.json")
+    assert [stamp_to_ns(m.stamp) for m in msgs["/tissue/final_observation"]] == [
+        r.stamps[-1] for r in records]
+    assert len(msgs["/tissue/pull_command"]) == EPISODES * STEPS
     assert len(msgs["/tissue/target"]) == 1
     assert "/tissue/markers" not in msgs  # a view of the others: published, not recorded
     # Estimates without their posterior modes (the planner's input), covariance kept.

@@ -2,6 +2,7 @@
 time (tissue_runner.session), against a whole graph per condition."""
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -10,14 +11,17 @@ import numpy as np
 from tissue_runner.experiment import run_experiment
 from tissue_runner.metrics import load_metrics
 from tissue_runner.params import ESTIMATOR, PLANNER, condition_params, load_params, node_params
-from tissue_runner.session import runner_settings, session_key
+from tissue_runner.session import FAULT_PARAMETERS, runner_settings, session_key
 from tissue_runner.steplog import StepLog
 from tissue_runner.study import Condition
+from tissue_sim.faults import SensorFaults
 
 BASE = load_params()
-# Fusion off, then on (the node default must come back), an oracle in between (the true-mesh
-# subscription), and a planner objective that the next condition must undo.
-CONDITIONS = [Condition("gaussian", 2, fuse="off"), Condition("oracle", 1, 500),
+# Fusion off, then on (the node default must come back), a faulty sensor the next condition must
+# undo, an oracle in between (the true-mesh subscription), and a planner objective that the next
+# condition must undo.
+CONDITIONS = [Condition("gaussian", 2, fuse="off"), Condition("gaussian", 2, sensor="faulty"),
+              Condition("oracle", 1, 500),
               Condition("gaussian", 2), Condition("naive", 1, objective="mean"),
               Condition("gaussian", 1)]
 
@@ -36,11 +40,20 @@ def test_a_scenarios_conditions_share_a_session_and_other_settings_do_not():
     assert session_key(other) not in keys
 
 
+def test_clean_and_faulty_conditions_share_a_session():
+    # The faults are the simulator's run-time parameters, under the names it declares.
+    assert FAULT_PARAMETERS == tuple(f.name for f in dataclasses.fields(SensorFaults))
+    faulty = _params(Condition("residual_mlp", 2, sensor="faulty"))
+    assert session_key(faulty) == session_key(_params(CONDITIONS[0]))
+    assert "tissue_sim.outlier_share=0.1" in runner_settings(faulty)
+
+
 def test_every_runtime_value_is_set_defaults_included():
     assert runner_settings(_params(Condition("gaussian", 2, fuse="off"), seed=1)) == [
         "tissue_estimator.method=gaussian", "tissue_estimator.fuse_pulls=false",
         "tissue_estimator.robust=true", "tissue_planner.num_candidates=200",
-        "tissue_planner.objective=expected"]
+        "tissue_planner.objective=expected", "tissue_sim.outlier_share=0.0",
+        "tissue_sim.swap_share=0.0", "tissue_sim.blind_probability=0.0"]
     unfused_then_default = runner_settings(_params(Condition("naive", 1, objective="mean")))
     assert "tissue_estimator.fuse_pulls=true" in unfused_then_default
     assert "tissue_planner.objective=mean" in unfused_then_default

@@ -165,7 +165,8 @@ def test_a_live_runs_log_equals_the_log_of_its_bag(start_node, client, tmp_path:
     assert runner.proc.returncode == 0, runner.log()
     client.spin_for(0.5)
     recorded = StepLog.from_bag(tmp_path / "run" / "bag")
-    assert len(recorded.true) == 2 * 3 and len(recorded.pulls) == 2 * 3
+    # The planner does not answer an episode's final observation (announced final).
+    assert len(recorded.true) == 2 * 3 and len(recorded.pulls) == 2 * 2
     # The subscriber also saw the runner's unrecorded warm-up episode: its first, earlier steps.
     warm_up = live.true_order[:len(live.true_order) - len(recorded.true_order)]
     assert 3 <= len(warm_up) <= 3 * runner_warm_up_tries(tmp_path / "run")

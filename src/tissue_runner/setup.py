@@ -19,7 +19,7 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            'tissue-runner = tissue_runner.runner_node:main',
+            'tissue-runner = tissue_runner.runner_cli:main',
             'tissue-graph = tissue_runner.graph:main',
             'tissue-replay = tissue_runner.replay:main',
             'tissue-experiment = tissue_runner.experiment:main',

@@ -1,7 +1,9 @@
 """``tissue-planner``: the planner node, a thin ROS shell around ``Planner``.
 
 Subscribes ``/tissue/target`` (latched) and ``/tissue/mesh_estimate``; answers each estimate
-with one ``/tissue/pull_command`` carrying the estimate's stamp. The estimate's covariance and
+with one ``/tissue/pull_command`` carrying the estimate's stamp, except an estimate of an
+observation the simulator announced on ``/tissue/final_observation`` (no pull answering it is
+applied, so planning it is wasted work; ``plan_final:=true`` plans it anyway). The estimate's covariance and
 posterior modes, when present, go to the planner (``Planner.plan``); without them it plans on the
 mean. Until the target has arrived, estimates are dropped with a rate-limited warning; so are
 malformed meshes. Its parameters are read-only (read once at start-up, so a change at run time is
@@ -10,6 +12,7 @@ refused, not ignored), except ``num_candidates`` and ``objective``, which the ne
 from __future__ import annotations
 
 import dataclasses
+from collections import deque
 from functools import partial
 
 from geometry_msgs.msg import PolygonStamped
@@ -18,6 +21,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import PointCloud2
+from std_msgs.msg import Header
 from threadpoolctl import threadpool_limits
 
 from tissue_contract import qos, ros_node, topics
@@ -83,6 +87,10 @@ class PlannerNode(Node):
             grasp_tolerance=p("grasp_tolerance", defaults.grasp_tolerance,
                               "the simulator's grasp tolerance (sheet units)"))
         self.frame_id = p("frame_id", topics.FRAME_ID, "frame of the published pull commands")
+        self.plan_final = p("plan_final", False,
+                            "also plan on an observation announced final (its pull is not applied)")
+        self._final_stamps: deque[int] = deque(maxlen=16)
+        """Stamps of the latest observations announced final."""
         # Small BLAS calls per plan: more threads only contend (10x slower on 2 busy cores).
         self._blas_limit = threadpool_limits(1)
         self.planner: Planner | None = None
@@ -90,6 +98,8 @@ class PlannerNode(Node):
         self._pull_pub = self.create_publisher(Path, topics.PULL_COMMAND_TOPIC, qos.reliable())
         self._target_sub = self.create_subscription(PolygonStamped, topics.TARGET_TOPIC,
                                                     self._on_target, qos.latched())
+        self.create_subscription(Header, topics.FINAL_OBSERVATION_TOPIC, self._on_final,
+                                 qos.reliable())
         self.create_subscription(PointCloud2, topics.MESH_ESTIMATE_TOPIC, self._on_estimate,
                                  qos.reliable())
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -126,7 +136,14 @@ class PlannerNode(Node):
             self.planner = Planner(target, self.config)
             self.get_logger().info(f"target {_describe(target)}")
 
+    def _on_final(self, msg: Header) -> None:
+        self._final_stamps.append(stamp_to_ns(msg.stamp))
+
     def _on_estimate(self, msg: PointCloud2) -> None:
+        if not self.plan_final and stamp_to_ns(msg.header.stamp) in self._final_stamps:
+            self.get_logger().debug(f"stamp {stamp_to_ns(msg.header.stamp)}: final observation, "
+                                    "no pull")
+            return
         if self.planner is None:
             self._warnings.warn(f"no target yet on {self._target_sub.topic_name}: "
                                 "dropping estimate")

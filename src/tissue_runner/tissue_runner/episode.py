@@ -4,8 +4,9 @@ The node calls the reset service, hands the reply to ``EpisodeMachine.reset_answ
 adding the messages it receives to the ``StepLog`` and calls ``poll`` after each spin; the
 machine measures exposure on every true mesh of the episode and says whose markers are due.
 Per episode: the reset's true mesh, then ``steps`` times estimate -> pull -> next true mesh,
-then a short grace for the estimate and (not applied) pull of the last observation, so the bag
-holds them. Every wait has its own timeout; a silent node fails the episode with its name.
+then a short grace for the estimate of the last observation, so the bag holds it (the planner
+does not answer it: the simulator announces it final, and would not apply its pull). Every wait
+has its own timeout; a silent node fails the episode with its name.
 """
 from __future__ import annotations
 
@@ -77,7 +78,7 @@ class Phase(enum.Enum):
     FIRST_TRUE = "waiting for the episode's first true mesh"
     PULL = "waiting for the estimate and pull of the current step"
     NEXT_TRUE = "waiting for the true mesh after the pull"
-    GRACE = "waiting briefly for the last observation's estimate and pull"
+    GRACE = "waiting briefly for the last observation's estimate"
     DONE = "done"
 
 
@@ -149,8 +150,7 @@ class EpisodeMachine:
                 self._enter(Phase.GRACE, now, self.final_grace)
             else:
                 self._enter(Phase.PULL, now, self.step_timeout)
-        elif (self.phase is Phase.GRACE and current in self.log.estimates
-              and current in self.log.pulls):
+        elif self.phase is Phase.GRACE and current in self.log.estimates:
             markers.append(current)
             self.phase = Phase.DONE
         else:
@@ -159,7 +159,7 @@ class EpisodeMachine:
 
     def _time_out(self, now: float, markers: list[int]) -> None:
         if self.phase is Phase.GRACE and self._current is not None:
-            # Not a failure: the pull answering the last observation is never applied.
+            # Not a failure: nothing of the last observation is needed to measure the episode.
             markers.append(self._current)
             self.phase = Phase.DONE
         elif self.phase is Phase.RESET:

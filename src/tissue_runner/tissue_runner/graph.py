@@ -20,6 +20,7 @@ from tissue_model.scenarios import SCENARIOS
 from .params import (DEFAULT_PARAMS, NODE_NAMES, PARAMS_FILE, consistent, load_params,
                      with_overrides, write_params)
 from .reindex import METADATA, reindex
+from .served import SERVE_FLAG
 
 EXECUTABLES = {"sim": "tissue-sim", "estimator": "tissue-estimator", "planner": "tissue-planner",
                "runner": "tissue-runner"}
@@ -36,6 +37,11 @@ def node_command(role: str, params_file: Path, namespace: str | None = None) -> 
     namespace every one of its relative names moves into."""
     cmd = [_executable(EXECUTABLES[role]), "--ros-args", "--params-file", str(params_file)]
     return cmd + (["-r", f"__ns:={namespace}"] if namespace else [])
+
+
+def served_runner_command() -> list[str]:
+    """The command line of a runner serving a session's runs (``runner_cli``)."""
+    return [_executable(EXECUTABLES["runner"]), SERVE_FLAG]
 
 
 def _pump(stream, prefix: str) -> None:

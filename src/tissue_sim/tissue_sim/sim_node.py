@@ -1,15 +1,19 @@
 """``tissue-sim``: the simulator node, a thin ROS shell around ``SheetWorld``.
 
-Every parameter is read-only but two, which the runner sets through this node's parameter
-service; both take effect at the next reset:
+Every parameter is read-only but these, which take effect at the next reset:
 - ``pulls_per_episode``, set to the runner's ``steps`` before its first reset (so only the
   runner needs to know them);
 - ``next_episode``, the index the next reset starts (once; it then reads -1 again). The runner
   rewinds the simulator with it after its unrecorded warm-up episode, so the recorded run starts
-  at the episode the warm-up ran.
+  at the episode the warm-up ran;
+- the sensor faults ``outlier_share``, ``swap_share`` and ``blind_probability`` (the study's
+  runners set them per condition, so clean and faulty conditions share one simulator). Their
+  draws are keyed by seed, episode and step, so an episode's faults do not depend on when they
+  were set.
 """
 from __future__ import annotations
 
+import dataclasses
 from functools import partial
 
 from geometry_msgs.msg import PolygonStamped
@@ -18,6 +22,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import PointCloud2
+from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 
 from tissue_contract import qos, ros_node, topics
@@ -34,11 +39,14 @@ from .world import PullBudgetSpent, PullRejected, SheetWorld, Step
 NODE_NAME = "tissue_sim"
 PULLS_PER_EPISODE = "pulls_per_episode"
 NEXT_EPISODE = "next_episode"
-"""The parameters that may change at run time (the runner sets them)."""
+FAULT_PARAMETERS = tuple(f.name for f in dataclasses.fields(SensorFaults))
+"""The parameters that may change at run time (the runner sets them), with ``PULLS_PER_EPISODE``."""
 
 
 class SimNode(Node):
-    """Publishes observations and the true mesh after each reset and applied pull."""
+    """Publishes observations and the true mesh after each reset and applied pull, and announces
+    an episode's final observation (the one after its last accepted pull) on
+    ``/tissue/final_observation`` just before it."""
 
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
@@ -63,20 +71,26 @@ class SimNode(Node):
                                "longest pull accepted"),
             faults=SensorFaults(
                 outlier_share=p("outlier_share", 0.0, "share of points moved to uniform random "
-                                                      "positions in the workspace (index kept)"),
+                                "positions in the workspace (index kept; from the next reset)",
+                                read_only=False),
                 swap_share=p("swap_share", 0.0, "share of points carrying a random unobserved "
-                                                "vertex's index (position kept)"),
+                             "vertex's index (position kept; from the next reset)",
+                             read_only=False),
                 blind_probability=p("blind_probability", 0.0,
-                                    "probability that a step's observation has no points")))
+                                    "probability that a step's observation has no points "
+                                    "(from the next reset)", read_only=False)))
         self.frame_id = p("frame_id", topics.FRAME_ID, "frame of every published message")
         p(NEXT_EPISODE, -1, "if >= 0, the episode the next reset starts (once; then -1 again): "
                             "how the runner rewinds after its warm-up episode", read_only=False)
         self._next_pulls_per_episode = pulls
+        self._next_faults = self.world.faults
         self._rewind_to: int | None = None
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._obs_pub = self.create_publisher(PointCloud2, topics.OBSERVATION_TOPIC, qos.reliable())
         self._mesh_pub = self.create_publisher(PointCloud2, topics.MESH_TRUE_TOPIC, qos.reliable())
         self._executed_pub = self.create_publisher(Path, topics.PULL_EXECUTED_TOPIC, qos.reliable())
+        self._final_pub = self.create_publisher(Header, topics.FINAL_OBSERVATION_TOPIC,
+                                                qos.reliable())
         target_pub = self.create_publisher(PolygonStamped, topics.TARGET_TOPIC, qos.latched())
         self.create_subscription(Path, topics.PULL_COMMAND_TOPIC, self._on_pull, qos.reliable())
         reset = self.create_service(Trigger, topics.RESET_SERVICE, self._on_reset)
@@ -92,14 +106,21 @@ class SimNode(Node):
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         # Read-only parameters never get here; the types are checked by rclpy.
-        for param in params:
-            try:
+        faults = {param.name: float(param.value) for param in params
+                  if param.name in FAULT_PARAMETERS}
+        try:
+            for param in params:
                 if param.name == PULLS_PER_EPISODE:
                     _check_pulls_per_episode(param.value)
                 elif param.name == NEXT_EPISODE:
                     _check_next_episode(param.value)
-            except ValueError as err:
-                return SetParametersResult(successful=False, reason=str(err))
+            next_faults = dataclasses.replace(self._next_faults, **faults)
+        except ValueError as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        if faults:
+            self._next_faults = next_faults
+            self.get_logger().info(", ".join(f"{k} = {v:g}" for k, v in faults.items())
+                                   + " from the next reset")
         for param in params:
             if param.name == PULLS_PER_EPISODE:
                 self._next_pulls_per_episode = int(param.value)
@@ -116,11 +137,15 @@ class SimNode(Node):
             now = self._latest_ns + 1
         self._latest_ns = now
         stamp = ns_to_stamp(now)
+        if self.world.budget_spent():
+            # Before the observation, so a planner knows not to plan on it: its pull never applies.
+            self._final_pub.publish(Header(stamp=stamp, frame_id=self.frame_id))
         self._obs_pub.publish(encode_observation(step.observation, stamp, self.frame_id))
         self._mesh_pub.publish(encode_mesh(step.state, stamp, self.frame_id))
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self.world.pulls_per_episode = self._next_pulls_per_episode
+        self.world.faults = self._next_faults
         if self._rewind_to is not None:
             self.world.rewind(self._rewind_to)
             self._rewind_to = None
@@ -144,7 +169,8 @@ class SimNode(Node):
             grasp, release = decode_pull(msg)
             step = self.world.apply_pull(grasp, release)
         except PullBudgetSpent as err:
-            # The planner answers an episode's last observation too; that pull is not applied.
+            # A planner that does not read /tissue/final_observation answers the episode's last
+            # observation too; that pull is not applied.
             self.get_logger().debug(f"ignored pull: {err}")
             return
         except (MessageError, PullRejected) as err:

@@ -88,6 +88,11 @@ class SheetWorld:
             obs = corrupt(obs, self.faults, fault_rng(self.seed, self._episode.index, self._step))
         return Step(self._episode.index, self._step, self._state.copy(), obs, missed_grasp)
 
+    def budget_spent(self) -> bool:
+        """True once the episode had its ``pulls_per_episode`` pulls (never with 0, unlimited):
+        the current observation is the episode's final one, and no pull answering it applies."""
+        return bool(self.pulls_per_episode) and self._step >= self.pulls_per_episode
+
     def check_pull(self, grasp_point: np.ndarray,
                    release_point: np.ndarray) -> tuple[int, float, np.ndarray]:
         """The true vertex nearest the grasp point, its distance (beyond ``grasp_tolerance``: off
@@ -95,7 +100,7 @@ class SheetWorld:
         executed at all."""
         if self._episode is None or self._state is None:
             raise PullRejected("no episode yet: call reset first")
-        if self.pulls_per_episode and self._step >= self.pulls_per_episode:
+        if self.budget_spent():
             raise PullBudgetSpent(f"episode {self._episode.index} already had its "
                                   f"{self.pulls_per_episode} pull(s)")
         grasp_point = np.asarray(grasp_point, dtype=np.float64)
