@@ -39,6 +39,17 @@ from .shard import SHARD_KEY, Shard, parse_shard, shard_plan, shard_record
 from .study import SCENARIO_ORDER, Condition, condition_names, conditions
 
 
+def cpu_probe() -> float:
+    """Milliseconds a fixed pure-Python loop takes here now: how fast this (shared, virtual)
+    machine runs at the moment, so two runs' times can be compared (recorded in
+    experiment.json at the start and the end of the study)."""
+    started = time.perf_counter()
+    total = 0
+    for i in range(1_000_000):
+        total += i & 7
+    return round((time.perf_counter() - started) * 1e3, 1)
+
+
 def machine() -> str:
     model = platform.processor() or platform.machine()
     try:
@@ -89,7 +100,8 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
               "params_sha256": params_digest(base),
               "elapsed_s": {}, "exit_codes": {}, "machine": machine(),
               "started": datetime.now().isoformat(timespec="seconds"), "jobs": jobs,
-              "graphs": "one per condition" if fresh_graphs else "sessions"}
+              "graphs": "one per condition" if fresh_graphs else "sessions",
+              "cpu_probe_ms": {"start": cpu_probe()}}
     if shard is not None:
         plan = shard_plan(plan, shard, episodes)
         record[SHARD_KEY] = shard_record(shard, plan)
@@ -169,6 +181,7 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
             t.join()
     record["planned"] = len(plan)
     record["total_elapsed_s"] = round(time.monotonic() - start, 1)
+    record["cpu_probe_ms"]["end"] = cpu_probe()
     (run_dir / "experiment.json").write_text(json.dumps(record, indent=1))
     return record
 

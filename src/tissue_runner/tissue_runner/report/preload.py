@@ -3,8 +3,11 @@
 The main job is CPU-bound but not saturated: each worker's graph waits on DDS and on its start-
 up now and then. ``BackgroundLoader`` reads each condition's folder as soon as its runner has
 ended (``load.load_condition``, the same function the report uses otherwise, so the numbers are
-the same) in one process at low priority (nice 10), which takes only what the study leaves
-idle. ``mapper`` then hands the report those results and reads any other folder as
+the same) in one process at low priority, which takes little but what the study leaves idle:
+nice 19, in a session of its own whose autogroup is niced too (with Linux's autogroup
+scheduling, on by default, a process's nice only counts within its session's group, and every
+node of the study runs in a session of its own; measured: at plain nice 10 the loader took 72%
+of a core from the study). ``mapper`` then hands the report those results and reads any other folder as
 ``load.parallel_mapper`` would.
 """
 from __future__ import annotations
@@ -19,8 +22,21 @@ from typing import Any
 
 from .load import Mapper, load_or_reason, parallel_mapper
 
-NICENESS = 10
+NICENESS = 19
 """How much lower than the study the loading process runs."""
+
+
+def lower_priority(niceness: int = NICENESS) -> None:
+    """Run this process (and its autogroup, where the kernel has one) at ``niceness``."""
+    try:
+        os.setsid()  # a session of its own: an autogroup of its own
+    except OSError:
+        pass  # already a session leader
+    try:
+        Path("/proc/self/autogroup").write_text(f"{niceness}\n")
+    except OSError:
+        pass  # no autogroup scheduling here: the process's nice is what counts
+    os.nice(niceness)
 
 
 class BackgroundLoader:
@@ -29,7 +45,7 @@ class BackgroundLoader:
     def __init__(self, niceness: int = NICENESS) -> None:
         # spawn, not fork: the experiment runs threads (workers, progress bar) when it forks.
         self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
-                                         initializer=os.nice, initargs=(niceness,))
+                                         initializer=lower_priority, initargs=(niceness,))
         self._futures: dict[Path, Future] = {}
 
     def submit(self, folder: Path) -> None:
