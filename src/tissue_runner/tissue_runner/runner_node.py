@@ -1,21 +1,19 @@
 """``tissue-runner``: drives episodes through the graph, records every topic, writes metrics.
 
-A thin node around plain pieces: ``recorder.BagRecorder`` (every message but its own markers,
-as the CDR bytes that arrived, into one rosbag2 bag, MCAP storage with zstd chunks, at
-``<output>/bag``, under the resolved topic names, checkpointed after every episode; estimates
-without their posterior modes unless ``record_modes``; estimates rounded to
-``record_estimate_position_bits`` / ``record_estimate_covariance_bits`` float32 mantissa bits,
-``precision``; the true mesh exactly),
-``steplog.StepLog`` (the messages by stamp), ``episode.EpisodeMachine`` (one episode),
-``loop.run_episodes`` (failure policy, ``<output>/metrics.json`` after every episode, progress
-bar) and ``remote_params.RemoteParameters`` (the other nodes' parameters). Before the first
-reset it sets the simulator's ``pulls_per_episode`` to its own ``steps``, so only the runner
-needs to know them. Then it runs one unrecorded warm-up episode, repeated until the whole loop
-answers (a first observation published while DDS discovery is still under way can be lost to
-a reader), and rewinds the simulator to that episode (its ``next_episode``), so the recorded
-run is the same as without it. Markers are built and published only while someone
-subscribes. The bag is closed on normal exit, Ctrl-C and SIGTERM; after a SIGKILL
-``tissue-replay --reindex`` (or ``tissue-graph`` itself) recovers every finished episode.
+A thin node around plain pieces: ``intake.Intake`` (each received message into the step log and
+the bag: ``recorder.BagRecorder``, rosbag2 with MCAP storage and zstd chunks at ``<output>/bag``,
+under the resolved topic names, checkpointed after every episode; estimates rounded to
+``record_estimate_position_bits`` / ``record_estimate_covariance_bits`` and without their modes
+unless ``record_modes``), ``steplog.StepLog`` (the messages by stamp), ``episode.EpisodeMachine``
+(one episode), ``loop.run_episodes`` (failure policy, ``<output>/metrics.json`` after every
+episode, progress bar) and ``remote_params.RemoteParameters`` (the other nodes' parameters).
+Before the first reset it sets the simulator's ``pulls_per_episode`` to its own ``steps``, then
+runs one unrecorded warm-up episode, repeated until the whole loop answers (a first observation
+published while DDS discovery is still under way can be lost to a reader), and rewinds the
+simulator to that episode (its ``next_episode``), so the recorded run is the same as without it.
+Markers are built and published only while someone subscribes. The bag is closed on normal
+exit, Ctrl-C and SIGTERM; after a SIGKILL ``tissue-replay --reindex`` (or ``tissue-graph``
+itself) recovers every finished episode. ``runner_cli`` is the command.
 """
 from __future__ import annotations
 
@@ -34,23 +32,22 @@ from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallba
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.task import Future
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from tissue_contract import qos, ros_node, topics
-from tissue_contract.codecs import MessageError, ns_to_stamp, without_modes
+from tissue_contract.codecs import ns_to_stamp
 from tissue_contract.throttle import ThrottledWarnings
 
 from .episode import EpisodeMachine, Expected, GraphConflict, Silence
+from .intake import EstimateRecording, Intake
 from .loop import ON_FAILURE, FailurePolicy, exit_status, run_episodes
 from .markers import step_markers
 from .metrics import RunInfo
 from .params import parse_node_parameter
-from .precision import (DEFAULT_COVARIANCE_BITS, DEFAULT_POSITION_BITS, FLOAT32_MANTISSA_BITS,
-                        reduce_precision, reduce_precision_cdr)
+from .precision import DEFAULT_COVARIANCE_BITS, DEFAULT_POSITION_BITS, FLOAT32_MANTISSA_BITS
 from .recorder import BagRecorder
 from .remote_params import RemoteParameters
 from .steplog import StepLog
@@ -180,16 +177,12 @@ class RunnerNode(Node):
         self._warnings = ThrottledWarnings(self.get_logger().warning)
         subscribed = {**SUBSCRIBED, **({topics.MARKERS_TOPIC: (MarkerArray, qos.reliable())}
                                        if self.record_markers else {})}
-        self._recording = True
-        self._received = 0
-        """Messages received so far (``_drain`` waits until a wait brings none)."""
         # No QoS event handlers: each one is in every wait set, which the runner builds once per
         # message (half its CPU); a peer that never matches shows as a silent topic instead.
         quiet_sub = SubscriptionEventCallbacks(use_default_callbacks=False)
-        self._subs = {topic: self.create_subscription(cls, topic, self._receiver(topic, cls),
-                                                      profile, raw=True,
-                                                      event_callbacks=quiet_sub)
-                      for topic, (cls, profile) in subscribed.items()}
+        self._subs = {topic: self.create_subscription(
+            cls, topic, lambda data, t=topic, c=cls: self._intake.take(t, c, data), profile,
+            raw=True, event_callbacks=quiet_sub) for topic, (cls, profile) in subscribed.items()}
         self._markers = self.create_publisher(
             MarkerArray, topics.MARKERS_TOPIC, qos.reliable(),
             event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
@@ -205,35 +198,13 @@ class RunnerNode(Node):
         # When each topic was last heard, and the names they resolve to here.
         self._silence = Silence(self._started, {**self._resolved,
                                                 topics.RESET_SERVICE: self._reset.srv_name})
+        self._intake = Intake(self.steplog, self.recorder, self._silence, self._resolved,
+                              EstimateRecording(self.record_modes, self.record_position_bits,
+                                                self.record_covariance_bits),
+                              lambda: self.get_clock().now().nanoseconds, self._warnings.warn)
         self._executor = SingleThreadedExecutor(context=self.context)
         self._executor.add_node(self)
         self.remote = RemoteParameters(self, self._spin_until)
-
-    # --- receiving -------------------------------------------------------------------------
-    def _receiver(self, topic: str, cls: type) -> Callable[[bytes], None]:
-        def on_message(data: bytes) -> None:
-            self._received += 1
-            self._silence.heard(topic, time.monotonic())
-            received_ns = self.get_clock().now().nanoseconds
-            if topic == topics.MARKERS_TOPIC:  # our own
-                if self._recording:
-                    self.recorder.write(self._resolved[topic], received_ns, data)
-                return
-            msg = deserialize_message(data, cls)
-            try:
-                self.steplog.add(topic, msg, received_ns)
-                if topic == topics.MESH_ESTIMATE_TOPIC:
-                    bits = (self.record_position_bits, self.record_covariance_bits)
-                    stripped = msg if self.record_modes else without_modes(msg)
-                    if stripped is msg:  # the bytes as received, rounded where they lie
-                        data = reduce_precision_cdr(data, msg, *bits)
-                    else:  # re-encoded anyway: round the new message, serialise it once
-                        data = serialize_message(reduce_precision(stripped, *bits))
-            except MessageError as err:
-                self._warnings.warn(f"{self._resolved[topic]}: unusable message recorded: {err}")
-            if self._recording:
-                self.recorder.write(self._resolved[topic], received_ns, data)
-        return on_message
 
     # --- waiting ---------------------------------------------------------------------------
     def _spin_until(self, done: Callable[[], bool], timeout: float) -> bool:
@@ -251,9 +222,9 @@ class RunnerNode(Node):
         last estimate's diagnostics, until one wait brings nothing (at most ``limit`` s)."""
         deadline = time.monotonic() + limit
         while time.monotonic() < deadline and rclpy.ok(context=self.context):
-            before = self._received
+            before = self._intake.received
             self._executor.spin_once(timeout_sec=SPIN_TIMEOUT)
-            if self._received == before:
+            if self._intake.received == before:
                 return
 
     def _wait_for_graph(self, timeout: float) -> None:
@@ -313,7 +284,7 @@ class RunnerNode(Node):
         be lost to a reader although every node already sees every other."""
         deadline = time.monotonic() + timeout
         tries = 0
-        self._recording = False
+        self._intake.recording = False
         try:
             while True:
                 tries += 1
@@ -335,7 +306,7 @@ class RunnerNode(Node):
                 self.get_logger().info(f"warm-up episode failed ({machine.record.failed}); "
                                        "trying again")
         finally:
-            self._recording = True
+            self._intake.recording = True
 
     def _start_episode(self, index: int, step_timeout: float | None) -> _Started:
         """Ask for the reset of episode ``index`` and make its state machine."""
