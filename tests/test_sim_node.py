@@ -96,3 +96,32 @@ def test_next_episode_rewinds_the_next_reset_once(start_node, client):
 
     refused = client.set_parameter("tissue_sim", "next_episode", -2)
     assert not refused.successful and "next_episode" in refused.reason
+
+
+def test_sensor_faults_change_at_the_next_reset(start_node, client):
+    """The study's runners switch the faults of a running simulator: from the next reset on,
+    with the draws of a simulator started with them; an impossible pair is refused."""
+    from tissue_contract.codecs import decode_observation
+    from tissue_model.scenarios import get_scenario
+    from tissue_sim.faults import SensorFaults
+    from tissue_sim.world import SheetWorld
+
+    start_node("tissue-sim", "--ros-args", "-p", "seed:=4")
+    observations: list[PointCloud2] = []
+    sub = client.node.create_subscription(PointCloud2, topics.OBSERVATION_TOPIC,
+                                          observations.append, qos.reliable())
+    client.spin_until(lambda: sub.get_publisher_count(), 20, "the simulator's observations")
+    assert client.call(Trigger, topics.RESET_SERVICE).success  # episode 0, clean
+    for name, value in (("outlier_share", 0.1), ("swap_share", 0.1), ("blind_probability", 0.0)):
+        assert client.set_parameter("tissue_sim", name, value).successful
+    refused = client.set_parameter("tissue_sim", "swap_share", 0.95)
+    assert not refused.successful and "outlier_share + swap_share" in refused.reason
+    assert client.call(Trigger, topics.RESET_SERVICE).success  # episode 1, faulty
+    client.spin_until(lambda: len(observations) == 2, 20, "two observations")
+    faulty = SensorFaults(outlier_share=0.1, swap_share=0.1)
+    for index, msg, faults in ((0, observations[0], SensorFaults()), (1, observations[1], faulty)):
+        world = SheetWorld(get_scenario("paper"), 4, first_episode=index, faults=faults)
+        want = world.reset().observation
+        got = decode_observation(msg).observation
+        np.testing.assert_array_equal(got.indices, want.indices)
+        np.testing.assert_array_equal(got.points, want.points)
