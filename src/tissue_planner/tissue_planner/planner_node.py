@@ -5,9 +5,10 @@ with one ``/tissue/pull_command`` carrying the estimate's stamp, except an estim
 observation the simulator announced on ``/tissue/final_observation`` (no pull answering it is
 applied, so planning it is wasted work; ``plan_final:=true`` plans it anyway). The estimate's
 covariance and posterior modes, when present, go to the planner (``Planner.plan``); without
-them it plans on the mean. Until the target has arrived, estimates are dropped with a rate-limited warning; so are
-malformed meshes. Its parameters are read-only (read once at start-up, so a change at run time is
-refused, not ignored), except ``num_candidates`` and ``objective``, which the next plan uses.
+them it plans on the mean. Until the target has arrived, estimates are dropped with a
+rate-limited warning; so are malformed meshes. Its parameters are read-only (read once at
+start-up, so a change at run time is refused, not ignored), except ``num_candidates`` and
+``objective``, which the next plan uses.
 """
 from __future__ import annotations
 
