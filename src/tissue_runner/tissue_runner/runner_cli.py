@@ -5,12 +5,13 @@ metrics) and exits with its status.
 
 ``tissue-runner --serve [--ros-args ...]`` reads one params file path per line on stdin and runs
 each with a fresh ``RunnerNode`` (that file its own ROS arguments, besides the process's),
-answering ``exit CODE`` on stdout when the run ends (``served``); log lines go to stderr. The runs share the
-process's rclpy context, so its one DDS participant discovers the simulator, estimator and
-planner once: a runner process per condition paid an interpreter, its imports and 0.2-3.3 s of
-discovery every time (``session.Session`` serves its conditions this way). End of input ends
-the process (exit 0); Ctrl-C or SIGTERM ends the run in progress (answered ``exit 130``) and the
-process (exit 130).
+answering ``exit CODE`` on stdout when the run ends (``served``); log lines go to stderr. The
+runs share the process's rclpy context and so its one DDS participant, which discovers the
+simulator, estimator and planner once; a runner process per condition paid an interpreter and
+its imports (0.9 s) and that discovery every time. A new node's endpoints are still matched
+anew (usually 0.1-0.2 s, 2.5-3 s now and then). ``session.Session`` serves its conditions so.
+End of input ends the process (exit 0); Ctrl-C or SIGTERM ends the run in progress (answered
+``exit 130``) and the process (exit 130).
 """
 from __future__ import annotations
 

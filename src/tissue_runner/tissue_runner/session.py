@@ -4,8 +4,8 @@ A graph's start-up (four Python processes, DDS discovery, the warm-up) costs sec
 as 200 episodes. The study's conditions of one scenario differ only in values the running
 nodes take at run time: the estimator's ``method``, ``fuse_pulls`` and ``robust``, the planner's
 ``num_candidates`` and ``objective``, and the simulator's sensor faults, ``pulls_per_episode`` and
-``next_episode``. So the experiment starts those three nodes once per scenario and worker and
-runs one runner process per condition. Each runner sets its condition's values
+``next_episode``. So the experiment starts those three nodes once per scenario and worker, and
+a runner node per condition. Each runner node sets its condition's values
 (``node_parameters``), rewinds the simulator to the first episode (``first_episode``) and runs
 its warm-up, so a condition runs exactly the seeded episodes, with exactly the estimator and
 planner settings, of a graph of its own (tested: same exposures). A condition whose other
@@ -13,8 +13,9 @@ parameters differ (``session_key``) gets a new session.
 
 The runner is kept too: one ``tissue-runner --serve`` process (``runner_cli``) runs the
 session's conditions one after another, each with a fresh runner node, so the interpreter, the
-imports and the DDS discovery are paid once per session, not per condition. A runner that
-fails or dies is replaced for the next condition.
+imports and the DDS participant's discovery are paid once per session, not per condition (each
+new node's endpoints are still matched anew: usually 0.1-0.2 s). A runner that fails or dies is
+replaced for the next condition.
 """
 from __future__ import annotations
 
