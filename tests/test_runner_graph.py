@@ -173,25 +173,31 @@ def test_runner_closes_its_bag_on_signals(start_node, tmp_path, sig):
 
 def test_markers_are_published_while_a_viewer_subscribes(client, tmp_path):
     """Markers cost more to build than the rest of a step, so the runner draws them only for a
-    subscriber (a viewer such as Foxglove): every step once the runner has discovered it (the
-    first episodes may run before it has)."""
+    subscriber (a viewer such as Foxglove): every step once the runner has discovered it. The
+    first episodes may run before it has (a new participant's discovery takes up to 3 s now and
+    then), so the graph runs until ten steps were drawn and is then stopped with Ctrl-C."""
     from visualization_msgs.msg import MarkerArray
 
     from tissue_contract import qos, topics
 
     markers: list = []
     client.node.create_subscription(MarkerArray, topics.MARKERS_TOPIC, markers.append, qos.reliable())
-    cmd = [executable("tissue-graph"), "--episodes", "30", "--steps", "1", "--method", "gaussian",
-           "--output", str(tmp_path / "run"), "--quiet"]
+    cmd = [executable("tissue-graph"), "--episodes", "2000", "--steps", "1", "--method",
+           "gaussian", "--output", str(tmp_path / "run"), "--quiet"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
-        client.spin_until(lambda: proc.poll() is not None, 120, "the graph to finish")
+        client.spin_until(lambda: len(markers) >= 10 or proc.poll() is not None, 120,
+                          "ten steps' markers")
+        proc.send_signal(signal.SIGINT)
+        client.spin_until(lambda: proc.poll() is not None, 60, "the graph to stop")
         client.spin_for(0.5)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 0, proc.stdout.read().decode()[-3000:] if proc.stdout else ""
+    assert proc.returncode == 130, proc.stdout.read().decode()[-3000:] if proc.stdout else ""
     _, records = load_metrics(tmp_path / "run" / "metrics.json")
     drawn = {stamp_to_ns(m.markers[0].header.stamp) for m in markers}
-    assert set(records[-1].stamps) <= drawn and len(markers) == len(drawn)
+    assert len(markers) == len(drawn) >= 10
+    since = [s for r in records if r.failed is None for s in r.stamps if s >= min(drawn)]
+    assert len(since) >= 4 and set(since) <= drawn  # every step since the first drawn one
     assert {m.ns for m in markers[0].markers} == {"target", "mesh_true", "mesh_estimate", "pull"}
