@@ -1,4 +1,5 @@
-"""The node entry helper every node shares: parameter declaration and ``spin_node``.
+"""The node entry helper every node shares: parameter declaration, ``spin_node`` and
+``run_node``.
 
 The one module of ``tissue_contract`` that imports ``rclpy`` (and the one its ``__init__`` does
 not import): it is ROS plumbing, not contract, but every node package needs it, and here they
@@ -43,17 +44,28 @@ STARTUP_ERRORS = (ValueError, FileNotFoundError, FileExistsError, ParameterExcep
 
 def spin_node(make_node: Callable[[], N], args: list[str] | None = None, *,
               name: str | None = None, run: Callable[[N], int] | None = None) -> NoReturn:
-    """Run one node in its own process and exit with its status; always clean up.
-
-    Without ``run`` the node is spun until Ctrl-C, SIGTERM or shutdown (exit 0: that is how a
-    serving node ends). With ``run``, ``run(node)`` drives it and returns the exit status;
-    a signal ends it with 130. A start-up error (``STARTUP_ERRORS`` from ``make_node``) is one
-    FATAL log line of logger ``name`` (the node's name; default the factory's) and exit status
-    1, never a traceback.
-    """
+    """Run one node in its own process and exit with its status (``run_node``); always clean
+    up."""
     # rclpy.init's own handlers turn SIGINT and SIGTERM into a context shutdown that wakes the
     # executor, so the spin ends and the finally block runs (files closed) even when idle.
     rclpy.init(args=args)
+    try:
+        code = run_node(make_node, name=name, run=run)
+    finally:
+        rclpy.try_shutdown()
+    sys.exit(code)
+
+
+def run_node(make_node: Callable[[], N], *, name: str | None = None,
+             run: Callable[[N], int] | None = None) -> int:
+    """Make one node in the initialised default context, drive it, destroy it; its status.
+
+    Without ``run`` the node is spun until Ctrl-C, SIGTERM or shutdown (0: that is how a
+    serving node ends). With ``run``, ``run(node)`` drives it and returns the status; a signal
+    ends it with 130. A start-up error (``STARTUP_ERRORS`` from ``make_node``) is one FATAL log
+    line of logger ``name`` (the node's name; default the factory's) and status 1, never a
+    traceback. Any other exception propagates while rclpy is still up.
+    """
     node: N | None = None
     code = 0
     try:
@@ -77,5 +89,4 @@ def spin_node(make_node: Callable[[], N], args: list[str] | None = None, *,
     finally:
         if node is not None:
             node.destroy_node()
-        rclpy.try_shutdown()
-    sys.exit(code)
+    return code

@@ -20,10 +20,10 @@ import select
 import sys
 import time
 import traceback
+from functools import partial
 from typing import TextIO
 
 import rclpy
-from rclpy.executors import ExternalShutdownException
 
 from tissue_contract import ros_node
 
@@ -80,22 +80,13 @@ def _next_line(stream: TextIO) -> str | None:
 
 def run_one(params_file: str) -> int:
     """One run with a fresh ``RunnerNode`` reading ``params_file``; its exit status, as the
-    single-run command's: 1 for a start-up error, 130 for a signal."""
-    started = time.monotonic()
+    single-run command's (``ros_node.run_node``: 1 for a start-up error, 130 for a signal). An
+    unexpected error is logged with its traceback and answered 1: the next run gets a fresh
+    node."""
+    make = partial(RunnerNode, cli_args=["--ros-args", "--params-file", params_file],
+                   started_at=time.monotonic())
     try:
-        node = RunnerNode(cli_args=["--ros-args", "--params-file", params_file],
-                          started_at=started)
-    except ros_node.STARTUP_ERRORS as err:
-        rclpy.logging.get_logger(NODE_NAME).fatal(f"cannot start: {err}")
-        return 1
-    try:
-        return node.run()
-    except (KeyboardInterrupt, ExternalShutdownException, ros_node.Interrupted):
-        return 130
-    except Exception:  # noqa: BLE001 - the next run gets a fresh node; this one is reported
-        if not rclpy.ok():
-            return 130  # a signal shut the context down in mid-call
+        return ros_node.run_node(make, name=NODE_NAME, run=RunnerNode.run)
+    except Exception:  # noqa: BLE001 - reported, and the process serves the next run
         rclpy.logging.get_logger(NODE_NAME).error(f"run failed:\n{traceback.format_exc()}")
         return 1
-    finally:
-        node.destroy_node()
