@@ -7,8 +7,8 @@ the same) in one process at low priority, which takes little but what the study 
 nice 19, in a session of its own whose autogroup is niced too (with Linux's autogroup
 scheduling, on by default, a process's nice only counts within its session's group, and every
 node of the study runs in a session of its own; measured: at plain nice 10 the loader took 72%
-of a core from the study). ``mapper`` then hands the report those results and reads any other folder as
-``load.parallel_mapper`` would.
+of a core from the study). ``mapper`` then hands the report those results and reads any other
+folder as ``load.parallel_mapper`` would.
 """
 from __future__ import annotations
 
@@ -59,11 +59,10 @@ class BackgroundLoader:
         with parallel_mapper(workers) as fallback:
             def mapped(fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]:
                 items = list(items)
-                ready = {} if fn is not load_or_reason else {
-                    i: self._futures[Path(i).resolve()] for i in items
-                    if Path(i).resolve() in self._futures}
-                rest = dict(zip([i for i in items if i not in ready],
-                                fallback(fn, [i for i in items if i not in ready])))
+                futures = self._futures if fn is load_or_reason else {}
+                ready = {i: futures[key] for i in items if (key := Path(i).resolve()) in futures}
+                missing = [i for i in items if i not in ready]
+                rest = dict(zip(missing, fallback(fn, missing)))
                 for item in items:
                     yield ready[item].result() if item in ready else rest[item]
             yield mapped
