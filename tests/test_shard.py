@@ -13,6 +13,7 @@ from tissue_runner.experiment import run_experiment
 from tissue_runner.report import summarise_run, to_dict
 from tissue_runner.report.merge import (MergeError, ShardFolder, check_shards, merge_shards,
                                         merged_record, read_shard)
+from tissue_runner.prefix import PREFIX_KEY, split_plan
 from tissue_runner.report.text import report_text
 from tissue_runner.shard import (Shard, assign, expected_cost, parse_shard, run_key,
                                  shard_plan, shard_record)
@@ -41,7 +42,10 @@ def test_a_bad_shard_says_what_is_wanted(text, says):
     (["--shard", "0/2"], "argument --shard: shard 0 of 2: shards are numbered 1 to 2"),
     (["--shard", "half"], "argument --shard: 'half' is not i/n"),
     (["--shard", "2/3", "--scenarios", "paper", "--conditions", "naive_1step", "oracle_1step"],
-     "--shard 2/3: the plan has 2 run(s)"),
+     "--shard 2/3: the plan has 2 graph run(s)"),
+    # naive_1step is read off naive_2step's run (``prefix``): one graph run.
+    (["--shard", "2/2", "--scenarios", "paper", "--conditions", "naive_1step", "naive_2step"],
+     "--shard 2/2: the plan has 1 graph run(s)"),
 ])
 def test_the_experiment_refuses_a_bad_shard_before_any_graph_starts(argv, says, tmp_path,
                                                                     capsys):
@@ -198,6 +202,11 @@ EPISODES = 2
 SEED = 3
 """Seed 3's first two ``paper`` episodes start improvable (exposure 0.52 and 0.80), so the pulls
 decide the outcomes compared (seed 0's first two in ``beyond_edge`` start fully exposed)."""
+RUN_NAMES = NAMES + ["naive_2step"]
+"""naive_1step is read off naive_2step (``prefix``): three graph runs, and one run that a shard
+writes beside its twin."""
+RUN_PLAN = [(SCENARIO, condition_named(n)) for n in RUN_NAMES]
+GRAPH_PLAN, SOURCES = split_plan(RUN_PLAN)
 
 
 @pytest.fixture(scope="module")
@@ -206,7 +215,7 @@ def runs(tmp_path_factory):
     start-up and plots cost about 15 s a shard under load; its --shard wiring is tested
     above), merged with merge_shards; summaries without plots (the numbers of summary.json)."""
     root = tmp_path_factory.mktemp("shards")
-    chosen = [c for _, c in PLAN]
+    chosen = [c for _, c in RUN_PLAN]
     run_experiment(root / "whole", EPISODES, SEED, [SCENARIO], jobs=1, chosen=chosen)
     for i in (1, 2):
         run_experiment(root / f"shard{i}", EPISODES, SEED, [SCENARIO], jobs=1, chosen=chosen,
@@ -235,14 +244,16 @@ def test_each_shard_ran_its_part_and_recorded_the_full_plan(runs):
     parts = []
     for i in (1, 2):
         record = json.loads((runs / f"shard{i}" / "experiment.json").read_text())
-        assert record["conditions"] == {SCENARIO: NAMES}
-        assert record["shard"]["runs"] == [run_key(*r) for r in shard_plan(PLAN, Shard(i, 2), EPISODES)]
+        assert record["conditions"] == {SCENARIO: RUN_NAMES}
+        graph_runs = shard_plan(GRAPH_PLAN, Shard(i, 2), EPISODES)
+        assert record["shard"]["runs"] == [run_key(*r) for r in RUN_PLAN if r in graph_runs
+                                           or SOURCES.get(r) in graph_runs]
         assert list(record["exit_codes"]) == record["shard"]["runs"]
         parts.append(record["shard"]["runs"])
         n = len(parts[-1])
         assert (f"| shard | {i} of 2: {n} run{'s' * (n > 1)}; the other shards"
                 in report_text(summaries[f"shard{i}"]))
-    assert sorted(parts[0] + parts[1]) == sorted(run_key(*r) for r in PLAN)
+    assert sorted(parts[0] + parts[1]) == sorted(run_key(*r) for r in RUN_PLAN)
 
 
 def test_the_merged_shards_equal_the_unsharded_run(runs):
@@ -252,15 +263,17 @@ def test_the_merged_shards_equal_the_unsharded_run(runs):
     records = [json.loads((runs / f / "experiment.json").read_text()) for f in ("whole", "merged")]
     for key in ("seed", "episodes", "scenarios", "conditions", "params_sha256"):
         assert records[0][key] == records[1][key], key
-    assert records[0]["exit_codes"] == records[1]["exit_codes"] == {run_key(*r): 0 for r in PLAN}
+    assert records[0]["exit_codes"] == records[1]["exit_codes"] == {run_key(*r): 0 for r in RUN_PLAN}
+    assert records[0][PREFIX_KEY] == records[1][PREFIX_KEY] == {
+        f"{SCENARIO}/naive_1step": f"{SCENARIO}/naive_2step"}
     assert len(merged["settings"]["merged_from"]) == 2
-    assert set(merged["scenarios"][SCENARIO]["conditions"]) == set(NAMES)
+    assert set(merged["scenarios"][SCENARIO]["conditions"]) == set(RUN_NAMES)
     timing = {"run", "settings", "latency"}  # the folder's name, the clock, receive times
     assert set(merged) == set(whole) and {"scenarios", "targets"} < set(whole) - timing
     for key in set(whole) - timing:
         assert merged[key] == whole[key], key
     improvements = {}
-    for name in NAMES:
+    for name in RUN_NAMES:
         got, want = (json.loads((runs / f / SCENARIO / name / "metrics.json").read_text())
                      for f in ("merged", "whole"))
         assert len(got["episode_records"]) == EPISODES

@@ -10,6 +10,11 @@ simulator, an estimator and a planner that each worker keeps running across a sc
 conditions (``session``;
 ``--fresh-graphs``: a whole graph per condition); the report is ``bags/<run>/report.md``.
 
+A single-step condition whose two-step twin is in the plan is not run: its episodes are the
+twin's first steps (``study.longer_twin`` says why), so its folder is written from the twin's
+once that has run (``prefix``: metrics.json and params.yaml; the twin's bag holds its messages).
+``--run-every-condition`` runs it in a graph of its own instead.
+
 ``--shard I/N`` runs only shard I of N of those runs (``tissue_runner.shard``: numbered from 1,
 the same split on every machine); ``tissue-report --merge`` puts the N shard folders together.
 """
@@ -31,11 +36,13 @@ from tqdm import tqdm
 
 from .graph import interrupt_on_signal, run_graph
 from .session import Session
+from .metrics import METRICS_FILE
 from .params import condition_params, load_params, params_digest
+from .prefix import PREFIX_KEY, split_plan, write_prefix_condition
 from .report import build_report
 from .report.load import LOAD_WORKERS
 from .report.preload import BackgroundLoader
-from .shard import SHARD_KEY, Shard, parse_shard, shard_plan, shard_record
+from .shard import SHARD_KEY, Shard, parse_shard, run_key, shard_plan, shard_record
 from .study import SCENARIO_ORDER, Condition, condition_names, conditions
 
 
@@ -70,7 +77,7 @@ def machine() -> str:
 
 def _completed(folder: Path) -> int:
     try:
-        return len(json.loads((folder / "metrics.json").read_text())["episode_records"])
+        return len(json.loads((folder / METRICS_FILE).read_text())["episode_records"])
     except (OSError, ValueError, KeyError):
         return 0
 
@@ -80,7 +87,8 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
                    only: list[str] | None = None, stop: threading.Event | None = None,
                    chosen: list[Condition] | None = None, fresh_graphs: bool = False,
                    shard: Shard | None = None,
-                   on_finished: Callable[[Path], None] | None = None) -> dict:
+                   on_finished: Callable[[Path], None] | None = None,
+                   prefixes: bool = True) -> dict:
     """Run every condition (or those named in ``only``) of every scenario; returns the
     experiment record, also written to experiment.json. ``chosen``: these conditions instead
     of the study's (a custom study, tests). ``shard``: only that shard's part of the plan
@@ -89,12 +97,16 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
     (Ctrl-C) stops the running graphs and starts no more. Each worker keeps its simulator,
     estimator and planner running across the conditions of a scenario (``session.Session``);
     ``fresh_graphs``: one whole graph per condition instead. ``on_finished`` is called with
-    each condition's folder once its runner has ended (the report's ``BackgroundLoader``)."""
+    each condition's folder once its runner has ended (the report's ``BackgroundLoader``).
+    ``prefixes``: a condition whose longer twin is in the plan (``study.longer_twin``) is read
+    off the twin's run once it has ended (``prefix``; experiment.json's ``prefix.PREFIX_KEY``)
+    instead of running a graph of its own; False: every condition runs."""
     stop = stop or threading.Event()
     base = load_params(params_file)
     chosen = [c for c in (conditions() if chosen is None else chosen)
               if only is None or c.name in only]
     plan = [(s, c) for s in scenarios for c in chosen]
+    graph_runs, sources = split_plan(plan) if prefixes else (list(plan), {})
     record: dict[str, Any] = {"seed": seed, "episodes": episodes, "scenarios": scenarios,
               "conditions": {s: [c.name for c in chosen] for s in scenarios},
               "params_sha256": params_digest(base),
@@ -102,13 +114,18 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
               "started": datetime.now().isoformat(timespec="seconds"), "jobs": jobs,
               "graphs": "one per condition" if fresh_graphs else "sessions",
               "cpu_probe_ms": {"start": cpu_probe()}}
-    if shard is not None:
-        plan = shard_plan(plan, shard, episodes)
-        record[SHARD_KEY] = shard_record(shard, plan)
+    if shard is not None:  # a read-off run goes with its source
+        graph_runs = shard_plan(graph_runs, shard, episodes)
+        sources = {run: source for run, source in sources.items() if source in graph_runs}
+        record[SHARD_KEY] = shard_record(shard, [r for r in plan
+                                                 if r in graph_runs or r in sources])
+    if sources:
+        record[PREFIX_KEY] = {run_key(*r): run_key(*source) for r, source in sources.items()}
+    read_off = {run: [r for r, source in sources.items() if source == run] for run in graph_runs}
     run_dir.mkdir(parents=True, exist_ok=True)
     # Each concurrent graph gets its own DDS domain so their topics never mix.
     base_domain = int(os.environ.get("ROS_DOMAIN_ID", "0"))
-    queue = list(plan)
+    queue = list(graph_runs)
     lock = threading.Lock()
     active: dict[str, Path] = {}
     finished: list[int] = [0]  # episodes of finished conditions
@@ -154,18 +171,37 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
                         record["exit_codes"][key] = code
                         del active[key]
                         finished[0] += _completed(folder)
-                    if on_finished is not None and (folder / "metrics.json").exists():
+                    if on_finished is not None and (folder / METRICS_FILE).exists():
                         on_finished(folder)
+                    for run in read_off[(scenario, c)]:
+                        read_prefix(run, folder, code)
         finally:
             if session is not None:
                 session.close()
+
+    def read_prefix(run: tuple[str, Condition], source: Path, code: int) -> None:
+        """Write a read-off run's folder from its source's; its exit code is the source's."""
+        key, folder, start = run_key(*run), run_dir / run[0] / run[1].name, time.monotonic()
+        try:
+            write_prefix_condition(source, folder, run[1], base, run[0], seed, episodes)
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            code = -1
+            with lock:
+                record.setdefault("errors", {})[key] = f"read off {source.name}: {err!r}"
+        with lock:
+            record["elapsed_s"][key] = round(time.monotonic() - start, 1)
+            record["exit_codes"][key] = code
+            finished[0] += _completed(folder)
+        if on_finished is not None and code != -1:
+            on_finished(folder)
 
     start = time.monotonic()
     threads = [threading.Thread(target=worker, args=(slot,)) for slot in range(jobs)]
     for t in threads:
         t.start()
     try:
-        with tqdm(total=len(plan) * episodes, unit="ep", desc="experiment", dynamic_ncols=True) as bar:
+        with tqdm(total=(len(graph_runs) + len(sources)) * episodes, unit="ep",
+                  desc="experiment", dynamic_ncols=True) as bar:
             while any(t.is_alive() for t in threads):
                 with lock:
                     done = finished[0] + sum(_completed(f) for f in active.values())
@@ -179,7 +215,10 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
             stop.set()
         for t in threads:
             t.join()
-    record["planned"] = len(plan)
+    record["planned"] = len(graph_runs) + len(sources)
+    order = [run_key(*r) for r in plan]  # plan order, not the order the runs ended in
+    for key in ("elapsed_s", "exit_codes"):
+        record[key] = {k: record[key][k] for k in order if k in record[key]}
     record["total_elapsed_s"] = round(time.monotonic() - start, 1)
     record["cpu_probe_ms"]["end"] = cpu_probe()
     (run_dir / "experiment.json").write_text(json.dumps(record, indent=1))
@@ -209,6 +248,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--fresh-graphs", action="store_true",
                         help="start a whole graph per condition (default: each worker keeps its "
                              "simulator, estimator and planner across a scenario's conditions)")
+    parser.add_argument("--run-every-condition", action="store_true",
+                        help="run each one-step condition in a graph of its own (default: read "
+                             "it off its two-step twin's first steps, the same episodes)")
     parser.add_argument("--shard", type=_shard_argument, metavar="I/N",
                         help="run only shard I of N of the plan (numbered from 1; every shard "
                              "with the same other arguments); `tissue-report --merge` puts the "
@@ -219,10 +261,12 @@ def main(argv: list[str] | None = None) -> None:
         load_params(args.params)  # a bad file is one error line, before any graph starts
     except (OSError, ValueError) as err:
         parser.error(str(err))
-    runs = len(set(args.scenarios)) * len(set(args.conditions or condition_names()))
+    names = set(args.conditions or condition_names())
+    plan = [(s, c) for s in dict.fromkeys(args.scenarios) for c in conditions() if c.name in names]
+    runs = len(plan if args.run_every_condition else split_plan(plan)[0])
     if args.shard and args.shard.count > runs:
-        parser.error(f"--shard {args.shard}: the plan has {runs} run(s) (scenarios x "
-                     f"conditions), so at most {runs} shards")
+        parser.error(f"--shard {args.shard}: the plan has {runs} graph run(s) (scenarios x "
+                     f"conditions, less those read off a longer twin), so at most {runs} shards")
     suffix = f"-shard{args.shard.index}of{args.shard.count}" if args.shard else ""
     run_dir = args.root / (args.run or f"experiment-{datetime.now():%Y%m%d-%H%M%S}{suffix}")
     if run_dir.exists() and any(run_dir.iterdir()):
@@ -233,7 +277,8 @@ def main(argv: list[str] | None = None) -> None:
         try:
             record = run_experiment(run_dir, episodes, args.seed, args.scenarios, args.jobs,
                                     args.params, args.conditions, fresh_graphs=args.fresh_graphs,
-                                    shard=args.shard, on_finished=loader.submit)
+                                    shard=args.shard, on_finished=loader.submit,
+                                    prefixes=not args.run_every_condition)
         except KeyboardInterrupt:
             print(f"interrupted; what ran is in {run_dir}")
             raise SystemExit(130) from None

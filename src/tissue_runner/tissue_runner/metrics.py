@@ -9,6 +9,10 @@ from typing import Any
 
 import numpy as np
 
+METRICS_FILE = "metrics.json"
+"""A run folder's metrics (``write_metrics``)."""
+BAG_FOLDER = "bag"
+"""A run folder's bag (rosbag2 folder, MCAP), as the runner records it."""
 SUCCESS_THRESHOLD = 0.05
 """An episode succeeds when its final exposure beats its initial exposure by more than this."""
 IMPROVABLE_BELOW = 0.95

@@ -9,6 +9,7 @@ Topics are matched by their contract name, so a bag recorded in a namespace
 """
 from __future__ import annotations
 
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -109,6 +110,27 @@ class StepLog:
         self.observations.clear()
         self.true_order.clear()
         self.received.clear()
+
+    def restricted(self, measured: Collection[int], pulled: Collection[int]) -> StepLog:
+        """The log of some steps only (a shorter condition read off a longer run's first
+        steps, ``tissue_runner.prefix``): the true meshes, estimates, covariances and
+        observations of the ``measured`` stamps, the pulls commanded and executed in answer to
+        the ``pulled`` ones, their receive times; the target and the bag's counts of refused
+        messages as they are."""
+        def keep(values: dict[int, Any], stamps: Collection[int]) -> dict[int, Any]:
+            return {s: v for s, v in values.items() if s in stamps}
+
+        measured, pulled = set(measured), set(pulled)
+        by_topic = {MESH_TRUE_TOPIC: measured, MESH_ESTIMATE_TOPIC: measured,
+                    OBSERVATION_TOPIC: measured, PULL_COMMAND_TOPIC: pulled,
+                    PULL_EXECUTED_TOPIC: pulled}
+        return StepLog(self.target, keep(self.true, measured), keep(self.estimates, measured),
+                       keep(self.covariances, measured), keep(self.pulls, pulled),
+                       keep(self.executed, pulled), keep(self.observations, measured),
+                       [s for s in self.true_order if s in measured], self.unusable,
+                       self.bad_covariances,
+                       {topic: keep(times, by_topic.get(topic, set()))
+                        for topic, times in self.received.items()})
 
     @classmethod
     def from_bag(cls, bag: Path) -> StepLog:

@@ -6,7 +6,8 @@ identity (method, steps, candidates) is this typed value, never a name taken apa
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 
 from tissue_estimator.estimators import METHODS
 from tissue_model.scenarios import SCENARIOS
@@ -145,3 +146,20 @@ def condition_names() -> list[str]:
 def condition_named(name: str) -> Condition | None:
     """The study's condition of that name, None for a name the study does not define."""
     return next((c for c in conditions() if c.name == name), None)
+
+
+def longer_twin(condition: Condition, among: Sequence[Condition]) -> Condition | None:
+    """The condition of ``among`` that is ``condition`` with more steps (the most steps, where
+    several are), None if there is none.
+
+    Its episodes' first ``condition.steps`` steps are ``condition``'s episodes, step for step:
+    the planner is myopic (a plan depends on the estimate it answers, its candidates drawn from
+    a seed keyed by that estimate, never on the steps left), the estimator's state on the
+    episode's observations and pulls so far, and the simulator's draws (initial state, noise,
+    sensor faults) on the seed, the episode and the step. So the experiment reads such a
+    condition off its twin's run instead of running it (``tissue_runner.prefix``);
+    ``tests/test_prefix.py`` runs both ways through the graph and compares.
+    """
+    twins = [c for c in among if c.steps > condition.steps and replace(c, steps=condition.steps)
+             == condition]
+    return max(twins, key=lambda c: c.steps, default=None)

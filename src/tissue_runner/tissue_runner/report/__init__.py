@@ -32,10 +32,11 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from ..metrics import load_metrics
+from ..metrics import metrics_from_json
+from ..prefix import bag_folder
 from ..steplog import StepLog
 from .findings import paper_inconsistencies
-from .load import BAG_FOLDER, METRICS_FILE, exposures_from_log, load_workers, parallel_mapper
+from .load import METRICS_FILE, exposures_from_log, load_workers, parallel_mapper
 from .merge import MergeError, merge_shards
 from .plots import draw_plots
 from .preload import BackgroundLoader
@@ -52,13 +53,15 @@ def recompute_metrics_from_bag(condition_dir: Path) -> list[list[float]]:
     """Each episode's exposures (metrics.json order) recomputed from the bag's true meshes.
 
     The true mesh of each recorded stamp is decoded from ``bag/`` (float32, as the runner
-    decodes it) and scored with ``tissue_model.exposure.exposure`` against the target decoded
+    decodes it; a condition read off a longer one's first steps, ``tissue_runner.prefix``:
+    from that one's bag) and scored with ``tissue_model.exposure.exposure`` against the target decoded
     from the bag's ``/tissue/target``: the result must equal metrics.json exactly. ValueError
     if the bag lacks the target or a recorded stamp.
     """
     condition_dir = Path(condition_dir)
-    _, records = load_metrics(condition_dir / METRICS_FILE)
-    return exposures_from_log(records, StepLog.from_bag(condition_dir / BAG_FOLDER))
+    stored = json.loads((condition_dir / METRICS_FILE).read_text())
+    _, records = metrics_from_json(stored)
+    return exposures_from_log(records, StepLog.from_bag(bag_folder(condition_dir, stored)))
 
 
 def summarise_run(run_dir: Path) -> RunSummary:

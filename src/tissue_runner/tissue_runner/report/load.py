@@ -20,13 +20,12 @@ from tissue_contract.topics import MESH_TRUE_TOPIC, TARGET_TOPIC
 from tissue_model.exposure import exposure_batch
 from tissue_model.grasp import GRASP_TOLERANCE
 
-from ..metrics import EpisodeRecord, RunInfo, metrics_from_json
+from ..metrics import BAG_FOLDER, METRICS_FILE, EpisodeRecord, RunInfo, metrics_from_json
 from ..params import SIM, Params, node_value, run_params
+from ..prefix import bag_folder, prefix_of
 from ..steplog import StepLog
 from ..study import SCENARIO_ORDER, Condition, condition_named, condition_names
 
-METRICS_FILE = "metrics.json"
-BAG_FOLDER = "bag"
 
 
 @dataclass(frozen=True)
@@ -47,6 +46,11 @@ class LoadedCondition:
     grasp_tolerance: float
     params: Params = field(default_factory=dict)
     """The merged parameters it ran with (its params.yaml; {} without one)."""
+    prefix_of: str | None = None
+    """The condition whose run's first steps these episodes are (``tissue_runner.prefix``);
+    ``log`` is that run's bag restricted to them. None: a run of its own."""
+    bag: Path | None = None
+    """The bag folder its records are in (its own, or ``prefix_of``'s); None: its own."""
 
     @cached_property
     def improvement(self) -> dict[int, float]:
@@ -59,7 +63,8 @@ class LoadedCondition:
 
     @property
     def has_bag(self) -> bool:
-        return (self.folder / BAG_FOLDER).is_dir()
+        """Whether its records have a bag (a missing source's is an unreadable bag)."""
+        return self.prefix_of is not None or (self.folder / BAG_FOLDER).is_dir()
 
 
 def read_json(path: Path) -> dict[str, Any]:
@@ -84,15 +89,21 @@ def load_condition(folder: Path) -> LoadedCondition:
     """OSError, ValueError, KeyError or TypeError for a metrics.json that cannot be used."""
     stored = json.loads((folder / METRICS_FILE).read_text())
     info, records = metrics_from_json(stored)
+    source, bag = prefix_of(stored), bag_folder(folder, stored)
     log, error = None, None
-    if (folder / BAG_FOLDER).is_dir():
+    if bag.is_dir():
         try:
-            log = StepLog.from_bag(folder / BAG_FOLDER)
+            log = StepLog.from_bag(bag)
         except (OSError, AnyReaderError) as err:
             error = f"unreadable bag: {err}"
+    elif source is not None:
+        error = f"its episodes are {source}'s first steps, and {bag} is missing"
+    if log is not None and source is not None:
+        log = log.restricted({s for r in records for s in r.stamps},
+                             {s for r in records for s in r.stamps[:-1]})
     merged = run_params(folder)
     return LoadedCondition(folder.name, folder, condition_named(folder.name), info, records,
-                           stored, log, error, grasp_tolerance(merged), merged)
+                           stored, log, error, grasp_tolerance(merged), merged, source, bag)
 
 
 def load_or_reason(folder: Path) -> LoadedCondition | str:

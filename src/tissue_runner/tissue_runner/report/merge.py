@@ -10,8 +10,9 @@ The merged folder holds each run's ``<scenario>/<condition>/`` (files hard-linke
 file system allows, copied otherwise, so the shard folders may be deleted afterwards), each
 shard's ``runner.log`` as ``runner-shard<i>.log`` and its ``sessions/`` logs under
 ``sessions/shard<i>/``, and an experiment.json with the study's
-settings, every run's elapsed time and exit code, and per shard its machine, start, elapsed
-time and runs (``shard.MERGED_KEY``).
+settings, every run's elapsed time and exit code, the runs read off a longer twin's first
+steps (``prefix.PREFIX_KEY``; each shard writes them beside their twin), and per shard its
+machine, start, elapsed time and runs (``shard.MERGED_KEY``).
 """
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ..prefix import PREFIX_KEY
 from ..shard import MERGED_KEY, SHARD_KEY
 from .load import read_json
 
@@ -130,9 +132,10 @@ def merged_record(shards: Sequence[ShardFolder]) -> dict[str, Any]:
     for key in ("elapsed_s", "exit_codes"):
         values = {k: v for s in shards for k, v in (s.record.get(key) or {}).items()}
         record[key] = {run: values[run] for run in plan if run in values}
-    errors = {k: v for s in shards for k, v in (s.record.get("errors") or {}).items()}
-    if errors:
-        record["errors"] = errors
+    for key in ("errors", PREFIX_KEY):  # per run, where any shard has some
+        values = {k: v for s in shards for k, v in (s.record.get(key) or {}).items()}
+        if values:
+            record[key] = values
     machines = [s.record.get("machine") for s in shards]
     record["machine"] = "; ".join(dict.fromkeys(str(m) for m in machines if m))
     started = [s.record["started"] for s in shards if isinstance(s.record.get("started"), str)]

@@ -50,6 +50,9 @@ class Settings:
     merged_from: Any = None
     """This run was merged from shards (``report.merge``): per shard its index, count, folder
     name, machine, start, elapsed time, jobs and runs."""
+    first_steps_of: Any = OMITTED
+    """``{run: source run}`` of the runs read off a longer twin's first steps
+    (``tissue_runner.prefix``); not in summary.json where experiment.json has none."""
 
 
 @dataclass(frozen=True)

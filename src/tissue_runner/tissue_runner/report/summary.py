@@ -201,7 +201,8 @@ def summarise_folder(run_dir: Path, workers: int | None = None,
     experiment = read_json(run_dir / "experiment.json")
     named = experiment.get("conditions")
     planned = named if isinstance(named, dict) else {}
-    settings = Settings(**{k: experiment.get(k) for k in Settings.__dataclass_fields__})
+    settings = Settings(**{k: experiment.get(k, f.default)
+                           for k, f in Settings.__dataclass_fields__.items()})
     scenarios, loaded = {}, {}
     names = scenarios_of(run_dir, experiment)
     if mapper is not None:
@@ -216,6 +217,7 @@ def summarise_folder(run_dir: Path, workers: int | None = None,
         scenarios[scenario] = summarise_scenario(conds, unreadable, expected)
     latency = summarise_stages(merge_samples(
         stage_samples(cond.records, cond.log.received)
-        for conds in loaded.values() for cond in conds.values() if cond.log is not None))
+        for conds in loaded.values() for cond in conds.values()
+        if cond.log is not None and cond.prefix_of is None))  # each bag's messages once
     return (RunSummary(run_dir.name, settings, definitions(), PAPER, scenarios,
                        evaluate_targets(scenarios, loaded), latency=latency), loaded)

@@ -205,6 +205,12 @@ def _settings_section(summary: RunSummary) -> list[str]:
             ["conditions run concurrently", str(st.jobs or "n/a")],
             ["machine", str(st.machine or "n/a")]]
     rows += _shard_rows(st)
+    if isinstance(st.first_steps_of, dict) and st.first_steps_of:
+        rows.append(["read off a longer twin", f"{len(st.first_steps_of)} conditions: their "
+                     "episodes are the first steps of their twin's (the same condition with "
+                     "more steps, `study.longer_twin`), so they ran once, in the twin's graph "
+                     "and bag (experiment.json `first_steps_of`; `tissue-experiment "
+                     "--run-every-condition` runs each in a graph of its own)"])
     exit_codes = st.exit_codes if isinstance(st.exit_codes, dict) else {}
     failed = {k: v for k, v in exit_codes.items() if v != 0}
     if failed:
