@@ -33,6 +33,7 @@ from tissue_runner.metrics import load_metrics
 from tissue_runner.precision import (DEFAULT_COVARIANCE_BITS, DEFAULT_POSITION_BITS,
                                      reduce_precision_cdr)
 from tissue_runner.recorder import TYPESTORE, BagRecorder
+from tissue_runner.prefix import split_plan
 from tissue_runner.study import PAPER_METHOD, SCENARIO_ORDER, conditions
 
 MARKERS, OBSERVATION = resolve(MARKERS_TOPIC), resolve(OBSERVATION_TOPIC)
@@ -152,15 +153,16 @@ def main() -> None:
             measured[method] = measure(Path(tmp), args.episodes, args.steps, method, args.seed)
             print(f"{method}: " + ", ".join(f"{n.split(':')[0]} {b} B/step"
                                            for n, b in measured[method]["bytes_per_step"].items()))
-    # The full main job: every condition of tissue_runner.study in every scenario, 200 episodes.
-    plan = [c for _ in SCENARIO_ORDER for c in conditions()]
+    # The full main job: every condition of tissue_runner.study in every scenario, 200 episodes,
+    # less those read off a longer twin's run (tissue_runner.prefix), which record no bag.
+    plan = [c for _, c in split_plan([(s, c) for s in SCENARIO_ORDER for c in conditions()])[0]]
     job_steps = sum(MAIN_JOB_EPISODES * (c.steps + 1) for c in plan)
     projected = {name: round(sum(MAIN_JOB_EPISODES * (c.steps + 1)
                                  * measured[proxy.get(c.method, PAPER_METHOD)]["bytes_per_step"][name]
                                  for c in plan) / 1e6, 1) for name in LAYOUTS}
     results = {"machine": machine(), "episodes": args.episodes, "steps": args.steps,
                "scenario": "paper", "seed": args.seed, "proxy": proxy, "methods": measured,
-               "main_job": {"conditions": len(plan), "episodes_per_condition": MAIN_JOB_EPISODES,
+               "main_job": {"recorded_conditions": len(plan), "episodes_per_condition": MAIN_JOB_EPISODES,
                             "steps": job_steps, "projected_mb": projected,
                             "target_mb": 250, "met": projected[AFTER] <= 250}}
     args.out.parent.mkdir(parents=True, exist_ok=True)
