@@ -17,15 +17,22 @@ import argparse
 import json
 import os
 import tempfile
+import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.serialization import deserialize_message
 from rosbags.highlevel import AnyReader
 from sensor_msgs.msg import PointCloud2
+from visualization_msgs.msg import MarkerArray
 
 from tissue_estimator.estimators import METHODS, make_estimator
 
+from tissue_contract import qos
 from tissue_contract.topics import MARKERS_TOPIC, MESH_ESTIMATE_TOPIC, OBSERVATION_TOPIC, resolve
 from tissue_runner.experiment import machine
 from tissue_runner.graph import load_params, run_graph
@@ -57,6 +64,27 @@ def folder_bytes(folder: Path) -> int:
     return sum(p.stat().st_size for p in folder.iterdir() if p.is_file())
 
 
+@contextmanager
+def viewer() -> Iterator[None]:
+    """A markers subscriber in this process while the graph runs, as a viewer (Foxglove) is:
+    the runner draws its markers only while someone subscribes (the first steps run before it
+    has discovered this one, so they have none)."""
+    rclpy.init()
+    node = rclpy.create_node("bench_bags_viewer")
+    node.create_subscription(MarkerArray, MARKERS, lambda _: None, qos.reliable())
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    try:
+        yield
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+        spinner.join(5)
+
+
 def record_run(out: Path, episodes: int, steps: int, method: str, seed: int) -> None:
     """A seeded graph run of the ``paper`` scenario that records its markers too."""
     params = load_params()
@@ -65,7 +93,8 @@ def record_run(out: Path, episodes: int, steps: int, method: str, seed: int) -> 
                                                       record_estimate_position_bits=23,
                                                       record_estimate_covariance_bits=23)
     params["tissue_estimator"]["ros__parameters"]["method"] = method
-    code = run_graph(params, out, quiet=True)
+    with viewer():
+        code = run_graph(params, out, quiet=True)
     if code != 0:  # a failed episode (a slow start under load) still records what it got
         print(f"{method}: graph exit {code}, see {out}/metrics.json")
 
@@ -113,6 +142,9 @@ def measure(tmp: Path, episodes: int, steps: int, method: str, seed: int) -> dic
     per_topic: dict[str, dict[str, float]] = {}
     for i, topic in enumerate(sorted(types)):
         raw = [m for m in messages if m[0] == topic]
+        if not raw:  # a topic with a connection but nothing recorded
+            per_topic[topic] = {"messages": 0}
+            continue
         alone = rewrite(tmp / f"{method}-topic{i}", {topic: types[topic]}, raw, starts,
                         compress=True, markers=True, checkpoint=True)
         empty = rewrite(tmp / f"{method}-empty{i}", {topic: types[topic]}, [], starts,
@@ -171,11 +203,13 @@ def main() -> None:
     print(f"{main_method}: {args.episodes} episodes x {args.steps} steps")
     print(f"{'topic':28} {'msg B':>8} {'raw B/step':>11} {'zstd B/step':>12}")
     for topic, v in measured[main_method]["per_topic"].items():
+        if not v["messages"]:
+            continue
         print(f"{topic:28} {v['message_bytes']:8} {v['raw_bytes_per_step']:11} "
               f"{v['zstd_bytes_per_step']:12}")
     for name in LAYOUTS:
         print(f"{name:50} main job {projected[name]:8.1f} MB")
-    print(f"main job: {len(plan)} conditions, {job_steps} steps; before {projected[BEFORE]} MB, "
+    print(f"main job: {len(plan)} recorded conditions, {job_steps} steps; before {projected[BEFORE]} MB, "
           f"after {projected[AFTER]} MB (target 250)")
 
 

@@ -3,6 +3,7 @@ condition run in a graph of its own: the same episodes, estimates, pulls and rep
 from __future__ import annotations
 
 import json
+import shutil
 
 import pytest
 
@@ -113,3 +114,13 @@ def test_read_off_equals_run_episode_for_episode_and_in_every_report_number(runs
     checks = summaries["read"]["scenarios"][SCENARIO]["consistency"]
     assert checks and all(c["passed"] is not False for c in checks)
     assert "| read off a longer twin | 1 conditions:" in report_text(summarise_run(root / "read"))
+
+
+def test_a_read_off_condition_without_its_twin_says_so_as_an_unreadable_bag(runs, tmp_path):
+    root = runs[0]
+    shutil.copytree(root / "read" / SCENARIO / ONE.name, tmp_path / "alone" / SCENARIO / ONE.name)
+    summary = to_dict(summarise_run(tmp_path / "alone"))
+    condition = summary["scenarios"][SCENARIO]["conditions"][ONE.name]
+    assert condition["mean_improvement"] is not None  # its records are its own
+    assert f"its episodes are {TWO.name}'s first steps" in condition["bag"]["error"]
+    assert condition["bag"]["error"].endswith("is missing")

@@ -69,9 +69,11 @@ def _steps(folder: Path) -> tuple[list[list[float]], list[np.ndarray]]:
 
 def test_conditions_in_one_session_equal_a_graph_each(tmp_path: Path):
     """Same exposures and bit-identical estimates at every step, condition by condition."""
-    shared = run_experiment(tmp_path / "shared", 2, 1, ["beyond_edge"], chosen=CONDITIONS)
+    # prefixes=False: every condition runs (gaussian_1step is not read off gaussian_2step).
+    shared = run_experiment(tmp_path / "shared", 2, 1, ["beyond_edge"], chosen=CONDITIONS,
+                            prefixes=False)
     fresh = run_experiment(tmp_path / "fresh", 2, 1, ["beyond_edge"], chosen=CONDITIONS,
-                           fresh_graphs=True)
+                           fresh_graphs=True, prefixes=False)
     for record in (shared, fresh):
         assert all(code == 0 for code in record["exit_codes"].values()), record
     assert shared["graphs"] == "sessions" and fresh["graphs"] == "one per condition"
