@@ -27,7 +27,6 @@ from ..steplog import StepLog
 from ..study import SCENARIO_ORDER, Condition, condition_named, condition_names
 
 
-
 @dataclass(frozen=True)
 class LoadedCondition:
     """One condition's folder: its metrics, its bag's step log and its simulator settings."""
@@ -49,8 +48,6 @@ class LoadedCondition:
     prefix_of: str | None = None
     """The condition whose run's first steps these episodes are (``tissue_runner.prefix``);
     ``log`` is that run's bag restricted to them. None: a run of its own."""
-    bag: Path | None = None
-    """The bag folder its records are in (its own, or ``prefix_of``'s); None: its own."""
 
     @cached_property
     def improvement(self) -> dict[int, float]:
@@ -103,7 +100,7 @@ def load_condition(folder: Path) -> LoadedCondition:
                              {s for r in records for s in r.stamps[:-1]})
     merged = run_params(folder)
     return LoadedCondition(folder.name, folder, condition_named(folder.name), info, records,
-                           stored, log, error, grasp_tolerance(merged), merged, source, bag)
+                           stored, log, error, grasp_tolerance(merged), merged, source)
 
 
 def load_or_reason(folder: Path) -> LoadedCondition | str:
