@@ -198,6 +198,8 @@ def test_markers_are_published_while_a_viewer_subscribes(client, tmp_path):
     _, records = load_metrics(tmp_path / "run" / "metrics.json")
     drawn = {stamp_to_ns(m.markers[0].header.stamp) for m in markers}
     assert len(markers) == len(drawn) >= 10
-    since = [s for r in records if r.failed is None for s in r.stamps if s >= min(drawn)]
-    assert len(since) >= 4 and set(since) <= drawn  # every step since the first drawn one
+    # Every step since the first drawn one, but for the last episode's: Ctrl-C may stop the
+    # runner while its markers are still on the way (published, not yet delivered).
+    since = [s for r in records[:-1] if r.failed is None for s in r.stamps if s >= min(drawn)]
+    assert len(since) >= 4 and set(since) <= drawn
     assert {m.ns for m in markers[0].markers} == {"target", "mesh_true", "mesh_estimate", "pull"}
