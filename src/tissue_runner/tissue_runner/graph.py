@@ -17,6 +17,7 @@ from typing import Any
 from tissue_estimator.estimators import METHODS
 from tissue_model.scenarios import SCENARIOS
 
+from .metrics import BAG_FOLDER
 from .params import (DEFAULT_PARAMS, NODE_NAMES, PARAMS_FILE, consistent, load_params,
                      with_overrides, write_params)
 from .reindex import METADATA, reindex
@@ -104,7 +105,7 @@ def run_graph(params: dict[str, Any], output: Path, quiet: bool = False,
             stop_processes([procs[r] for r in ("planner", "estimator", "sim") if r in procs])
             for pump in pumps:
                 pump.join(timeout=2)
-            recover_bag(output / "bag")
+            recover_bag(output / BAG_FOLDER)
         finally:
             for sig, handler in saved.items():
                 signal.signal(sig, handler)

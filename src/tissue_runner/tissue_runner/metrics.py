@@ -13,6 +13,9 @@ METRICS_FILE = "metrics.json"
 """A run folder's metrics (``write_metrics``)."""
 BAG_FOLDER = "bag"
 """A run folder's bag (rosbag2 folder, MCAP), as the runner records it."""
+BAG_KEY = "bag"
+"""metrics.json's ``extra`` key of the folder's bag, relative to the run folder (the runner
+writes ``BAG_FOLDER``; a condition read off another's run, ``prefix``, that one's)."""
 SUCCESS_THRESHOLD = 0.05
 """An episode succeeds when its final exposure beats its initial exposure by more than this."""
 IMPROVABLE_BELOW = 0.95

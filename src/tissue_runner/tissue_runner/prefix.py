@@ -17,15 +17,14 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from .metrics import BAG_FOLDER, METRICS_FILE, EpisodeRecord, load_metrics, write_metrics
+from .metrics import (BAG_FOLDER, BAG_KEY, METRICS_FILE, EpisodeRecord, load_metrics,
+                      write_metrics)
 from .params import PARAMS_FILE, Params, condition_params, consistent, write_params
 from .study import Condition, longer_twin
 
 PREFIX_KEY = "first_steps_of"
 """metrics.json's ``extra`` key naming the condition (a sibling folder) whose run it is read
 off; experiment.json's key of ``{run: source run}`` (``shard.run_key``) for every such run."""
-BAG_KEY = "bag"
-"""metrics.json's ``extra`` key of the bag folder, relative to the condition's folder."""
 
 
 def prefix_record(record: EpisodeRecord, steps: int) -> EpisodeRecord:
@@ -70,11 +69,12 @@ def prefix_of(stored: dict[str, Any]) -> str | None:
 
 
 def bag_folder(folder: Path, stored: dict[str, Any]) -> Path:
-    """The bag a condition folder's records are in: its own, or, read off another condition,
-    that one's (``BAG_KEY``, relative to the folder)."""
+    """The bag a condition folder's records are in, as its metrics.json says (``BAG_KEY``,
+    relative to the folder: its own, or, read off another condition, that one's); without
+    that, its own ``BAG_FOLDER``."""
     extra = stored.get("extra")
-    relative = extra.get(BAG_KEY) if isinstance(extra, dict) and prefix_of(stored) else None
-    return (Path(folder) / relative) if isinstance(relative, str) else Path(folder) / BAG_FOLDER
+    relative = extra.get(BAG_KEY) if isinstance(extra, dict) else None
+    return Path(folder) / (relative if isinstance(relative, str) else BAG_FOLDER)
 
 
 Run = tuple[str, Condition]

@@ -45,7 +45,7 @@ from .episode import EpisodeMachine, Expected, GraphConflict, Silence
 from .intake import EstimateRecording, Intake
 from .loop import ON_FAILURE, FailurePolicy, exit_status, run_episodes
 from .markers import step_markers
-from .metrics import RunInfo
+from .metrics import BAG_FOLDER, BAG_KEY, METRICS_FILE, RunInfo
 from .params import parse_node_parameter
 from .precision import DEFAULT_COVARIANCE_BITS, DEFAULT_POSITION_BITS, FLOAT32_MANTISSA_BITS
 from .recorder import BagRecorder
@@ -190,11 +190,11 @@ class RunnerNode(Node):
         # Bags and messages name topics as they resolve here (e.g. /left_arm/tissue/mesh_true).
         self._resolved = {topic: sub.topic_name for topic, sub in self._subs.items()}
         self._resolved[topics.MARKERS_TOPIC] = self._markers.topic_name
-        self.recorder = BagRecorder(self.output / "bag",
+        self.recorder = BagRecorder(self.output / BAG_FOLDER,
                                     {self._resolved[t]: _type_name(c)
                                      for t, (c, _) in subscribed.items()},
                                     sync=self.sync)
-        self.metrics_path = self.output / "metrics.json"
+        self.metrics_path = self.output / METRICS_FILE
         self._reset = self.create_client(Trigger, topics.RESET_SERVICE)
         # When each topic was last heard, and the names they resolve to here.
         self._silence = Silence(self._started, {**self._resolved,
@@ -392,7 +392,7 @@ class RunnerNode(Node):
             info = RunInfo(scenario=self.scenario, method=str(method),
                            num_candidates=int(candidates), steps=self.steps, seed=self.seed,
                            episodes=self.episodes,
-                           extra={"bag": "bag", "step_timeout": self.step_timeout,
+                           extra={BAG_KEY: BAG_FOLDER, "step_timeout": self.step_timeout,
                                   "warm_up_tries": tries, "startup_s": phases})
             last = self.episodes - 1
             records = run_episodes(info, lambda k: self._run_episode(

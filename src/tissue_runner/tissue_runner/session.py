@@ -32,6 +32,7 @@ from tissue_estimator.estimators import DEFAULT_ROBUST
 from tissue_estimator.fusion import DEFAULT_FUSE_PULLS
 
 from .graph import node_command, recover_bag, served_runner_command, stop_process, stop_processes
+from .metrics import BAG_FOLDER
 from .params import (ESTIMATOR, PARAMS_FILE, PLANNER, RUNNER, SIM, Params, consistent,
                      format_node_parameter, node_params, node_value, write_params)
 from .served import parse_reply
@@ -146,7 +147,7 @@ class Session:
             stop_process(runner)
         if code != 0:  # killed, interrupted or failed: the next condition gets a fresh runner
             self._stop_runner()
-        recover_bag(output / "bag")
+        recover_bag(output / BAG_FOLDER)
         return code
 
     def _serving_runner(self, runner_output: int | None) -> subprocess.Popen:
