@@ -42,7 +42,7 @@ from .prefix import PREFIX_KEY, split_plan, write_prefix_condition
 from .report import build_report
 from .report.load import LOAD_WORKERS
 from .report.preload import BackgroundLoader
-from .shard import SHARD_KEY, Shard, parse_shard, run_key, shard_plan, shard_record
+from .shard import SHARD_KEY, Run, Shard, parse_shard, run_key, shard_plan, shard_record
 from .study import SCENARIO_ORDER, Condition, condition_names, conditions
 
 
@@ -82,6 +82,15 @@ def _completed(folder: Path) -> int:
         return 0
 
 
+def plan_runs(scenarios: list[str], chosen: list[Condition], prefixes: bool = True
+              ) -> tuple[list[Run], list[Run], dict[Run, Run]]:
+    """The plan (each scenario with each chosen condition), the runs of it that need a graph,
+    and each other run's source run (``prefix.split_plan``; with ``prefixes`` False, none)."""
+    plan = [(s, c) for s in scenarios for c in chosen]
+    graph_runs, sources = split_plan(plan) if prefixes else (list(plan), {})
+    return plan, graph_runs, sources
+
+
 def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str],
                    jobs: int = 1, params_file: Path | None = None,
                    only: list[str] | None = None, stop: threading.Event | None = None,
@@ -105,8 +114,7 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
     base = load_params(params_file)
     chosen = [c for c in (conditions() if chosen is None else chosen)
               if only is None or c.name in only]
-    plan = [(s, c) for s in scenarios for c in chosen]
-    graph_runs, sources = split_plan(plan) if prefixes else (list(plan), {})
+    plan, graph_runs, sources = plan_runs(scenarios, chosen, prefixes)
     record: dict[str, Any] = {"seed": seed, "episodes": episodes, "scenarios": scenarios,
               "conditions": {s: [c.name for c in chosen] for s in scenarios},
               "params_sha256": params_digest(base),
@@ -262,8 +270,9 @@ def main(argv: list[str] | None = None) -> None:
     except (OSError, ValueError) as err:
         parser.error(str(err))
     names = set(args.conditions or condition_names())
-    plan = [(s, c) for s in dict.fromkeys(args.scenarios) for c in conditions() if c.name in names]
-    runs = len(plan if args.run_every_condition else split_plan(plan)[0])
+    runs = len(plan_runs(list(dict.fromkeys(args.scenarios)),
+                         [c for c in conditions() if c.name in names],
+                         not args.run_every_condition)[1])
     if args.shard and args.shard.count > runs:
         parser.error(f"--shard {args.shard}: the plan has {runs} graph run(s) (scenarios x "
                      f"conditions, less those read off a longer twin), so at most {runs} shards")

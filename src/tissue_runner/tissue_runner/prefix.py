@@ -20,6 +20,7 @@ from typing import Any
 from .metrics import (BAG_FOLDER, BAG_KEY, METRICS_FILE, EpisodeRecord, load_metrics,
                       write_metrics)
 from .params import PARAMS_FILE, Params, condition_params, consistent, write_params
+from .shard import Run
 from .study import Condition, longer_twin
 
 PREFIX_KEY = "first_steps_of"
@@ -75,10 +76,6 @@ def bag_folder(folder: Path, stored: dict[str, Any]) -> Path:
     extra = stored.get("extra")
     relative = extra.get(BAG_KEY) if isinstance(extra, dict) else None
     return Path(folder) / (relative if isinstance(relative, str) else BAG_FOLDER)
-
-
-Run = tuple[str, Condition]
-"""(scenario, condition), as ``shard.Run``."""
 
 
 def split_plan(plan: Sequence[Run]) -> tuple[list[Run], dict[Run, Run]]:
