@@ -29,6 +29,7 @@ from tissue_contract import ros_node
 
 from .runner_node import NODE_NAME, RunnerNode
 from .served import SERVE_FLAG, reply_line
+
 _POLL_S = 0.2
 """How often an idle served runner checks for a signal while it waits for input."""
 
