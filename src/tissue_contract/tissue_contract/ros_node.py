@@ -19,6 +19,8 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
+from . import kernels
+
 N = TypeVar("N", bound=Node)
 
 
@@ -56,6 +58,13 @@ def spin_node(make_node: Callable[[], N], args: list[str] | None = None, *,
     sys.exit(code)
 
 
+def _log_kernels(node: Node) -> None:
+    """One line at start-up: which numerical kernels this node computes with (``kernels``)."""
+    state = kernels.state()
+    log = node.get_logger()
+    (log.info if state.pinned else log.warning)(f"numerical kernels: {state.summary()}")
+
+
 def run_node(make_node: Callable[[], N], *, name: str | None = None,
              run: Callable[[N], int] | None = None) -> int:
     """Make one node in the initialised default context, drive it, destroy it; its status.
@@ -76,6 +85,7 @@ def run_node(make_node: Callable[[], N], *, name: str | None = None,
             rclpy.logging.get_logger(logger).fatal(f"cannot start: {err}")
             code = 1
         else:
+            _log_kernels(node)
             if run is None:
                 rclpy.spin(node)
             else:

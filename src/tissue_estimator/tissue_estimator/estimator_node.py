@@ -42,7 +42,6 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import PointCloud2
-from threadpoolctl import threadpool_limits
 
 from tissue_contract import qos, ros_node, topics
 from tissue_contract.codecs import (EstimateReport, MessageError, decode_mesh,
@@ -86,8 +85,6 @@ class EstimatorNode(Node):
         modes = p("posterior_modes", DEFAULT_POSTERIOR_MODES,
                   "coherent posterior modes published as mode{j}_x, mode{j}_y (gaussian; 0 = none)")
         self.frame_id = p("frame_id", topics.FRAME_ID, "frame of the published estimate")
-        # Small BLAS calls per estimate: more threads only contend (10x slower on 2 busy cores).
-        self._blas_limit = threadpool_limits(1)
         self._build = partial(make_estimator, scenario=scenario, model_path=model_path or None,
                               noise_std=noise_std, posterior_modes=modes)
         self._model_label = model_path or "shipped"

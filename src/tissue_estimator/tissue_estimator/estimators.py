@@ -30,6 +30,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from tissue_contract.grid import COLS, DTYPE, NUM_VERTICES, REFERENCE, ROWS
+from tissue_contract.kernels import single_blas_thread
 from tissue_contract.observation import Observation
 from tissue_model.observation import NOISE_STD
 from tissue_model.scenarios import get_scenario
@@ -138,6 +139,7 @@ class LatentEstimator(_MeshOnly):
         self.latent_model = latent_model
         self.posterior = posterior
 
+    @single_blas_thread
     def estimate_full(self, observation: Observation, true_mesh: np.ndarray | None = None,
                       prior: Belief | None = None) -> Estimate:
         idx = check_indices(observation)
@@ -170,6 +172,7 @@ class GaussianEstimator:
         """The screen that discounts inconsistent points; None: every point is conditioned on."""
         self._prior = model.prior.belief()
 
+    @single_blas_thread
     def screened_posterior(self, observation: Observation,
                            prior: Belief | None = None) -> tuple[Belief, int]:
         """The posterior and how many points the screen discounted."""
@@ -178,9 +181,11 @@ class GaussianEstimator:
             observation.points, self.noise_std, self.robustness)
         return belief, discounted
 
+    @single_blas_thread
     def posterior(self, observation: Observation, prior: Belief | None = None) -> Belief:
         return self.screened_posterior(observation, prior)[0]
 
+    @single_blas_thread
     def estimate_full(self, observation: Observation, true_mesh: np.ndarray | None = None,
                       prior: Belief | None = None) -> Estimate:
         belief, discounted = self.screened_posterior(observation, prior)
@@ -190,9 +195,11 @@ class GaussianEstimator:
             modes *= np.sqrt(scale)
         return Estimate(belief.mesh(), cov * scale, belief, modes, discounted)
 
+    @single_blas_thread
     def estimate(self, observation: Observation, true_mesh: np.ndarray | None = None) -> np.ndarray:
         return self.posterior(observation).mesh()
 
+    @single_blas_thread
     def propagate(self, belief: Belief, grasp_point: np.ndarray,
                   release_point: np.ndarray) -> Belief:
         """The belief after an executed pull: the grasp vertex is the one of the belief's mean

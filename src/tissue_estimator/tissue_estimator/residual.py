@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 from tissue_contract.grid import COLS, NUM_VERTICES, ROWS
+from tissue_contract.kernels import single_blas_thread
 from tissue_contract.observation import Observation
 from tissue_model.observation import NOISE_STD, NUM_OBSERVED
 
@@ -235,6 +236,7 @@ class ResidualEstimator:
         self._cov_scale = np.float32(model.config["covariance_scale"])
         self._prior = model.gaussian.prior.belief()
 
+    @single_blas_thread
     def posterior(self, observation: Observation,
                   prior: Belief | None = None) -> tuple[Belief, np.ndarray, int]:
         """The corrected belief, the (ROWS, COLS, 1) scale of its vertex covariances and how
@@ -253,6 +255,7 @@ class ResidualEstimator:
         scale = self._cov_scale * np.exp(np.clip(log_scale, -8.0, 8.0))  # as in training
         return belief, scale.reshape(ROWS, COLS, 1).astype(np.float32), discounted
 
+    @single_blas_thread
     def estimate_full(self, observation: Observation, true_mesh: np.ndarray | None = None,
                       prior: Belief | None = None) -> Estimate:
         belief, scale, discounted = self.posterior(observation, prior)
@@ -263,9 +266,11 @@ class ResidualEstimator:
         modes *= np.sqrt(scale)[None]  # per vertex: the modes' marginals follow the covariance
         return Estimate(belief.mesh(), cov * scale, belief, modes, discounted)
 
+    @single_blas_thread
     def estimate(self, observation: Observation, true_mesh: np.ndarray | None = None) -> np.ndarray:
         return self.posterior(observation)[0].mesh()
 
+    @single_blas_thread
     def propagate(self, belief: Belief, grasp_point: np.ndarray,
                   release_point: np.ndarray) -> Belief:
         """The belief after an executed pull (see ``estimators.GaussianEstimator.propagate``)."""

@@ -3,3 +3,5 @@ rasterised exposure, scenarios, the nominal sensor model and the grasp rule.
 
 Plain numpy; it depends on ``tissue_contract`` only.
 """
+
+import tissue_contract  # noqa: F401  first: it pins the numerical kernels before numpy loads

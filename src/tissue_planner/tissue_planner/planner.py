@@ -58,6 +58,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tissue_contract.grid import COLS, DTYPE, NUM_VERTICES, PINNED_ROW, ROWS, vertex_index
+from tissue_contract.kernels import single_blas_thread
 from tissue_contract.target import Target
 from tissue_model.exposure import DEFAULT_RASTER, Raster, exposure_batch_planar
 from tissue_model.grasp import GRASP_TOLERANCE
@@ -223,6 +224,7 @@ class Planner:
         disp = length[:, None] * np.stack([np.cos(angle), np.sin(angle)], axis=1)
         return grasp, disp.astype(DTYPE).astype(np.float64)
 
+    @single_blas_thread
     def predict(self, mesh: np.ndarray, grasp_vertices: np.ndarray,
                 displacements: np.ndarray) -> np.ndarray:
         """Predicted exposure after each candidate pull (N,) float64, nominal relaxation."""
@@ -256,6 +258,7 @@ class Planner:
             out[start:stop] = exposure_batch_planar(fields, self.target, self.config.raster)
         return pulls, out
 
+    @single_blas_thread
     def plan(self, mesh: np.ndarray, covariance: np.ndarray | None = None,
              modes: np.ndarray | None = None) -> Plan:
         """The best candidate pull, or the no-op if no candidate beats the mesh as it is.

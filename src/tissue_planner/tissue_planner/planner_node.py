@@ -23,7 +23,6 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Header
-from threadpoolctl import threadpool_limits
 
 from tissue_contract import qos, ros_node, topics
 from tissue_contract.codecs import (MessageError, decode_mesh, decode_mesh_covariance,
@@ -92,8 +91,6 @@ class PlannerNode(Node):
                             "also plan on an observation announced final (its pull is not applied)")
         self._final_stamps: deque[int] = deque(maxlen=16)
         """Stamps of the latest observations announced final."""
-        # Small BLAS calls per plan: more threads only contend (10x slower on 2 busy cores).
-        self._blas_limit = threadpool_limits(1)
         self.planner: Planner | None = None
         self._warnings = ThrottledWarnings(self.get_logger().warning)
         self._pull_pub = self.create_publisher(Path, topics.PULL_COMMAND_TOPIC, qos.reliable())

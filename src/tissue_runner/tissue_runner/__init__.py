@@ -1,1 +1,3 @@
 """tissue_runner."""
+
+import tissue_contract  # noqa: F401  first: it pins the numerical kernels before numpy loads

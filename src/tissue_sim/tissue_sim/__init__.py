@@ -2,3 +2,5 @@
 
 ``world`` is plain numpy on top of ``tissue_model``; ``sim_node`` is the ROS shell around it.
 """
+
+import tissue_contract  # noqa: F401  first: it pins the numerical kernels before numpy loads
