@@ -14,8 +14,11 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 for pkg in ("tissue_contract", "tissue_model", "tissue_sim", "tissue_estimator", "tissue_planner",
-            "tissue_runner"):
+            "tissue_runner", "tissue_foxglove"):
     sys.path.insert(0, str(REPO / "src" / pkg))
+# Before any test module imports numpy: the project's packages pin the numerical kernels
+# (tissue_contract.kernels), so tests compute with the kernels the nodes use.
+import tissue_contract  # noqa: E402,F401
 
 # Isolate this run's DDS traffic before rclpy is imported anywhere: a domain of its own and
 # localhost-only discovery, so parallel test runs on one machine never talk to each other.
