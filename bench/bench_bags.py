@@ -34,7 +34,7 @@ from tissue_estimator.estimators import METHODS, make_estimator
 
 from tissue_contract import qos
 from tissue_contract.topics import MARKERS_TOPIC, MESH_ESTIMATE_TOPIC, OBSERVATION_TOPIC, resolve
-from tissue_runner.experiment import machine
+from tissue_runner.host import machine
 from tissue_runner.graph import load_params, run_graph
 from tissue_runner.metrics import load_metrics
 from tissue_runner.precision import (DEFAULT_COVARIANCE_BITS, DEFAULT_POSITION_BITS,

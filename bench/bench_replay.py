@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 from rosbags.highlevel import AnyReader
 
-from tissue_runner.experiment import machine
+from tissue_runner.host import machine
 from tissue_runner.graph import load_params, run_graph
 from tissue_runner.recorder import TYPESTORE
 

@@ -29,7 +29,7 @@ from threadpoolctl import threadpool_limits
 from tissue_estimator.estimators import make_estimator
 from tissue_model.scenarios import get_scenario
 from tissue_planner.planner import Planner, PlannerConfig
-from tissue_runner.experiment import machine
+from tissue_runner.host import machine
 from tissue_runner.graph import load_params, run_graph
 from tissue_runner.inprocess import run_inprocess
 from tissue_runner.latency import stage_samples, summarise_stages

@@ -22,7 +22,7 @@ from pathlib import Path
 
 from mcap.reader import make_reader
 
-from tissue_runner.experiment import machine
+from tissue_runner.host import machine
 from tissue_runner.netns import HostPair, graph_on_two_hosts
 from tissue_runner.params import RUNNER, load_params, node_params, with_overrides, write_params
 

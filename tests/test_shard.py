@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from tissue_runner import experiment, report
+from tissue_runner import experiment_cli as experiment, report
 from tissue_runner.experiment import run_experiment
 from tissue_runner.report import summarise_run, to_dict
 from tissue_runner.report.merge import (MergeError, ShardFolder, check_shards, merge_shards,

@@ -158,7 +158,7 @@ def test_project_imports_have_no_cycles():
 
 
 def test_a_bad_params_file_is_one_error_line(tmp_path: Path, capsys: pytest.CaptureFixture):
-    from tissue_runner import experiment, graph
+    from tissue_runner import experiment_cli as experiment, graph
 
     (tmp_path / "bad.yaml").write_text("- not\n- node blocks\n")
     for main in (experiment.main, graph.main):

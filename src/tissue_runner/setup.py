@@ -22,7 +22,7 @@ setup(
             'tissue-runner = tissue_runner.runner_cli:main',
             'tissue-graph = tissue_runner.graph:main',
             'tissue-replay = tissue_runner.replay:main',
-            'tissue-experiment = tissue_runner.experiment:main',
+            'tissue-experiment = tissue_runner.experiment_cli:main',
             'tissue-report = tissue_runner.report:main',
         ],
     },

@@ -20,6 +20,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from . import kernels
+from .launch import IO_ERROR, bound_orphan_cleanup, end_with_launcher
 
 N = TypeVar("N", bound=Node)
 
@@ -42,8 +43,6 @@ class Interrupted(Exception):
 
 STARTUP_ERRORS = (ValueError, FileNotFoundError, FileExistsError, ParameterException)
 """What a node's constructor raises for bad parameters or files: one FATAL line, exit 1."""
-
-
 def spin_node(make_node: Callable[[], N], args: list[str] | None = None, *,
               name: str | None = None, run: Callable[[N], int] | None = None) -> NoReturn:
     """Run one node in its own process and exit with its status (``run_node``); always clean
@@ -51,6 +50,7 @@ def spin_node(make_node: Callable[[], N], args: list[str] | None = None, *,
     # rclpy.init's own handlers turn SIGINT and SIGTERM into a context shutdown that wakes the
     # executor, so the spin ends and the finally block runs (files closed) even when idle.
     rclpy.init(args=args)
+    end_with_launcher()
     try:
         code = run_node(make_node, name=name, run=run)
     finally:
@@ -73,7 +73,8 @@ def run_node(make_node: Callable[[], N], *, name: str | None = None,
     serving node ends). With ``run``, ``run(node)`` drives it and returns the status; a signal
     ends it with 130. A start-up error (``STARTUP_ERRORS`` from ``make_node``) is one FATAL log
     line of logger ``name`` (the node's name; default the factory's) and status 1, never a
-    traceback. Any other exception propagates while rclpy is still up.
+    traceback. A failed write while it runs (``OSError``: a full disk) is one FATAL line and
+    ``IO_ERROR``. Any other exception propagates while rclpy is still up.
     """
     node: N | None = None
     code = 0
@@ -86,10 +87,13 @@ def run_node(make_node: Callable[[], N], *, name: str | None = None,
             code = 1
         else:
             _log_kernels(node)
-            if run is None:
-                rclpy.spin(node)
-            else:
-                code = run(node)
+            try:
+                if run is None:
+                    rclpy.spin(node)
+                else:
+                    code = run(node)
+            except OSError as err:
+                code = _io_error(node, err)
     except (KeyboardInterrupt, ExternalShutdownException, Interrupted):
         code = 0 if run is None else 130
     except Exception:
@@ -98,5 +102,15 @@ def run_node(make_node: Callable[[], N], *, name: str | None = None,
         code = 0 if run is None else 130  # a signal shut the context down in mid-call
     finally:
         if node is not None:
-            node.destroy_node()
+            bound_orphan_cleanup()
+            try:
+                node.destroy_node()  # closes the node's files: a full disk can fail it too
+            except OSError as err:
+                code = _io_error(node, err)
     return code
+
+
+def _io_error(node: Node, err: OSError) -> int:
+    where = f" {err.filename}" if err.filename else ""
+    node.get_logger().fatal(f"cannot write{where}: {err.strerror or err}")
+    return IO_ERROR

@@ -1,4 +1,4 @@
-"""``tissue-experiment``: the paper's study through the ROS graph, then the report.
+"""The paper's study through the ROS graph (``tissue-experiment``, ``experiment_cli``).
 
 For each scenario (``paper``, then ``beyond_edge``) and on the same seeded episodes: every
 estimator (``tissue_estimator.estimators.METHODS``), single- and two-step, 200 candidates; the
@@ -20,11 +20,9 @@ the same split on every machine); ``tissue-report --merge`` puts the N shard fol
 """
 from __future__ import annotations
 
-import argparse
 import json
 import os
-import platform
-import signal
+import shutil
 import threading
 import time
 from collections.abc import Callable
@@ -34,45 +32,18 @@ from typing import Any
 
 from tqdm import tqdm
 
-from .graph import interrupt_on_signal, run_graph
+from tissue_contract.launch import IO_ERROR, wait_for_orphans
+
+from .graph import run_graph
+from .host import cpu_probe, kernel_record, machine
 from .session import Session
-from .metrics import METRICS_FILE
-from .params import condition_params, load_params, params_digest
+from .metrics import EXPERIMENT_FILE, METRICS_FILE, RUNNER_LOG
+from .params import Params, condition_params, load_params, params_digest
 from .prefix import PREFIX_KEY, split_plan, write_prefix_condition
-from .report import build_report
-from .report.load import LOAD_WORKERS
-from .report.preload import BackgroundLoader
+from .resume import (LAUNCHER_KEY, RESUMED_KEY, SETTINGS_KEY, STOPPED_KEY, StudySettings,
+                     missing, read_record, recorded_status, write_record)
 from .shard import SHARD_KEY, Run, Shard, parse_shard, run_key, shard_plan, shard_record
-from .study import SCENARIO_ORDER, Condition, condition_names, conditions
-
-
-def cpu_probe() -> float:
-    """Milliseconds a fixed pure-Python loop takes here now: how fast this (shared, virtual)
-    machine runs at the moment, so two runs' times can be compared (recorded in
-    experiment.json at the start and the end of the study)."""
-    started = time.perf_counter()
-    total = 0
-    for i in range(1_000_000):
-        total += i & 7
-    return round((time.perf_counter() - started) * 1e3, 1)
-
-
-def machine() -> str:
-    model = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    mem = ""
-    try:
-        kb = int(Path("/proc/meminfo").read_text().split()[1])
-        mem = f", {kb / 2**20:.0f} GiB"
-    except (OSError, ValueError, IndexError):
-        pass
-    return f"{os.cpu_count()} cores, {model}{mem}, {platform.system()} {platform.release()}"
+from .study import Condition, condition_names, conditions
 
 
 def _completed(folder: Path) -> int:
@@ -97,31 +68,44 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
                    chosen: list[Condition] | None = None, fresh_graphs: bool = False,
                    shard: Shard | None = None,
                    on_finished: Callable[[Path], None] | None = None,
-                   prefixes: bool = True) -> dict:
+                   prefixes: bool = True, params: Params | None = None,
+                   previous: dict[str, Any] | None = None) -> dict:
     """Run every condition (or those named in ``only``) of every scenario; returns the
-    experiment record, also written to experiment.json. ``chosen``: these conditions instead
-    of the study's (a custom study, tests). ``shard``: only that shard's part of the plan
-    (``shard.shard_plan``; ValueError if the plan has fewer runs than shards); the record keeps
-    the full plan in ``conditions`` and the shard's runs under ``shard``. Setting ``stop``
-    (Ctrl-C) stops the running graphs and starts no more. Each worker keeps its simulator,
-    estimator and planner running across the conditions of a scenario (``session.Session``);
-    ``fresh_graphs``: one whole graph per condition instead. ``on_finished`` is called with
-    each condition's folder once its runner has ended (the report's ``BackgroundLoader``).
-    ``prefixes``: a condition whose longer twin is in the plan (``study.longer_twin``) is read
-    off the twin's run once it has ended (``prefix``; experiment.json's ``prefix.PREFIX_KEY``)
-    instead of running a graph of its own; False: every condition runs."""
+    experiment record, also written to experiment.json when the study starts and after every
+    run (``resume.write_record``). ``chosen``: these conditions instead of the study's (a
+    custom study, tests). ``shard``: only that shard's part of the plan (``shard.shard_plan``;
+    ValueError if the plan has fewer runs than shards); the record keeps the full plan in
+    ``conditions`` and the shard's runs under ``shard``. Setting ``stop`` (Ctrl-C) stops the
+    running graphs and starts no more. Each worker keeps its simulator, estimator and planner
+    running across the conditions of a scenario (``session.Session``); ``fresh_graphs``: one
+    whole graph per condition instead. ``on_finished`` is called with each condition's folder
+    once its runner has ended (the report's ``BackgroundLoader``). ``prefixes``: a condition
+    whose longer twin is in the plan (``study.longer_twin``) is read off the twin's run once it
+    has ended (``prefix``; experiment.json's ``prefix.PREFIX_KEY``) instead of running a graph
+    of its own; False: every condition runs. ``params``: the graph parameters themselves
+    instead of ``params_file``'s. ``previous``: the record of an interrupted run of the same
+    study in ``run_dir`` (``resume``): only the runs it did not finish are run.
+
+    A write that fails (a full disk, any I/O error) stops the study; the record's
+    ``STOPPED_KEY`` then says which path and what was being written."""
     stop = stop or threading.Event()
-    base = load_params(params_file)
+    base = load_params(params_file) if params is None else params
+    custom = only is not None or chosen is not None
     chosen = [c for c in (conditions() if chosen is None else chosen)
               if only is None or c.name in only]
     plan, graph_runs, sources = plan_runs(scenarios, chosen, prefixes)
+    settings = StudySettings(episodes, seed, list(scenarios),
+                             [c.name for c in chosen] if custom else None, base, fresh_graphs,
+                             prefixes, str(shard) if shard else None)
     record: dict[str, Any] = {"seed": seed, "episodes": episodes, "scenarios": scenarios,
               "conditions": {s: [c.name for c in chosen] for s in scenarios},
               "params_sha256": params_digest(base),
               "elapsed_s": {}, "exit_codes": {}, "machine": machine(),
               "started": datetime.now().isoformat(timespec="seconds"), "jobs": jobs,
               "graphs": "one per condition" if fresh_graphs else "sessions",
-              "cpu_probe_ms": {"start": cpu_probe()}}
+              "cpu_probe_ms": {"start": cpu_probe()}, "kernels": kernel_record(),
+              LAUNCHER_KEY: os.getpid(),
+              SETTINGS_KEY: settings.as_dict()}
     if shard is not None:  # a read-off run goes with its source
         graph_runs = shard_plan(graph_runs, shard, episodes)
         sources = {run: source for run, source in sources.items() if source in graph_runs}
@@ -129,14 +113,51 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
                                                  if r in graph_runs or r in sources])
     if sources:
         record[PREFIX_KEY] = {run_key(*r): run_key(*source) for r, source in sources.items()}
+
+    def folder_of(run: Run) -> Path:
+        return run_dir / run[0] / run[1].name
+
+    done: set[Run] = set()
+    if previous is not None:
+        # A killed study's nodes end with it, within seconds; until then they would answer
+        # on the domains this run is about to use.
+        left = wait_for_orphans(int(previous[LAUNCHER_KEY])) if LAUNCHER_KEY in previous else []
+        if left:
+            raise ValueError(f"processes {left} of the interrupted study are still running; "
+                             "stop them first")
+        done = {r for r in graph_runs if missing(folder_of(r), episodes, with_bag=True) is None}
+        done |= {r for r in sources if missing(folder_of(r), episodes, with_bag=False) is None}
+        kept = {run_key(*r) for r in done}
+        for key in ("started", "machine", "jobs", "cpu_probe_ms"):
+            record[key] = previous.get(key, record[key])
+        for key in ("elapsed_s", "exit_codes", "errors"):
+            record[key] = {k: v for k, v in previous.get(key, {}).items() if k in kept}
+        for run in done:
+            record["exit_codes"].setdefault(run_key(*run), recorded_status(folder_of(run)))
+        record[RESUMED_KEY] = [*previous.get(RESUMED_KEY, []), {
+            "started": datetime.now().isoformat(timespec="seconds"), "jobs": jobs,
+            "runs": [run_key(*r) for r in plan if r not in done and (r in graph_runs or r in sources)]}]
+        for run in [*graph_runs, *sources]:
+            if run not in done:  # cut short: run again from scratch, which is exact
+                shutil.rmtree(folder_of(run), ignore_errors=True)
     read_off = {run: [r for r, source in sources.items() if source == run] for run in graph_runs}
-    run_dir.mkdir(parents=True, exist_ok=True)
     # Each concurrent graph gets its own DDS domain so their topics never mix.
     base_domain = int(os.environ.get("ROS_DOMAIN_ID", "0"))
-    queue = list(graph_runs)
+    queue = [run for run in graph_runs if run not in done]
     lock = threading.Lock()
     active: dict[str, Path] = {}
-    finished: list[int] = [0]  # episodes of finished conditions
+    finished: list[int] = [sum(_completed(folder_of(r)) for r in done)]
+
+    def io_failure(line: str) -> None:
+        """The first failed write stops the study: later writes would fail the same way."""
+        record.setdefault(STOPPED_KEY, line)
+        stop.set()
+
+    def save() -> None:
+        try:
+            write_record(run_dir, record)
+        except OSError as err:
+            io_failure(io_line(err, run_dir / EXPERIMENT_FILE, "the study's record"))
 
     def worker(slot: int) -> None:
         env = {"ROS_DOMAIN_ID": str((base_domain + slot) % 101),
@@ -149,14 +170,14 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
                     if not queue or stop.is_set():
                         return
                     scenario, c = queue.pop(0)
-                    key = f"{scenario}/{c.name}"
-                    folder = run_dir / scenario / c.name
+                    key = run_key(scenario, c)
+                    folder = folder_of((scenario, c))
                     active[key] = folder
                 start = time.monotonic()
                 code = -1  # stays so if the graph could not even start
                 try:
                     params = condition_params(base, scenario, seed, episodes, c)
-                    with open(run_dir / "runner.log", "ab") as log:
+                    with open(run_dir / RUNNER_LOG, "ab") as log:
                         if fresh_graphs:
                             code = run_graph(params, folder, quiet=True, env=env,
                                              runner_output=log.fileno(), stop=stop)
@@ -171,6 +192,11 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
                             if code != 0:  # a node may be wedged: the next condition starts anew
                                 session.close()
                                 session = None
+                    if code == IO_ERROR:  # the runner's status for a failed write
+                        io_failure(_runner_io_line(run_dir / RUNNER_LOG, folder, key))
+                except OSError as err:
+                    record.setdefault("errors", {})[key] = repr(err)
+                    io_failure(io_line(err, folder, f"{key}'s run folder"))
                 except Exception as err:  # noqa: BLE001 - recorded, and the run fails at the end
                     record.setdefault("errors", {})[key] = repr(err)
                 finally:
@@ -179,31 +205,46 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
                         record["exit_codes"][key] = code
                         del active[key]
                         finished[0] += _completed(folder)
+                        save()
                     if on_finished is not None and (folder / METRICS_FILE).exists():
                         on_finished(folder)
                     for run in read_off[(scenario, c)]:
-                        read_prefix(run, folder, code)
+                        if run not in done:
+                            read_prefix(run, folder, code)
         finally:
             if session is not None:
                 session.close()
 
     def read_prefix(run: tuple[str, Condition], source: Path, code: int) -> None:
         """Write a read-off run's folder from its source's; its exit code is the source's."""
-        key, folder, start = run_key(*run), run_dir / run[0] / run[1].name, time.monotonic()
+        key, folder, start = run_key(*run), folder_of(run), time.monotonic()
         try:
             write_prefix_condition(source, folder, run[1], base, run[0], seed, episodes)
         except (OSError, ValueError, KeyError, TypeError) as err:
             code = -1
             with lock:
                 record.setdefault("errors", {})[key] = f"read off {source.name}: {err!r}"
+            if isinstance(err, OSError):
+                io_failure(io_line(err, folder, f"{key}, read off {source.name}"))
         with lock:
             record["elapsed_s"][key] = round(time.monotonic() - start, 1)
             record["exit_codes"][key] = code
             finished[0] += _completed(folder)
+            save()
         if on_finished is not None and code != -1:
             on_finished(folder)
 
     start = time.monotonic()
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        io_failure(io_line(err, run_dir, "the run folder"))
+        return record
+    save()
+    for run, source in sources.items():  # a resumed study's twins that are done already
+        if run not in done and source in done:
+            read_prefix(run, folder_of(source), previous["exit_codes"].get(run_key(*source), 0)
+                        if previous else 0)
     threads = [threading.Thread(target=worker, args=(slot,)) for slot in range(jobs)]
     for t in threads:
         t.start()
@@ -212,9 +253,9 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
                   desc="experiment", dynamic_ncols=True) as bar:
             while any(t.is_alive() for t in threads):
                 with lock:
-                    done = finished[0] + sum(_completed(f) for f in active.values())
+                    done_now = finished[0] + sum(_completed(f) for f in active.values())
                     bar.set_postfix_str(", ".join(active) or "", refresh=False)
-                bar.update(done - bar.n)
+                bar.update(done_now - bar.n)
                 time.sleep(0.5)
             bar.update(finished[0] - bar.n)
     finally:
@@ -223,87 +264,50 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
             stop.set()
         for t in threads:
             t.join()
-    record["planned"] = len(graph_runs) + len(sources)
-    order = [run_key(*r) for r in plan]  # plan order, not the order the runs ended in
-    for key in ("elapsed_s", "exit_codes"):
-        record[key] = {k: record[key][k] for k in order if k in record[key]}
-    record["total_elapsed_s"] = round(time.monotonic() - start, 1)
-    record["cpu_probe_ms"]["end"] = cpu_probe()
-    (run_dir / "experiment.json").write_text(json.dumps(record, indent=1))
+        record["planned"] = len(graph_runs) + len(sources)
+        order = [run_key(*r) for r in plan]  # plan order, not the order the runs ended in
+        for key in ("elapsed_s", "exit_codes"):
+            record[key] = {k: record[key][k] for k in order if k in record[key]}
+        record["total_elapsed_s"] = round(time.monotonic() - start, 1)
+        record["cpu_probe_ms"]["end"] = cpu_probe()
+        save()
     return record
 
 
-def _shard_argument(text: str) -> Shard:
+def resume_experiment(run_dir: Path, jobs: int, stop: threading.Event | None = None,
+                      on_finished: Callable[[Path], None] | None = None) -> dict:
+    """Continue the study in ``run_dir`` with the settings its experiment.json recorded
+    (``resume``); ValueError if it cannot be resumed."""
+    previous = read_record(run_dir)
+    settings = StudySettings.from_record(previous, run_dir / EXPERIMENT_FILE)
+    known = condition_names()
+    unknown = [name for name in settings.conditions or [] if name not in known]
+    if unknown:
+        raise ValueError(f"{run_dir}: conditions {unknown} are not the study's: it cannot be "
+                         "resumed")
+    return run_experiment(run_dir, settings.episodes, settings.seed, settings.scenarios, jobs,
+                          only=settings.conditions, stop=stop, fresh_graphs=settings.fresh_graphs,
+                          shard=parse_shard(settings.shard) if settings.shard else None,
+                          on_finished=on_finished, prefixes=settings.prefixes,
+                          params=settings.params, previous=previous)
+
+
+def _runner_io_line(log: Path, folder: Path, key: str) -> str:
+    """The line for a runner that ended with ``IO_ERROR``, from its FATAL line in ``log``
+    (``cannot write PATH: REASON``)."""
+    what = f"{key}'s bag or metrics (the runner's log: {log})"
     try:
-        return parse_shard(text)
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(str(err)) from None
+        lines = log.read_text(errors="replace").splitlines()
+    except OSError:
+        lines = []
+    for line in lines:
+        _, found, failure = line.partition("cannot write ")
+        if found and failure.startswith(str(folder)):
+            path, _, reason = failure.rpartition(": ")
+            return f"{path}: {reason}, while writing {what}"
+    return f"{folder}: a failed write, while writing {what}"
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--episodes", type=int, default=200)
-    parser.add_argument("--quick", action="store_true", help="a short run: 10 episodes")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--scenarios", nargs="+", default=list(SCENARIO_ORDER), choices=SCENARIO_ORDER)
-    parser.add_argument("--run", help="run name (default: experiment-<time>)")
-    parser.add_argument("--root", type=Path, default=Path("bags"), help="where run folders go")
-    parser.add_argument("--jobs", type=int, default=2, help="conditions run concurrently")
-    parser.add_argument("--params", type=Path, help="graph params YAML (default: the shipped one)")
-    parser.add_argument("--conditions", nargs="+", choices=condition_names(),
-                        help="run only these conditions (default: all)")
-    parser.add_argument("--fresh-graphs", action="store_true",
-                        help="start a whole graph per condition (default: each worker keeps its "
-                             "simulator, estimator and planner across a scenario's conditions)")
-    parser.add_argument("--run-every-condition", action="store_true",
-                        help="run each one-step condition in a graph of its own (default: read "
-                             "it off its two-step twin's first steps, the same episodes)")
-    parser.add_argument("--shard", type=_shard_argument, metavar="I/N",
-                        help="run only shard I of N of the plan (numbered from 1; every shard "
-                             "with the same other arguments); `tissue-report --merge` puts the "
-                             "N shard folders together")
-    args = parser.parse_args(argv)
-    episodes = 10 if args.quick else args.episodes
-    try:
-        load_params(args.params)  # a bad file is one error line, before any graph starts
-    except (OSError, ValueError) as err:
-        parser.error(str(err))
-    names = set(args.conditions or condition_names())
-    runs = len(plan_runs(list(dict.fromkeys(args.scenarios)),
-                         [c for c in conditions() if c.name in names],
-                         not args.run_every_condition)[1])
-    if args.shard and args.shard.count > runs:
-        parser.error(f"--shard {args.shard}: the plan has {runs} graph run(s) (scenarios x "
-                     f"conditions, less those read off a longer twin), so at most {runs} shards")
-    suffix = f"-shard{args.shard.index}of{args.shard.count}" if args.shard else ""
-    run_dir = args.root / (args.run or f"experiment-{datetime.now():%Y%m%d-%H%M%S}{suffix}")
-    if run_dir.exists() and any(run_dir.iterdir()):
-        parser.error(f"{run_dir} exists and is not empty; choose another --run")
-    signal.signal(signal.SIGTERM, interrupt_on_signal)
-    loader = BackgroundLoader()  # reads each finished condition's folder while the rest run
-    try:
-        try:
-            record = run_experiment(run_dir, episodes, args.seed, args.scenarios, args.jobs,
-                                    args.params, args.conditions, fresh_graphs=args.fresh_graphs,
-                                    shard=args.shard, on_finished=loader.submit,
-                                    prefixes=not args.run_every_condition)
-        except KeyboardInterrupt:
-            print(f"interrupted; what ran is in {run_dir}")
-            raise SystemExit(130) from None
-        started = time.monotonic()
-        # The study's processes have all ended, though the load average shows them for a
-        # minute yet: every core the report may use is free.
-        build_report(run_dir, workers=LOAD_WORKERS, preloaded=loader)
-    finally:
-        loader.close()
-    failed = {k: v for k, v in record["exit_codes"].items() if v != 0}
-    print(f"report: {run_dir / 'report.md'} (study {record['total_elapsed_s']:.0f} s, "
-          f"report {time.monotonic() - started:.0f} s)")
-    if failed or len(record["exit_codes"]) < record["planned"]:
-        print(f"conditions with failed episodes or errors: {failed} {record.get('errors', '')}")
-        raise SystemExit(1)
-
-
-if __name__ == "__main__":
-    main()
+def io_line(err: OSError, path: Path, what: str) -> str:
+    """One line for a failed write: the path, the error, what was being written."""
+    return f"{err.filename or path}: {err.strerror or err}, while writing {what}"

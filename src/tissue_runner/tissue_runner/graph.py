@@ -14,6 +14,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
+from tissue_contract.launch import launched_environment
 from tissue_estimator.estimators import METHODS
 from tissue_model.scenarios import SCENARIOS
 
@@ -74,7 +75,7 @@ def run_graph(params: dict[str, Any], output: Path, quiet: bool = False,
     write_params(consistent(params, output), params_file)
     procs: dict[str, subprocess.Popen] = {}
     pumps = []
-    child_env = {**os.environ, **(env or {})}
+    child_env = launched_environment(env)
     try:
         for role in (role for role in NODE_NAMES if role in roles):
             cmd = node_command(role, params_file, namespace)

@@ -9,10 +9,17 @@ from typing import Any
 
 import numpy as np
 
+from tissue_contract.launch import writing
+
 METRICS_FILE = "metrics.json"
 """A run folder's metrics (``write_metrics``)."""
 BAG_FOLDER = "bag"
 """A run folder's bag (rosbag2 folder, MCAP), as the runner records it."""
+EXPERIMENT_FILE = "experiment.json"
+"""A study's record (``tissue-experiment``: settings, runs, exit codes; ``resume``), in the
+folder above its scenarios."""
+RUNNER_LOG = "runner.log"
+"""A study's runners' output (their errors too), in the folder above its scenarios."""
 BAG_KEY = "bag"
 """metrics.json's ``extra`` key of the folder's bag, relative to the run folder (the runner
 writes ``BAG_FOLDER``; a condition read off another's run, ``prefix``, that one's)."""
@@ -88,7 +95,8 @@ def write_metrics(path: Path, info: RunInfo, records: list[EpisodeRecord],
                else ',\n "episode_records": []\n}'))
     path = Path(path)
     tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(text)
+    with writing(tmp):
+        tmp.write_text(text)
     os.replace(tmp, path)
 
 

@@ -13,6 +13,8 @@ from pathlib import Path
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
+from tissue_contract.launch import writing
+
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
 
@@ -47,7 +49,8 @@ class BagRecorder:
     def write(self, topic: str, timestamp_ns: int, data: bytes) -> None:
         if not self._open:
             return
-        self._writer.write(self._connections[topic], int(timestamp_ns), bytes(data))
+        with writing(self.path):
+            self._writer.write(self._connections[topic], int(timestamp_ns), bytes(data))
         self.counts[topic] += 1
 
     def checkpoint(self) -> None:
@@ -57,13 +60,15 @@ class BagRecorder:
             return
         # rosbags' McapWriter (pinned in requirements.txt) keeps the pending chunk in memory.
         storage = self._writer.storage
-        if storage.chunk.bio.tell():  # type: ignore[union-attr]
-            storage.close_chunk()  # type: ignore[union-attr]
-        storage.bio.flush()  # type: ignore[union-attr]
-        if self.sync:
-            os.fsync(storage.bio.fileno())  # type: ignore[union-attr]
+        with writing(self.path):
+            if storage.chunk.bio.tell():  # type: ignore[union-attr]
+                storage.close_chunk()  # type: ignore[union-attr]
+            storage.bio.flush()  # type: ignore[union-attr]
+            if self.sync:
+                os.fsync(storage.bio.fileno())  # type: ignore[union-attr]
 
     def close(self) -> None:
         if self._open:
             self._open = False
-            self._writer.close()
+            with writing(self.path):
+                self._writer.close()

@@ -26,6 +26,7 @@ from typing import TextIO
 import rclpy
 
 from tissue_contract import ros_node
+from tissue_contract.launch import end_with_launcher
 
 from .runner_node import NODE_NAME, RunnerNode
 from .served import SERVE_FLAG, reply_line
@@ -49,6 +50,7 @@ def serve(argv: list[str], requests: TextIO | None = None) -> int:
     replies = os.fdopen(os.dup(1), "w", buffering=1)
     os.dup2(2, 1)  # a stray print goes to the log, never into the replies
     rclpy.init(args=argv)
+    end_with_launcher()
     interrupted = False
     try:
         while True:

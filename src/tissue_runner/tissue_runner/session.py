@@ -19,7 +19,6 @@ replaced for the next condition.
 """
 from __future__ import annotations
 
-import os
 import queue
 import subprocess
 import threading
@@ -28,6 +27,7 @@ from typing import Any
 
 import yaml
 
+from tissue_contract.launch import launched_environment
 from tissue_estimator.estimators import DEFAULT_ROBUST
 from tissue_estimator.fusion import DEFAULT_FUSE_PULLS
 
@@ -98,7 +98,7 @@ class Session:
         logs go to ``folder``)."""
         self.key = session_key(params)
         folder.mkdir(parents=True, exist_ok=True)
-        self._env = {**os.environ, **(env or {})}
+        self._env = launched_environment(env)
         params_file = folder / PARAMS_FILE
         write_params(consistent(params, folder), params_file)
         self._runner: subprocess.Popen | None = None

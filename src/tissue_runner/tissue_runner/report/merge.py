@@ -24,14 +24,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ..metrics import EXPERIMENT_FILE, RUNNER_LOG
 from ..prefix import PREFIX_KEY
 from ..shard import MERGED_KEY, SHARD_KEY
 from .load import read_json
 
-EXPERIMENT_FILE = "experiment.json"
 STUDY_KEYS = ("seed", "episodes", "scenarios", "conditions", "params_sha256")
 """What every shard of one study has alike in its experiment.json."""
-RUN_LOG = "runner.log"
 SESSIONS = "sessions"
 """The session nodes' logs (``tissue_runner.session``), one folder per session."""
 
@@ -175,8 +174,8 @@ def merge_shards(folders: Sequence[Path], output: Path) -> dict[str, Any]:
         for run in s.runs:
             if (s.folder / run).is_dir():  # a run whose graph never started has no folder
                 shutil.copytree(s.folder / run, output / run, copy_function=_link_or_copy)
-        if (s.folder / RUN_LOG).is_file():
-            _link_or_copy(str(s.folder / RUN_LOG), str(output / f"runner-shard{s.index}.log"))
+        if (s.folder / RUNNER_LOG).is_file():
+            _link_or_copy(str(s.folder / RUNNER_LOG), str(output / f"runner-shard{s.index}.log"))
         if (s.folder / SESSIONS).is_dir():  # every shard names its sessions alike
             shutil.copytree(s.folder / SESSIONS, output / SESSIONS / f"shard{s.index}",
                             copy_function=_link_or_copy)

@@ -20,14 +20,19 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from tissue_contract.launch import end_with
+
 from .load import Mapper, load_or_reason, parallel_mapper
 
 NICENESS = 19
 """How much lower than the study the loading process runs."""
 
 
-def lower_priority(niceness: int = NICENESS) -> None:
-    """Run this process (and its autogroup, where the kernel has one) at ``niceness``."""
+def lower_priority(niceness: int = NICENESS, parent: int | None = None) -> None:
+    """Run this process (and its autogroup, where the kernel has one) at ``niceness``; with
+    ``parent``, end when that process dies (a killed experiment would leave it waiting)."""
+    if parent is not None:
+        end_with(parent)
     try:
         os.setsid()  # a session of its own: an autogroup of its own
     except OSError:
@@ -45,7 +50,8 @@ class BackgroundLoader:
     def __init__(self, niceness: int = NICENESS) -> None:
         # spawn, not fork: the experiment runs threads (workers, progress bar) when it forks.
         self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
-                                         initializer=lower_priority, initargs=(niceness,))
+                                         initializer=lower_priority,
+                                         initargs=(niceness, os.getpid()))
         self._futures: dict[Path, Future] = {}
 
     def submit(self, folder: Path) -> None:
