@@ -15,7 +15,8 @@ ENTRY_POINTS = {"tissue_contract": [], "tissue_model": [], "tissue_sim": ["tissu
                 "tissue_estimator": ["tissue-estimator", "tissue-train"],
                 "tissue_planner": ["tissue-planner"],
                 "tissue_runner": ["tissue-runner", "tissue-graph", "tissue-replay", "tissue-experiment",
-                                  "tissue-report"]}
+                                  "tissue-report"],
+                "tissue_foxglove": ["tissue-foxglove"]}
 
 
 def test_colcon_build_installs_every_package(tmp_path: Path):

@@ -14,7 +14,7 @@ from pathlib import Path
 from conftest import REPO
 
 PACKAGES = ("tissue_contract", "tissue_model", "tissue_sim", "tissue_estimator", "tissue_planner",
-            "tissue_runner")
+            "tissue_runner", "tissue_foxglove")
 ROS_MODULE = "tissue_contract.ros_node"
 """The one module of the contract that imports rclpy (the nodes' entry helper)."""
 
@@ -26,6 +26,8 @@ ALLOWED = {
     "tissue_estimator": {"tissue_contract", "tissue_model", "tissue_planner"},
     "tissue_runner": {"tissue_contract", "tissue_model", "tissue_sim", "tissue_estimator",
                       "tissue_planner"},
+    # The Foxglove bridge installs alone next to any graph: the contract, nothing else.
+    "tissue_foxglove": {"tissue_contract"},
 }
 """The project packages each package may import (tissue_estimator's rollouts use the planner)."""
 
