@@ -110,7 +110,7 @@ def _openblas_cores() -> tuple[str, ...]:
 
 def state() -> KernelState:
     """The kernels in force now, read from the loaded libraries (not from the environment)."""
-    from numpy._core._multiarray_umath import __cpu_features__  # type: ignore[import-untyped]
+    from numpy._core._multiarray_umath import __cpu_features__
 
     cores = _openblas_cores()
     numpy_off = tuple(name for name in NUMPY_DISABLED if not __cpu_features__.get(name, False))
