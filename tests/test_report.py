@@ -385,3 +385,17 @@ def test_pulls_are_judged_with_the_runs_own_grasp_tolerance(run: dict, tmp_path:
     assert bag["grasp_tolerance"] == 5.0 and bag["missed_grasps"] == 0
     default = run["summary"]["scenarios"]["paper"]["conditions"]["learned_1step"]["bag"]
     assert default["grasp_tolerance"] == 0.05 and default["missed_grasps"] == 1
+
+
+def test_run_settings_say_which_kernels_the_study_computed_with(tmp_path: Path):
+    run_dir = tmp_path / "kernels"
+    write_synthetic_condition(run_dir / "paper" / "naive_2step", "naive", 2, [0.3, 0.9, 1.0], 0.1, 0)
+    pinned = {"pinned": True, "reason": "", "openblas": ["Haswell"], "numpy_disabled": ["X86_V4"]}
+    for state, words in ((pinned, "| numerical kernels | pinned (OpenBLAS Haswell; numpy without X86_V4) |"),
+                         ({**pinned, "pinned": False, "reason": "TISSUE_NATIVE_KERNELS=1"},
+                          "NOT pinned (TISSUE_NATIVE_KERNELS=1; OpenBLAS Haswell): numbers may differ"),
+                         ({"pinned": True}, "| numerical kernels | n/a (unreadable record) |")):
+        (run_dir / "experiment.json").write_text(json.dumps({"seed": 0, "kernels": state}))
+        summary = report.build_report(run_dir, workers=1)
+        assert summary.settings.kernels == state
+        assert words in (run_dir / "report.md").read_text()

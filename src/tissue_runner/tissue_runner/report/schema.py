@@ -50,6 +50,9 @@ class Settings:
     merged_from: Any = None
     """This run was merged from shards (``report.merge``): per shard its index, count, folder
     name, machine, start, elapsed time, jobs and runs."""
+    kernels: Any = OMITTED
+    """The numerical kernels the study computed with (``tissue_contract.kernels.KernelState``
+    as a dict); not in summary.json where experiment.json has none."""
     first_steps_of: Any = OMITTED
     """``{run: source run}`` of the runs read off a longer twin's first steps
     (``tissue_runner.prefix``); not in summary.json where experiment.json has none."""

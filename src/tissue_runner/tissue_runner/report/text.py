@@ -1,6 +1,8 @@
 """report.md from the summary: tables per scenario, then what the data show (see findings)."""
 from __future__ import annotations
 
+from tissue_contract.kernels import KernelState
+
 from ..metrics import IMPROVABLE_BELOW, SUCCESS_THRESHOLD
 from ..study import (BUDGETS, DEFAULT_CANDIDATES, METHOD_ORDER, REFERENCE_METHOD, STEP_COUNTS,
                      condition_named, main_condition)
@@ -204,6 +206,8 @@ def _settings_section(summary: RunSummary) -> list[str]:
             ["total elapsed", elapsed],
             ["conditions run concurrently", str(st.jobs or "n/a")],
             ["machine", str(st.machine or "n/a")]]
+    if isinstance(st.kernels, dict):
+        rows.append(["numerical kernels", _kernels_text(st.kernels)])
     rows += _shard_rows(st)
     if isinstance(st.first_steps_of, dict) and st.first_steps_of:
         rows.append(["read off a longer twin", f"{len(st.first_steps_of)} conditions: their "
@@ -217,6 +221,14 @@ def _settings_section(summary: RunSummary) -> list[str]:
         rows.append(["non-zero exit codes", ", ".join(f"{k}: {v}" for k, v in failed.items())])
     return (["## Run settings", ""] + fmt.table(["setting", "value"], rows)
             + _latency_table(summary))
+
+
+def _kernels_text(state: dict) -> str:
+    """experiment.json's ``kernels`` in words (``tissue_contract.kernels.KernelState``)."""
+    try:
+        return KernelState(**state).summary()
+    except TypeError:
+        return "n/a (unreadable record)"
 
 
 def _latency_table(summary: RunSummary) -> list[str]:
