@@ -19,6 +19,7 @@ per distinct grasp vertex, not per pull. It equals ``pull_batch`` within float32
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -189,17 +190,25 @@ def patch_responses(relaxation: Relaxation, radius: float = PULL_RADIUS) -> np.n
     return response
 
 
+RelaxFields = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
+"""A relaxation kernel with ``_relax_fields``' contract (fields, free, alpha, steps), in place:
+``_relax_fields`` itself, or one proven bit-identical to it (the planner's compiled one,
+``tissue_planner.fast.relax_fields``)."""
+
+
 def relaxed_offsets(state: np.ndarray, grasp_vertices: np.ndarray, relaxation: Relaxation,
-                    radius: float = PULL_RADIUS) -> np.ndarray:
+                    radius: float = PULL_RADIUS, relax: RelaxFields | None = None) -> np.ndarray:
     """``R_g(state - REFERENCE)`` for each grasp vertex g: (G, 2, ROWS, COLS) float32, planar.
 
-    The part of a pull's result that does not depend on its displacement.
+    The part of a pull's result that does not depend on its displacement. ``relax``: the kernel
+    (default ``_relax_fields``).
     """
     grasp = np.asarray(grasp_vertices, dtype=np.intp).reshape(-1)
     offset = np.moveaxis(np.asarray(state, dtype=DTYPE) - REFERENCE, -1, 0)
     fields = np.broadcast_to(offset, (grasp.size, *offset.shape)).copy()
-    _relax_fields(fields, _free_masks(radius)[grasp], np.full(grasp.size, relaxation.alpha, dtype=DTYPE),
-                  np.full(grasp.size, relaxation.steps))
+    (relax or _relax_fields)(fields, _free_masks(radius)[grasp],
+                             np.full(grasp.size, relaxation.alpha, dtype=DTYPE),
+                             np.full(grasp.size, relaxation.steps))
     return fields
 
 
@@ -213,11 +222,11 @@ class LinearPulls:
     """
 
     def __init__(self, state: np.ndarray, grasp_vertices: np.ndarray, relaxation: Relaxation,
-                 radius: float = PULL_RADIUS) -> None:
+                 radius: float = PULL_RADIUS, relax: RelaxFields | None = None) -> None:
         self.grasp_vertices = np.asarray(grasp_vertices, dtype=np.intp).reshape(-1)
         self._distinct, self._which = np.unique(self.grasp_vertices, return_inverse=True)
         # Positions without the displacement's part, once per distinct grasp vertex.
-        self._bases = relaxed_offsets(state, self._distinct, relaxation, radius)
+        self._bases = relaxed_offsets(state, self._distinct, relaxation, radius, relax)
         self._bases += _REFERENCE_PLANAR
         self._responses = patch_responses(relaxation, radius)
 
@@ -230,6 +239,17 @@ class LinearPulls:
         if not np.array_equal(self._distinct[slot], v):
             return None
         return self._bases[slot]
+
+    def parts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What every state is made of: the bases ``R_g(state - REFERENCE) + REFERENCE``
+        (G, 2, ROWS, COLS) of the distinct grasp vertices, each pull's base (N,) and the patch
+        responses (NUM_VERTICES, ROWS, COLS): pull k's state is ``bases[which[k]] +
+        responses[grasp_vertices[k]] * d_k`` (float32), what ``states`` computes. Read-only
+        views (for a consumer that scores states without making them)."""
+        bases, which = self._bases.view(), self._which.view()
+        bases.setflags(write=False)
+        which.setflags(write=False)
+        return bases, which, self._responses
 
     def states(self, displacements: np.ndarray, index: slice | np.ndarray = slice(None),
                planar: bool = False, out: np.ndarray | None = None) -> np.ndarray:
@@ -252,16 +272,17 @@ def nearest_vertex(state: np.ndarray, point: np.ndarray) -> tuple[int, float]:
 
 
 def relax_held_by(fields: np.ndarray, grasp_vertex: int | np.ndarray, relaxation: Relaxation,
-                  radius: float = PULL_RADIUS) -> np.ndarray:
+                  radius: float = PULL_RADIUS, relax: RelaxFields | None = None) -> np.ndarray:
     """Relax planar displacement fields (B, 2, ROWS, COLS) float32 in place, holding what a pull
     of ``grasp_vertex`` holds: the linear map ``R_g`` of every pull of that vertex (estimators
     push a state's mean and covariance factor through it). ``grasp_vertex``: one vertex for all
-    fields, or (B,) one per field. Returns ``fields``."""
+    fields, or (B,) one per field; ``relax``: the kernel (default ``_relax_fields``). Returns
+    ``fields``."""
     batch = fields.shape[0]
     if np.ndim(grasp_vertex) == 0:
         free = np.broadcast_to(_free_masks(radius)[int(grasp_vertex)], (batch, ROWS, COLS))
     else:
         free = _free_masks(radius)[np.asarray(grasp_vertex, dtype=np.intp).reshape(batch)]
-    _relax_fields(fields, free, np.full(batch, relaxation.alpha, dtype=DTYPE),
-                  np.full(batch, relaxation.steps))
+    (relax or _relax_fields)(fields, free, np.full(batch, relaxation.alpha, dtype=DTYPE),
+                             np.full(batch, relaxation.steps))
     return fields

@@ -49,6 +49,15 @@ Determinism: ``plan(mesh, ...)`` is a pure function of (config, target, its inpu
 generator is seeded by ``config.seed`` and a digest of the float32 mesh; the candidates are its
 first draws and the samples' normals the next, so the ROS graph and an in-process loop that see
 the same estimate plan bit-identical pulls, whatever the call order.
+
+Fast scoring (``fast_scoring``, off by default; node parameter ``fast_scoring``): the same
+plans, bit for bit, from compiled kernels (``tissue_planner.fast``, numba): each predicted
+state's exposure is computed from its parts (a relaxed base plus a displacement times a patch
+response) without the state being made, relaxation and the nearest-vertex search are compiled
+too, and the samples' bases are made one grasp vertex at a time while in cache. About 4x less
+CPU at 1,000 candidates x 64 samples x top 64, 2x at the default budget (BENCHMARKS.md, "Planning
+budgets"); tests/test_planner_fast.py checks the plans against the reference on 800 states at
+three budgets. Inputs that are not finite take the numpy path.
 """
 from __future__ import annotations
 
@@ -64,6 +73,7 @@ from tissue_model.exposure import DEFAULT_RASTER, Raster, exposure_batch_planar
 from tissue_model.grasp import GRASP_TOLERANCE
 from tissue_model.physics import MAX_PULL_DISPLACEMENT, NOMINAL_RELAXATION, LinearPulls, Relaxation
 
+from . import fast
 from .uncertainty import SampledPulls, Samples, draw_samples, miss_flags, sample_meshes
 
 PROPOSALS = ("uniform", "target_weighted")
@@ -123,6 +133,10 @@ class PlannerConfig:
     measured worse than the mean in ``beyond_edge`` (BENCHMARKS.md); expected then = mean."""
     grasp_tolerance: float = GRASP_TOLERANCE
     """The simulator's: a grasp point farther than this from every true vertex grasps nothing."""
+    fast_scoring: bool = False
+    """Score the predicted states with ``tissue_planner.fast``'s compiled kernels (numba): the
+    same plans bit for bit (tests/test_planner_fast.py), 3-4x faster at large budgets. Off by
+    default, so the default planner needs no compiler and no first-call compilation."""
 
     def __post_init__(self) -> None:
         if self.num_candidates < 1:
@@ -147,6 +161,9 @@ class PlannerConfig:
             raise ValueError("need top_k >= 1, num_samples >= 1, miss_samples >= num_samples")
         if not self.risk_aversion >= 0.0 or not self.grasp_tolerance > 0.0:
             raise ValueError("need risk_aversion >= 0 and grasp_tolerance > 0")
+        if self.fast_scoring and not fast.AVAILABLE:
+            raise ValueError("fast_scoring needs numba (pinned in requirements.txt), which is "
+                             "not installed")
 
 
 @dataclass(frozen=True)
@@ -236,9 +253,13 @@ class Planner:
         candidate, then of the ``extra`` planar states (E, 2, ROWS, COLS) if given: (N + 1 + E,).
         The mesh and the extra states ride in the candidates' chunks, which saves separate
         calls' fixed cost (a state's exposure does not depend on its batch)."""
-        pulls = LinearPulls(mesh, grasp_vertices, self.config.relaxation)
+        quick = self._fast(mesh, extra)
+        pulls = LinearPulls(mesh, grasp_vertices, self.config.relaxation,
+                            relax=fast.relax_fields if quick else None)
         disp = np.asarray(displacements, dtype=DTYPE).reshape(-1, 2)
         n = disp.shape[0]
+        if quick:
+            return pulls, self._fast_predict(mesh, pulls, disp, extra)
         # slot 0: the mesh, slot k: candidate k - 1, then the extra states
         slots = n + 1 + (0 if extra is None else extra.shape[0])
         out = np.empty(slots, dtype=np.float64)
@@ -257,6 +278,27 @@ class Planner:
                 fields[begin - start:] = extra[begin - n - 1:stop - n - 1]
             out[start:stop] = exposure_batch_planar(fields, self.target, self.config.raster)
         return pulls, out
+
+    def _fast(self, *arrays: np.ndarray | None) -> bool:
+        """Whether to score with the compiled kernels: configured, and finite inputs (their
+        domain; anything else takes the numpy path)."""
+        return self.config.fast_scoring and fast.finite(*arrays)
+
+    def _fast_predict(self, mesh: np.ndarray, pulls: LinearPulls, disp: np.ndarray,
+                      extra: np.ndarray | None) -> np.ndarray:
+        """``_predict``'s exposures by ``fast.exposures``: the candidates' states from their
+        parts (never made), the mesh and the extra states as they are. The same numbers."""
+        bases, which, responses = pulls.parts()
+        n = disp.shape[0]
+        out = np.empty(n + 1 + (0 if extra is None else extra.shape[0]), dtype=np.float64)
+        plain = np.moveaxis(mesh, -1, 0)[None]
+        if extra is not None:
+            plain = np.concatenate([plain, np.asarray(extra, dtype=DTYPE)])
+        as_is = fast.exposures(plain, self.target, self.config.raster)
+        out[0], out[n + 1:] = as_is[0], as_is[1:]
+        out[1:n + 1] = fast.exposures(bases, self.target, self.config.raster, which, responses,
+                                      pulls.grasp_vertices, disp)
+        return out
 
     @single_blas_thread
     def plan(self, mesh: np.ndarray, covariance: np.ndarray | None = None,
@@ -333,7 +375,8 @@ class Planner:
             top_miss = self._miss_probabilities(mesh, grasp[top], few, covariance, modes)
             top_p = top_miss.mean(axis=1)
         pulls = SampledPulls(mesh, modes, eps, self.target, cfg.relaxation, cfg.raster,
-                             cfg.grasp_nearest, linear=linear, current=exposures[n + 1:])
+                             cfg.grasp_nearest, linear=linear, current=exposures[n + 1:],
+                             fast_scoring=self._fast(mesh, modes))
         gains = pulls.gains(grasp[top], disp[top], top_miss)
         score = gains.mean(axis=1) - cfg.risk_aversion * gains.std(axis=1)
         k = int(np.argmax(score))

@@ -85,7 +85,10 @@ class PlannerNode(Node):
                             "expected without modes: discount a pull's gain by its miss "
                             "probability (else the mean's objective)"),
             grasp_tolerance=p("grasp_tolerance", defaults.grasp_tolerance,
-                              "the simulator's grasp tolerance (sheet units)"))
+                              "the simulator's grasp tolerance (sheet units)"),
+            fast_scoring=p("fast_scoring", defaults.fast_scoring,
+                           "score pulls with compiled kernels (numba): the same plans, faster "
+                           "at large budgets"))
         self.frame_id = p("frame_id", topics.FRAME_ID, "frame of the published pull commands")
         self.plan_final = p("plan_final", False,
                             "also plan on an observation announced final (its pull is not applied)")

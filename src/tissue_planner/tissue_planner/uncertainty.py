@@ -39,6 +39,8 @@ from tissue_contract.target import Target
 from tissue_model.exposure import Raster, exposure_batch_planar
 from tissue_model.physics import LinearPulls, Relaxation, patch_responses, relax_held_by
 
+from . import fast
+
 MISS_WINDOW = 3
 """Grid steps around the grasp vertex searched for a vertex within the grasp tolerance."""
 
@@ -160,19 +162,31 @@ class SampledPulls:
 
     def __init__(self, mesh: np.ndarray, modes: np.ndarray, eps: np.ndarray, target: Target,
                  relaxation: Relaxation, raster: Raster, nearest: bool = False,
-                 linear: LinearPulls | None = None, current: np.ndarray | None = None) -> None:
+                 linear: LinearPulls | None = None, current: np.ndarray | None = None,
+                 fast_scoring: bool = False) -> None:
         self.mesh, self.modes = mesh, modes
         self.eps = np.asarray(eps, dtype=DTYPE)
         self.target, self.relaxation, self.raster, self.nearest = target, relaxation, raster, nearest
+        self.fast_scoring = fast_scoring
+        """Score with ``tissue_planner.fast``'s kernels (the same numbers, no states made)."""
         self.sampled = sample_meshes(mesh, modes, self.eps)  # (S, 2, ROWS, COLS)
-        self.current = (exposure_batch_planar(self.sampled, target, raster) if current is None
-                        else np.asarray(current, dtype=np.float64))
+        if current is not None:
+            self.current = np.asarray(current, dtype=np.float64)
+        elif fast_scoring:
+            self.current = fast.exposures(self.sampled, target, raster)
+        else:
+            self.current = exposure_batch_planar(self.sampled, target, raster)
         self._linear = linear
         self._bases: dict[int, np.ndarray] = {}
+        self._parts: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        """fast_scoring: per vertex its relaxed modes (r, 2, ROWS, COLS) and relaxed mean, of
+        which ``_block`` makes its bases when they are scored (so they stay in cache)."""
 
     def _relaxed(self, vertices: np.ndarray) -> None:
-        """Cache ``R_g(x_s - REF) + REF`` (S, 2, ROWS, COLS) for the vertices not seen yet."""
-        new = np.array([v for v in vertices if int(v) not in self._bases], dtype=np.intp)
+        """Cache ``R_g(x_s - REF) + REF`` (S, 2, ROWS, COLS) for the vertices not seen yet (with
+        ``fast_scoring`` their parts: ``_block`` makes them with the same operations)."""
+        known = self._parts if self.fast_scoring else self._bases
+        new = np.array([v for v in vertices if int(v) not in known], dtype=np.intp)
         if new.size == 0:
             return
         rank, count = self.modes.shape[0], self.eps.shape[0]
@@ -185,12 +199,26 @@ class SampledPulls:
             fields[:, 0] = np.moveaxis(self.mesh, -1, 0) - _REFERENCE_PLANAR
         fields[:, first:] = np.moveaxis(self.modes, -1, 1)
         relax_held_by(fields.reshape(-1, 2, ROWS, COLS), np.repeat(new, rank + first),
-                      self.relaxation)
+                      self.relaxation, relax=fast.relax_fields if self.fast_scoring else None)
+        mean = fields[:, 0] + _REFERENCE_PLANAR if means is None else means
+        if self.fast_scoring:
+            for slot, v in enumerate(new):
+                self._parts[int(v)] = (fields[slot, first:], mean[slot])
+            return
         bases = np.matmul(self.eps, fields[:, first:].reshape(new.size, rank, -1))  # (G, S, 2RC)
         bases = bases.reshape(new.size, count, 2, ROWS, COLS)
-        bases += (fields[:, 0] + _REFERENCE_PLANAR if means is None else means)[:, None]
+        bases += mean[:, None]
         for v, b in zip(new, bases):
             self._bases[int(v)] = b
+
+    def _block(self, vertex: int) -> np.ndarray:
+        """fast_scoring: vertex's bases (S, 2, ROWS, COLS), as ``_relaxed`` makes them: the
+        same matrix product (one vertex's slice of the batched one) and the same sum."""
+        modes, mean = self._parts[vertex]
+        block = np.matmul(self.eps, modes.reshape(modes.shape[0], -1))
+        block = block.reshape(self.eps.shape[0], 2, ROWS, COLS)
+        block += mean
+        return block
 
     def gains(self, grasp: np.ndarray, disp: np.ndarray, miss: np.ndarray) -> np.ndarray:
         """(K, S): see ``sample_gains``."""
@@ -203,6 +231,8 @@ class SampledPulls:
         grasp = np.asarray(grasp, dtype=np.intp)
         count = self.eps.shape[0]
         self._relaxed(np.unique(grasp))
+        if self.fast_scoring:
+            return self._fast_gains_and_exposures(grasp, disp, miss, extra)
         more = 0 if extra is None else extra.shape[0]
         everything = np.empty((grasp.size * count + more, 2, ROWS, COLS), dtype=DTYPE)
         states = everything[:grasp.size * count].reshape(grasp.size, count, 2, ROWS, COLS)
@@ -227,3 +257,31 @@ class SampledPulls:
         predicted = exposures[:grasp.size * count].reshape(grasp.size, count)
         return (np.where(miss, 0.0, predicted - self.current[None, :]),
                 exposures[grasp.size * count:])
+
+    def _fast_gains_and_exposures(self, grasp: np.ndarray, disp: np.ndarray, miss: np.ndarray,
+                                  extra: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """``gains_and_exposures`` by ``tissue_planner.fast``: each (pull, sample) state is
+        ``base + response[u] * d`` (u the grasp vertex, or with ``nearest`` the sample's vertex
+        nearest the grasp point: for u = g that is the grasp's own response), its exposure
+        computed from those parts without the state being made. The same numbers, bit for bit."""
+        count = self.eps.shape[0]
+        if self.nearest:
+            point = np.asarray(self.mesh, dtype=DTYPE).reshape(NUM_VERTICES, 2)[grasp]  # (K, 2)
+            patch = fast.nearest_patches(self.sampled.reshape(count, 2, NUM_VERTICES), point,
+                                         window_indices(grasp, NEAREST_WINDOW))  # (K, S)
+        else:
+            patch = np.broadcast_to(grasp[:, None], (grasp.size, count))
+        d = np.asarray(disp, dtype=DTYPE).reshape(-1, 2)
+        response = patch_responses(self.relaxation)
+        predicted = np.empty((grasp.size, count))
+        # One grasp vertex at a time: its bases (S states, 460 kB at 64 samples) are made and
+        # scored while in cache.
+        for v in np.unique(grasp):
+            rows = np.flatnonzero(grasp == v)
+            predicted[rows] = fast.exposures(
+                self._block(int(v)), self.target, self.raster, np.tile(np.arange(count), rows.size),
+                response, patch[rows].reshape(-1), np.repeat(d[rows], count, axis=0)
+            ).reshape(rows.size, count)
+        extra_exposures = (np.empty(0) if extra is None
+                           else fast.exposures(extra, self.target, self.raster))
+        return np.where(miss, 0.0, predicted - self.current[None, :]), extra_exposures
