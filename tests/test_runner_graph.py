@@ -176,12 +176,18 @@ def test_markers_are_published_while_a_viewer_subscribes(client, tmp_path):
     subscriber (a viewer such as Foxglove): every step once the runner has discovered it. The
     first episodes may run before it has (a new participant's discovery takes up to 3 s now and
     then), so the graph runs until ten steps were drawn and is then stopped with Ctrl-C."""
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from visualization_msgs.msg import MarkerArray
 
-    from tissue_contract import qos, topics
+    from tissue_contract import topics
 
     markers: list = []
-    client.node.create_subscription(MarkerArray, topics.MARKERS_TOPIC, markers.append, qos.reliable())
+    # A history deep enough for a test process on a loaded machine: with the contract's keep
+    # last 10, a reader that falls ten arrays (157 kB each, 25 a second) behind loses the
+    # oldest, as this test did twice on a machine with load 5.
+    deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000,
+                      reliability=ReliabilityPolicy.RELIABLE)
+    client.node.create_subscription(MarkerArray, topics.MARKERS_TOPIC, markers.append, deep)
     cmd = [executable("tissue-graph"), "--episodes", "2000", "--steps", "1", "--method",
            "gaussian", "--output", str(tmp_path / "run"), "--quiet"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
