@@ -12,7 +12,7 @@ from sensor_msgs.msg import PointCloud2
 from tissue_contract.codecs import decode_mesh, encode_mesh, ns_to_stamp
 from tissue_contract.grid import REFERENCE
 from tissue_model.scenarios import get_scenario
-from tissue_runner.markers import step_markers
+from tissue_runner.markers import MarkerEncoder, step_markers
 from tissue_runner.metrics import EpisodeRecord, RunInfo, load_metrics, summarise, write_metrics
 from tissue_runner.params import consistent, load_params
 from tissue_runner.recorder import TYPESTORE, BagRecorder
@@ -61,6 +61,33 @@ def test_markers_layout():
     assert by_ns["mesh_estimate"].action == by_ns["mesh_estimate"].DELETE
     assert len(by_ns["target"].points) == 5 and by_ns["pull"].points[1].y == pytest.approx(1.0)
     assert all(m.header.frame_id == "tissue" for m in arr.markers)
+
+
+@pytest.mark.parametrize("scenario", ["paper", "beyond_edge"])
+def test_marker_encoder_writes_step_markers_bytes(scenario):
+    """The raw-publish fast path decodes to the message it stands for, field for field, in every
+    layout (parts present or deleted), for float32 and float64 meshes, odd values and stamps.
+    (Not the bytes: rclpy's serializer leaves CDR padding bytes as it finds them.)"""
+    from builtin_interfaces.msg import Time
+    from visualization_msgs.msg import MarkerArray
+
+    target = get_scenario(scenario).target
+    encoder = MarkerEncoder("tissue")
+    rng = np.random.default_rng(3)
+    for trial in range(24):
+        true = (REFERENCE + rng.normal(0, 0.05, REFERENCE.shape)).astype(np.float32)
+        estimate = REFERENCE + rng.normal(0, 0.05, REFERENCE.shape)  # float64
+        if trial == 7:
+            estimate[3, 4] = [1e300, -0.0]
+        pull = (rng.normal(size=2), rng.normal(size=2).astype(np.float32))
+        parts = [p if (trial >> k) & 1 else None for k, p in enumerate((true, estimate, pull))]
+        stamp = Time(sec=int(rng.integers(-2**31, 2**31)), nanosec=int(rng.integers(0, 10**9)))
+        got = deserialize_message(encoder.encode(stamp, target, *parts), MarkerArray)
+        # What a subscriber of the message gets (its float32 colours as float32).
+        sent = deserialize_message(serialize_message(step_markers(stamp, "tissue", target, *parts)),
+                                   MarkerArray)
+        assert got == sent, f"layout {trial % 8}"
+    assert len(encoder._templates) == 8
 
 
 def test_graph_params_agree_across_nodes(tmp_path: Path):

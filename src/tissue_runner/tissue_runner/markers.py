@@ -3,11 +3,20 @@
 Layout (namespace, id 0 each, frame ``tissue``): ``target`` LINE_STRIP (green),
 ``mesh_true`` LINE_LIST of the grid's edges (grey), ``mesh_estimate`` LINE_LIST (orange),
 ``pull`` ARROW from grasp to release (red). No rclpy here.
+
+``step_markers`` builds the message (the reference); ``MarkerEncoder`` writes the same CDR
+bytes for a raw publish without building its 7,000 ``Point`` messages (13 ms, plus 4 ms to
+serialize them, of every step a viewer watches): per layout (which parts are present) it keeps
+one serialized template and overwrites its stamps and point coordinates in place.
+tests/test_runner_units.py checks the bytes against ``serialize_message(step_markers(...))``.
 """
 from __future__ import annotations
 
+import struct
+
 import numpy as np
 from builtin_interfaces.msg import Time
+from rclpy.serialization import serialize_message
 from geometry_msgs.msg import Point
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
@@ -70,15 +79,88 @@ def step_markers(stamp: Time, frame_id: str, target: Target, true_mesh: np.ndarr
     return MarkerArray(markers=markers)
 
 
+def _point_block(xy: np.ndarray, edges: bool) -> bytes:
+    """CDR of ``_points``' Point sequence (x, y, z float64 each, z 0) without its length: the
+    mesh's edge endpoints (``edges``) or the points as they are."""
+    xy = np.asarray(xy).reshape(-1, 2)
+    if edges:
+        xy = xy[_EDGE_ENDPOINTS]
+    block = np.zeros((xy.shape[0], 3), dtype="<f8")
+    block[:, :2] = xy
+    return block.tobytes()
+
+
+_SENTINEL = Time(sec=0x5EADBEEF, nanosec=0x3ADC0FFE)
+"""The templates' stamp, found and overwritten in each marker's header."""
+
+
+class MarkerEncoder:
+    """``serialize_message(step_markers(...))`` for one frame, fast (the same message)."""
+
+    def __init__(self, frame_id: str) -> None:
+        self.frame_id = frame_id
+        self._templates: dict[tuple[Target, tuple[bool, ...]],
+                              tuple[bytes, list[int], list[int]]] = {}
+
+    def encode(self, stamp: Time, target: Target, true_mesh: np.ndarray | None,
+               estimate: np.ndarray | None, pull: tuple[np.ndarray, np.ndarray] | None) -> bytes:
+        """The CDR of ``step_markers(stamp, frame_id, target, true_mesh, estimate, pull)``."""
+        parts = (true_mesh, estimate, None if pull is None else np.stack(pull))
+        key = (target, tuple(part is not None for part in parts))
+        if key not in self._templates:
+            self._templates[key] = self._template(*key)
+        template, point_offsets, stamp_offsets = self._templates[key]
+        out = bytearray(template)
+        for k, part in enumerate(parts):
+            if part is not None:
+                block = _point_block(part, edges=k < 2)
+                out[point_offsets[k]:point_offsets[k] + len(block)] = block
+        when = struct.pack("<iI", stamp.sec, stamp.nanosec)
+        for offset in stamp_offsets:
+            out[offset:offset + 8] = when
+        return bytes(out)
+
+    def _template(self, target: Target,
+                  layout: tuple[bool, ...]) -> tuple[bytes, list[int], list[int]]:
+        """A layout's CDR with distinct sentinel points; where each part's points and each
+        stamp lie in it (every sentinel found exactly once, each stamp once per marker)."""
+        count = ROWS * COLS
+        sentinels = [1e3 + np.arange(2 * count, dtype=np.float64).reshape(ROWS, COLS, 2) * k
+                     for k in (0.5, 0.75)] + [np.array([[-7.5, -8.5], [-9.5, -10.5]])]
+        parts = [s if present else None for s, present in zip(sentinels, layout)]
+        pull = None if parts[2] is None else (parts[2][0], parts[2][1])
+        blob = serialize_message(step_markers(_SENTINEL, self.frame_id, target, parts[0],
+                                              parts[1], pull))
+        if blob[:2] != b"\x00\x01":
+            raise RuntimeError("marker template: not little-endian CDR")
+        offsets = [-1, -1, -1]
+        for k, part in enumerate(parts):
+            if part is not None:
+                block = _point_block(part, edges=k < 2)
+                offsets[k] = blob.find(block)
+                if offsets[k] < 0 or blob.find(block, offsets[k] + 1) >= 0:
+                    raise RuntimeError("marker template: the points are not where expected")
+        mark = struct.pack("<iI", _SENTINEL.sec, _SENTINEL.nanosec)
+        stamps, at = [], blob.find(mark)
+        while at >= 0:
+            stamps.append(at)
+            at = blob.find(mark, at + 1)
+        if len(stamps) != 4:
+            raise RuntimeError(f"marker template: {len(stamps)} stamps where 4 markers are")
+        return blob, offsets, stamps
+
+
 class MarkerReplay:
     """The runner's markers regenerated from a replay: feed every replayed message to ``add``,
-    which returns the step's markers after its pull command (once the target is known)."""
+    which returns the step's markers (their CDR) after its pull command (once the target is
+    known)."""
 
     def __init__(self, frame_id: str) -> None:
         self.frame_id = frame_id
         self.log = StepLog()
+        self._encoder = MarkerEncoder(frame_id)
 
-    def add(self, topic: str, msg: object) -> MarkerArray | None:
+    def add(self, topic: str, msg: object) -> bytes | None:
         try:
             self.log.add(topic, msg)
         except MessageError:
@@ -87,5 +169,5 @@ class MarkerReplay:
             return None
         stamp = stamp_to_ns(msg.header.stamp)  # type: ignore[attr-defined]
         log = self.log
-        return step_markers(ns_to_stamp(stamp), self.frame_id, log.target, log.true.get(stamp),
-                            log.estimates.get(stamp), log.pulls.get(stamp))
+        return self._encoder.encode(ns_to_stamp(stamp), log.target, log.true.get(stamp),
+                                    log.estimates.get(stamp), log.pulls.get(stamp))

@@ -44,7 +44,7 @@ from tissue_contract.throttle import ThrottledWarnings
 from .episode import EpisodeMachine, Expected, GraphConflict, Silence
 from .intake import EstimateRecording, Intake
 from .loop import ON_FAILURE, FailurePolicy, exit_status, run_episodes
-from .markers import step_markers
+from .markers import MarkerEncoder
 from .metrics import BAG_FOLDER, BAG_KEY, METRICS_FILE, RunInfo
 from .params import parse_node_parameter
 from .precision import DEFAULT_COVARIANCE_BITS, DEFAULT_POSITION_BITS, FLOAT32_MANTISSA_BITS
@@ -190,6 +190,7 @@ class RunnerNode(Node):
         # Bags and messages name topics as they resolve here (e.g. /left_arm/tissue/mesh_true).
         self._resolved = {topic: sub.topic_name for topic, sub in self._subs.items()}
         self._resolved[topics.MARKERS_TOPIC] = self._markers.topic_name
+        self._marker_encoder = MarkerEncoder(topics.FRAME_ID)
         self.recorder = BagRecorder(self.output / BAG_FOLDER,
                                     {self._resolved[t]: _type_name(c)
                                      for t, (c, _) in subscribed.items()},
@@ -351,14 +352,14 @@ class RunnerNode(Node):
         return machine
 
     def _publish_markers(self, stamp: int) -> None:
-        # Building them costs more than the rest of a step: only for a viewer (or the bag).
+        # 168 kB a step, sent and read by every subscriber: only for a viewer (or the bag).
         if self._markers.get_subscription_count() <= int(self.record_markers):
             return
         log = self.steplog
         assert log.target is not None
-        self._markers.publish(step_markers(ns_to_stamp(stamp), topics.FRAME_ID, log.target,
-                                           log.true.get(stamp), log.estimates.get(stamp),
-                                           log.pulls.get(stamp)))
+        self._markers.publish(self._marker_encoder.encode(
+            ns_to_stamp(stamp), log.target, log.true.get(stamp), log.estimates.get(stamp),
+            log.pulls.get(stamp)))
 
     def run(self) -> int:
         """Run all episodes; returns the process exit code (0: every episode completed)."""
