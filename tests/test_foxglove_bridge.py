@@ -91,7 +91,8 @@ def live(tmp_path_factory):
                 os.killpg(graph.pid, signal.SIGKILL)
                 graph.wait()
         log.close()
-        bridge.stop()
+        # Ctrl-C ends it cleanly (stop() kills it after 10 s: -9) with clients connected.
+        assert bridge.stop() == 0
 
 
 def bridge_endpoints(client, kind: str) -> set[str]:

@@ -16,7 +16,7 @@ import rclpy
 import rclpy.logging
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.node import Node
 
 from . import kernels
@@ -44,7 +44,8 @@ class Interrupted(Exception):
 STARTUP_ERRORS = (ValueError, FileNotFoundError, FileExistsError, ParameterException)
 """What a node's constructor raises for bad parameters or files: one FATAL line, exit 1."""
 def spin_node(make_node: Callable[[], N], args: list[str] | None = None, *,
-              name: str | None = None, run: Callable[[N], int] | None = None) -> NoReturn:
+              name: str | None = None, run: Callable[[N], int] | None = None,
+              executor: Callable[[], Executor] | None = None) -> NoReturn:
     """Run one node in its own process and exit with its status (``run_node``); always clean
     up."""
     # rclpy.init's own handlers turn SIGINT and SIGTERM into a context shutdown that wakes the
@@ -52,7 +53,7 @@ def spin_node(make_node: Callable[[], N], args: list[str] | None = None, *,
     rclpy.init(args=args)
     end_with_launcher()
     try:
-        code = run_node(make_node, name=name, run=run)
+        code = run_node(make_node, name=name, run=run, executor=executor)
     finally:
         rclpy.try_shutdown()
     sys.exit(code)
@@ -66,12 +67,14 @@ def _log_kernels(node: Node) -> None:
 
 
 def run_node(make_node: Callable[[], N], *, name: str | None = None,
-             run: Callable[[N], int] | None = None) -> int:
+             run: Callable[[N], int] | None = None,
+             executor: Callable[[], Executor] | None = None) -> int:
     """Make one node in the initialised default context, drive it, destroy it; its status.
 
     Without ``run`` the node is spun until Ctrl-C, SIGTERM or shutdown (0: that is how a
     serving node ends). With ``run``, ``run(node)`` drives it and returns the status; a signal
-    ends it with 130. A start-up error (``STARTUP_ERRORS`` from ``make_node``) is one FATAL log
+    ends it with 130. ``executor``: makes the executor that spins it (default rclpy's
+    single-threaded one). A start-up error (``STARTUP_ERRORS`` from ``make_node``) is one FATAL log
     line of logger ``name`` (the node's name; default the factory's) and status 1, never a
     traceback. A failed write while it runs (``OSError``: a full disk) is one FATAL line and
     ``IO_ERROR``. Any other exception propagates while rclpy is still up.
@@ -89,7 +92,7 @@ def run_node(make_node: Callable[[], N], *, name: str | None = None,
             _log_kernels(node)
             try:
                 if run is None:
-                    rclpy.spin(node)
+                    _spin(node, executor)
                 else:
                     code = run(node)
             except OSError as err:
@@ -108,6 +111,18 @@ def run_node(make_node: Callable[[], N], *, name: str | None = None,
             except OSError as err:
                 code = _io_error(node, err)
     return code
+
+
+def _spin(node: Node, executor: Callable[[], Executor] | None) -> None:
+    if executor is None:
+        rclpy.spin(node)
+        return
+    # Not rclpy.spin: its spin_once without a timeout can wait past a signal (rclpy's
+    # EventsExecutor does: a Ctrl-C waited forever); a bounded wait sees the shutdown.
+    spinner = executor()
+    spinner.add_node(node)
+    while rclpy.ok():
+        spinner.spin_once(timeout_sec=0.1)
 
 
 def _io_error(node: Node, err: OSError) -> int:

@@ -9,8 +9,11 @@ has no subscription in the graph, and the runner draws ``tissue/markers`` only w
 watches them.
 
 Threads: the SDK calls the listener from its own threads; the listener only records the change
-(``demand.Demand``) and triggers a guard condition, and the node's executor creates and destroys
-the subscriptions. A client never waits on the graph and the graph never waits on a client: the
+(``demand.Demand``) and sets a flag, and a timer of the node's executor (every
+``RECONCILE_PERIOD``) creates and destroys the subscriptions. The executor is rclpy's
+``EventsExecutor`` (its per-message cost in C++: a third of the bridge's CPU with the default
+executor's, BENCHMARKS.md "Watching in Foxglove"), which takes no guard conditions, hence the
+flag and the timer. A client never waits on the graph and the graph never waits on a client: the
 SDK queues at most ``backlog`` messages per client and drops the oldest beyond that (docs/foxglove.md).
 The bridge publishes nothing into the graph unless ``client_publish`` is true, and then only on
 the contract's topics of its namespace, as CDR of their own type.
@@ -18,7 +21,6 @@ the contract's topics of its namespace, as CDR of their own type.
 from __future__ import annotations
 
 import importlib
-import os
 import threading
 from dataclasses import dataclass
 from functools import partial
@@ -26,6 +28,7 @@ from typing import Any
 
 import foxglove
 import rclpy.logging
+from rclpy.experimental import EventsExecutor
 from foxglove.websocket import Capability, ChannelView, Client, ClientChannel
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.node import Node
@@ -46,23 +49,10 @@ DEFAULT_ADDRESS = "127.0.0.1"
 DEFAULT_BACKLOG = 128
 """Messages queued per client (the SDK's ``message_backlog_size``, its default is 1024): with the
 largest message, a step's markers (168 kB), at most 22 MB per client; 16 steps of every topic."""
-DEFAULT_NICE = 10
-"""How much lower than the graph's nodes the bridge runs (Linux niceness, added to every thread):
-on a busy machine a viewer lags, dropping its oldest messages, rather than slowing the loop."""
+RECONCILE_PERIOD = 0.05
+"""Seconds between two looks at what the clients asked for: how soon a subscription follows."""
 REPORT_PERIOD = 30.0
 """Seconds between two traffic summaries in the log (only while something was forwarded)."""
-
-
-def lower_priority(increment: int) -> int:
-    """Add ``increment`` to the niceness of every thread of this process (threads started later
-    inherit it from the one that starts them); the main thread's new niceness."""
-    for tid in os.listdir("/proc/self/task"):
-        try:
-            current = os.getpriority(os.PRIO_PROCESS, int(tid))
-            os.setpriority(os.PRIO_PROCESS, int(tid), min(19, current + increment))
-        except (ProcessLookupError, PermissionError):
-            pass  # a thread that ended meanwhile
-    return os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
 
 
 def message_class(msgtype: str) -> type:
@@ -125,9 +115,6 @@ class FoxgloveBridge(Node):
         backlog = p("backlog", DEFAULT_BACKLOG,
                     "messages queued per client before the oldest are dropped (a slow client "
                     "lags; the graph does not wait for it)")
-        nice = p("nice", DEFAULT_NICE,
-                 "niceness added to the bridge's threads (0: none): under load the viewer lags, "
-                 "not the graph")
         self.client_publish = p("client_publish", False,
                                 "let Foxglove clients publish CDR onto the contract's topics of this "
                                 "namespace (default false: client advertisements are refused)")
@@ -137,9 +124,6 @@ class FoxgloveBridge(Node):
             raise ValueError(f"backlog must be an integer >= 1, got {backlog!r}")
         if not isinstance(address, str) or not address:
             raise ValueError(f"address must be a host address such as 127.0.0.1, got {address!r}")
-        if not isinstance(nice, int) or not 0 <= nice <= 19:
-            raise ValueError(f"nice must be an integer in [0, 19], got {nice!r}")
-        niceness = lower_priority(nice) if nice else None
         log = self.get_logger()
         self._warnings = ThrottledWarnings(log.warn)
         self._bridge_lock = threading.Lock()
@@ -158,7 +142,8 @@ class FoxgloveBridge(Node):
         # client_publish: (client, client channel) -> the topic it publishes on; topic -> publisher
         self._client_channels: dict[tuple[int, int], Served] = {}
         self._client_publishers: dict[str, Publisher] = {}
-        self._wake = self.create_guard_condition(self._reconcile)
+        self._changed = threading.Event()
+        self.create_timer(RECONCILE_PERIOD, self._reconcile_if_changed)
         self.notices = SdkNotices.install(log.info, log.warn)
         foxglove.set_log_level("INFO")
         try:
@@ -173,8 +158,7 @@ class FoxgloveBridge(Node):
         self.create_timer(REPORT_PERIOD, self._report)
         log.info(f"serving the graph of namespace {self.get_namespace()} on "
                  f"ws://{address}:{self.server.port} ({len(self.served)} channels, cdr/ros2msg; "
-                 f"client publishing {'on' if self.client_publish else 'off'}; backlog {backlog}; "
-                 f"niceness {niceness})")
+                 f"client publishing {'on' if self.client_publish else 'off'}; backlog {backlog})")
 
     # --- SDK threads: record, wake the executor -------------------------------------------------
     def watch(self, client: int, channel: int, subscribed: bool) -> None:
@@ -187,7 +171,7 @@ class FoxgloveBridge(Node):
                 served.resubscribe = True  # DDS hands the latched message to a new reader only
         else:
             self._demand.unsubscribe(client, channel)
-        self._wake.trigger()
+        self._changed.set()
 
     def client_advertised(self, client: int, channel: ClientChannel) -> None:
         # The SDK refuses an advertisement itself (an error status to the client) without
@@ -201,12 +185,12 @@ class FoxgloveBridge(Node):
             return
         with self._bridge_lock:
             self._client_channels[(client, channel.id)] = served
-        self._wake.trigger()
+        self._changed.set()
 
     def client_unadvertised(self, client: int, channel_id: int) -> None:
         with self._bridge_lock:
             self._client_channels.pop((client, channel_id), None)
-        self._wake.trigger()
+        self._changed.set()
 
     def client_message(self, client: int, channel_id: int, data: bytes) -> None:
         with self._bridge_lock:
@@ -229,6 +213,11 @@ class FoxgloveBridge(Node):
             traffic.add(topic, len(data))
 
         return forward
+
+    def _reconcile_if_changed(self) -> None:
+        if self._changed.is_set():
+            self._changed.clear()  # before: a change made meanwhile gets a pass of its own
+            self._reconcile()
 
     def _reconcile(self) -> None:
         """Make the subscriptions (and client publishers) match what the clients ask for."""
@@ -283,7 +272,7 @@ class FoxgloveBridge(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    ros_node.spin_node(FoxgloveBridge, args, name=NODE_NAME)
+    ros_node.spin_node(FoxgloveBridge, args, name=NODE_NAME, executor=EventsExecutor)
 
 
 if __name__ == "__main__":
