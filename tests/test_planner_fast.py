@@ -31,7 +31,7 @@ from tissue_model.exposure import Raster, exposure_batch_pixelwise, exposure_bat
 from tissue_model.observation import observe
 from tissue_model.physics import NOMINAL_RELAXATION, LinearPulls, patch_responses, pull, pull_batch
 from tissue_model.scenarios import SCENARIOS, get_scenario, make_episode, observation_rng, sample_states
-from tissue_planner import fast
+from tissue_planner import fast, fast_pulls
 from tissue_planner.planner import Plan, Planner, PlannerConfig
 from tissue_planner.uncertainty import NEAREST_WINDOW, window_indices
 
@@ -131,7 +131,7 @@ def test_nearest_patches_equal_the_numpy_search():
     pos = flat[:, :, win]
     d2 = (pos[:, 0] - point[:, 0, None]) ** 2 + (pos[:, 1] - point[:, 1, None]) ** 2
     expected = np.take_along_axis(win, d2.argmin(-1).T, axis=1)
-    np.testing.assert_array_equal(fast.nearest_patches(flat, point, win), expected)
+    np.testing.assert_array_equal(fast_pulls.nearest_patches(flat, point, win), expected)
 
 
 # --- whole plans ----------------------------------------------------------------------------

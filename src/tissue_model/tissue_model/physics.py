@@ -193,7 +193,7 @@ def patch_responses(relaxation: Relaxation, radius: float = PULL_RADIUS) -> np.n
 RelaxFields = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
 """A relaxation kernel with ``_relax_fields``' contract (fields, free, alpha, steps), in place:
 ``_relax_fields`` itself, or one proven bit-identical to it (the planner's compiled one,
-``tissue_planner.fast.relax_fields``)."""
+``tissue_planner.fast_pulls.relax_fields``)."""
 
 
 def relaxed_offsets(state: np.ndarray, grasp_vertices: np.ndarray, relaxation: Relaxation,

@@ -17,10 +17,11 @@ multiply-add without ``fastmath``), and rasterises it at once.
   reference predicate where an end lies within ``_NEAR`` of a pixel centre. A column's coverage
   is the OR of its triangles' masks, which is what the numpy path's sum-then-fix-overlaps
   computes. Rasters of more than 64 rows take the numpy reference.
-- ``nearest_patches`` is ``SampledPulls``' nearest-vertex search (the sample's vertex nearest the
-  grasp point within a window; float32 squared distances, the first minimum).
+- ``tissue_planner.fast_pulls`` holds the two other kernels: ``SampledPulls``' nearest-vertex
+  search (float32 squared distances, the first minimum) and the relaxation
+  (``physics._relax_fields``, the same float32 operations in the same order).
 
-Relaxation, the samples' mode sums (``eps @ R_g(modes)``, a BLAS product) and the miss flags stay
+The samples' mode sums (``eps @ R_g(modes)``, a BLAS product) and the miss flags stay
 the numpy path's own calls, so their bits are the same by construction. The tests check the
 kernels against the numpy path and the reference on adversarial states, and whole plans against
 the reference planner on 800 benchmark states at three budgets (tests/test_planner_fast.py).
@@ -41,7 +42,6 @@ from tissue_contract.grid import COLS, DTYPE, ROWS
 from tissue_contract.target import Target
 from tissue_model import exposure as _exposure
 from tissue_model.exposure import Raster
-from tissue_model.physics import _INV_NEIGHBOURS
 
 try:
     import numba
@@ -64,7 +64,7 @@ _SHAPE_DJ = np.ascontiguousarray(_exposure._SHAPE_DJ, dtype=np.int64)
 assert _SHAPE_DI.shape == (2, 3) and _SHAPE_DJ.shape == (2, 3)
 
 
-def _jit(fn: Any) -> Any:
+def jit(fn: Any) -> Any:
     if numba is None:
         return fn
     return numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")(fn)
@@ -78,7 +78,7 @@ _H01 = np.uint64(0x0101010101010101)
 _U1, _U2, _U4, _U56, _U64 = (np.uint64(k) for k in (1, 2, 4, 56, 64))
 
 
-@_jit
+@jit
 def _popcount(x):
     x = x - ((x >> _U1) & _M1)
     x = (x & _M2) + ((x >> _U2) & _M2)
@@ -86,17 +86,17 @@ def _popcount(x):
     return (x * _H01) >> _U56
 
 
-@_jit
+@jit
 def _min(a, b):
     return a if a <= b else b
 
 
-@_jit
+@jit
 def _max(a, b):
     return a if a >= b else b
 
 
-@_jit
+@jit
 def _inside(ax, ay, bx, by, cx, cy, px, py):
     """exposure._inside_triangles for one triangle (corners in reference order) and point."""
     e0 = (bx - ax) * (py - ay) - (by - ay) * (px - ax)
@@ -107,7 +107,7 @@ def _inside(ax, ay, bx, by, cx, cy, px, py):
     return nonneg | nonpos
 
 
-@_jit
+@jit
 def _exact_end(centre, step, ax, ay, bx, by, cx, cy, col, row_lo, row_hi):
     """exposure._exact_end: the pixel centre next to an interval end if the reference predicate
     (and the triangle's row range) has it inside, else the next one inward (``step``)."""
@@ -116,7 +116,7 @@ def _exact_end(centre, step, ax, ay, bx, by, cx, cy, col, row_lo, row_hi):
     return centre + step
 
 
-@_jit
+@jit
 def _triangle(ax, ay, bx, by, cx, cy, nx, ny, words, near, order, span):
     """OR one triangle's column masks into ``words`` (exposure._exposure_chunk, steps 2-4);
     corners (a, b, c) in reference vertex order, float64 pixel coordinates."""
@@ -197,7 +197,7 @@ def _triangle(ax, ay, bx, by, cx, cy, nx, ny, words, near, order, span):
             words[int(col)] |= mask
 
 
-@_jit
+@jit
 def _exposures_kernel(bases, responses, base_index, response_index, disp, origin_x, origin_y,
                       scale_x, scale_y, reach, nx, ny, near, order, shape_di, shape_dj, span,
                       out):
@@ -315,106 +315,6 @@ def exposures(bases: np.ndarray, target: Target, raster: Raster,
                              _SPAN, out)
 
 
-@_jit
-def _nearest_kernel(sampled, points, win, out):
-    for k in range(win.shape[0]):
-        x, y = points[k, 0], points[k, 1]
-        for s in range(sampled.shape[0]):
-            best = np.float32(0.0)
-            arg = 0
-            for w in range(win.shape[1]):
-                v = win[k, w]
-                dx = sampled[s, 0, v] - x
-                dy = sampled[s, 1, v] - y
-                d2 = dx * dx + dy * dy
-                if w == 0 or d2 < best:
-                    best, arg = d2, w
-            out[k, s] = win[k, arg]
-    return out
-
-
-def nearest_patches(sampled: np.ndarray, points: np.ndarray, win: np.ndarray) -> np.ndarray:
-    """(K, S) the vertex of each sample (sampled (S, 2, NUM_VERTICES) float32) nearest each
-    grasp point (points (K, 2) float32) among its window's vertices (win (K, W)), the first of
-    equals: ``SampledPulls``' search, the same float32 squared distances."""
-    sampled = np.ascontiguousarray(sampled, dtype=DTYPE)
-    points = np.ascontiguousarray(points, dtype=DTYPE)
-    win = np.ascontiguousarray(win, dtype=np.int64)
-    out = np.empty((win.shape[0], sampled.shape[0]), dtype=np.int64)
-    if not AVAILABLE:
-        pos = sampled[:, :, win]  # (S, 2, K, W)
-        d2 = (pos[:, 0] - points[:, 0, None]) ** 2 + (pos[:, 1] - points[:, 1, None]) ** 2
-        out[:] = np.take_along_axis(win, d2.argmin(-1).T, axis=1)
-        return out
-    return _nearest_kernel(sampled, points, win, out)
-
-
 def finite(*arrays: np.ndarray | None) -> bool:
     """Whether every given array is finite (the kernels' domain)."""
     return all(a is None or bool(np.isfinite(a).all()) for a in arrays)
-
-
-@_jit
-def _relax_kernel(fields, gain, keep, steps):
-    """physics._relax_fields per field and coordinate, on a flat zero-padded double buffer (the
-    numpy path's layout): each step ``u <- u * keep + (((up + down) + left) + right) * gain``,
-    the same float32 operations in the same order; gain and keep are 0 on the padding, so it
-    stays 0 (as there)."""
-    batch, channels, rows, cols = fields.shape
-    width = cols + 2
-    size = (rows + 2) * width
-    a = np.zeros(size, np.float32)
-    b = np.zeros(size, np.float32)
-    for f in range(batch):
-        g = gain[f]
-        k = keep[f]
-        for c in range(channels):
-            for i in range(rows):
-                row, padded = fields[f, c, i], a[(i + 1) * width + 1:(i + 1) * width + 1 + cols]
-                for j in range(cols):
-                    padded[j] = row[j]
-            for step in range(steps[f]):
-                if step % 2 == 0:
-                    _relax_step(a, b, g, k, width)
-                else:
-                    _relax_step(b, a, g, k, width)
-            done = a if steps[f] % 2 == 0 else b
-            for i in range(rows):
-                row, padded = fields[f, c, i], done[(i + 1) * width + 1:(i + 1) * width + 1 + cols]
-                for j in range(cols):
-                    row[j] = padded[j]
-    return fields
-
-
-@_jit
-def _relax_step(src, dst, gain, keep, width):
-    # Shifted views with one index (as the numpy path's slices): the loop vectorises.
-    n = src.size - 2 * width
-    up, down = src[0:n], src[2 * width:2 * width + n]
-    left, right = src[width - 1:width - 1 + n], src[width + 1:width + 1 + n]
-    centre, out = src[width:width + n], dst[width:width + n]
-    g, k = gain[width:width + n], keep[width:width + n]
-    for t in range(n):
-        out[t] = centre[t] * k[t] + (((up[t] + down[t]) + left[t]) + right[t]) * g[t]
-
-
-def relax_fields(fields: np.ndarray, free: np.ndarray, alpha: np.ndarray, steps: np.ndarray) -> None:
-    """``physics._relax_fields`` (same contract: planar fields (B, C, ROWS, COLS) float32 relaxed
-    in place, free (B, ROWS, COLS) float32, alpha (B,) float32, steps (B,) int), bit for bit: the
-    per-field gain and keep are the numpy path's own float32 products."""
-    if not AVAILABLE or fields.shape[0] == 0:
-        from tissue_model.physics import _relax_fields
-        _relax_fields(fields, free, alpha, steps)
-        return
-    batch = fields.shape[0]
-    scaled = np.asarray(free, dtype=DTYPE) * np.asarray(alpha, dtype=DTYPE)[:, None, None]
-    gain = np.zeros((batch, ROWS + 2, COLS + 2), dtype=DTYPE)
-    keep = np.zeros_like(gain)
-    gain[:, 1:-1, 1:-1] = scaled * _INV_NEIGHBOURS
-    keep[:, 1:-1, 1:-1] = 1.0 - scaled
-    gain, keep = gain.reshape(batch, -1), keep.reshape(batch, -1)
-    target = fields if fields.flags.c_contiguous else np.ascontiguousarray(fields)
-    _relax_kernel(target, np.ascontiguousarray(gain), np.ascontiguousarray(keep),
-                  np.ascontiguousarray(steps, dtype=np.int64))
-    if target is not fields:
-        fields[...] = target

@@ -39,7 +39,7 @@ from tissue_contract.target import Target
 from tissue_model.exposure import Raster, exposure_batch_planar
 from tissue_model.physics import LinearPulls, Relaxation, patch_responses, relax_held_by
 
-from . import fast
+from . import fast, fast_pulls
 
 MISS_WINDOW = 3
 """Grid steps around the grasp vertex searched for a vertex within the grasp tolerance."""
@@ -199,7 +199,7 @@ class SampledPulls:
             fields[:, 0] = np.moveaxis(self.mesh, -1, 0) - _REFERENCE_PLANAR
         fields[:, first:] = np.moveaxis(self.modes, -1, 1)
         relax_held_by(fields.reshape(-1, 2, ROWS, COLS), np.repeat(new, rank + first),
-                      self.relaxation, relax=fast.relax_fields if self.fast_scoring else None)
+                      self.relaxation, relax=fast_pulls.relax_fields if self.fast_scoring else None)
         mean = fields[:, 0] + _REFERENCE_PLANAR if means is None else means
         if self.fast_scoring:
             for slot, v in enumerate(new):
@@ -267,7 +267,7 @@ class SampledPulls:
         count = self.eps.shape[0]
         if self.nearest:
             point = np.asarray(self.mesh, dtype=DTYPE).reshape(NUM_VERTICES, 2)[grasp]  # (K, 2)
-            patch = fast.nearest_patches(self.sampled.reshape(count, 2, NUM_VERTICES), point,
+            patch = fast_pulls.nearest_patches(self.sampled.reshape(count, 2, NUM_VERTICES), point,
                                          window_indices(grasp, NEAREST_WINDOW))  # (K, S)
         else:
             patch = np.broadcast_to(grasp[:, None], (grasp.size, count))
