@@ -44,12 +44,15 @@ from threadpoolctl import threadpool_limits
 
 from tissue_contract import kernels
 from tissue_estimator.estimators import make_estimator
-from tissue_model.observation import observe
-from tissue_model.physics import pull
-from tissue_model.scenarios import get_scenario, make_episode, observation_rng
-from tissue_planner.planner import Plan, Planner, PlannerConfig
+from tissue_model.scenarios import get_scenario
+from tissue_planner.planner import Planner, PlannerConfig
 from tissue_runner.host import machine
 from tissue_runner.inprocess import run_inprocess
+
+from bench_plan_speed import _choice as choice
+from bench_plan_speed import _inputs as plan_speed_states
+from bench_plan_speed import _percentiles as percentiles
+from bench_uncertainty import TimedPlanner
 
 RESULTS = Path(__file__).resolve().parent / "results"
 BUDGETS = ["200x16x16", "200x32x32", "500x16x16", "500x32x32", "1000x16x16", "1000x32x32",
@@ -64,39 +67,10 @@ def config_of(budget: str, fast: bool) -> PlannerConfig:
                          fast_scoring=fast)
 
 
-def choice(plan: Plan) -> list:
-    return [plan.grasp_vertex, *map(float, plan.grasp_point), *map(float, plan.release_point),
-            plan.predicted_exposure, plan.current_exposure, plan.expected_gain,
-            plan.miss_probability]
-
-
-def percentiles(seconds: list[float]) -> dict[str, float]:
-    ms = np.asarray(seconds) * 1e3
-    return {"p50_ms": round(float(np.median(ms)), 3), "p90_ms": round(float(np.quantile(ms, 0.9)), 3),
-            "p99_ms": round(float(np.quantile(ms, 0.99)), 3), "samples": int(ms.size)}
-
-
-def estimates(scenario: str, episodes: int) -> list:
-    """First- and second-step gaussian estimates (bench_plan_speed's states)."""
-    sc = get_scenario(scenario)
-    est = make_estimator("gaussian", scenario, posterior_modes=8)
-    planner = Planner(sc.target, PlannerConfig(fast_scoring=True))
-    out = []
-    for k in range(episodes):
-        episode = make_episode(sc, 0, k)
-        first = est.estimate_full(observe(episode.state, observation_rng(0, k, 0)))
-        out.append((first.mesh, first.covariance, first.modes))
-        plan = planner.plan(first.mesh, first.covariance, first.modes)
-        state = episode.state if plan.is_noop else pull(episode.state, plan.grasp_vertex,
-                                                        plan.displacement, episode.relaxation)
-        second = est.estimate_full(observe(state, observation_rng(0, k, 1)))
-        out.append((second.mesh, second.covariance, second.modes))
-    return out
-
-
 def timing(scenario: str, episodes: int, budgets: list[str]) -> dict:
     sc = get_scenario(scenario)
-    inputs = estimates(scenario, episodes)
+    # bench_plan_speed's states: the first- and second-step gaussian estimates
+    inputs = plan_speed_states(scenario, episodes, Planner(sc.target, PlannerConfig(fast_scoring=True)))
     out = {}
     for budget in budgets:
         planners = {"reference": Planner(sc.target, config_of(budget, False)),
@@ -127,22 +101,6 @@ def timing(scenario: str, episodes: int, budgets: list[str]) -> dict:
               f"{f['wall']['p50_ms']:6.2f} p90 {f['wall']['p90_ms']:6.2f} cpu p50 "
               f"{f['cpu']['p50_ms']:6.2f} | identical {identical}/{len(inputs)}", flush=True)
     return out
-
-
-class TimedPlanner:
-    """A Planner whose plan() calls are timed."""
-
-    def __init__(self, planner: Planner) -> None:
-        self.planner, self.target = planner, planner.target
-        self.wall: list[float] = []
-        self.cpu: list[float] = []
-
-    def plan(self, *args):
-        w, c = time.perf_counter(), time.thread_time()
-        out = self.planner.plan(*args)
-        self.cpu.append(time.thread_time() - c)
-        self.wall.append(time.perf_counter() - w)
-        return out
 
 
 def loop(scenario: str, steps: int, episodes: int, method: str, config: PlannerConfig) -> dict:
