@@ -88,8 +88,8 @@ def test_estimators_and_planner_compute_on_one_blas_thread(monkeypatch):
 
     monkeypatch.setattr(gaussian.Belief, "covariances_and_modes",
                         counting(gaussian.Belief.covariances_and_modes))
-    monkeypatch.setattr(planner_module, "exposure_batch_planar",
-                        counting(planner_module.exposure_batch_planar))
+    # the samples' mode sums (a BLAS product), on the fast and the reference path alike
+    monkeypatch.setattr(planner_module, "sample_meshes", counting(planner_module.sample_meshes))
     scenario = SCENARIOS["paper"]
     state = sample_states(scenario, np.random.default_rng(0), 1).states[0]
     observation = observe(state, np.random.default_rng(1))

@@ -32,7 +32,7 @@ from tissue_model.observation import observe
 from tissue_model.physics import NOMINAL_RELAXATION, LinearPulls, patch_responses, pull, pull_batch
 from tissue_model.scenarios import SCENARIOS, get_scenario, make_episode, observation_rng, sample_states
 from tissue_planner import fast, fast_pulls
-from tissue_planner.planner import Plan, Planner, PlannerConfig
+from tissue_planner.planner import Plan, Planner, PlannerConfig, warm_up_kernels
 from tissue_planner.uncertainty import NEAREST_WINDOW, window_indices
 
 pytestmark = pytest.mark.skipif(not fast.AVAILABLE, reason="numba is not installed")
@@ -40,10 +40,15 @@ pytestmark = pytest.mark.skipif(not fast.AVAILABLE, reason="numba is not install
 FIXTURE = Path(__file__).resolve().parent / "fixtures" / "planner_fast_reference.npz"
 EPISODES = 200
 """Per scenario; two states each (first- and second-step estimates): 800 states."""
-BUDGETS = {"default": PlannerConfig(),
-           "500x32x32": PlannerConfig(num_candidates=500, num_samples=32, top_k=32),
-           "1000x64x64": PlannerConfig(num_candidates=1000, num_samples=64, top_k=64)}
-"""The three budgets (candidates x samples x top_k) the fast plans are checked at."""
+REFERENCE_SCORING = PlannerConfig(fast_scoring=False)
+"""The default planner with the numpy reference scoring."""
+BUDGETS = {"default": REFERENCE_SCORING,
+           "500x32x32": dataclasses.replace(REFERENCE_SCORING, num_candidates=500, num_samples=32,
+                                            top_k=32),
+           "1000x64x64": dataclasses.replace(REFERENCE_SCORING, num_candidates=1000,
+                                             num_samples=64, top_k=64)}
+"""The three budgets (candidates x samples x top_k) the fast plans are checked at, as the
+reference scores them."""
 LIVE_EVERY = 40
 """Every LIVE_EVERY-th state is re-planned by the reference here (20 of 800 per budget)."""
 
@@ -153,7 +158,7 @@ def benchmark_states(first_step_plans: np.ndarray | None = None) -> tuple[list, 
     for scenario in ("paper", "beyond_edge"):
         sc = get_scenario(scenario)
         est = make_estimator("gaussian", scenario, posterior_modes=8)
-        planner = Planner(sc.target, PlannerConfig())
+        planner = Planner(sc.target, REFERENCE_SCORING)
         for k in range(EPISODES):
             episode = make_episode(sc, 0, k)
             first = est.estimate_full(observe(episode.state, observation_rng(0, k, 0)))
@@ -214,7 +219,7 @@ def test_fast_plans_equal_the_reference_on_800_states(reference, budget):
 ])
 def test_fast_plans_equal_the_reference_in_other_configurations(changes):
     states, _ = benchmark_states_sample()
-    config = dataclasses.replace(PlannerConfig(), **changes)
+    config = dataclasses.replace(REFERENCE_SCORING, **changes)
     np.testing.assert_array_equal(_plans(states, _fast(config)), _plans(states, config))
 
 
@@ -234,7 +239,7 @@ def test_plans_without_modes_and_non_finite_inputs():
     sc = get_scenario("beyond_edge")
     states, _ = benchmark_states_sample()
     _, mesh, cov, modes = states[3]
-    ref, quick = Planner(sc.target, PlannerConfig()), Planner(sc.target, _fast(PlannerConfig()))
+    ref, quick = Planner(sc.target, REFERENCE_SCORING), Planner(sc.target, _fast(REFERENCE_SCORING))
     np.testing.assert_equal(_choice(quick.plan(mesh)), _choice(ref.plan(mesh)))
     np.testing.assert_equal(_choice(quick.plan(mesh, cov)), _choice(ref.plan(mesh, cov)))
     grasp, disp = ref.candidates(mesh)
@@ -244,8 +249,10 @@ def test_plans_without_modes_and_non_finite_inputs():
     np.testing.assert_equal(_choice(quick.plan(mesh, cov, bad)), _choice(ref.plan(mesh, cov, bad)))
 
 
-def test_fast_scoring_is_off_unless_asked_and_the_node_declares_it():
-    assert PlannerConfig().fast_scoring is False
+def test_fast_scoring_is_the_default_the_node_declares_it_and_warms_it_up():
+    assert PlannerConfig().fast_scoring is True
+    assert warm_up_kernels(REFERENCE_SCORING) == 0.0
+    assert warm_up_kernels(PlannerConfig()) > 0.0
     source = (Path(__file__).resolve().parents[1] / "src" / "tissue_planner" / "tissue_planner"
               / "planner_node.py").read_text()
     assert '"fast_scoring", defaults.fast_scoring' in source

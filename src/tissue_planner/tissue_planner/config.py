@@ -59,10 +59,12 @@ class PlannerConfig:
     measured worse than the mean in ``beyond_edge`` (BENCHMARKS.md); expected then = mean."""
     grasp_tolerance: float = GRASP_TOLERANCE
     """The simulator's: a grasp point farther than this from every true vertex grasps nothing."""
-    fast_scoring: bool = False
+    fast_scoring: bool = fast.AVAILABLE
     """Score the predicted states with ``tissue_planner.fast``'s compiled kernels (numba): the
-    same plans bit for bit (tests/test_planner_fast.py), 3-4x faster at large budgets. Off by
-    default, so the default planner needs no compiler and no first-call compilation."""
+    same plans bit for bit (tests/test_planner_fast.py), 2x faster at the default budget and
+    3.6-4.4x at large ones (BENCHMARKS.md, "Planning budgets"). On wherever numba is installed
+    (it is pinned); the first call in a process loads the kernels (0.4 s), or compiles them the
+    first time on a machine (10 s; ``warm_up_kernels`` does it ahead)."""
 
     def __post_init__(self) -> None:
         if self.num_candidates < 1:

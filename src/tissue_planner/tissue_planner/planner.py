@@ -50,7 +50,7 @@ generator is seeded by ``config.seed`` and a digest of the float32 mesh; the can
 first draws and the samples' normals the next, so the ROS graph and an in-process loop that see
 the same estimate plan bit-identical pulls, whatever the call order.
 
-Fast scoring (``fast_scoring``, off by default; node parameter ``fast_scoring``): the same
+Fast scoring (``fast_scoring``, on where numba is installed; node parameter ``fast_scoring``): the same
 plans, bit for bit, from compiled kernels (``tissue_planner.fast``, numba): each predicted
 state's exposure is computed from its parts (a relaxed base plus a displacement times a patch
 response) without the state being made, relaxation and the nearest-vertex search are compiled
@@ -62,10 +62,11 @@ three budgets. Inputs that are not finite take the numpy path.
 from __future__ import annotations
 
 import hashlib
+import time
 
 import numpy as np
 
-from tissue_contract.grid import COLS, DTYPE, NUM_VERTICES, PINNED_ROW, ROWS, vertex_index
+from tissue_contract.grid import COLS, DTYPE, NUM_VERTICES, PINNED_ROW, REFERENCE, ROWS, vertex_index
 from tissue_contract.kernels import single_blas_thread
 from tissue_contract.target import Target
 from tissue_model.exposure import exposure_batch_planar
@@ -75,7 +76,8 @@ from . import fast, fast_pulls
 from .config import OBJECTIVES, PROPOSALS, Plan, PlannerConfig
 from .uncertainty import SampledPulls, Samples, draw_samples, miss_flags, sample_meshes
 
-__all__ = ["NOOP_VERTEX", "OBJECTIVES", "PROPOSALS", "Plan", "Planner", "PlannerConfig"]
+__all__ = ["NOOP_VERTEX", "OBJECTIVES", "PROPOSALS", "Plan", "Planner", "PlannerConfig",
+           "warm_up_kernels"]
 
 NOOP_VERTEX = vertex_index(ROWS // 2, COLS // 2)
 """The grasp vertex of a no-op pull: the sheet's centre, whose estimate lies well inside the
@@ -308,6 +310,22 @@ class Planner:
     def _noop(flat: np.ndarray, current: float) -> Plan:
         point = flat[NOOP_VERTEX]
         return Plan(NOOP_VERTEX, point, point.copy(), current, current)
+
+
+def warm_up_kernels(config: PlannerConfig) -> float:
+    """Load ``fast_scoring``'s compiled kernels (or compile them, the first time on a machine)
+    by one plan with every kernel of ``config``'s path on the reference sheet, so that the first
+    real plan does not pay for it; the seconds it took (0 without ``fast_scoring``)."""
+    if not config.fast_scoring:
+        return 0.0
+    started = time.perf_counter()
+    modes = np.zeros((1, ROWS, COLS, 2), dtype=DTYPE)
+    modes[0, ..., 1] = 0.01
+    covariance = np.zeros((ROWS, COLS, 3), dtype=DTYPE)
+    covariance[..., 0] = covariance[..., 2] = 1e-4
+    # Any target near the sheet's free edge: the kernels do not depend on it.
+    Planner(Target(0.35, 0.65, 0.96, 1.11), config).plan(REFERENCE, covariance, modes)
+    return time.perf_counter() - started
 
 
 def _refinements(disp: np.ndarray, cfg: PlannerConfig) -> np.ndarray:
