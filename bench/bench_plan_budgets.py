@@ -116,7 +116,8 @@ def loop(scenario: str, steps: int, episodes: int, method: str, config: PlannerC
             "plan_wall": percentiles(planner.wall), "plan_cpu": percentiles(planner.cpu)}
 
 
-def recovery(scenario: str, episodes: int, budgets: list[str], steps_list: list[int]) -> dict:
+def recovery(scenario: str, episodes: int, budgets: list[str], steps_list: list[int],
+             method: str = "gaussian") -> dict:
     out: dict = {}
     for steps in steps_list:
         # the oracle as bench_uncertainty.py has it: the mean's objective on the true mesh, at
@@ -129,7 +130,7 @@ def recovery(scenario: str, episodes: int, budgets: list[str], steps_list: list[
             str(n): {"mean_improvement": o["mean_improvement"]} for n, o in oracles.items()}}
         base = None
         for budget in budgets:
-            row = loop(scenario, steps, episodes, "gaussian", config_of(budget, True))
+            row = loop(scenario, steps, episodes, method, config_of(budget, True))
             row["oracle_recovery"] = row["mean_improvement"] / oracle["mean_improvement"]
             same = oracles[int(budget.split("x")[0])]["mean_improvement"]
             row["same_candidates_oracle_recovery"] = row["mean_improvement"] / same
@@ -191,6 +192,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="timing: episodes per scenario (2 states each)")
     ap.add_argument("--budget", action="append", help=f"candidates x samples x top_k ({BUDGETS})")
     ap.add_argument("--steps", type=int, action="append", choices=(1, 2))
+    ap.add_argument("--method", default="gaussian",
+                    help="recovery: the estimator (with its covariance and 8 modes where it has them)")
     ap.add_argument("--timing-only", action="store_true")
     ap.add_argument("--plot-only", action="store_true", help="redraw the plot from --out's JSON")
     ap.add_argument("--out", type=Path, default=RESULTS / "plan_budgets.json")
@@ -200,7 +203,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     scenarios = args.scenario or ["paper", "beyond_edge"]
     budgets = args.budget or BUDGETS
-    result: dict = {"machine": {"description": machine(), "python": sys.version.split()[0],
+    result: dict = {"method": args.method,
+                    "machine": {"description": machine(), "python": sys.version.split()[0],
                                 "numpy": np.__version__, "kernels": kernels.state().summary(),
                                 "load_average_start": list(os.getloadavg())},
                     "budgets": budgets, "timing": {}, "recovery": {}}
@@ -212,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
         if not args.timing_only:
             for scenario in scenarios:
                 result["recovery"][scenario] = recovery(scenario, args.episodes, budgets,
-                                                        args.steps or [1, 2])
+                                                        args.steps or [1, 2], args.method)
     result["machine"]["load_average_end"] = list(os.getloadavg())
     result["seconds"] = round(time.perf_counter() - started, 1)
     args.out.parent.mkdir(parents=True, exist_ok=True)
