@@ -11,10 +11,11 @@ watches them.
 Threads: the SDK calls the listener from its own threads; the listener only records the change
 (``demand.Demand``) and sets a flag, and a timer of the node's executor (every
 ``RECONCILE_PERIOD``) creates and destroys the subscriptions. The executor is rclpy's
-``EventsExecutor`` (its per-message cost in C++: a third of the bridge's CPU with the default
-executor's, BENCHMARKS.md "Watching in Foxglove"), which takes no guard conditions, hence the
-flag and the timer. A client never waits on the graph and the graph never waits on a client: the
-SDK queues at most ``backlog`` messages per client and drops the oldest beyond that (docs/foxglove.md).
+``EventsExecutor`` (it dispatches in C++: 30% less bridge CPU than the default executor with a
+client on every channel, BENCHMARKS.md "Watching in Foxglove"), which takes no guard
+conditions, hence the flag and the timer. A client never waits on the graph and the graph never
+waits on a client: the SDK queues at most ``backlog`` messages per client and drops the oldest
+beyond that (docs/foxglove.md).
 The bridge publishes nothing into the graph unless ``client_publish`` is true, and then only on
 the contract's topics of its namespace, as CDR of their own type.
 """
@@ -28,9 +29,9 @@ from typing import Any
 
 import foxglove
 import rclpy.logging
-from rclpy.experimental import EventsExecutor
 from foxglove.websocket import Capability, ChannelView, Client, ClientChannel
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.publisher import Publisher
 from rclpy.qos import QoSProfile
@@ -216,7 +217,7 @@ class FoxgloveBridge(Node):
 
     def _reconcile_if_changed(self) -> None:
         if self._changed.is_set():
-            self._changed.clear()  # before: a change made meanwhile gets a pass of its own
+            self._changed.clear()  # first: a change made during this pass gets one of its own
             self._reconcile()
 
     def _reconcile(self) -> None:

@@ -8,7 +8,9 @@ Layout (namespace, id 0 each, frame ``tissue``): ``target`` LINE_STRIP (green),
 bytes for a raw publish without building its 7,000 ``Point`` messages (13 ms, plus 4 ms to
 serialize them, of every step a viewer watches): per layout (which parts are present) it keeps
 one serialized template and overwrites its stamps and point coordinates in place.
-tests/test_runner_units.py checks the bytes against ``serialize_message(step_markers(...))``.
+tests/test_runner_units.py decodes them and compares them, field for field, with what
+``serialize_message(step_markers(...))`` decodes to (the bytes themselves may differ in the CDR
+padding, which rclpy's serializer leaves as it finds it).
 """
 from __future__ import annotations
 
@@ -16,8 +18,8 @@ import struct
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from rclpy.serialization import serialize_message
 from geometry_msgs.msg import Point
+from rclpy.serialization import serialize_message
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
