@@ -339,8 +339,12 @@ def test_two_processes_give_the_report_of_one(run: dict, tmp_path: Path,
 
 
 def test_folders_read_in_the_background_give_the_same_report(run: dict, tmp_path: Path):
-    """The experiment's BackgroundLoader reads some folders during the study; the report made
-    with them (the rest read as usual) has the same bytes as one that reads every folder."""
+    """The experiment's BackgroundLoader reads some folders during the study, handed to it by
+    worker threads that end before the report; the report made with them (the rest read as
+    usual) has the same bytes as one that reads every folder."""
+    import threading
+    import time
+
     from tissue_runner.report.preload import BackgroundLoader
     outputs = []
     for preload in (False, True):
@@ -350,8 +354,16 @@ def test_folders_read_in_the_background_give_the_same_report(run: dict, tmp_path
         loader = BackgroundLoader()
         try:
             folders = sorted(p.parent for p in run_dir.glob("*/*/metrics.json"))
-            for folder in folders[::2] if preload else []:
-                loader.submit(folder)
+            def hand_over() -> None:
+                for folder in folders[::2] if preload else []:
+                    loader.submit(folder)
+                if preload:  # the loader is up and reading before the thread ends
+                    next(iter(loader._futures.values())).result()
+
+            worker = threading.Thread(target=hand_over)
+            worker.start()
+            worker.join()
+            time.sleep(0.5)  # a loader bound to the thread's life would be ended by now
             report.build_report(run_dir, workers=1, preloaded=loader)
         finally:
             loader.close()

@@ -55,7 +55,9 @@ def end_with_launcher() -> None:
 
 def end_with(parent: int) -> None:
     """SIGTERM to this process when ``parent`` (its parent's process id) dies, even by SIGKILL;
-    at once if it has died already. Linux only (elsewhere nothing)."""
+    at once if it has died already. Linux only (elsewhere nothing). Linux sends it when the
+    *thread* that started this process ends: start it from a thread that lives as long as
+    the parent."""
     if not sys.platform.startswith("linux"):
         return
     ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)

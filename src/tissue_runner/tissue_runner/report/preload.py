@@ -52,6 +52,11 @@ class BackgroundLoader:
         self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
                                          initializer=lower_priority,
                                          initargs=(niceness, os.getpid()))
+        # Start the process now, from this thread: the pool starts it in the thread of the first
+        # submit, and Linux's parent-death signal (``end_with``) follows the *thread* that
+        # started it, so an experiment worker thread that submitted first and then ended would
+        # end the loader with it.
+        self._pool.submit(os.getpid)
         self._futures: dict[Path, Future] = {}
 
     def submit(self, folder: Path) -> None:
