@@ -346,6 +346,13 @@ def test_folders_read_in_the_background_give_the_same_report(run: dict, tmp_path
     import time
 
     from tissue_runner.report.preload import BackgroundLoader
+
+    def hand_over(loader: BackgroundLoader, chosen: list[Path]) -> None:
+        for folder in chosen:
+            loader.submit(folder)
+        if chosen:  # the loader is up and reading before the thread ends
+            next(iter(loader._futures.values())).result()
+
     outputs = []
     for preload in (False, True):
         run_dir = tmp_path / f"preload{preload}" / "run"
@@ -354,13 +361,8 @@ def test_folders_read_in_the_background_give_the_same_report(run: dict, tmp_path
         loader = BackgroundLoader()
         try:
             folders = sorted(p.parent for p in run_dir.glob("*/*/metrics.json"))
-            def hand_over() -> None:
-                for folder in folders[::2] if preload else []:
-                    loader.submit(folder)
-                if preload:  # the loader is up and reading before the thread ends
-                    next(iter(loader._futures.values())).result()
-
-            worker = threading.Thread(target=hand_over)
+            worker = threading.Thread(target=hand_over,
+                                      args=(loader, folders[::2] if preload else []))
             worker.start()
             worker.join()
             time.sleep(0.5)  # a loader bound to the thread's life would be ended by now
