@@ -21,8 +21,13 @@ from tissue_runner.study import (BUDGETS, Condition, STEP_COUNTS, condition_name
 def test_every_single_step_condition_but_the_budgets_has_its_two_step_twin_in_the_study():
     study = conditions()
     twins = {c.name: t.name for c in study if (t := longer_twin(c, study)) is not None}
+    # every one-step condition but the oracle's budget points without a two-step run (the
+    # 1000-candidate one has one: the larger search's oracle)
+    alone = {Condition("oracle", 1, n).name for n in BUDGETS if n != 1000}
     assert twins == {c.name: c.name.replace("_1step", "_2step") for c in study
-                     if c.steps == 1 and c.num_candidates not in BUDGETS}
+                     if c.steps == 1 and c.name not in alone}
+    assert twins["oracle_1step_1000cand"] == "oracle_2step_1000cand"
+    assert twins["residual_mlp_1step_1000cand_samples-32"] == "residual_mlp_2step_1000cand_samples-32"
     assert twins["residual_mlp_1step_objective-mean"] == "residual_mlp_2step_objective-mean"
     assert longer_twin(Condition("oracle", 1, 2000), study) is None
     assert longer_twin(Condition("gaussian", 2), study) is None  # the longest has none

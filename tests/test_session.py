@@ -21,7 +21,7 @@ BASE = load_params()
 # undo, an oracle in between (the true-mesh subscription), and a planner objective that the next
 # condition must undo.
 CONDITIONS = [Condition("gaussian", 2, fuse="off"), Condition("gaussian", 2, sensor="faulty"),
-              Condition("oracle", 1, 500),
+              Condition("oracle", 1, 500), Condition("gaussian", 2, 1000, samples=32),
               Condition("gaussian", 2), Condition("naive", 1, objective="mean"),
               Condition("gaussian", 1)]
 
@@ -52,12 +52,16 @@ def test_every_runtime_value_is_set_defaults_included():
     assert runner_settings(_params(Condition("gaussian", 2, fuse="off"), seed=1)) == [
         "tissue_estimator.method=gaussian", "tissue_estimator.fuse_pulls=false",
         "tissue_estimator.robust=true", "tissue_planner.num_candidates=200",
-        "tissue_planner.objective=expected", "tissue_sim.outlier_share=0.0",
+        "tissue_planner.objective=expected", "tissue_planner.num_samples=16",
+        "tissue_planner.top_k=16", "tissue_sim.outlier_share=0.0",
         "tissue_sim.swap_share=0.0", "tissue_sim.blind_probability=0.0"]
     unfused_then_default = runner_settings(_params(Condition("naive", 1, objective="mean")))
     assert "tissue_estimator.fuse_pulls=true" in unfused_then_default
     assert "tissue_planner.objective=mean" in unfused_then_default
     assert PLANNER in json.dumps(unfused_then_default)
+    larger = runner_settings(_params(Condition("residual_mlp", 2, 1000, samples=32)))
+    assert {"tissue_planner.num_candidates=1000", "tissue_planner.num_samples=32",
+            "tissue_planner.top_k=32"} <= set(larger)
 
 
 def _steps(folder: Path) -> tuple[list[list[float]], list[np.ndarray]]:

@@ -19,7 +19,7 @@ def test_conditions_are_typed_values_whose_names_read_back():
     assert len(names) == len(set(names)) == (
         len(METHODS) * len(study.STEP_COUNTS) + len(study.FUSING_METHODS)
         + (len(study.OBJECTIVES) - 1) * len(study.OBJECTIVE_STEPS) + len(study.fault_conditions())
-        + len(study.BUDGETS))
+        + len(study.search_conditions()) + 1 + len(study.BUDGETS))  # + the search's 2-step oracle
     assert study.condition_named("gaussian_2step_fuse-off") == Condition("gaussian", 2, fuse="off")
     assert study.condition_named("residual_mlp_1step_objective-mean") == Condition(
         "residual_mlp", 1, objective="mean")
@@ -40,6 +40,17 @@ def test_conditions_are_typed_values_whose_names_read_back():
         assert study.condition_named(c.name) == c
     assert study.condition_named("pca_map_2step") == Condition("pca_map", 2, 200)
     assert study.condition_named("oracle_1step_2000cand") == Condition("oracle", 1, 2000)
+    # The larger search: BEST_METHOD at 1000 x 32 x 32 against its main condition, and the
+    # oracle with its candidates at both step counts (the one-step one read off the two-step).
+    assert study.search_conditions() == [
+        (study.main_condition(study.BEST_METHOD, s), Condition(study.BEST_METHOD, s, 1000, samples=32))
+        for s in study.STEP_COUNTS]
+    assert study.condition_named("residual_mlp_2step_1000cand_samples-32") == Condition(
+        "residual_mlp", 2, 1000, samples=32)
+    assert study.same_budget_oracle(Condition("residual_mlp", 2, 1000, samples=32)) == Condition(
+        "oracle", 2, 1000) == study.condition_named("oracle_2step_1000cand")
+    assert study.longer_twin(Condition("oracle", 1, 1000), study.conditions()) == Condition(
+        "oracle", 2, 1000)
     assert study.condition_named("pca_map") is None and study.condition_named("bogus_1step") is None
     assert Condition("learned", 1, fuse="kalman").name == "learned_1step_fuse-kalman"
     assert Condition("learned", 1, fuse="kalman") != Condition("learned", 1)
@@ -73,6 +84,10 @@ def test_a_conditions_fuse_and_objective_go_into_the_estimator_and_planner_block
     assert params.node_value(on, params.ESTIMATOR, params.FUSE_PARAMETER) is True
     mean = params.condition_params(base, "paper", 0, 3, Condition("naive", 1, objective="mean"))
     assert params.node_value(mean, params.PLANNER, params.OBJECTIVE_PARAMETER) == "mean"
+    assert params.node_value(mean, params.PLANNER, "num_samples") is None  # the node's
+    larger = params.condition_params(base, "paper", 0, 3, Condition("gaussian", 2, 1000, samples=32))
+    assert [params.node_value(larger, params.PLANNER, n) for n in ("num_candidates", "num_samples",
+                                                                  "top_k")] == [1000, 32, 32]
     with pytest.raises(ValueError, match="fuse must be"):
         params.condition_params(base, "paper", 0, 3, Condition("gaussian", 2, fuse="kalman"))
     faulty = params.condition_params(base, "paper", 0, 3, Condition(

@@ -7,8 +7,8 @@ applied, so planning it is wasted work; ``plan_final:=true`` plans it anyway). T
 covariance and posterior modes, when present, go to the planner (``Planner.plan``); without
 them it plans on the mean. Until the target has arrived, estimates are dropped with a
 rate-limited warning; so are malformed meshes. Its parameters are read-only (read once at
-start-up, so a change at run time is refused, not ignored), except ``num_candidates`` and
-``objective``, which the next plan uses.
+start-up, so a change at run time is refused, not ignored), except ``num_candidates``,
+``objective``, ``num_samples`` and ``top_k``, which the next plan uses.
 """
 from __future__ import annotations
 
@@ -33,7 +33,7 @@ from tissue_contract.throttle import ThrottledWarnings
 from .planner import OBJECTIVES, PROPOSALS, Planner, PlannerConfig, warm_up_kernels
 
 NODE_NAME = "tissue_planner"
-RUNTIME_PARAMETERS = ("num_candidates", "objective")
+RUNTIME_PARAMETERS = ("num_candidates", "objective", "num_samples", "top_k")
 """The parameters a running planner takes (the rest are read at start-up only)."""
 
 
@@ -69,9 +69,11 @@ class PlannerNode(Node):
             max_miss_probability=p("max_miss_probability", defaults.max_miss_probability,
                                    "pulls whose grasp misses the sheet with a higher "
                                    "probability are not chosen (1 = no limit)"),
-            top_k=p("top_k", defaults.top_k, "expected: candidates scored on posterior samples"),
+            top_k=p("top_k", defaults.top_k, "expected: candidates scored on posterior samples "
+                    "(settable at run time)", read_only=False),
             num_samples=p("num_samples", defaults.num_samples,
-                          "expected: posterior samples each of them is scored on"),
+                          "expected: posterior samples each of them is scored on (settable at "
+                          "run time)", read_only=False),
             grasp_nearest=p("grasp_nearest", defaults.grasp_nearest,
                             "expected: in each sample the pull moves the sample's vertex "
                             "nearest the grasp point, as the gripper does (else the grasp vertex)"),
@@ -114,7 +116,7 @@ class PlannerNode(Node):
         self.get_logger().info(f"planner {fields}; waiting for {self._target_sub.topic_name}")
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
-        """``num_candidates`` and ``objective`` at run time: the next plan uses them (the
+        """``RUNTIME_PARAMETERS`` at run time: the next plan uses them (the
         study's experiment switches them between conditions, keeping one planner process)."""
         changes = {param.name: param.value for param in params
                    if param.name in RUNTIME_PARAMETERS}

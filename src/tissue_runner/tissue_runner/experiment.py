@@ -3,8 +3,9 @@
 For each scenario (``paper``, then ``beyond_edge``) and on the same seeded episodes: every
 estimator (``tissue_estimator.estimators.METHODS``), single- and two-step, 200 candidates; the
 two-step conditions of the estimators that fuse with fusion off as well; the best estimator
-(``study.BEST_METHOD``) with each planner objective; and the oracle with 500, 1,000 and 2,000
-candidates (single step). ``tissue_runner.study`` defines them. Each condition is one runner
+(``study.BEST_METHOD``) with each planner objective and with a larger planning search (1,000
+candidates x 32 samples, against the oracle with 1,000 candidates); and the oracle with 500,
+1,000 and 2,000 candidates (single step). ``tissue_runner.study`` defines them. Each condition is one runner
 process, with its bag and metrics under ``bags/<run>/<scenario>/<condition>/``, served by a
 simulator, an estimator and a planner that each worker keeps running across a scenario's
 conditions (``session``;

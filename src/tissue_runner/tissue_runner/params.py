@@ -26,6 +26,8 @@ a parameter of its params-file block ignores it (rclpy keeps undeclared override
 a condition can name a parameter an older node does not know yet."""
 ROBUST_PARAMETER = "robust"
 """The estimator node's parameter a condition's ``robust`` sets."""
+SAMPLES_PARAMETERS = ("num_samples", "top_k")
+"""The planner node's parameters a condition's ``samples`` sets (both to it)."""
 PARAMS_FILE = "params.yaml"
 """The merged parameters of one run, written into its folder beside bag/ and metrics.json."""
 
@@ -81,7 +83,8 @@ def condition_params(base: Params, scenario: str, seed: int, episodes: int,
                      condition: Condition) -> Params:
     """Copy of ``base`` set up for one condition of the study, without a progress bar; its
     ``fuse``, ``robust`` and ``objective`` (where set) go into the estimator's and the
-    planner's blocks, its ``sensor``'s faults into the simulator's."""
+    planner's blocks, its ``sensor``'s faults into the simulator's, its ``samples`` into the
+    planner's ``num_samples`` and ``top_k``."""
     params = with_overrides(base, episodes=episodes, steps=condition.steps, seed=seed,
                             scenario=scenario, method=condition.method,
                             num_candidates=condition.num_candidates)
@@ -102,6 +105,8 @@ def condition_params(base: Params, scenario: str, seed: int, episodes: int,
             raise ValueError(f"robust must be {ROBUST_ON!r} or {ROBUST_OFF!r}, got "
                              f"{condition.robust!r}")
         node_params(params, ESTIMATOR)[ROBUST_PARAMETER] = condition.robust == ROBUST_ON
+    if condition.samples is not None:
+        node_params(params, PLANNER).update(dict.fromkeys(SAMPLES_PARAMETERS, condition.samples))
     return params
 
 

@@ -36,14 +36,15 @@ from .metrics import BAG_FOLDER
 from .params import (ESTIMATOR, PARAMS_FILE, PLANNER, RUNNER, SIM, Params, consistent,
                      format_node_parameter, node_params, node_value, write_params)
 from .served import parse_reply
-from .study import DEFAULT_OBJECTIVE
+from .study import DEFAULT_OBJECTIVE, DEFAULT_SAMPLES, DEFAULT_TOP_K
 
 FAULT_PARAMETERS = ("outlier_share", "swap_share", "blind_probability")
 """The simulator's sensor faults (``tissue_sim.faults``), settable at run time."""
 
 RUNTIME_PARAMETERS: dict[str, dict[str, Any]] = {
     ESTIMATOR: {"method": None, "fuse_pulls": DEFAULT_FUSE_PULLS, "robust": DEFAULT_ROBUST},
-    PLANNER: {"num_candidates": None, "objective": DEFAULT_OBJECTIVE},
+    PLANNER: {"num_candidates": None, "objective": DEFAULT_OBJECTIVE,
+              "num_samples": DEFAULT_SAMPLES, "top_k": DEFAULT_TOP_K},
     SIM: dict.fromkeys(FAULT_PARAMETERS, 0.0),
 }
 """Node -> the parameters a running node takes -> its default where a condition's params do

@@ -40,6 +40,8 @@ OBJECTIVE_STEPS = STEP_COUNTS
 """The step counts at which the objective conditions run."""
 DEFAULT_OBJECTIVE = PlannerConfig().objective
 """The planner node's default objective, which every condition that sets none plans with."""
+DEFAULT_SAMPLES, DEFAULT_TOP_K = PlannerConfig().num_samples, PlannerConfig().top_k
+"""The planner node's defaults, which every condition that sets no ``samples`` plans with."""
 FAULTY = "faulty"
 """``Condition.sensor`` of the corrupted-observation conditions (None: a clean sensor)."""
 SENSOR_FAULTS: dict[str, dict[str, float]] = {
@@ -49,6 +51,10 @@ ROBUST_ON, ROBUST_OFF = "on", "off"
 """``Condition.robust`` values: the estimator node's ``robust`` true / false."""
 FAULT_STEPS = 2
 """The step count of the corrupted-observation conditions."""
+SEARCH_CANDIDATES, SEARCH_SAMPLES = 1000, 32
+"""A larger planning budget BEST_METHOD also runs with: 1,000 candidates, each of the 32 best
+on the mean scored on 32 posterior samples (``Condition.samples``), the knee of recovery against
+plan time in process (BENCHMARKS.md, "Planning budgets"), against the planner's default."""
 
 _ROLE_ORDER = (REFERENCE_METHOD, PAPER_METHOD, "pca_map", "naive")
 METHOD_ORDER = tuple(sorted(METHODS, key=lambda m: (_ROLE_ORDER + (m,)).index(m)))
@@ -74,16 +80,20 @@ class Condition:
     robust: str | None = None
     """The estimator's screen of inconsistent points (``ROBUST_ON`` | ``ROBUST_OFF``), where
     the condition sets it (None: the node's default)."""
+    samples: int | None = None
+    """The planner's ``num_samples`` and ``top_k`` (posterior samples, and the candidates
+    scored on them), where the condition sets them (None: the node's defaults)."""
 
     @property
     def name(self) -> str:
         """The condition's folder and table name, e.g. ``pca_map_2step``,
         ``oracle_1step_2000cand``, ``gaussian_2step_fuse-off``,
-        ``residual_mlp_1step_objective-mean``, ``residual_mlp_2step_sensor-faulty_robust-off``."""
+        ``residual_mlp_1step_objective-mean``, ``residual_mlp_2step_sensor-faulty_robust-off``,
+        ``residual_mlp_2step_1000cand_samples-32``."""
         name = f"{self.method}_{self.steps}step"
         if self.num_candidates != DEFAULT_CANDIDATES:
             name += f"_{self.num_candidates}cand"
-        for key in ("fuse", "objective", "sensor", "robust"):
+        for key in ("fuse", "objective", "sensor", "robust", "samples"):
             if getattr(self, key) is not None:
                 name += f"_{key}-{getattr(self, key)}"
         return name
@@ -129,14 +139,34 @@ def fault_conditions() -> list[tuple[Condition, Condition]]:
                                                 robust=ROBUST_OFF))]
 
 
+def search_conditions() -> list[tuple[Condition, Condition]]:
+    """(default, larger) pairs of BEST_METHOD per step count: its main condition against the
+    same with SEARCH_CANDIDATES candidates and SEARCH_SAMPLES samples."""
+    return [(main_condition(BEST_METHOD, s),
+             Condition(BEST_METHOD, s, SEARCH_CANDIDATES, samples=SEARCH_SAMPLES))
+            for s in STEP_COUNTS]
+
+
+def same_budget_oracle(condition: Condition) -> Condition:
+    """The oracle a condition's recovery is measured against: at its step count and with its
+    candidates (the oracle gains from more candidates too)."""
+    return Condition(REFERENCE_METHOD, condition.steps, condition.num_candidates)
+
+
 def conditions() -> list[Condition]:
     """The study's conditions, in the order they run and are reported: the main ones, fusion
-    off, the planner objective, the faulty sensor, then the oracle's larger budgets."""
+    off, the planner objective, the faulty sensor, the larger search and its oracles, then the
+    oracle's larger budgets."""
     main = [main_condition(m, s) for s in STEP_COUNTS for m in METHOD_ORDER]
     fusion = [off for _, off in fusion_conditions()]
     objective = [other for _, other in objective_conditions()]
     faults = [b for _, b in fault_conditions()]
-    return main + fusion + objective + faults + budget_conditions()[1:]
+    search = [larger for _, larger in search_conditions()]
+    budgets = budget_conditions()[1:]
+    # the search's own oracles (its candidates, each step count) that the budgets lack
+    oracles = [o for o in dict.fromkeys(same_budget_oracle(c) for c in search)
+               if o not in budgets]
+    return main + fusion + objective + faults + search + oracles + budgets
 
 
 def condition_names() -> list[str]:

@@ -1,7 +1,8 @@
 """t-tests between loaded conditions, and the comparisons the study asks for: the best
 estimator against the paper's MLP, ``gaussian`` and the oracle; fusion on against off; the
 planner objective on against off; a clean sensor against a faulty one, and the robust screen
-on against off; each with the smallest difference it could detect."""
+on against off; the larger planning search against the default; each with the smallest
+difference it could detect."""
 from __future__ import annotations
 
 import math
@@ -12,8 +13,8 @@ from scipy import optimize
 from scipy import stats as sps
 
 from ..study import (BEST_METHOD, PAPER_METHOD, REFERENCE_METHOD, STEP_COUNTS, Condition,
-                     DEFAULT_OBJECTIVE, fault_conditions, fusion_conditions, main_condition,
-                     objective_conditions)
+                     DEFAULT_OBJECTIVE, DEFAULT_SAMPLES, fault_conditions, fusion_conditions, main_condition,
+                     objective_conditions, search_conditions)
 from . import stats
 from .load import LoadedCondition
 from .schema import Comparison, DetectableEffect, TestResult
@@ -23,8 +24,8 @@ POWER_EPISODES = (200, 1000)
 """Episode counts at which the detectable difference is stated (the main job's, --episodes 1000)."""
 BEST_AGAINST = (PAPER_METHOD, "gaussian", REFERENCE_METHOD)
 """The estimators BEST_METHOD is t-tested against."""
-BEST, FUSION, OBJECTIVE, FAULTS = ("best estimator", "fusion", "planner objective",
-                                   "sensor faults")
+BEST, FUSION, OBJECTIVE, FAULTS, SEARCH = ("best estimator", "fusion", "planner objective",
+                                           "sensor faults", "planning budget")
 
 Loaded = dict[str, LoadedCondition]
 
@@ -94,6 +95,9 @@ def comparison_plan() -> list[tuple[str, str, Condition, Condition]]:
              for on, off in objective_conditions()]
     plan += [(FAULTS, f"{a.method} {a.steps} step: {_sensor_label(a)} vs {_sensor_label(b)}",
               a, b) for a, b in fault_conditions()]
+    plan += [(SEARCH, f"{larger.method} {larger.steps} step: {larger.num_candidates} candidates x "
+              f"{larger.samples} samples vs {default.num_candidates} x {DEFAULT_SAMPLES} (the "
+              "default)", larger, default) for default, larger in search_conditions()]
     return plan
 
 

@@ -17,7 +17,7 @@ from ..metrics import (FULLY_EXPOSED, IMPROVABLE_BELOW, SUCCESS_THRESHOLD, Episo
 from ..steplog import ABSENT
 from ..study import (BUDGETS, DEFAULT_CANDIDATES, METHOD_ORDER, ORACLE_BASELINE, PAPER_METHOD,
                      REFERENCE_METHOD, STEP_COUNTS, Condition, budget_conditions, condition_names,
-                     conditions, main_condition)
+                     conditions, main_condition, same_budget_oracle)
 from . import stats
 from .accuracy import step_accuracy
 from .checks import consistency
@@ -111,11 +111,13 @@ def _bag_stats(cond: LoadedCondition, oracle: LoadedCondition | None) -> BagStat
 
 
 def _recovery(name: str, conds: Loaded) -> float | None:
-    """A main condition's mean improvement over the oracle's at its step count."""
+    """A condition's mean improvement over the oracle's at its step count and with its
+    candidates (``study.same_budget_oracle``: for the main conditions the main oracle)."""
     condition = conds[name].condition
-    if condition is None or condition.num_candidates != DEFAULT_CANDIDATES:
-        return None
-    oracle = conds.get(main_condition(REFERENCE_METHOD, condition.steps).name)
+    if condition is None or (condition.method == REFERENCE_METHOD
+                             and condition.num_candidates != DEFAULT_CANDIDATES):
+        return None  # an oracle budget point: its own reference
+    oracle = conds.get(same_budget_oracle(condition).name)
     if oracle is None:
         return None
     return stats.ratio(summarise(conds[name].records)["mean_improvement"],
