@@ -52,8 +52,18 @@ def test_planner_node_answers_estimates_and_the_sim_applies_its_pulls(start_node
     # Reset only once the simulator's publishers have matched ours (DDS discovery).
     client.spin_until(lambda: mesh_sub.get_publisher_count() and obs_sub.get_publisher_count(), 30,
                       "the simulator's publishers")
-    assert client.call(Trigger, topics.RESET_SERVICE).success
-    client.spin_until(lambda: meshes and targets and observations, 30, "first true mesh and target")
+    # Our readers seeing the simulator's writers does not mean its writers see our readers yet
+    # (DDS matches each side on its own): a first episode can go unheard, so reset again, as
+    # the runner's warm-up does (one such miss in a loaded CI run).
+    for attempt in range(3):
+        assert client.call(Trigger, topics.RESET_SERVICE).success
+        try:
+            client.spin_until(lambda: meshes and targets and observations, 10,
+                              "first true mesh and target")
+            break
+        except AssertionError:
+            if attempt == 2:
+                raise
     truth = meshes[-1]
     client.spin_until(lambda: "target x [" in planner.log(), 30, "planner to receive the target")
 
@@ -66,6 +76,7 @@ def test_planner_node_answers_estimates_and_the_sim_applies_its_pulls(start_node
 
     # The true mesh as the estimate: a pull with the estimate's stamp, identical to the
     # in-process planner's, which the simulator applies (a new true mesh follows).
+    seen_meshes, seen_observations = len(meshes), len(observations)
     estimates.publish(truth)
     client.spin_until(lambda: pulls, 30, "pull command")
     pull = pulls[-1]
@@ -76,8 +87,8 @@ def test_planner_node_answers_estimates_and_the_sim_applies_its_pulls(start_node
                        PlannerConfig(num_candidates=300, seed=5)).plan(decode_mesh(truth))
     np.testing.assert_array_equal(grasp, expected.grasp_point)
     np.testing.assert_array_equal(release, expected.release_point)
-    client.spin_until(lambda: len(meshes) >= 2 and len(observations) >= 2, 30,
-                      "observation and true mesh after the pull")
+    client.spin_until(lambda: len(meshes) > seen_meshes and len(observations) > seen_observations,
+                      30, "observation and true mesh after the pull")
     assert stamp_to_ns(observations[-1].header.stamp) > stamp_to_ns(truth.header.stamp)
     assert stamp_to_ns(meshes[-1].header.stamp) == stamp_to_ns(observations[-1].header.stamp)
     if not expected.is_noop:
