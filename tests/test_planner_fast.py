@@ -29,11 +29,13 @@ from tissue_contract.grid import COLS, NUM_VERTICES, ROWS
 from tissue_estimator.estimators import make_estimator
 from tissue_model.exposure import Raster, exposure_batch_pixelwise, exposure_batch_planar
 from tissue_model.observation import observe
-from tissue_model.physics import NOMINAL_RELAXATION, LinearPulls, patch_responses, pull, pull_batch
-from tissue_model.scenarios import SCENARIOS, get_scenario, make_episode, observation_rng, sample_states
+from tissue_model.physics import NOMINAL_RELAXATION, LinearPulls, patch_responses, pull
+from tissue_model.scenarios import SCENARIOS, get_scenario, make_episode, observation_rng
 from tissue_planner import fast, fast_pulls
 from tissue_planner.planner import Plan, Planner, PlannerConfig, warm_up_kernels
 from tissue_planner.uncertainty import NEAREST_WINDOW, window_indices
+
+from fixtures.adversarial_states import adversarial_states
 
 pytestmark = pytest.mark.skipif(not fast.AVAILABLE, reason="numba is not installed")
 
@@ -55,36 +57,11 @@ LIVE_EVERY = 40
 
 # --- the kernels ----------------------------------------------------------------------------
 
-def _quantised(states: np.ndarray, target, per_pixel: int) -> np.ndarray:
-    """States snapped to a lattice of 1/per_pixel pixels (test_sheet_model's adversarial set):
-    vertices on pixel centres and edges through them, where rounding decides."""
-    out = states.astype(np.float64).copy()
-    for axis, lo, hi in ((0, target.x_min, target.x_max), (1, target.y_min, target.y_max)):
-        step = (hi - lo) / 64 / per_pixel
-        out[..., axis] = (np.round((out[..., axis] - lo) / step - per_pixel / 2)
-                          + per_pixel / 2) * step + lo
-    return out.astype(np.float32)
-
-
-def _adversarial(scenario, rng: np.random.Generator) -> np.ndarray:
-    t = scenario.target
-    states = sample_states(scenario, rng, 150).states
-    ep = make_episode(scenario, 0, 1)
-    candidates = pull_batch(ep.state, rng.integers(0, NUM_VERTICES, 100),
-                            rng.uniform(-0.25, 0.25, (100, 2)), NOMINAL_RELAXATION)
-    quantised = np.concatenate([_quantised(states[:50], t, q) for q in (1, 4)])
-    collapsed = quantised.copy()
-    collapsed[:, 20:25] = collapsed[:, 20:21]  # zero-area and zero-width triangles
-    collapsed[:, :, 10:12] = collapsed[:, :, 10:11]
-    folded = quantised[:20, rng.permutation(ROWS)]  # rows shuffled: folds everywhere
-    return np.concatenate([states, candidates, quantised, collapsed, folded])
-
-
 def test_kernel_exposure_equals_the_numpy_path_and_the_reference_exactly():
     rng = np.random.default_rng(6)
     for name, scenario in SCENARIOS.items():
         t = scenario.target
-        batch = _adversarial(scenario, rng)
+        batch = adversarial_states(scenario, rng)
         planar = np.ascontiguousarray(np.moveaxis(batch, -1, 1))
         for raster in (Raster(), Raster(40, 40), Raster(64, 17), Raster(7, 3)):
             reference = exposure_batch_pixelwise(batch, t, raster)
@@ -100,7 +77,7 @@ def test_kernel_exposure_of_states_from_parts_equals_the_made_states():
     rng = np.random.default_rng(7)
     response = patch_responses(NOMINAL_RELAXATION)
     for name, scenario in SCENARIOS.items():
-        batch = np.ascontiguousarray(np.moveaxis(_adversarial(scenario, rng), -1, 1))
+        batch = np.ascontiguousarray(np.moveaxis(adversarial_states(scenario, rng), -1, 1))
         n = 3 * batch.shape[0]
         index = rng.integers(0, batch.shape[0], n)
         which = rng.integers(-1, NUM_VERTICES, n)  # -1: the base as it is

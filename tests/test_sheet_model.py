@@ -14,6 +14,8 @@ from tissue_model.physics import (HOLD_WEIGHT, NOMINAL_RELAXATION, LinearPulls, 
                                   patch_responses, pull, pull_batch, pull_weights, relax)
 from tissue_model.scenarios import SCENARIOS, get_scenario, make_episode, sample_states
 
+from fixtures.adversarial_states import adversarial_states
+
 FINE = Raster(600, 600)
 
 
@@ -215,30 +217,11 @@ def test_linear_pulls_equal_pull_batch_within_float32_rounding():
     assert (response >= 0).all() and (response <= 1).all()
 
 
-def _quantised(states: np.ndarray, target: Target, per_pixel: int) -> np.ndarray:
-    """States snapped to a lattice of 1/per_pixel pixels, pixel centres included: vertices on
-    pixel centres and edges through them, where rounding decides."""
-    out = states.astype(np.float64).copy()
-    for axis, lo, hi in ((0, target.x_min, target.x_max), (1, target.y_min, target.y_max)):
-        step = (hi - lo) / 64 / per_pixel
-        out[..., axis] = (np.round((out[..., axis] - lo) / step - per_pixel / 2) + per_pixel / 2) * step + lo
-    return out.astype(np.float32)
-
-
 def test_fast_exposure_equals_the_pixelwise_reference_exactly():
     rng = np.random.default_rng(6)
     for name, scenario in SCENARIOS.items():
         t = scenario.target
-        states = sample_states(scenario, rng, 150).states
-        ep = make_episode(scenario, 0, 1)
-        candidates = pull_batch(ep.state, rng.integers(0, NUM_VERTICES, 100),
-                                rng.uniform(-0.25, 0.25, (100, 2)), NOMINAL_RELAXATION)
-        quantised = np.concatenate([_quantised(states[:50], t, q) for q in (1, 4)])
-        collapsed = quantised.copy()
-        collapsed[:, 20:25] = collapsed[:, 20:21]  # zero-area and zero-width triangles
-        collapsed[:, :, 10:12] = collapsed[:, :, 10:11]
-        folded = quantised[:20, rng.permutation(ROWS)]  # rows shuffled: folds everywhere
-        batch = np.concatenate([states, candidates, quantised, collapsed, folded])
+        batch = adversarial_states(scenario, rng)
         for raster in (Raster(), Raster(40, 40), Raster(64, 17), Raster(7, 3)):
             fast = exposure_batch(batch, t, raster)
             np.testing.assert_array_equal(fast, exposure_batch_pixelwise(batch, t, raster), err_msg=name)
