@@ -30,18 +30,20 @@ from rosbags.highlevel import AnyReader
 from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import MarkerArray
 
-from tissue_estimator.estimators import METHODS, make_estimator
+from tissue_estimator.registry import METHODS, make_estimator
 
 from tissue_contract import qos
 from tissue_contract.topics import MARKERS_TOPIC, MESH_ESTIMATE_TOPIC, OBSERVATION_TOPIC, resolve
-from tissue_runner.host import machine
-from tissue_runner.graph import load_params, run_graph
-from tissue_runner.metrics import load_metrics
+from tissue_study.experiment.host import machine
+from tissue_study.configure import load_params
+from tissue_study.launch.graph import run_graph
+from tissue_record.metrics import load_metrics
 from tissue_runner.precision import (DEFAULT_COVARIANCE_BITS, DEFAULT_POSITION_BITS,
                                      reduce_precision_cdr)
-from tissue_runner.recorder import TYPESTORE, BagRecorder
-from tissue_runner.prefix import split_plan
-from tissue_runner.study import PAPER_METHOD, SCENARIO_ORDER, conditions
+from tissue_record.bag.typestore import TYPESTORE
+from tissue_record.bag.writer import BagRecorder
+from tissue_study.read_off import split_plan
+from tissue_study.study import PAPER_METHOD, SCENARIO_ORDER, conditions
 
 MARKERS, OBSERVATION = resolve(MARKERS_TOPIC), resolve(OBSERVATION_TOPIC)
 ESTIMATE = resolve(MESH_ESTIMATE_TOPIC)
@@ -185,8 +187,8 @@ def main() -> None:
             measured[method] = measure(Path(tmp), args.episodes, args.steps, method, args.seed)
             print(f"{method}: " + ", ".join(f"{n.split(':')[0]} {b} B/step"
                                            for n, b in measured[method]["bytes_per_step"].items()))
-    # The full main job: every condition of tissue_runner.study in every scenario, 200 episodes,
-    # less those read off a longer twin's run (tissue_runner.prefix), which record no bag.
+    # The full main job: every condition of tissue_study.study in every scenario, 200 episodes,
+    # less those read off a longer twin's run (tissue_study.read_off), which record no bag.
     plan = [c for _, c in split_plan([(s, c) for s in SCENARIO_ORDER for c in conditions()])[0]]
     job_steps = sum(MAIN_JOB_EPISODES * (c.steps + 1) for c in plan)
     projected = {name: round(sum(MAIN_JOB_EPISODES * (c.steps + 1)

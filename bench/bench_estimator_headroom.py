@@ -30,10 +30,9 @@ import numpy as np
 from scipy.cluster.vq import kmeans2
 from threadpoolctl import threadpool_limits
 
-from tissue_estimator.estimators import default_model_path
-from tissue_estimator.gaussian import (Belief, GaussianPrior, condition, fit_prior,
-                                       observed_coordinates)
-from tissue_estimator.gaussian_model import load_gaussian
+from tissue_estimator.belief import Belief, condition, observed_coordinates
+from tissue_estimator.gaussian_prior import GaussianPrior, fit_prior, load_gaussian
+from tissue_estimator.registry import default_model_path
 from tissue_model.observation import NOISE_STD, observe_batch
 from tissue_model.scenarios import (SCENARIOS, InitialDraws, draw_initial, get_scenario,
                                     sample_states, states_from_draws)

@@ -5,7 +5,7 @@ bench/results/estimators.json.
     .venv/bin/python bench/bench_estimators.py --quick    # 200 states, fewer timings
 
 - Held-out data (a stream no training or fitting draws from): per scenario, ``--states``
-  rollouts (``tissue_estimator.rollouts``): random initial states, then two planner pulls
+  rollouts (``tissue_estimator.training.rollouts``): random initial states, then two planner pulls
   planned on the ``gaussian`` estimate and executed by the simulator's rule.
 - Accuracy: per-vertex RMSE (sqrt of the mean over states and vertices of the squared Euclidean
   vertex error) of every method on the initial states' observations, on observations after one
@@ -34,13 +34,16 @@ from threadpoolctl import threadpool_limits
 
 from estimator_timing import latency_fused, latency_in_process, latency_node
 from tissue_contract.observation import Observation
-from tissue_estimator.estimators import METHODS, LatentEstimator, default_model_path, make_estimator
-from tissue_estimator.gaussian import observed_coordinates
-from tissue_estimator.gaussian_model import STREAM_PRIOR, inside_ellipse, load_gaussian
-from tissue_estimator.model import load_model
+from tissue_estimator.belief import observed_coordinates
+from tissue_estimator.calibration import inside_ellipse
+from tissue_estimator.gaussian_prior import load_gaussian
+from tissue_estimator.latent import LatentEstimator
+from tissue_estimator.learned_mlp import load_model
 from tissue_estimator.pca import MapSolver
-from tissue_estimator.rollouts import rollouts
-from tissue_estimator.train import per_vertex_rmse
+from tissue_estimator.registry import METHODS, default_model_path, make_estimator
+from tissue_estimator.training.gaussian_prior import STREAM_PRIOR
+from tissue_estimator.training.learned_mlp import per_vertex_rmse
+from tissue_estimator.training.rollouts import rollouts
 from tissue_model.observation import NOISE_STD, NUM_OBSERVED, observe
 from tissue_model.scenarios import SCENARIOS, get_scenario, sample_states
 

@@ -14,7 +14,7 @@ Two passes, BLAS limited to one thread as the nodes do:
   after one warm-up call each (the first fast call compiles or loads the kernels); every pair
   of plans is compared field by field (``identical``: the fast path must choose the same pull,
   bit for bit).
-- **recovery**: the in-process closed loop (``tissue_runner.inprocess.run_inprocess``, seed 0,
+- **recovery**: the in-process closed loop (``tissue_study.launch.inprocess.run_inprocess``, seed 0,
   the same episodes for every budget, fusion on, ``gaussian`` with its covariance and 8 modes)
   at 1 and 2 steps, planned with ``fast_scoring`` (the same plans as the reference, checked in
   the timing pass and by tests/test_planner_fast.py), against the oracle (default planner on
@@ -37,22 +37,22 @@ import sys
 import time
 from pathlib import Path
 
-import tissue_contract  # noqa: F401  (pins the kernels before numpy loads)
-
 import numpy as np
 from threadpoolctl import threadpool_limits
-
-from tissue_contract import kernels
-from tissue_estimator.estimators import make_estimator
-from tissue_model.scenarios import get_scenario
-from tissue_planner.planner import Planner, PlannerConfig
-from tissue_runner.host import machine
-from tissue_runner.inprocess import run_inprocess
 
 from bench_plan_speed import _choice as choice
 from bench_plan_speed import _inputs as plan_speed_states
 from bench_plan_speed import _percentiles as percentiles
 from bench_uncertainty import TimedPlanner
+
+import tissue_contract  # noqa: F401  (pins the kernels before numpy loads)
+from tissue_contract import kernels
+from tissue_estimator.registry import make_estimator
+from tissue_model.scenarios import get_scenario
+from tissue_planner.planner import Planner, PlannerConfig
+from tissue_study.experiment.host import machine
+from tissue_study.launch.inprocess import run_inprocess
+
 
 RESULTS = Path(__file__).resolve().parent / "results"
 BUDGETS = ["200x16x16", "200x32x32", "500x16x16", "500x32x32", "1000x16x16", "1000x32x32",

@@ -31,11 +31,12 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from tissue_estimator.estimators import make_estimator
-from tissue_planner.planner import Plan, Planner, PlannerConfig
+from tissue_estimator.registry import make_estimator
 from tissue_model.observation import observe
 from tissue_model.physics import pull
 from tissue_model.scenarios import get_scenario, make_episode, observation_rng
+from tissue_planner.planner import Plan, Planner, PlannerConfig
+
 
 RESULTS = Path(__file__).resolve().parent / "results"
 

@@ -32,7 +32,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from tissue_contract.grid import NUM_VERTICES
-from tissue_estimator.estimators import make_estimator
+from tissue_estimator.registry import make_estimator
 from tissue_model.exposure import exposure, exposure_batch_planar
 from tissue_model.grasp import GRASP_TOLERANCE
 from tissue_model.observation import observe

@@ -21,9 +21,11 @@ from pathlib import Path
 import numpy as np
 from rosbags.highlevel import AnyReader
 
-from tissue_runner.host import machine
-from tissue_runner.graph import load_params, run_graph
-from tissue_runner.recorder import TYPESTORE
+from tissue_record.bag.typestore import TYPESTORE
+from tissue_study.configure import load_params
+from tissue_study.experiment.host import machine
+from tissue_study.launch.graph import run_graph
+
 
 RATES = (1, 2, 5, 10, 20, 50, 100, 200, 500, 1000)
 OBS, EST = "/bench/observation", "/bench/estimate"

@@ -5,7 +5,7 @@ screen's cost; writes bench/results/robust.json.
     .venv/bin/python bench/bench_robust.py --quick    # 200 states, fewer timings
 
 Held-out data as ``bench_estimators.py`` (a stream of its own): per scenario, ``--states``
-rollouts (``tissue_estimator.rollouts``), 40 observed points with sigma 0.02, one planner pull
+rollouts (``tissue_estimator.training.rollouts``), 40 observed points with sigma 0.02, one planner pull
 planned on the ``gaussian`` estimate and executed by the simulator's rule.
 
 - (a) Corrupted observations: the initial observations with ``outlier_share`` 0.1 and
@@ -35,14 +35,16 @@ from threadpoolctl import threadpool_limits
 
 from bench_estimators import _machine
 from estimator_timing import percentiles
-from tissue_estimator.estimators import METHODS, make_estimator
-from tissue_estimator.robust import Robustness
-from tissue_estimator.rollouts import rollouts
-from tissue_estimator.train import per_vertex_rmse
-from tissue_sim.faults import WORKSPACE, SensorFaults, corrupt_batch
+
 from tissue_contract.observation import Observation
+from tissue_estimator.registry import METHODS, make_estimator
+from tissue_estimator.robust import Robustness
+from tissue_estimator.training.learned_mlp import per_vertex_rmse
+from tissue_estimator.training.rollouts import rollouts
 from tissue_model.observation import observe
 from tissue_model.scenarios import SCENARIOS, get_scenario, sample_states
+from tissue_sim.faults import WORKSPACE, SensorFaults, corrupt_batch
+
 
 REPO = Path(__file__).resolve().parents[1]
 BENCH_STREAM = 7101  # disjoint from bench_estimators' 7001 and every training stream

@@ -4,13 +4,13 @@ measured in the same run.
 Writes bench/results/throughput.json. Usage:
     .venv/bin/python bench/bench_throughput.py [--episodes 200] [--method learned] [--candidates 200]
 
-For each step count (1, 2): one graph run (``tissue_runner.graph.run_graph``: simulator,
+For each step count (1, 2): one graph run (``tissue_study.launch.graph.run_graph``: simulator,
 estimator, planner and runner as four processes over DDS, the bag recorded as in the study),
-then the in-process loop (``tissue_runner.inprocess.run_inprocess``) on the same seeded
+then the in-process loop (``tissue_study.launch.inprocess.run_inprocess``) on the same seeded
 episodes with the same estimator and planner settings, BLAS limited to one thread as the nodes
 do. Steady throughput counts from the first recorded episode's reset request to the last
 episode's last message (the graph's start-up, discovery and warm-up excluded; the wall time
-with them is recorded too). The per-stage latency is ``tissue_runner.latency`` over the bag's
+with them is recorded too). The per-stage latency is ``tissue_study.report.latency`` over the bag's
 receive times: observation -> estimate is the estimator node (the issue's "<= 2 ms p99" figure
 includes the DDS hops to and from it), estimate -> pull the planner node.
 """
@@ -26,15 +26,16 @@ from pathlib import Path
 
 from threadpoolctl import threadpool_limits
 
-from tissue_estimator.estimators import make_estimator
+from tissue_estimator.registry import make_estimator
 from tissue_model.scenarios import get_scenario
 from tissue_planner.planner import Planner, PlannerConfig
-from tissue_runner.host import machine
-from tissue_runner.graph import load_params, run_graph
-from tissue_runner.inprocess import run_inprocess
-from tissue_runner.latency import stage_samples, summarise_stages
-from tissue_runner.metrics import load_metrics
-from tissue_runner.steplog import StepLog
+from tissue_record.bag.steplog import StepLog
+from tissue_record.metrics import load_metrics
+from tissue_study.configure import load_params
+from tissue_study.experiment.host import machine
+from tissue_study.launch.graph import run_graph
+from tissue_study.launch.inprocess import run_inprocess
+from tissue_study.report.latency import stage_samples, summarise_stages
 
 
 def graph_run(episodes: int, steps: int, method: str, candidates: int, scenario: str) -> dict:

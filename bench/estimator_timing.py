@@ -13,8 +13,8 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from tissue_contract.observation import Observation
-from tissue_estimator.estimators import make_estimator
-from tissue_estimator.rollouts import Rollouts
+from tissue_estimator.registry import make_estimator
+from tissue_estimator.training.rollouts import Rollouts
 
 
 def percentiles(samples: list[float], scale: float, unit: str) -> dict:

@@ -12,9 +12,10 @@ from pathlib import Path
 
 import pytest
 
+
 REPO = Path(__file__).resolve().parents[1]
 for pkg in ("tissue_contract", "tissue_model", "tissue_sim", "tissue_estimator", "tissue_planner",
-            "tissue_runner", "tissue_foxglove"):
+            "tissue_record", "tissue_runner", "tissue_study", "tissue_foxglove"):
     sys.path.insert(0, str(REPO / "src" / pkg))
 # Before any test module imports numpy: the project's packages pin the numerical kernels
 # (tissue_contract.kernels), so tests compute with the kernels the nodes use.

@@ -13,14 +13,16 @@ import pytest
 from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader, AnyReaderError
 
-from tissue_contract.codecs import stamp_to_ns
-from tissue_runner.metrics import load_metrics
-from tissue_runner.recorder import TYPESTORE, BagRecorder
-from tissue_runner.reindex import reindex
-from tissue_runner.report.load import exposures_from_log
-from tissue_runner.steplog import StepLog
-
 from conftest import executable
+
+from tissue_contract.codecs import stamp_to_ns
+from tissue_record.bag.reindex import reindex
+from tissue_record.bag.steplog import StepLog
+from tissue_record.bag.typestore import TYPESTORE
+from tissue_record.bag.writer import BagRecorder
+from tissue_record.metrics import load_metrics
+from tissue_study.report.load import exposures_from_log
+
 
 TOPICS = {"/a": "std_msgs/msg/String", "/b": "std_msgs/msg/String"}
 
@@ -139,7 +141,7 @@ def test_a_sigkilled_runner_loses_at_most_the_episode_in_flight(start_node, tmp_
     true_stamps = [stamp_to_ns(log_msg.header.stamp) for log_msg in _true_meshes(bag)]
     assert len(true_stamps) >= 3 * len(finished)
     # The same recovery happens by itself when tissue-graph finds a runner's bag unclosed.
-    from tissue_runner.graph import recover_bag
+    from tissue_study.launch.graph import recover_bag
     recover_bag(killed)
     assert _rosbags(killed) == _rosbags(bag)
 

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from rclpy.serialization import serialize_message
 
-from tissue_runner.batch_decode import (decode_mesh_covariances, decode_meshes,
-                                        decode_observations)
-from tissue_runner.cdr import parse
-from tissue_runner.recorder import TYPESTORE
+from tissue_record.bag.batch_decode import (decode_mesh_covariances, decode_meshes,
+                                            decode_observations)
+from tissue_record.bag.cdr import parse
+from tissue_record.bag.typestore import TYPESTORE
 from tissue_contract.codecs import (MessageError, decode_mesh, decode_mesh_covariance,
                                     decode_observation, encode_mesh, encode_observation,
                                     encode_pull, ns_to_stamp)

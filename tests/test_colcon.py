@@ -11,11 +11,13 @@ import pytest
 
 from conftest import REPO
 
+
 ENTRY_POINTS = {"tissue_contract": [], "tissue_model": [], "tissue_sim": ["tissue-sim"],
                 "tissue_estimator": ["tissue-estimator", "tissue-train"],
                 "tissue_planner": ["tissue-planner"],
-                "tissue_runner": ["tissue-runner", "tissue-graph", "tissue-replay", "tissue-experiment",
-                                  "tissue-report"],
+                "tissue_record": [],
+                "tissue_runner": ["tissue-runner", "tissue-replay"],
+                "tissue_study": ["tissue-graph", "tissue-experiment", "tissue-report"],
                 "tissue_foxglove": ["tissue-foxglove"]}
 
 
@@ -36,6 +38,10 @@ def test_colcon_build_installs_every_package(tmp_path: Path):
         for script in scripts:
             assert (prefix / "lib" / package / script).exists(), f"{package}: {script} missing"
     assert (tmp_path / "install" / "tissue_sim" / "share" / "tissue_sim" / "config" / "sim.yaml").exists()
-    # Subpackages are installed too: the report is the package tissue_runner.report.
-    assert list((tmp_path / "install" / "tissue_runner").rglob("tissue_runner/report/__init__.py"))
+    # Subpackages are installed too (the report, the bags, the replay), and the study's config.
+    for package, sub in (("tissue_study", "report"), ("tissue_study", "launch"),
+                         ("tissue_study", "experiment"), ("tissue_record", "bag"),
+                         ("tissue_runner", "replay")):
+        assert list((tmp_path / "install" / package).rglob(f"{package}/{sub}/__init__.py")), sub
+    assert list((tmp_path / "install" / "tissue_study").rglob("tissue_study/config/graph.yaml"))
     shutil.rmtree(tmp_path / "build", ignore_errors=True)

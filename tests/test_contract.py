@@ -1,6 +1,6 @@
 """The package layering: the contract imports without rclpy or any other project package, the
 estimator and planner never load the simulator, and package imports run downward only
-(contract <- model <- sim, planner <- estimator <- runner)."""
+(contract <- model <- sim, planner <- estimator; model <- record <- runner <- study)."""
 from __future__ import annotations
 
 import ast
@@ -13,8 +13,9 @@ from pathlib import Path
 
 from conftest import REPO
 
+
 PACKAGES = ("tissue_contract", "tissue_model", "tissue_sim", "tissue_estimator", "tissue_planner",
-            "tissue_runner", "tissue_foxglove")
+            "tissue_record", "tissue_runner", "tissue_study", "tissue_foxglove")
 ROS_MODULE = "tissue_contract.ros_node"
 """The one module of the contract that imports rclpy (the nodes' entry helper)."""
 
@@ -24,8 +25,12 @@ ALLOWED = {
     "tissue_sim": {"tissue_contract", "tissue_model"},
     "tissue_planner": {"tissue_contract", "tissue_model"},
     "tissue_estimator": {"tissue_contract", "tissue_model", "tissue_planner"},
-    "tissue_runner": {"tissue_contract", "tissue_model", "tissue_sim", "tissue_estimator",
-                      "tissue_planner"},
+    # A run's files need no ROS and no method: the contract and the model (the grasp rule).
+    "tissue_record": {"tissue_contract", "tissue_model"},
+    # The runner node measures and records; only the offline replay runs an estimator.
+    "tissue_runner": {"tissue_contract", "tissue_model", "tissue_record", "tissue_estimator"},
+    "tissue_study": {"tissue_contract", "tissue_model", "tissue_sim", "tissue_estimator",
+                     "tissue_planner", "tissue_record", "tissue_runner"},
     # The Foxglove bridge installs alone next to any graph: the contract, nothing else.
     "tissue_foxglove": {"tissue_contract"},
 }
@@ -90,12 +95,27 @@ def test_package_imports_run_downward():
         for path in (REPO / "src" / package / package).rglob("*.py"):
             wrong = _project_imports(path) - ALLOWED[package] - {package}
             assert not wrong, f"{path.relative_to(REPO)} imports {sorted(wrong)}"
-    # Only the in-process loop runs the simulator inside the runner (the graph starts it as a
-    # process); everything else takes the model and the contract.
+    # Only the in-process loop runs the simulator inside the study (the graph starts it as a
+    # process); only the offline replay runs an estimator inside the runner.
+    study = REPO / "src" / "tissue_study" / "tissue_study"
+    users = sorted(str(p.relative_to(study)) for p in study.rglob("*.py")
+                   if "tissue_sim" in _project_imports(p))
+    assert users == ["launch/inprocess.py"]
     runner = REPO / "src" / "tissue_runner" / "tissue_runner"
     users = sorted(str(p.relative_to(runner)) for p in runner.rglob("*.py")
-                   if "tissue_sim" in _project_imports(p))
-    assert users == ["inprocess.py"]
+                   if "tissue_estimator" in _project_imports(p))
+    assert users == ["replay/cli.py", "replay/offline.py"]
+
+
+def test_the_runner_command_loads_no_study_method_or_simulator():
+    # tissue-runner's module in a fresh interpreter: the node, its recording and the contract.
+    code = ("import json, sys, tissue_runner.cli; print(json.dumps(sorted({m.split('.')[0] "
+            "for m in sys.modules})))")
+    loaded = set(json.loads(subprocess.run([sys.executable, "-c", code], capture_output=True,
+                                           text=True, check=True, cwd=REPO).stdout))
+    assert "tissue_record" in loaded and "rclpy" in loaded
+    assert not loaded & {"tissue_study", "tissue_estimator", "tissue_planner", "tissue_sim",
+                         "torch", "scipy"}
 
 
 def test_qos_profiles_are_built_on_first_use_and_shared():

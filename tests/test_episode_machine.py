@@ -13,10 +13,12 @@ from tissue_contract.grid import REFERENCE
 from tissue_contract.topics import MESH_ESTIMATE_TOPIC, RESET_SERVICE
 from tissue_model.exposure import exposure
 from tissue_model.scenarios import get_scenario
-from tissue_runner.episode import EpisodeMachine, Expected, GraphConflict, Phase, Silence
+from tissue_record.bag.steplog import StepLog
+from tissue_record.metrics import EpisodeRecord, RunInfo
+from tissue_runner.episode import EpisodeMachine, Expected, GraphConflict, Phase
 from tissue_runner.loop import FailurePolicy, exit_status, run_episodes
-from tissue_runner.metrics import EpisodeRecord, RunInfo
-from tissue_runner.steplog import StepLog
+from tissue_runner.silence import Silence
+
 
 TARGET = get_scenario("paper").target
 EXPECTED = Expected(seed=4, scenario="paper", pulls_per_episode=2)

@@ -11,17 +11,15 @@ import numpy as np
 import pytest
 from sensor_msgs.msg import PointCloud2, PointField
 from std_srvs.srv import Trigger
-
-from tissue_contract import qos, topics
-from tissue_estimator.estimators import METHODS, default_model_path
 from nav_msgs.msg import Path
 
+from tissue_contract import qos, topics
 from tissue_contract.codecs import (MessageError, decode_mesh, decode_mesh_covariance,
                                     decode_observation, encode_observation, encode_pull,
                                     ns_to_stamp, stamp_to_ns)
 from tissue_contract.grid import REFERENCE
 from tissue_contract.observation import Observation
-from tissue_estimator.estimators import make_estimator
+from tissue_estimator.registry import METHODS, default_model_path, make_estimator
 from tissue_estimator.fusion import FusionTracker
 
 

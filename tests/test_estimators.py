@@ -10,12 +10,12 @@ import torch
 
 from tissue_contract.grid import NUM_VERTICES, REFERENCE, SPACING
 from tissue_contract.observation import Observation
-from tissue_estimator import losses
-from tissue_estimator.estimators import METHODS, Estimator, default_model_path, make_estimator
-from tissue_estimator.model import LearnedInference, encode_batch, load_model
+from tissue_estimator.learned_mlp import LearnedInference, encode_batch, load_model
 from tissue_estimator.pca import MapSolver, fit_pca
-from tissue_estimator.train import (LatentNet, TrainConfig, main as train_main, per_vertex_rmse,
-                                    train)
+from tissue_estimator.registry import METHODS, Estimator, default_model_path, make_estimator
+from tissue_estimator.training import losses
+from tissue_estimator.training.cli import main as train_main
+from tissue_estimator.training.learned_mlp import LatentNet, TrainConfig, per_vertex_rmse, train
 from tissue_model.observation import observe, observe_batch
 from tissue_model.scenarios import SCENARIOS, get_scenario, sample_states
 

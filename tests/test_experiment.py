@@ -14,10 +14,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tissue_runner.metrics import SUCCESS_THRESHOLD, load_metrics
-from tissue_runner.report import recompute_metrics_from_bag
-
 from conftest import executable
+
+from tissue_record.metrics import SUCCESS_THRESHOLD, load_metrics
+from tissue_study.report import recompute_metrics_from_bag
+
 
 CONDITIONS = ["oracle_1step", "learned_1step", "naive_2step", "oracle_1step_2000cand"]
 EPISODES = 3

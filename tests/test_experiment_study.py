@@ -9,12 +9,14 @@ import numpy as np
 import pytest
 import yaml
 
-from tissue_runner import params
-from tissue_runner.experiment import run_experiment
-from tissue_runner.report import build_report
-from tissue_runner.report.checks import NODE_SETTINGS
-from tissue_runner.steplog import StepLog
-from tissue_runner.study import Condition
+from tissue_record import layout, params_file
+from tissue_record.bag.steplog import StepLog
+from tissue_study import configure
+from tissue_study.experiment.run import run_experiment
+from tissue_study.report import build_report
+from tissue_study.report.checks import NODE_SETTINGS
+from tissue_study.study import Condition
+
 
 EPISODES = 3
 SCENARIO = "beyond_edge"
@@ -27,13 +29,13 @@ UNDECLARED = "not_declared_by_any_node"
 @pytest.fixture(scope="module")
 def short_run(tmp_path_factory):
     root = tmp_path_factory.mktemp("study")
-    base = params.load_params()
-    for node in params.NODE_NAMES.values():
-        params.node_params(base, node)[UNDECLARED] = 1
-    params_file = root / "graph.yaml"
-    params.write_params(base, params_file)
+    base = configure.load_params()
+    for node in params_file.NODE_NAMES.values():
+        params_file.node_params(base, node)[UNDECLARED] = 1
+    graph_yaml = root / "graph.yaml"
+    params_file.write_params(base, graph_yaml)
     run_dir = root / "run"
-    record = run_experiment(run_dir, EPISODES, 0, [SCENARIO], jobs=1, params_file=params_file,
+    record = run_experiment(run_dir, EPISODES, 0, [SCENARIO], jobs=1, params_file=graph_yaml,
                             chosen=[FUSED, UNFUSED, OBJECTIVE])
     build_report(run_dir)
     return run_dir, record
@@ -42,12 +44,13 @@ def short_run(tmp_path_factory):
 def test_every_condition_runs_with_its_parameters_in_its_nodes_block(short_run):
     run_dir, record = short_run
     assert record["exit_codes"] == {f"{SCENARIO}/{c.name}": 0 for c in (FUSED, UNFUSED, OBJECTIVE)}
-    merged = {c: yaml.safe_load((run_dir / SCENARIO / c.name / params.PARAMS_FILE).read_text())
+    merged = {c: yaml.safe_load((run_dir / SCENARIO / c.name / layout.PARAMS_FILE).read_text())
               for c in (FUSED, UNFUSED, OBJECTIVE)}
-    assert params.node_value(merged[UNFUSED], params.ESTIMATOR, params.FUSE_PARAMETER) is False
-    assert params.node_value(merged[FUSED], params.ESTIMATOR, params.FUSE_PARAMETER) is None
-    assert params.node_value(merged[OBJECTIVE], params.PLANNER, params.OBJECTIVE_PARAMETER) == "mean"
-    assert params.node_value(merged[OBJECTIVE], params.RUNNER, UNDECLARED) == 1
+    assert params_file.node_value(merged[UNFUSED], params_file.ESTIMATOR, configure.FUSE_PARAMETER) is False
+    assert params_file.node_value(merged[FUSED], params_file.ESTIMATOR, configure.FUSE_PARAMETER) is None
+    assert params_file.node_value(merged[OBJECTIVE], params_file.PLANNER,
+                                  configure.OBJECTIVE_PARAMETER) == "mean"
+    assert params_file.node_value(merged[OBJECTIVE], params_file.RUNNER, UNDECLARED) == 1
 
 
 def test_fusion_off_changes_only_the_estimates_after_a_pull(short_run):

@@ -11,12 +11,13 @@ import numpy as np
 import pytest
 import yaml
 
-from tissue_estimator.estimators import make_estimator
+from tissue_estimator.registry import make_estimator
 from tissue_estimator.fusion import FusionTracker
 from tissue_planner.planner import Planner, PlannerConfig
-from tissue_runner.inprocess import run_inprocess
-from tissue_runner.metrics import load_metrics
-from tissue_runner.params import SIM, load_params, node_params, write_params
+from tissue_study.launch.inprocess import run_inprocess
+from tissue_record.metrics import load_metrics
+from tissue_record.params_file import SIM, node_params, write_params
+from tissue_study.configure import load_params
 from tissue_runner.precision import DEFAULT_POSITION_BITS, round_mantissa
 from tissue_contract.codecs import (decode_estimate_report, decode_mesh, decode_observation,
                                     decode_pull, stamp_to_ns)

@@ -5,16 +5,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tissue_estimator.estimators import METHODS, make_estimator
-from tissue_estimator.fusion import FusionTracker
-from tissue_estimator.robust import Robustness, gate
 from tissue_contract.codecs import (EstimateReport, MessageError, decode_estimate_report,
                                     encode_estimate_report, ns_to_stamp)
-from tissue_sim.faults import (NO_FAULTS, WORKSPACE, SensorFaults, corrupt_batch, fault_counts)
 from tissue_contract.observation import Observation
+from tissue_estimator.registry import METHODS, make_estimator
+from tissue_estimator.fusion import FusionTracker
+from tissue_estimator.robust import Robustness, gate
 from tissue_model.observation import observe
 from tissue_model.scenarios import get_scenario, observation_rng
+from tissue_sim.faults import NO_FAULTS, WORKSPACE, SensorFaults, corrupt_batch, fault_counts
 from tissue_sim.world import SheetWorld
+
 
 EMPTY = Observation(indices=np.zeros(0, np.uint32), points=np.zeros((0, 2), np.float32))
 
@@ -130,7 +131,7 @@ def test_without_the_screen_conditioning_is_what_it_was():
     _, obs = _observed()
     plain = make_estimator("gaussian", "paper", robust=False)
     belief = plain.model.prior.belief()
-    from tissue_estimator.gaussian import condition
+    from tissue_estimator.belief import condition
 
     want = condition(belief, obs.indices, obs.points, plain.noise_std)
     np.testing.assert_array_equal(plain.estimate_full(obs).mesh, want.mesh())

@@ -18,11 +18,12 @@ import pytest
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import PointCloud2
 
+from conftest import NodeProcess, executable
+
 from tissue_contract.codecs import decode_mesh, decode_mesh_covariance, stamp_to_ns
 from tissue_foxglove.channels import CONTRACT_CHANNELS, message_definition
 from tissue_foxglove.wsclient import Decoder, FoxgloveClient, MessageData
 
-from conftest import NodeProcess, executable
 
 TOPICS = {f"/{spec.name}" for spec in CONTRACT_CHANNELS}
 

@@ -14,13 +14,13 @@ from nav_msgs.msg import Path as PathMsg
 from rclpy.serialization import serialize_message
 from rosbags.highlevel import AnyReader
 
+from conftest import executable
+from test_foxglove_bridge import connect, free_port, start_bridge, wait_for_log
+
 from tissue_contract import qos
 from tissue_contract.codecs import decode_pull, encode_pull, ns_to_stamp
 from tissue_foxglove.wsclient import Decoder, FoxgloveClient, MessageData
-from tissue_runner.recorder import TYPESTORE
-
-from conftest import executable
-from test_foxglove_bridge import connect, free_port, start_bridge, wait_for_log
+from tissue_record.bag.typestore import TYPESTORE
 
 
 @pytest.mark.parametrize("params, reason", [

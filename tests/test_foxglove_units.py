@@ -11,6 +11,8 @@ import struct
 import numpy as np
 from rclpy.serialization import serialize_message
 
+from conftest import REPO
+
 from tissue_contract import topics
 from tissue_contract.codecs import encode_mesh, encode_pull, ns_to_stamp
 from tissue_foxglove.channels import (CONTRACT_CHANNELS, LATCHED, MESSAGE_ENCODING, SCHEMA_ENCODING,
@@ -19,13 +21,12 @@ from tissue_foxglove.demand import (INVALID_MESSAGE, OUTBOX_FULL, Demand, SdkNot
                                     notice_kind)
 from tissue_foxglove.wsclient import Decoder, MessageData, parse_binary
 
-from conftest import REPO
 
 SEPARATOR = "=" * 80
 
 
 def test_every_contract_topic_is_a_channel_of_the_type_the_nodes_use():
-    from tissue_runner.runner_node import SUBSCRIBED
+    from tissue_runner.node import SUBSCRIBED
 
     names = [spec.name for spec in CONTRACT_CHANNELS]
     assert sorted(names) == sorted(n for n in topics.CONTRACT_NAMES if n != topics.RESET_SERVICE)

@@ -9,12 +9,14 @@ from sensor_msgs.msg import PointField
 from tissue_contract.codecs import (COVARIANCE_FIELDS, MessageError, decode_mesh,
                                     decode_mesh_covariance, encode_mesh, ns_to_stamp)
 from tissue_contract.observation import Observation
-from tissue_estimator.estimators import GaussianEstimator, make_estimator
+from tissue_estimator.belief import (ZERO_PROCESS_NOISE, Belief, condition, observed_coordinates,
+                                     propagate)
+from tissue_estimator.calibration import inside_ellipse
 from tissue_estimator.fusion import FusionTracker
-from tissue_estimator.gaussian import (ZERO_PROCESS_NOISE, Belief, condition, fit_prior,
-                                       observed_coordinates, propagate)
-from tissue_estimator.gaussian_model import (GaussianConfig, fit_gaussian, inside_ellipse,
-                                             load_gaussian)
+from tissue_estimator.gaussian_posterior import GaussianEstimator
+from tissue_estimator.gaussian_prior import fit_prior, load_gaussian
+from tissue_estimator.registry import make_estimator
+from tissue_estimator.training.gaussian_prior import GaussianConfig, fit_gaussian
 from tissue_model.observation import observe_batch
 from tissue_model.physics import NOMINAL_RELAXATION, pull
 from tissue_model.scenarios import get_scenario, sample_states

@@ -72,8 +72,8 @@ def test_the_probe_sees_an_avx512_machines_own_kernels(pinned):
 
 
 def test_estimators_and_planner_compute_on_one_blas_thread(monkeypatch):
-    from tissue_estimator import gaussian
-    from tissue_estimator.estimators import make_estimator
+    from tissue_estimator import belief
+    from tissue_estimator.registry import make_estimator
     from tissue_model.observation import observe
     from tissue_model.scenarios import SCENARIOS, sample_states
     from tissue_planner import planner as planner_module
@@ -86,8 +86,8 @@ def test_estimators_and_planner_compute_on_one_blas_thread(monkeypatch):
             return function(*args, **kwargs)
         return wrapper
 
-    monkeypatch.setattr(gaussian.Belief, "covariances_and_modes",
-                        counting(gaussian.Belief.covariances_and_modes))
+    monkeypatch.setattr(belief.Belief, "covariances_and_modes",
+                        counting(belief.Belief.covariances_and_modes))
     # the samples' mode sums (a BLAS product), on the fast and the reference path alike
     monkeypatch.setattr(planner_module, "sample_meshes", counting(planner_module.sample_meshes))
     scenario = SCENARIOS["paper"]
@@ -105,7 +105,11 @@ def test_estimators_and_planner_compute_on_one_blas_thread(monkeypatch):
 def test_a_process_that_imported_numpy_first_says_it_is_not_pinned():
     code = ("import numpy, json; from tissue_contract import kernels; "
             "print(json.dumps(kernels.state().as_dict()))")
-    env = {k: v for k, v in os.environ.items() if k not in _SETTINGS}
+    # Kernels of the user's own choosing, which numpy loads before the pin could run: on an
+    # AVX2-only machine OpenBLAS's own pick is already the pinned one (Haswell), and the process
+    # would rightly read as pinned. Sandybridge runs on every x86-64 machine with AVX.
+    env = {**{k: v for k, v in os.environ.items() if k not in _SETTINGS},
+           "OPENBLAS_CORETYPE": "Sandybridge"}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                          timeout=60, check=True).stdout
     state = json.loads(out)

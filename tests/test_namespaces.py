@@ -9,8 +9,8 @@ from pathlib import Path
 from rosbags.highlevel import AnyReader
 
 from tissue_contract.codecs import stamp_to_ns
-from tissue_runner.metrics import load_metrics
-from tissue_runner.recorder import TYPESTORE
+from tissue_record.metrics import load_metrics
+from tissue_record.bag.typestore import TYPESTORE
 
 STEPS, EPISODES, CANDIDATES = 2, 2, 50
 
@@ -40,10 +40,10 @@ def _start_graph(start_node, namespace: str, seed: int, method: str, out: Path):
 
 
 def test_two_namespaced_graphs_share_a_domain_and_each_runs_unchanged(start_node, tmp_path):
-    from tissue_estimator.estimators import make_estimator
+    from tissue_estimator.registry import make_estimator
     from tissue_model.scenarios import get_scenario
     from tissue_planner.planner import Planner, PlannerConfig
-    from tissue_runner.inprocess import run_inprocess
+    from tissue_study.launch.inprocess import run_inprocess
 
     graphs = {"/a": (3, "oracle"), "/b": (4, "naive")}
     runners = {ns: _start_graph(start_node, ns, seed, method, tmp_path / ns.strip("/"))

@@ -11,7 +11,10 @@ from tissue_contract.target import Target
 from tissue_model.exposure import exposure, exposure_batch
 from tissue_model.physics import NOMINAL_RELAXATION, pull, pull_batch
 from tissue_model.scenarios import get_scenario, make_episode
-from tissue_planner.planner import NOOP_VERTEX, PROPOSALS, Planner, PlannerConfig
+from tissue_planner.objectives import (NOOP, REGISTRY, Choice, Objective, Scoring, get_objective,
+                                       objective_names, register_objective)
+from tissue_planner.planner import NOOP_VERTEX, OBJECTIVES, PROPOSALS, Planner, PlannerConfig
+
 
 PAPER = get_scenario("paper")
 BEYOND = get_scenario("beyond_edge")
@@ -148,3 +151,98 @@ def test_config_is_validated():
             PlannerConfig(**bad)
     with pytest.raises(ValueError):
         Planner(PAPER.target).plan(np.zeros((ROWS, COLS)))
+
+
+# --- objectives: the registry -------------------------------------------------------------------
+
+def test_the_registry_lists_mean_and_expected_in_order():
+    assert OBJECTIVES == ("mean", "expected") == objective_names()[:2]
+    assert list(REGISTRY)[:2] == ["mean", "expected"]
+    assert all(REGISTRY[name].name == name and get_objective(name) is REGISTRY[name]
+               for name in OBJECTIVES)
+    for name in OBJECTIVES:
+        assert PlannerConfig(objective=name).objective == name
+
+
+def test_an_unknown_objective_is_a_clear_error():
+    with pytest.raises(ValueError, match=r"unknown objective 'nope'; known: mean, expected"):
+        PlannerConfig(objective="nope")
+    with pytest.raises(ValueError, match=r"unknown objective 'nope'; known: mean, expected"):
+        get_objective("nope")
+    with pytest.raises(ValueError, match="already registered"):
+        register_objective(Objective("mean", REGISTRY["expected"].score))
+    with pytest.raises(TypeError):
+        register_objective(lambda scoring: NOOP)
+    with pytest.raises(ValueError):
+        register_objective(Objective("", REGISTRY["mean"].score))
+    # A registered objective that is gone by the time of the plan: the same error.
+    register_objective(Objective("gone", REGISTRY["mean"].score))
+    config = PlannerConfig(objective="gone")
+    del REGISTRY["gone"]
+    with pytest.raises(ValueError, match="unknown objective 'gone'; known: mean, expected"):
+        Planner(PAPER.target, config).plan(improvable_states(PAPER, 1)[0])
+
+
+@pytest.fixture
+def least_exposure():
+    """A custom objective, registered for one test: the candidate with the lowest predicted
+    exposure on the mean (what no built-in would choose)."""
+
+    def score(scoring: Scoring) -> Choice:
+        return Choice(int(np.argmin(scoring.predict().predicted)))
+
+    objective = register_objective(Objective("least_exposure", score, "the worst candidate"))
+    yield objective
+    del REGISTRY[objective.name]
+
+
+def test_a_registered_objective_is_chosen_by_name_and_scores_the_candidates(least_exposure):
+    assert "least_exposure" in objective_names() and "least_exposure" not in OBJECTIVES
+    custom = Planner(PAPER.target, PlannerConfig(objective="least_exposure"))
+    mean = Planner(PAPER.target, PlannerConfig(objective="mean"))
+    for state in improvable_states(PAPER, 3):
+        plan = custom.plan(state)
+        grasp, disp = custom.candidates(state)
+        predicted = custom.predict(state, grasp, disp)
+        worst = int(np.argmin(predicted))
+        assert plan.objective_used == "least_exposure" and plan.note is None
+        assert plan.grasp_vertex == grasp[worst]
+        np.testing.assert_array_equal(plan.release_point, plan.grasp_point + disp[worst])
+        assert plan.predicted_exposure == predicted.min() < mean.plan(state).predicted_exposure
+        assert plan.current_exposure == exposure(state, PAPER.target)
+    # Without it registered, the config is refused (the fixture removes it afterwards).
+    del REGISTRY["least_exposure"]
+    try:
+        with pytest.raises(ValueError, match="unknown objective 'least_exposure'"):
+            PlannerConfig(objective="least_exposure")
+    finally:
+        register_objective(least_exposure)
+
+
+def test_an_objective_may_choose_its_own_displacement_or_the_noop():
+    state = improvable_states(PAPER, 1)[0]
+    step = np.array([0.0, 0.125])
+
+    def score(scoring: Scoring) -> Choice:
+        return Choice(3, displacement=step, predicted_exposure=0.5, miss_probability=0.25,
+                      expected_gain=0.125, objective_used="mine", note="a note")
+
+    for objective, check in ((Objective("own_step", score), True),
+                             (Objective("never", lambda scoring: NOOP), False)):
+        register_objective(objective)
+        try:
+            plan = Planner(PAPER.target, PlannerConfig(objective=objective.name)).plan(state)
+        finally:
+            del REGISTRY[objective.name]
+        assert plan.current_exposure == exposure(state, PAPER.target)
+        if check:
+            grasp, _ = Planner(PAPER.target).candidates(state)
+            assert plan.grasp_vertex == grasp[3] and not plan.is_noop
+            np.testing.assert_array_equal(plan.displacement, step)
+            assert (plan.predicted_exposure, plan.miss_probability, plan.expected_gain) == (
+                0.5, 0.25, 0.125)
+            assert (plan.objective_used, plan.note) == ("mine", "a note")
+        else:
+            assert plan.is_noop and plan.grasp_vertex == NOOP_VERTEX
+            assert plan.predicted_exposure == plan.current_exposure
+            assert plan.objective_used == "never" and plan.note is None

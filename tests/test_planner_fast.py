@@ -26,7 +26,7 @@ import pytest
 
 from tissue_contract import kernels
 from tissue_contract.grid import COLS, NUM_VERTICES, ROWS
-from tissue_estimator.estimators import make_estimator
+from tissue_estimator.registry import make_estimator
 from tissue_model.exposure import Raster, exposure_batch_pixelwise, exposure_batch_planar
 from tissue_model.observation import observe
 from tissue_model.physics import NOMINAL_RELAXATION, LinearPulls, patch_responses, pull

@@ -11,6 +11,7 @@ from std_srvs.srv import Trigger
 from tissue_contract import qos, topics
 from tissue_contract.codecs import decode_mesh, decode_pull, encode_mesh, ns_to_stamp, stamp_to_ns
 from tissue_model.scenarios import get_scenario
+from tissue_planner.objectives import EXPECTED_WITHOUT_MODES
 from tissue_planner.planner import Planner, PlannerConfig
 
 
@@ -87,6 +88,9 @@ def test_planner_node_answers_estimates_and_the_sim_applies_its_pulls(start_node
                        PlannerConfig(num_candidates=300, seed=5)).plan(decode_mesh(truth))
     np.testing.assert_array_equal(grasp, expected.grasp_point)
     np.testing.assert_array_equal(release, expected.release_point)
+    # The default objective (expected) on an estimate without modes: the mean's plan, said.
+    assert expected.objective_used == "mean" and expected.note == EXPECTED_WITHOUT_MODES
+    client.spin_until(lambda: EXPECTED_WITHOUT_MODES in planner.log(), 10, "the planner's note")
     client.spin_until(lambda: len(meshes) > seen_meshes and len(observations) > seen_observations,
                       30, "observation and true mesh after the pull")
     assert stamp_to_ns(observations[-1].header.stamp) > stamp_to_ns(truth.header.stamp)

@@ -10,14 +10,16 @@ from tissue_contract.codecs import (MessageError, decode_mesh, decode_mesh_covar
                                     decode_mesh_modes, encode_mesh)
 from tissue_contract.grid import COLS, NUM_VERTICES, REFERENCE, ROWS, SPACING, vertex_index
 from tissue_contract.target import Target
-from tissue_estimator.estimators import make_estimator
-from tissue_estimator.gaussian import _psd_cholesky
+from tissue_estimator.registry import make_estimator
+from tissue_estimator.belief import _psd_cholesky
 from tissue_model.exposure import DEFAULT_RASTER, exposure
 from tissue_model.observation import observe
 from tissue_model.physics import NOMINAL_RELAXATION, nearest_vertex, pull
 from tissue_model.scenarios import get_scenario, make_episode, observation_rng
+from tissue_planner.objectives import EXPECTED_WITHOUT_MODES
 from tissue_planner.planner import NOOP_VERTEX, Planner, PlannerConfig
 from tissue_planner.uncertainty import draw_samples, miss_flags, sample_gains
+
 
 BEYOND = get_scenario("beyond_edge")
 PAPER = get_scenario("paper")
@@ -177,6 +179,44 @@ def test_without_uncertainty_the_plan_is_the_means(scenario):
         cov_only = Planner(scenario.target, PlannerConfig(objective="expected")).plan(
             estimate.mesh, estimate.covariance)
         np.testing.assert_array_equal(cov_only.release_point, plans[2].release_point)
+
+
+def _same_plan(a, b) -> None:
+    assert a.grasp_vertex == b.grasp_vertex
+    np.testing.assert_array_equal(a.grasp_point, b.grasp_point)
+    np.testing.assert_array_equal(a.release_point, b.release_point)
+    assert (a.predicted_exposure, a.current_exposure) == (b.predicted_exposure, b.current_exposure)
+    assert (a.miss_probability, a.expected_gain) == (b.miss_probability, b.expected_gain)
+
+
+@pytest.mark.parametrize("scenario", [PAPER, BEYOND], ids=lambda s: s.name)
+def test_expected_without_modes_is_the_means_plan_and_says_so(scenario):
+    estimates = gaussian_estimates(scenario, 3)
+    for extra in ({}, {"max_miss_probability": 0.1}):
+        mean = Planner(scenario.target, PlannerConfig(objective="mean", **extra))
+        expected = Planner(scenario.target, PlannerConfig(objective="expected", **extra))
+        for args in [(e.mesh,) for e in estimates] + [(e.mesh, e.covariance) for e in estimates]:
+            a, b = expected.plan(*args), mean.plan(*args)
+            _same_plan(a, b)
+            assert a.objective_used == "mean" and a.note == EXPECTED_WITHOUT_MODES
+            assert b.objective_used == "mean" and b.note is None
+        # with modes: the expected objective itself, and no note
+        e = estimates[0]
+        sampled = expected.plan(e.mesh, e.covariance, e.modes)
+        assert sampled.objective_used == "expected" and sampled.note is None
+        assert mean.plan(e.mesh, e.covariance, e.modes).note is None
+    # the no-op (a target the flat sheet leaves fully exposed) is said too
+    noop = Planner(BEYOND.target).plan(REFERENCE.copy(), estimates[0].covariance)
+    assert noop.is_noop and noop.note == EXPECTED_WITHOUT_MODES
+    # miss_discount (covariance, no modes): the mean's gain discounted, and the note says that
+    e = estimates[0]
+    discounted = Planner(scenario.target, PlannerConfig(miss_discount=True)).plan(e.mesh,
+                                                                               e.covariance)
+    assert discounted.objective_used == "mean"
+    assert discounted.note == EXPECTED_WITHOUT_MODES + "'s gain times (1 - miss probability)"
+    assert discounted.is_noop or discounted.expected_gain is not None
+    plain = Planner(scenario.target, PlannerConfig(miss_discount=True)).plan(e.mesh)
+    assert plain.note == EXPECTED_WITHOUT_MODES  # nothing to discount by without a covariance
 
 
 def test_plans_are_pure_functions_of_the_estimate():

@@ -1,4 +1,4 @@
-"""A one-step condition read off its two-step twin's run (``tissue_runner.prefix``) is the
+"""A one-step condition read off its two-step twin's run (``tissue_study.read_off``) is the
 condition run in a graph of its own: the same episodes, estimates, pulls and report numbers."""
 from __future__ import annotations
 
@@ -7,13 +7,14 @@ import shutil
 
 import pytest
 
-from tissue_runner.experiment import run_experiment
-from tissue_runner.metrics import EpisodeRecord
-from tissue_runner.prefix import PREFIX_KEY, bag_folder, prefix_record, split_plan
-from tissue_runner.report import recompute_metrics_from_bag, summarise_run, to_dict
-from tissue_runner.report.text import report_text
-from tissue_runner.study import (BUDGETS, Condition, STEP_COUNTS, condition_named, conditions,
-                                 longer_twin)
+from tissue_study.experiment.run import run_experiment
+from tissue_record.metrics import EpisodeRecord
+from tissue_record.layout import PREFIX_KEY
+from tissue_study.read_off import bag_folder, prefix_record, split_plan
+from tissue_study.report import recompute_metrics_from_bag, summarise_run, to_dict
+from tissue_study.report.text import report_text
+from tissue_study.study import (BUDGETS, Condition, STEP_COUNTS, condition_named, conditions,
+                                longer_twin)
 
 # ---------------------------------------------------------------- which conditions, which steps
 

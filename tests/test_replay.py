@@ -9,12 +9,13 @@ from nav_msgs.msg import Path as PathMsg
 from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import MarkerArray
 
-from tissue_contract import qos
-from tissue_contract.codecs import stamp_to_ns
-from tissue_runner.replay import estimate_offline, split_ros_args
-
 from conftest import executable
 from test_runner_graph import read_bag
+
+from tissue_contract import qos
+from tissue_contract.codecs import stamp_to_ns
+from tissue_runner.replay.cli import split_ros_args
+from tissue_runner.replay.offline import estimate_offline
 
 
 @pytest.fixture(scope="module")

@@ -11,15 +11,15 @@ import pytest
 from rclpy.serialization import serialize_message
 from scipy import stats
 
-from fixtures import make_report_golden
 
 from tissue_contract.codecs import encode_mesh, encode_pull, encode_target, ns_to_stamp
 from tissue_model.exposure import exposure
 from tissue_model.physics import nearest_vertex, pull
 from tissue_model.scenarios import get_scenario, make_episode
-from tissue_runner import params, report, study
-from tissue_runner.metrics import EpisodeRecord, RunInfo, write_metrics
-from tissue_runner.recorder import BagRecorder
+from tissue_record.bag.writer import BagRecorder
+from tissue_record.metrics import EpisodeRecord, RunInfo, write_metrics
+from tissue_study import report, study
+
 
 SEED = 0
 SCENARIO = get_scenario("paper")
@@ -309,107 +309,3 @@ def test_a_minimal_run_through_the_cli(tmp_path: Path, capsys: pytest.CaptureFix
     assert summary["settings"]["seed"] is None  # no experiment.json
     text = (run_dir / "report.md").read_text()
     assert "Against the paper" not in text and "not run" in text
-
-
-def test_summary_is_deterministic(run: dict):
-    built = json.loads((run["dir"] / "summary.json").read_text())
-    built.pop("paper_inconsistencies")
-    for s in built["scenarios"].values():
-        s.pop("plots")
-    assert json.loads(json.dumps(report.to_dict(report.summarise_run(run["dir"])))) == built
-
-
-def test_two_processes_give_the_report_of_one(run: dict, tmp_path: Path,
-                                              monkeypatch: pytest.MonkeyPatch):
-    """The report reads the bags and draws each scenario's plots in parallel where the machine
-    has a core to spare: summary.json, report.md and the plots' bytes are the same."""
-    from tissue_runner.report import load
-    outputs = []
-    for workers in (1, 2):
-        monkeypatch.setattr(load, "load_workers", lambda w=workers: w)
-        monkeypatch.setattr(report, "load_workers", lambda w=workers: w)
-        run_dir = tmp_path / f"workers{workers}" / "run"
-        shutil.copytree(run["dir"], run_dir, ignore=shutil.ignore_patterns(
-            "summary.json", "report.md", "plots"))
-        report.build_report(run_dir)
-        outputs.append({p.relative_to(run_dir): p.read_bytes() for p in
-                        [run_dir / "summary.json", run_dir / "report.md",
-                         *sorted((run_dir / "plots").glob("*.png"))]})
-    assert len(outputs[0]) > 2 and outputs[0] == outputs[1]
-
-
-def test_folders_read_in_the_background_give_the_same_report(run: dict, tmp_path: Path):
-    """The experiment's BackgroundLoader reads some folders during the study, handed to it by
-    worker threads that end before the report; the report made with them (the rest read as
-    usual) has the same bytes as one that reads every folder."""
-    import threading
-    import time
-
-    from tissue_runner.report.preload import BackgroundLoader
-
-    def hand_over(loader: BackgroundLoader, chosen: list[Path]) -> None:
-        for folder in chosen:
-            loader.submit(folder)
-        if chosen:  # the loader is up and reading before the thread ends
-            next(iter(loader._futures.values())).result()
-
-    outputs = []
-    for preload in (False, True):
-        run_dir = tmp_path / f"preload{preload}" / "run"
-        shutil.copytree(run["dir"], run_dir, ignore=shutil.ignore_patterns(
-            "summary.json", "report.md", "plots"))
-        loader = BackgroundLoader()
-        try:
-            folders = sorted(p.parent for p in run_dir.glob("*/*/metrics.json"))
-            worker = threading.Thread(target=hand_over,
-                                      args=(loader, folders[::2] if preload else []))
-            worker.start()
-            worker.join()
-            time.sleep(0.5)  # a loader bound to the thread's life would be ended by now
-            report.build_report(run_dir, workers=1, preloaded=loader)
-        finally:
-            loader.close()
-        outputs.append({p.relative_to(run_dir): p.read_bytes() for p in
-                        [run_dir / "summary.json", run_dir / "report.md",
-                         *sorted((run_dir / "plots").glob("*.png"))]})
-    assert len(folders) > 2 and outputs[0] == outputs[1]
-
-
-def test_report_reproduces_the_golden_outputs(run: dict, tmp_path: Path):
-    """summary.json, report.md and the plots' pixels equal those the report made of the same
-    synthetic run before its split into a package (tests/fixtures/report_golden)."""
-    run_dir = tmp_path / make_report_golden.RUN_NAME
-    shutil.copytree(run["dir"], run_dir, ignore=shutil.ignore_patterns(
-        "summary.json", "report.md", "plots"))
-    report.build_report(run_dir)
-    got = make_report_golden.report_outputs(run_dir)
-    for name, text in got.items():
-        assert text == (make_report_golden.GOLDEN / name).read_text(), name
-
-
-def test_pulls_are_judged_with_the_runs_own_grasp_tolerance(run: dict, tmp_path: Path):
-    """The tolerance comes from the condition's merged params (params.py), default otherwise."""
-    folder = tmp_path / "wide" / "paper" / "learned_1step"
-    shutil.copytree(run["dir"] / "paper" / "learned_1step", folder)
-    merged = params.load_params()
-    merged[params.SIM]["ros__parameters"]["grasp_tolerance"] = 5.0  # the off-sheet grasp lands
-    params.write_params(merged, folder / params.PARAMS_FILE)
-    bag = report.to_dict(report.summarise_run(tmp_path / "wide"))[
-        "scenarios"]["paper"]["conditions"]["learned_1step"]["bag"]
-    assert bag["grasp_tolerance"] == 5.0 and bag["missed_grasps"] == 0
-    default = run["summary"]["scenarios"]["paper"]["conditions"]["learned_1step"]["bag"]
-    assert default["grasp_tolerance"] == 0.05 and default["missed_grasps"] == 1
-
-
-def test_run_settings_say_which_kernels_the_study_computed_with(tmp_path: Path):
-    run_dir = tmp_path / "kernels"
-    write_synthetic_condition(run_dir / "paper" / "naive_2step", "naive", 2, [0.3, 0.9, 1.0], 0.1, 0)
-    pinned = {"pinned": True, "reason": "", "openblas": ["Haswell"], "numpy_disabled": ["X86_V4"]}
-    for state, words in ((pinned, "| numerical kernels | pinned (OpenBLAS Haswell; numpy without X86_V4) |"),
-                         ({**pinned, "pinned": False, "reason": "TISSUE_NATIVE_KERNELS=1"},
-                          "NOT pinned (TISSUE_NATIVE_KERNELS=1; OpenBLAS Haswell): numbers may differ"),
-                         ({"pinned": True}, "| numerical kernels | n/a (unreadable record) |")):
-        (run_dir / "experiment.json").write_text(json.dumps({"seed": 0, "kernels": state}))
-        summary = report.build_report(run_dir, workers=1)
-        assert summary.settings.kernels == state
-        assert words in (run_dir / "report.md").read_text()

@@ -14,11 +14,12 @@ from scipy import stats
 from test_report import (CALIBRATION, EPISODES, MISSED_EPISODE, write_bag_condition,
                          write_records, write_synthetic_condition)
 
-from tissue_runner import report
-from tissue_runner.metrics import EpisodeRecord
-from tissue_runner.report.checks import NODE_SETTINGS
-from tissue_runner.report.effects import POWER, POWER_EPISODES, detectable_standardised
-from tissue_runner.steplog import StepLog
+from tissue_record.bag.steplog import StepLog
+from tissue_record.metrics import EpisodeRecord
+from tissue_study import report
+from tissue_study.report.checks import NODE_SETTINGS
+from tissue_study.report.effects import POWER, POWER_EPISODES, detectable_standardised
+
 
 BEYOND = 30
 """Episodes of the metrics-only beyond_edge conditions."""
@@ -193,8 +194,8 @@ def test_report_text_has_the_new_sections(run: dict):
 
 
 def test_the_recovery_target_pairs_episodes_so_a_failed_one_does_not_bias_it(tmp_path: Path):
-    from tissue_runner.report.load import load_condition
-    from tissue_runner.report.targets import paired_recovery
+    from tissue_study.report.load import load_condition
+    from tissue_study.report.targets import paired_recovery
 
     scen = tmp_path / "run" / "paper"
     initial = [0.5, 0.6, 0.7, 0.8]
@@ -214,19 +215,20 @@ def test_the_recovery_target_pairs_episodes_so_a_failed_one_does_not_bias_it(tmp
 
 
 def test_a_condition_whose_params_lack_its_setting_fails_its_check(tmp_path: Path):
-    from tissue_runner import params
+    from tissue_record import layout, params_file
+    from tissue_study import configure
 
     scen = tmp_path / "run" / "paper"
     for name, fuse in (("gaussian_2step_fuse-off", True), ("residual_mlp_1step_objective-mean",
                                                            None)):
         write_synthetic_condition(scen / name, name.split("_")[0] if fuse else "residual_mlp",
                                   2 if fuse else 1, [0.5, 0.6], 0.1, 0)
-        merged = params.load_params()
+        merged = configure.load_params()
         if fuse is not None:
-            params.node_params(merged, params.ESTIMATOR)[params.FUSE_PARAMETER] = fuse  # wrong
+            params_file.node_params(merged, params_file.ESTIMATOR)[configure.FUSE_PARAMETER] = fuse  # wrong
         else:
-            params.node_params(merged, params.PLANNER)[params.OBJECTIVE_PARAMETER] = "mean"
-        params.write_params(merged, scen / name / params.PARAMS_FILE)
+            params_file.node_params(merged, params_file.PLANNER)[configure.OBJECTIVE_PARAMETER] = "mean"
+        params_file.write_params(merged, scen / name / layout.PARAMS_FILE)
     checks = {c.check: c.passed for c in report.summarise_run(tmp_path / "run")
               .scenarios["paper"].consistency}
     kind = NODE_SETTINGS
@@ -235,20 +237,22 @@ def test_a_condition_whose_params_lack_its_setting_fails_its_check(tmp_path: Pat
 
 
 def test_a_faulty_conditions_params_must_carry_its_faults_and_screen(tmp_path: Path):
-    from tissue_runner import params, study
+    from tissue_record import layout, params_file
+    from tissue_study import configure
+    from tissue_study import study
 
     scen = tmp_path / "run" / "paper"
     for name, complete in (("residual_mlp_2step_sensor-faulty", False),
                            ("residual_mlp_2step_sensor-faulty_robust-off", True)):
         write_synthetic_condition(scen / name, "residual_mlp", 2, [0.5, 0.6], 0.1, 0)
-        merged = params.load_params()
+        merged = configure.load_params()
         faults = dict(study.SENSOR_FAULTS[study.FAULTY])
         if not complete:
             faults.pop("swap_share")  # a run that forgot one fault
-        params.node_params(merged, params.SIM).update(faults)
+        params_file.node_params(merged, params_file.SIM).update(faults)
         if "robust-off" in name:
-            params.node_params(merged, params.ESTIMATOR)[params.ROBUST_PARAMETER] = False
-        params.write_params(merged, scen / name / params.PARAMS_FILE)
+            params_file.node_params(merged, params_file.ESTIMATOR)[configure.ROBUST_PARAMETER] = False
+        params_file.write_params(merged, scen / name / layout.PARAMS_FILE)
     checks = {c.check: c.passed for c in report.summarise_run(tmp_path / "run")
               .scenarios["paper"].consistency}
     assert checks[f"residual_mlp_2step_sensor-faulty: {NODE_SETTINGS}"] is False

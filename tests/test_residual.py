@@ -9,14 +9,15 @@ import pytest
 import torch
 from threadpoolctl import threadpool_limits
 from tissue_contract.observation import Observation
-from tissue_estimator.estimators import default_model_path, make_estimator
-from tissue_estimator.gaussian import condition
-from tissue_estimator.gaussian_model import inside_ellipse, load_gaussian
-from tissue_estimator.residual import (ResidualEstimator, ResidualInference, ResidualModel,
-                                       encode_batch, input_scale, load_residual, whitening)
-from tissue_estimator.residual_train import (OUTPUT_SCALE, BatchedGaussian, ResidualConfig,
-                                             ResidualNet, dense_inputs, train_residual)
-from tissue_estimator.rollouts import rollouts
+from tissue_estimator.belief import condition, condition_batch
+from tissue_estimator.calibration import inside_ellipse
+from tissue_estimator.gaussian_prior import load_gaussian
+from tissue_estimator.registry import default_model_path, make_estimator
+from tissue_estimator.residual_mlp import (ResidualEstimator, ResidualInference, ResidualModel,
+                                           encode_batch, input_scale, load_residual, whitening)
+from tissue_estimator.training.residual_mlp import (OUTPUT_SCALE, ResidualConfig, ResidualNet,
+                                                    dense_inputs, train_residual)
+from tissue_estimator.training.rollouts import rollouts
 from tissue_model.observation import observe_batch
 from tissue_model.scenarios import get_scenario, sample_states
 
@@ -42,20 +43,19 @@ def tiny_model():
 
 @pytest.mark.parametrize("count", [1, 15, 40])
 def test_batched_posterior_equals_condition(gaussian, count):
+    """Training's batches are conditioned as the estimator conditions one observation."""
     rng = np.random.default_rng(5)
     states = sample_states(get_scenario("paper"), rng, 4).states
     idx, pts = observe_batch(states, rng, count, 0.013)
-    means, covs = BatchedGaussian(gaussian.prior, torch.device("cpu")).posterior(
-        idx, pts, 0.013, covariances=3)
     base = gaussian.prior.belief()
-    for k in range(4):
-        post = condition(base, idx[k], pts[k], 0.013)
-        np.testing.assert_allclose(means[k].numpy(), post.posterior_mean(), atol=1e-12)
-        if k < 3:
-            ref = post.vertex_covariances().reshape(-1, 3)
-            np.testing.assert_allclose(covs[k].numpy(), ref, rtol=1e-4,
-                                       atol=1e-6 * float(np.abs(ref).max()))
-    assert covs.shape == (3, 900, 3)
+    posteriors = condition_batch(base, idx, pts, 0.013)
+    assert len(posteriors) == 4
+    with threadpool_limits(1):
+        for k in range(4):
+            post = condition(base, idx[k], pts[k], 0.013)
+            np.testing.assert_array_equal(posteriors[k].posterior_mean(), post.posterior_mean())
+            np.testing.assert_array_equal(posteriors[k].vertex_covariances(),
+                                          post.vertex_covariances())
 
 
 def test_tiny_training_is_deterministic(tiny_model):

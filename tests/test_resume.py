@@ -16,7 +16,9 @@ import pytest
 from conftest import executable
 
 from tissue_contract.launch import wait_for_orphans
-from tissue_runner.resume import RESUMED_KEY, SETTINGS_KEY, missing
+from tissue_record.layout import RESUMED_KEY, SETTINGS_KEY
+from tissue_study.record import missing
+
 
 STUDY = ["--quick", "--scenarios", "paper", "--jobs", "1",
          "--conditions", "oracle_2step", "oracle_1step", "naive_2step"]

@@ -16,8 +16,8 @@ from tissue_contract.codecs import stamp_to_ns
 from tissue_contract.grid import COLS, ROWS
 from tissue_model.exposure import exposure
 from tissue_model.scenarios import get_scenario
-from tissue_runner.metrics import load_metrics
-from tissue_runner.recorder import TYPESTORE
+from tissue_record.metrics import load_metrics
+from tissue_record.bag.typestore import TYPESTORE
 
 from conftest import executable
 
@@ -99,9 +99,9 @@ def test_bag_opens_and_matches_metrics(graph_run):
 
 
 def test_graph_equals_in_process_loop(graph_run):
-    from tissue_estimator.estimators import make_estimator
+    from tissue_estimator.registry import make_estimator
     from tissue_planner.planner import Planner, PlannerConfig
-    from tissue_runner.inprocess import run_inprocess
+    from tissue_study.launch.inprocess import run_inprocess
 
     _, records = load_metrics(graph_run / "metrics.json")
     scenario = get_scenario("paper")

@@ -12,10 +12,11 @@ from sensor_msgs.msg import PointCloud2
 from tissue_contract.codecs import decode_mesh, encode_mesh, ns_to_stamp
 from tissue_contract.grid import REFERENCE
 from tissue_model.scenarios import get_scenario
+from tissue_record.bag.typestore import TYPESTORE
+from tissue_record.bag.writer import BagRecorder
+from tissue_record.metrics import EpisodeRecord, RunInfo, load_metrics, summarise, write_metrics
 from tissue_runner.markers import MarkerEncoder, step_markers
-from tissue_runner.metrics import EpisodeRecord, RunInfo, load_metrics, summarise, write_metrics
-from tissue_runner.params import consistent, load_params
-from tissue_runner.recorder import TYPESTORE, BagRecorder
+from tissue_study.configure import consistent, load_params
 
 
 def test_summary_of_known_records(tmp_path: Path):

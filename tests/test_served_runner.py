@@ -1,4 +1,4 @@
-"""``tissue-runner --serve`` (tissue_runner.runner_cli) against real nodes: several runs in one
+"""``tissue-runner --serve`` (tissue_runner.cli) against real nodes: several runs in one
 process, each answered with its exit status, a bad one answered without ending the others."""
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ from pathlib import Path
 
 import yaml
 
-from tissue_runner.metrics import load_metrics
-from tissue_runner.served import parse_reply, reply_line
-
 from conftest import executable
+
+from tissue_record.metrics import load_metrics
+from tissue_runner.serve_protocol import parse_reply, reply_line
 
 
 def _params_file(folder: Path, **runner: object) -> Path:

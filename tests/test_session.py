@@ -1,5 +1,5 @@
 """Sessions: one simulator, estimator and planner serving a scenario's conditions one runner at a
-time (tissue_runner.session), against a whole graph per condition."""
+time (tissue_study.launch.session), against a whole graph per condition."""
 from __future__ import annotations
 
 import dataclasses
@@ -8,13 +8,15 @@ from pathlib import Path
 
 import numpy as np
 
-from tissue_runner.experiment import run_experiment
-from tissue_runner.metrics import load_metrics
-from tissue_runner.params import ESTIMATOR, PLANNER, condition_params, load_params, node_params
-from tissue_runner.session import FAULT_PARAMETERS, runner_settings, session_key
-from tissue_runner.steplog import StepLog
-from tissue_runner.study import Condition
+from tissue_record.bag.steplog import StepLog
+from tissue_record.metrics import load_metrics
+from tissue_record.params_file import ESTIMATOR, PLANNER, node_params
 from tissue_sim.faults import SensorFaults
+from tissue_study.configure import condition_params, load_params
+from tissue_study.experiment.run import run_experiment
+from tissue_study.launch.session import FAULT_PARAMETERS, runner_settings, session_key
+from tissue_study.study import Condition
+
 
 BASE = load_params()
 # Fusion off, then on (the node default must come back), a faulty sensor the next condition must

@@ -8,16 +8,18 @@ from pathlib import Path
 
 import pytest
 
-from tissue_runner import experiment_cli as experiment, report
-from tissue_runner.experiment import run_experiment
-from tissue_runner.report import summarise_run, to_dict
-from tissue_runner.report.merge import (MergeError, ShardFolder, check_shards, merge_shards,
-                                        merged_record, read_shard)
-from tissue_runner.prefix import PREFIX_KEY, split_plan
-from tissue_runner.report.text import report_text
-from tissue_runner.shard import (Shard, assign, expected_cost, parse_shard, run_key,
-                                 shard_plan, shard_record)
-from tissue_runner.study import SCENARIO_ORDER, Condition, condition_named, conditions
+from tissue_study.experiment import cli as experiment
+from tissue_study import report
+from tissue_study.experiment.run import run_experiment
+from tissue_study.report import summarise_run, to_dict
+from tissue_study.merge import (MergeError, ShardFolder, check_shards, merge_shards, merged_record,
+                                read_shard)
+from tissue_record.layout import PREFIX_KEY
+from tissue_study.read_off import split_plan
+from tissue_study.report.text import report_text
+from tissue_study.shard import (Shard, assign, expected_cost, parse_shard, run_key, shard_plan,
+                                shard_record)
+from tissue_study.study import SCENARIO_ORDER, Condition, condition_named, conditions
 
 # ---------------------------------------------------------------- which runs a shard runs
 

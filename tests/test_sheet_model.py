@@ -64,7 +64,7 @@ def test_folded_sheet_counts_overlap_once():
 
 
 def test_raster_error_is_within_the_stated_bound():
-    # The stated resolution error (README): mean <= 0.002, p99 <= 0.01 against a 600x600 raster.
+    # The stated resolution error (docs/sheet-world.md): mean <= 0.002, p99 <= 0.01 against a 600x600 raster.
     for name, scenario in SCENARIOS.items():
         states = sample_states(scenario, np.random.default_rng(7), 150).states
         err = np.abs(exposure_batch(states, scenario.target) - exposure_batch(states, scenario.target, FINE))

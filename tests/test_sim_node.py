@@ -7,13 +7,13 @@ from nav_msgs.msg import Path
 from sensor_msgs.msg import PointCloud2
 from std_srvs.srv import Trigger
 
+from conftest import REPO
+
 from tissue_contract import qos, topics
 from tissue_contract.codecs import (decode_mesh, decode_observation, decode_target, encode_pull,
                                     stamp_to_ns)
 from tissue_contract.grid import vertex_index
 from tissue_model.scenarios import get_scenario
-
-from conftest import REPO
 
 
 def test_sim_node_over_dds(start_node, client):

@@ -12,10 +12,11 @@ from tissue_contract.codecs import (MessageError, encode_mesh, encode_observatio
 from tissue_model.grasp import PullOutcome, classify_pull
 from tissue_model.observation import observe
 from tissue_model.scenarios import get_scenario, make_episode
+from tissue_record.bag.steplog import StepLog
+from tissue_record.bag.writer import BagRecorder
 from tissue_runner.precision import DEFAULT_POSITION_BITS
-from tissue_runner.recorder import BagRecorder
-from tissue_runner.steplog import StepLog
 from tissue_sim.world import SheetWorld
+
 
 SCENARIO = get_scenario("paper")
 TYPES = {"mesh_true": "sensor_msgs/msg/PointCloud2", "mesh_estimate": "sensor_msgs/msg/PointCloud2",
@@ -180,7 +181,7 @@ def test_a_live_runs_log_equals_the_log_of_its_bag(start_node, client, tmp_path:
 
 
 def runner_warm_up_tries(run: Path) -> int:
-    from tissue_runner.metrics import load_metrics
+    from tissue_record.metrics import load_metrics
 
     info, _ = load_metrics(run / "metrics.json")
     return int(info.extra["warm_up_tries"])

@@ -8,10 +8,12 @@ from pathlib import Path
 import pytest
 
 from conftest import REPO
-from tissue_estimator.estimators import METHODS
+
+from tissue_estimator.registry import METHODS
 from tissue_model.scenarios import SCENARIOS
-from tissue_runner import params, study
-from tissue_runner.study import Condition
+from tissue_record import layout, params_file
+from tissue_study import configure, study
+from tissue_study.study import Condition
 
 
 def test_conditions_are_typed_values_whose_names_read_back():
@@ -61,48 +63,48 @@ def test_conditions_are_typed_values_whose_names_read_back():
 
 
 def test_condition_params_set_each_node_and_leave_the_base_alone():
-    base = params.load_params()
-    merged = params.condition_params(base, "beyond_edge", 7, 3, Condition("pca_map", 2, 500))
-    assert params.node_value(merged, params.ESTIMATOR, "method") == "pca_map"
-    assert params.node_value(merged, params.PLANNER, "num_candidates") == 500
-    run = merged[params.RUNNER]["ros__parameters"]
+    base = configure.load_params()
+    merged = configure.condition_params(base, "beyond_edge", 7, 3, Condition("pca_map", 2, 500))
+    assert params_file.node_value(merged, params_file.ESTIMATOR, "method") == "pca_map"
+    assert params_file.node_value(merged, params_file.PLANNER, "num_candidates") == 500
+    run = merged[params_file.RUNNER]["ros__parameters"]
     assert (run["episodes"], run["steps"], run["seed"], run["scenario"], run["progress"]) == \
         (3, 2, 7, "beyond_edge", False)
-    assert base == params.load_params()  # the input is untouched
-    unchanged = params.with_overrides(base)
+    assert base == configure.load_params()  # the input is untouched
+    unchanged = configure.with_overrides(base)
     assert unchanged == base and unchanged is not base
 
 
 def test_a_conditions_fuse_and_objective_go_into_the_estimator_and_planner_blocks():
-    base = params.load_params()
-    fused = params.condition_params(base, "paper", 0, 3, Condition("gaussian", 2))
-    assert params.node_value(fused, params.ESTIMATOR, params.FUSE_PARAMETER) is None  # node's
-    assert params.node_value(fused, params.PLANNER, params.OBJECTIVE_PARAMETER) is None
-    off = params.condition_params(base, "paper", 0, 3, Condition("gaussian", 2, fuse="off"))
-    assert params.node_value(off, params.ESTIMATOR, params.FUSE_PARAMETER) is False
-    on = params.condition_params(base, "paper", 0, 3, Condition("gaussian", 2, fuse="on"))
-    assert params.node_value(on, params.ESTIMATOR, params.FUSE_PARAMETER) is True
-    mean = params.condition_params(base, "paper", 0, 3, Condition("naive", 1, objective="mean"))
-    assert params.node_value(mean, params.PLANNER, params.OBJECTIVE_PARAMETER) == "mean"
-    assert params.node_value(mean, params.PLANNER, "num_samples") is None  # the node's
-    larger = params.condition_params(base, "paper", 0, 3, Condition("gaussian", 2, 1000, samples=32))
-    assert [params.node_value(larger, params.PLANNER, n) for n in ("num_candidates", "num_samples",
+    base = configure.load_params()
+    fused = configure.condition_params(base, "paper", 0, 3, Condition("gaussian", 2))
+    assert params_file.node_value(fused, params_file.ESTIMATOR, configure.FUSE_PARAMETER) is None  # node's
+    assert params_file.node_value(fused, params_file.PLANNER, configure.OBJECTIVE_PARAMETER) is None
+    off = configure.condition_params(base, "paper", 0, 3, Condition("gaussian", 2, fuse="off"))
+    assert params_file.node_value(off, params_file.ESTIMATOR, configure.FUSE_PARAMETER) is False
+    on = configure.condition_params(base, "paper", 0, 3, Condition("gaussian", 2, fuse="on"))
+    assert params_file.node_value(on, params_file.ESTIMATOR, configure.FUSE_PARAMETER) is True
+    mean = configure.condition_params(base, "paper", 0, 3, Condition("naive", 1, objective="mean"))
+    assert params_file.node_value(mean, params_file.PLANNER, configure.OBJECTIVE_PARAMETER) == "mean"
+    assert params_file.node_value(mean, params_file.PLANNER, "num_samples") is None  # the node's
+    larger = configure.condition_params(base, "paper", 0, 3, Condition("gaussian", 2, 1000, samples=32))
+    assert [params_file.node_value(larger, params_file.PLANNER, n) for n in ("num_candidates", "num_samples",
                                                                   "top_k")] == [1000, 32, 32]
     with pytest.raises(ValueError, match="fuse must be"):
-        params.condition_params(base, "paper", 0, 3, Condition("gaussian", 2, fuse="kalman"))
-    faulty = params.condition_params(base, "paper", 0, 3, Condition(
+        configure.condition_params(base, "paper", 0, 3, Condition("gaussian", 2, fuse="kalman"))
+    faulty = configure.condition_params(base, "paper", 0, 3, Condition(
         "gaussian", 2, sensor=study.FAULTY, robust=study.ROBUST_OFF))
     for name, value in study.SENSOR_FAULTS[study.FAULTY].items():
-        assert params.node_value(faulty, params.SIM, name) == value
-    assert params.node_value(faulty, params.ESTIMATOR, params.ROBUST_PARAMETER) is False
-    assert params.node_value(fused, params.SIM, "outlier_share") is None  # clean: the node's 0
+        assert params_file.node_value(faulty, params_file.SIM, name) == value
+    assert params_file.node_value(faulty, params_file.ESTIMATOR, configure.ROBUST_PARAMETER) is False
+    assert params_file.node_value(fused, params_file.SIM, "outlier_share") is None  # clean: the node's 0
     with pytest.raises(ValueError, match="sensor must be"):
-        params.condition_params(base, "paper", 0, 3, Condition("gaussian", 2, sensor="foggy"))
+        configure.condition_params(base, "paper", 0, 3, Condition("gaussian", 2, sensor="foggy"))
 
 
 @pytest.mark.parametrize("method", METHODS)
 def test_the_studys_fusing_methods_are_the_estimators_that_fuse(method: str):
-    from tissue_estimator.estimators import default_model_path, make_estimator
+    from tissue_estimator.registry import default_model_path, make_estimator
 
     if method != "oracle" and not default_model_path("paper", method).exists():
         pytest.skip(f"no shipped model for {method} in this tree")
@@ -110,20 +112,20 @@ def test_the_studys_fusing_methods_are_the_estimators_that_fuse(method: str):
 
 
 def test_run_params_read_what_the_graph_wrote(tmp_path: Path):
-    base = params.with_overrides(params.load_params(), steps=2, seed=3)
-    base[params.SIM]["ros__parameters"]["grasp_tolerance"] = 0.08
-    params.write_params(params.consistent(base, tmp_path), tmp_path / params.PARAMS_FILE)
-    read = params.run_params(tmp_path)
-    assert params.node_value(read, params.SIM, "grasp_tolerance") == 0.08
-    assert params.node_value(read, params.SIM, "pulls_per_episode") == 2
-    assert params.node_value(read, params.SIM, "missing", "default") == "default"
-    assert params.run_params(tmp_path / "nowhere") == {}
+    base = configure.with_overrides(configure.load_params(), steps=2, seed=3)
+    base[params_file.SIM]["ros__parameters"]["grasp_tolerance"] = 0.08
+    params_file.write_params(configure.consistent(base, tmp_path), tmp_path / layout.PARAMS_FILE)
+    read = params_file.run_params(tmp_path)
+    assert params_file.node_value(read, params_file.SIM, "grasp_tolerance") == 0.08
+    assert params_file.node_value(read, params_file.SIM, "pulls_per_episode") == 2
+    assert params_file.node_value(read, params_file.SIM, "missing", "default") == "default"
+    assert params_file.run_params(tmp_path / "nowhere") == {}
     (tmp_path / "bad.yaml").write_text("- a list\n- of nodes\n")
     with pytest.raises(ValueError, match="one block per node"):
-        params.load_params(tmp_path / "bad.yaml")
+        configure.load_params(tmp_path / "bad.yaml")
     (tmp_path / "broken.yaml").write_text("a: [\n")
     with pytest.raises(ValueError, match="not YAML"):
-        params.load_params(tmp_path / "broken.yaml")
+        configure.load_params(tmp_path / "broken.yaml")
 
 
 def _imports(path: Path, package: str) -> set[str]:
@@ -146,7 +148,7 @@ def _imports(path: Path, package: str) -> set[str]:
 def test_project_imports_have_no_cycles():
     modules: dict[str, set[str]] = {}
     for package in ("tissue_contract", "tissue_model", "tissue_sim", "tissue_estimator",
-                    "tissue_planner", "tissue_runner"):
+                    "tissue_planner", "tissue_record", "tissue_runner", "tissue_study"):
         for path in (REPO / "src" / package / package).rglob("*.py"):
             name = ".".join(path.relative_to(REPO / "src" / package).with_suffix("").parts)
             modules[name.removesuffix(".__init__")] = _imports(path, package)
@@ -166,14 +168,26 @@ def test_project_imports_have_no_cycles():
     for m in graph:
         if m not in state:
             visit(m, [])
-    assert not any(d.startswith("tissue_runner") for d in graph["tissue_runner.study"])
-    report_modules = [m for m in graph if m.startswith("tissue_runner.report")]
+    # Inside tissue_study: its top-level modules import no subpackage, the report neither the
+    # launchers nor the experiment; the experiment may import everything.
+    subpackages = ("tissue_study.launch", "tissue_study.report", "tissue_study.experiment")
+    top = [m for m in graph if m.count(".") == 1 and m.startswith("tissue_study.")
+           and m not in subpackages]
+    assert "tissue_study.study" in top and "tissue_study.configure" in top
+    for m in top:
+        assert not any(d.startswith(subpackages) for d in graph[m]), (m, graph[m])
+    report_modules = [m for m in graph if m.startswith("tissue_study.report")]
     assert len(report_modules) > 5
-    assert not any("tissue_runner.experiment" in graph[m] for m in report_modules)
+    for m in report_modules:
+        assert not any(d.startswith(("tissue_study.launch", "tissue_study.experiment"))
+                       for d in graph[m]), (m, graph[m])
+    assert not any(d.startswith("tissue_study") for d in graph["tissue_study.study"]
+                   if d != "tissue_study")
 
 
 def test_a_bad_params_file_is_one_error_line(tmp_path: Path, capsys: pytest.CaptureFixture):
-    from tissue_runner import experiment_cli as experiment, graph
+    from tissue_study.experiment import cli as experiment
+    from tissue_study.launch import graph
 
     (tmp_path / "bad.yaml").write_text("- not\n- node blocks\n")
     for main in (experiment.main, graph.main):

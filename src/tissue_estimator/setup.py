@@ -6,7 +6,7 @@ PACKAGE = "tissue_estimator"
 setup(
     name=PACKAGE,
     version="0.1.0",
-    packages=[PACKAGE],
+    packages=[PACKAGE, PACKAGE + ".training"],
     package_dir={"": "."},
     package_data={PACKAGE: ['models/*.safetensors']},
     data_files=[
@@ -20,7 +20,17 @@ setup(
     entry_points={
         "console_scripts": [
             'tissue-estimator = tissue_estimator.estimator_node:main',
-            'tissue-train = tissue_estimator.train:main',
+            'tissue-train = tissue_estimator.training.cli:main',
+        ],
+        # The estimators, one line each (tissue_estimator.registry reads this group; a plugin
+        # registers its own methods the same way), in METHODS order: Registration.order.
+        "tissue_estimator.methods": [
+            'residual_mlp = tissue_estimator.residual_mlp:REGISTRATION',
+            'gaussian = tissue_estimator.gaussian_posterior:REGISTRATION',
+            'learned = tissue_estimator.latent:LEARNED',
+            'pca_map = tissue_estimator.latent:PCA_MAP',
+            'naive = tissue_estimator.baselines:NAIVE',
+            'oracle = tissue_estimator.baselines:ORACLE',
         ],
     },
 )

@@ -3,15 +3,13 @@
 <package format="3">
   <name>tissue_runner</name>
   <version>0.1.0</version>
-  <description>Episode runner, MCAP recording, graph launcher, replay and the experiment</description>
+  <description>The episode runner node (measured, recorded episodes) and bag replay</description>
   <maintainer email="maintainers@tissue-retraction.invalid">tissue retraction maintainers</maintainer>
   <license>Apache-2.0</license>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>tissue_contract</exec_depend>
   <exec_depend>tissue_model</exec_depend>
-  <exec_depend>tissue_sim</exec_depend>
-  <exec_depend>tissue_estimator</exec_depend>
-  <exec_depend>tissue_planner</exec_depend>
+  <exec_depend>tissue_record</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>

@@ -117,7 +117,7 @@ def cloud_records(msg: PointCloud2, required: dict[str, int],
                   allow_empty: bool = False) -> np.ndarray:
     """View a cloud's data as records with the required fields; MessageError if it can't
     (a cloud without points too, unless ``allow_empty``). The structure's checks: the batch
-    decoders (``tissue_runner.batch_decode``) run them on one cloud of each layout and view all
+    decoders (``tissue_record.bag.batch_decode``) run them on one cloud of each layout and view all
     clouds of that layout with the dtype it returns."""
     if msg.is_bigendian:
         raise MessageError("big-endian clouds are not supported")

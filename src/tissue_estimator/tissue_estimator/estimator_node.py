@@ -1,4 +1,4 @@
-"""``tissue-estimator``: the estimator node, a thin ROS shell around ``estimators``.
+"""``tissue-estimator``: the estimator node, a thin ROS shell around ``registry``.
 
 Subscribes ``/tissue/observation`` (sensor-data QoS, so a best-effort sensor works unchanged),
 answers each usable observation with ``/tissue/mesh_estimate`` carrying the observation's stamp
@@ -52,7 +52,8 @@ from tissue_contract.throttle import WARN_PERIOD, RateLimiter, fault_kind
 from tissue_model.observation import NOISE_STD
 from tissue_model.scenarios import SCENARIOS
 
-from .estimators import DEFAULT_POSTERIOR_MODES, DEFAULT_ROBUST, METHODS, make_estimator
+from .registry import (DEFAULT_POSTERIOR_MODES, DEFAULT_ROBUST, METHODS, make_estimator,
+                       registration)
 from .fusion import DEFAULT_FUSE_PULLS, FusionTracker
 
 NODE_NAME = "tissue_estimator"
@@ -119,7 +120,7 @@ class EstimatorNode(Node):
         if estimator.needs_true_mesh and self._true_mesh_sub is None:
             self._true_mesh_sub = self.create_subscription(PointCloud2, topics.MESH_TRUE_TOPIC,
                                                            self._on_true_mesh, qos.reliable())
-        source = "" if method == "oracle" else f", model {self._model_label}"
+        source = "" if registration(method).model_suffix is None else f", model {self._model_label}"
         fusing = f", fusing {topics.PULL_EXECUTED_TOPIC}" if self.tracker.fuse else ""
         screen = "" if getattr(estimator, "robustness", None) is None else ", robust"
         self.get_logger().info(f"method {method}, scenario {self._scenario}{source}{fusing}"

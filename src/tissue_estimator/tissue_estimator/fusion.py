@@ -18,8 +18,8 @@ import numpy as np
 
 from tissue_contract.observation import Observation
 
-from .estimators import Estimate, Estimator
-from .gaussian import Belief
+from .belief import Belief
+from .interface import Estimate, Estimator
 
 
 DEFAULT_FUSE_PULLS = True

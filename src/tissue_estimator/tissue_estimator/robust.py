@@ -1,5 +1,5 @@
 """Robust conditioning: find the observed points the Gaussian belief cannot explain (a tracker's
-far-off points and swapped identities) and discount them before ``gaussian.condition``. Plain
+far-off points and swapped identities) and discount them before ``belief.condition``. Plain
 numpy, no ROS.
 
 Two screens, measured side by side in ``bench/bench_robust.py`` (BENCHMARKS.md):
@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import cho_solve, cholesky, lapack
 
-from .gaussian import Belief, condition, predictive
+from .belief import Belief, condition, predictive
 
 SCREENS = ("gate", "student_t")
 DEFAULT_SCREEN = "gate"

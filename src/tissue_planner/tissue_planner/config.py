@@ -1,5 +1,6 @@
 """What the planner is asked (``PlannerConfig``) and what it answers (``Plan``); the proposals and
-objectives are described in ``tissue_planner.planner``'s docstring. No rclpy here."""
+objectives are described in ``tissue_planner.planner``'s docstring, the objectives' registry in
+``tissue_planner.objectives``. No rclpy here."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -11,11 +12,13 @@ from tissue_model.grasp import GRASP_TOLERANCE
 from tissue_model.physics import MAX_PULL_DISPLACEMENT, NOMINAL_RELAXATION, Relaxation
 
 from . import fast
+from .objectives import REGISTRY, objective_names
 
 PROPOSALS = ("uniform", "target_weighted")
 """The candidate distributions ``PlannerConfig.proposal`` can name (module docstring)."""
-OBJECTIVES = ("mean", "expected")
-"""What ``PlannerConfig.objective`` can name (module docstring, "Uncertainty")."""
+OBJECTIVES = objective_names()
+"""The objectives registered when the package loaded, by name (``mean``, ``expected``); what
+``PlannerConfig.objective`` can name is the live registry, ``objectives.REGISTRY``."""
 
 
 @dataclass(frozen=True)
@@ -36,8 +39,10 @@ class PlannerConfig:
     """target_weighted: probability mass spread uniformly over all free vertices."""
     raster: Raster = DEFAULT_RASTER
     objective: str = "expected"
-    """``mean``: score on the estimate's mean; ``expected``: mean gain over coherent samples
-    (measured better in both scenarios at 1 and 2 steps: BENCHMARKS.md)."""
+    """The registered objective (``objectives.REGISTRY``) that scores the candidates. ``mean``:
+    score on the estimate's mean; ``expected``: mean gain over coherent samples (measured better
+    in both scenarios at 1 and 2 steps: BENCHMARKS.md), the mean's on an estimate without modes
+    (``Plan.note`` says so)."""
     max_miss_probability: float = 1.0
     """Candidates whose grasp misses the sheet with a higher probability are not chosen (1: off)."""
     top_k: int = 16
@@ -80,9 +85,9 @@ class PlannerConfig:
             raise ValueError("grasp_spread must be > 0")
         if not 0.0 <= self.uniform_share <= 1.0:
             raise ValueError("uniform_share must be in [0, 1]")
-        if self.objective not in OBJECTIVES:
+        if self.objective not in REGISTRY:
             raise ValueError(f"unknown objective {self.objective!r}; "
-                             f"known: {', '.join(OBJECTIVES)}")
+                             f"known: {', '.join(REGISTRY)}")
         if not 0.0 <= self.max_miss_probability <= 1.0:
             raise ValueError("max_miss_probability must be in [0, 1]")
         if self.top_k < 1 or self.num_samples < 1 or self.miss_samples < self.num_samples:
@@ -110,6 +115,12 @@ class Plan:
     """The chosen grasp's probability of missing the sheet, when it was estimated."""
     expected_gain: float | None = None
     """The chosen pull's score when it was not the mean's predicted gain (``expected``)."""
+    objective_used: str | None = None
+    """The objective that scored the candidates: ``PlannerConfig.objective``, or another where
+    that one could not score this estimate as asked (``note`` says why)."""
+    note: str | None = None
+    """Why the plan was not scored as asked, e.g. ``expected`` on an estimate without modes
+    (``objectives.EXPECTED_WITHOUT_MODES``); None otherwise."""
 
     @property
     def is_noop(self) -> bool:

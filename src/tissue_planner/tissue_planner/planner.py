@@ -45,6 +45,14 @@ candidates are drawn and predicted on the mean as always; then
 Without covariance and modes (a third-party estimator publishing x, y, z), or with
 ``objective = mean`` and no miss limit, the plan is exactly the mean's.
 
+Objectives (``tissue_planner.objectives``). ``mean`` and ``expected`` are the two registered
+scoring functions (``objectives.REGISTRY``; ``register_objective`` adds another): ``plan`` draws
+and proposes the candidates, hands them to the one ``PlannerConfig.objective`` names in a
+``Scoring`` (the candidates, the estimate, the prediction on the mean, the samples drawn after
+the candidates) and makes the ``Plan`` of its ``Choice``. ``expected`` on an estimate without
+modes scores as ``mean`` does (above) and says so: ``Plan.objective_used`` is ``mean`` and
+``Plan.note`` ``objectives.EXPECTED_WITHOUT_MODES``, which the node logs.
+
 Determinism: ``plan(mesh, ...)`` is a pure function of (config, target, its inputs): the
 generator is seeded by ``config.seed`` and a digest of the float32 mesh; the candidates are its
 first draws and the samples' normals the next, so the ROS graph and an in-process loop that see
@@ -74,7 +82,8 @@ from tissue_model.physics import LinearPulls
 
 from . import fast, fast_pulls
 from .config import OBJECTIVES, PROPOSALS, Plan, PlannerConfig
-from .uncertainty import SampledPulls, Samples, draw_samples, miss_flags, sample_meshes
+from .objectives import Scoring, get_objective
+from .uncertainty import sample_meshes
 
 __all__ = ["NOOP_VERTEX", "OBJECTIVES", "PROPOSALS", "Plan", "Planner", "PlannerConfig",
            "warm_up_kernels"]
@@ -201,115 +210,43 @@ class Planner:
     @single_blas_thread
     def plan(self, mesh: np.ndarray, covariance: np.ndarray | None = None,
              modes: np.ndarray | None = None) -> Plan:
-        """The best candidate pull, or the no-op if no candidate beats the mesh as it is.
+        """The candidate pull ``config.objective`` scores best, or the no-op if none beats the
+        mesh as it is.
 
         ``covariance`` (ROWS, COLS, 3) and ``modes`` (r, ROWS, COLS, 2): the estimate's
         uncertainty, when it has one (module docstring, "Uncertainty"). Without them, or with
-        ``objective = mean`` and no miss limit, the plan is the mean's."""
+        ``objective = mean`` and no miss limit, the plan is the mean's; ``expected`` without
+        modes scores on the mean and says so (``Plan.objective_used``, ``Plan.note``)."""
         mesh = _as_mesh(mesh)
         cfg = self.config
+        objective = get_objective(cfg.objective)
         rng = self._rng(mesh)
         draws = rng.random((cfg.num_candidates, 3))
         modes = _as_modes(modes)
         if covariance is not None:
             covariance = np.asarray(covariance, dtype=DTYPE).reshape(ROWS, COLS, 3)
-        if cfg.objective == "expected" and modes is not None:
-            return self._plan_sampled(mesh, covariance, modes, rng, draws)
-        flat = mesh.reshape(NUM_VERTICES, 2).astype(np.float64)
         grasp, disp = self._from_draws(draws, mesh)
-        exposures = self._predict(mesh, grasp, disp)[1]
-        current, predicted = float(exposures[0]), exposures[1:]
-        discount = cfg.objective == "expected" and cfg.miss_discount
-        if (covariance is None and modes is None) or not (
-                discount or cfg.max_miss_probability < 1.0):
-            best = int(np.argmax(predicted))
-            if predicted[best] > current:
-                point = flat[grasp[best]]
-                return Plan(int(grasp[best]), point, point + disp[best], float(predicted[best]),
-                            current)
-            return self._noop(flat, current)
-        # The mean's gain under the miss limit; with miss_discount (expected without modes)
-        # times 1 - p_miss, since a miss leaves the sheet as it is.
-        samples = draw_samples(rng, cfg.miss_samples, 0 if modes is None else modes.shape[0])
-        p_miss = self._miss_probabilities(mesh, grasp, samples, covariance, modes).mean(axis=1)
-        weight = 1.0 - p_miss if discount else 1.0
-        score = np.where(p_miss <= cfg.max_miss_probability, weight * (predicted - current),
-                         -np.inf)
-        best = int(np.argmax(score))
-        if not score[best] > 0.0:
-            return self._noop(flat, current)
-        point = flat[grasp[best]]
-        return Plan(int(grasp[best]), point, point + disp[best], float(predicted[best]), current,
-                    miss_probability=float(p_miss[best]),
-                    expected_gain=float(score[best]) if discount else None)
-
-    def _plan_sampled(self, mesh: np.ndarray, covariance: np.ndarray | None, modes: np.ndarray,
-                      rng: np.random.Generator, draws: np.ndarray) -> Plan:
-        """``objective = expected`` with modes: the ``top_k`` candidates best on the mean (under
-        the miss limit) are scored by their mean gain over ``num_samples`` coherent samples."""
-        cfg = self.config
+        # sample_meshes as this module holds it (tests/test_kernels.py watches it here)
+        scoring = Scoring(cfg, self.target, mesh, covariance, modes, grasp, disp, rng,
+                          self._predict, sample_meshes)
+        choice = objective.score(scoring)
         flat = mesh.reshape(NUM_VERTICES, 2).astype(np.float64)
-        grasp, disp = self._from_draws(draws, mesh)
-        samples = draw_samples(rng, cfg.miss_samples, modes.shape[0])
-        assert samples.eps is not None  # drawn with the modes' rank
-        eps = samples.eps[:cfg.num_samples]
-        # The samples' own exposures (the no-op's in each) are scored with the candidates.
-        sampled = sample_meshes(mesh, modes, eps)
-        linear, exposures = self._predict(mesh, grasp, disp, extra=sampled)
-        n = grasp.size
-        current, predicted = float(exposures[0]), exposures[1:n + 1]
-        order = np.argsort(-predicted, kind="stable")
-        few = Samples(eps, samples.shift[:cfg.num_samples])
-        if cfg.max_miss_probability < 1.0:
-            # Miss probabilities of every candidate (miss_samples samples): the limit needs them.
-            miss = self._miss_probabilities(mesh, grasp, samples, covariance, modes)
-            p_miss = miss.mean(axis=1)
-            top = order[p_miss[order] <= cfg.max_miss_probability][:cfg.top_k]
-            if top.size == 0:
-                return self._noop(flat, current)
-            top_miss, top_p = miss[top, :cfg.num_samples], p_miss[top]
-        else:  # no limit: only the top_k candidates' grasps, on the num_samples samples
-            top = order[:cfg.top_k]
-            top_miss = self._miss_probabilities(mesh, grasp[top], few, covariance, modes)
-            top_p = top_miss.mean(axis=1)
-        pulls = SampledPulls(mesh, modes, eps, self.target, cfg.relaxation, cfg.raster,
-                             cfg.grasp_nearest, linear=linear, current=exposures[n + 1:],
-                             fast_scoring=self._fast(mesh, modes))
-        gains = pulls.gains(grasp[top], disp[top], top_miss)
-        score = gains.mean(axis=1) - cfg.risk_aversion * gains.std(axis=1)
-        k = int(np.argmax(score))
-        if not score[k] > 0.0:
-            return self._noop(flat, current)
-        best = int(top[k])
-        point = flat[grasp[best]]
-        if cfg.refine:
-            variants = _refinements(disp[best], cfg)
-            g = np.full(variants.shape[0], grasp[best])
-            # The variants on the mean too, in the same exposure call (one is reported).
-            on_mean = linear.states(variants, np.full(g.size, best), planar=True)
-            more, mean_exposures = pulls.gains_and_exposures(
-                g, variants, np.broadcast_to(top_miss[k], (g.size, eps.shape[0])), on_mean)
-            more_score = more.mean(axis=1) - cfg.risk_aversion * more.std(axis=1)
-            j = int(np.argmax(more_score))
-            if more_score[j] > score[k]:
-                pred = float(mean_exposures[j])
-                return Plan(int(grasp[best]), point, point + variants[j], pred, current,
-                            miss_probability=float(top_p[k]), expected_gain=float(more_score[j]))
-        return Plan(int(grasp[best]), point, point + disp[best], float(predicted[best]), current,
-                    miss_probability=float(top_p[k]), expected_gain=float(score[k]))
-
-    def _miss_probabilities(self, mesh: np.ndarray, grasp: np.ndarray, samples: Samples,
-                            covariance: np.ndarray | None,
-                            modes: np.ndarray | None) -> np.ndarray:
-        """(N, S) miss flags of each candidate's grasp in each sample (once per distinct vertex)."""
-        distinct, which = np.unique(grasp, return_inverse=True)
-        return miss_flags(mesh, distinct, samples, self.config.grasp_tolerance, covariance,
-                          modes)[which]
-
-    @staticmethod
-    def _noop(flat: np.ndarray, current: float) -> Plan:
-        point = flat[NOOP_VERTEX]
-        return Plan(NOOP_VERTEX, point, point.copy(), current, current)
+        current = scoring.mean.current
+        used = objective.name if choice.objective_used is None else choice.objective_used
+        if choice.index is None:
+            point = flat[NOOP_VERTEX]
+            return Plan(NOOP_VERTEX, point, point.copy(), current, current,
+                        objective_used=used, note=choice.note)
+        index = int(choice.index)
+        vertex = int(grasp[index])
+        point = flat[vertex]
+        step = disp[index] if choice.displacement is None else np.asarray(choice.displacement,
+                                                                          dtype=np.float64)
+        predicted = (float(scoring.mean.predicted[index]) if choice.predicted_exposure is None
+                     else choice.predicted_exposure)
+        return Plan(vertex, point, point + step, predicted, current,
+                    miss_probability=choice.miss_probability,
+                    expected_gain=choice.expected_gain, objective_used=used, note=choice.note)
 
 
 def warm_up_kernels(config: PlannerConfig) -> float:
@@ -326,18 +263,6 @@ def warm_up_kernels(config: PlannerConfig) -> float:
     # Any target near the sheet's free edge: the kernels do not depend on it.
     Planner(Target(0.35, 0.65, 0.96, 1.11), config).plan(REFERENCE, covariance, modes)
     return time.perf_counter() - started
-
-
-def _refinements(disp: np.ndarray, cfg: PlannerConfig) -> np.ndarray:
-    """Displacements around ``disp``: turned by +-10 and +-20 degrees, and 0.8 / 1.2 times as
-    long (within the proposal's length range), float32-exact."""
-    length = float(np.hypot(*disp))
-    angle = float(np.arctan2(disp[1], disp[0]))
-    turns = np.deg2rad([-20.0, -10.0, 10.0, 20.0, 0.0, 0.0])
-    lengths = np.clip(length * np.array([1.0, 1.0, 1.0, 1.0, 0.8, 1.2]), cfg.min_displacement,
-                      cfg.max_displacement)
-    out = lengths[:, None] * np.stack([np.cos(angle + turns), np.sin(angle + turns)], axis=1)
-    return out.astype(DTYPE).astype(np.float64)
 
 
 def _as_modes(modes: np.ndarray | None) -> np.ndarray | None:

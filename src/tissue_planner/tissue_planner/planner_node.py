@@ -5,10 +5,12 @@ with one ``/tissue/pull_command`` carrying the estimate's stamp, except an estim
 observation the simulator announced on ``/tissue/final_observation`` (no pull answering it is
 applied, so planning it is wasted work; ``plan_final:=true`` plans it anyway). The estimate's
 covariance and posterior modes, when present, go to the planner (``Planner.plan``); without
-them it plans on the mean. Until the target has arrived, estimates are dropped with a
-rate-limited warning; so are malformed meshes. Its parameters are read-only (read once at
-start-up, so a change at run time is refused, not ignored), except ``num_candidates``,
-``objective``, ``num_samples`` and ``top_k``, which the next plan uses.
+them it plans on the mean (a plan's ``note``, e.g. ``expected`` asked on an estimate without
+modes, is logged at info level, one line per ``NOTE_PERIOD`` seconds). Until the target has
+arrived, estimates are dropped with a rate-limited warning; so are malformed meshes. Its
+parameters are read-only (read once at start-up, so a change at run time is refused, not
+ignored), except ``num_candidates``, ``objective``, ``num_samples`` and ``top_k``, which the
+next plan uses.
 """
 from __future__ import annotations
 
@@ -28,13 +30,16 @@ from tissue_contract import qos, ros_node, topics
 from tissue_contract.codecs import (MessageError, decode_mesh, decode_mesh_covariance,
                                     decode_mesh_modes, decode_target, encode_pull, stamp_to_ns)
 from tissue_contract.target import Target
-from tissue_contract.throttle import ThrottledWarnings
+from tissue_contract.throttle import RateLimiter, ThrottledWarnings
 
-from .planner import OBJECTIVES, PROPOSALS, Planner, PlannerConfig, warm_up_kernels
+from .objectives import objective_names
+from .planner import PROPOSALS, Planner, PlannerConfig, warm_up_kernels
 
 NODE_NAME = "tissue_planner"
 RUNTIME_PARAMETERS = ("num_candidates", "objective", "num_samples", "top_k")
 """The parameters a running planner takes (the rest are read at start-up only)."""
+NOTE_PERIOD = 10.0
+"""Seconds between two log lines of one kind of plan note (``Plan.note``)."""
 
 
 class PlannerNode(Node):
@@ -64,7 +69,7 @@ class PlannerNode(Node):
                             "target_weighted: probability spread uniformly over free vertices"),
             objective=p("objective", defaults.objective,
                         "score pulls on the estimate's mean or their expectation over its "
-                        "posterior samples: " + " | ".join(OBJECTIVES)
+                        "posterior samples: " + " | ".join(objective_names())
                         + " (settable at run time)", read_only=False),
             max_miss_probability=p("max_miss_probability", defaults.max_miss_probability,
                                    "pulls whose grasp misses the sheet with a higher "
@@ -98,6 +103,8 @@ class PlannerNode(Node):
         """Stamps of the latest observations announced final."""
         self.planner: Planner | None = None
         self._warnings = ThrottledWarnings(self.get_logger().warning)
+        # Not a ThrottledWarnings on info: rclpy refuses two severities from one call site.
+        self._notes = RateLimiter(NOTE_PERIOD)
         # Before the subscriptions: the graph sees the planner once its first plan is quick.
         warm = warm_up_kernels(self.config)
         if warm:
@@ -166,6 +173,11 @@ class PlannerNode(Node):
             self._warnings.warn(f"planning on the mean only: {err}")
             covariance = modes = None
         plan = self.planner.plan(mesh, covariance, modes)
+        if plan.note is not None:  # scored otherwise than asked: said, not silent
+            held = self._notes.admit(plan.note)
+            if held is not None:
+                self.get_logger().info(f"stamp {stamp_to_ns(msg.header.stamp)}: {plan.note}"
+                                       + (f" (+{held} similar held back)" if held else ""))
         self._pull_pub.publish(encode_pull(plan.grasp_point, plan.release_point, msg.header.stamp,
                                            self.frame_id))
         self.get_logger().debug(

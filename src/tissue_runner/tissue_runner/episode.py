@@ -11,16 +11,16 @@ has its own timeout; a silent node fails the episode with its name.
 from __future__ import annotations
 
 import enum
-from collections.abc import Mapping
 from dataclasses import dataclass
 
 from tissue_contract.codecs import MessageError, ResetReply, decode_reset_reply
 from tissue_contract.topics import (MESH_ESTIMATE_TOPIC, MESH_TRUE_TOPIC, PULL_COMMAND_TOPIC,
                                     RESET_SERVICE)
 from tissue_model.exposure import exposure
+from tissue_record.bag.steplog import StepLog
+from tissue_record.metrics import EpisodeRecord
 
-from .metrics import EpisodeRecord
-from .steplog import StepLog
+from .silence import Silence
 
 
 class GraphConflict(Exception):
@@ -49,28 +49,6 @@ class Expected:
                                        for key, (got, value) in wrong.items())
                 + "; is another graph in this namespace and domain? Give each graph its own "
                   "namespace (-r __ns:=/name) or ROS_DOMAIN_ID")
-
-
-class Silence:
-    """When each topic was last heard, to name the node that went silent."""
-
-    def __init__(self, started: float, names: Mapping[str, str] | None = None) -> None:
-        """``names`` maps contract names to the names to show (the resolved ones)."""
-        self._started = started
-        self._names = dict(names or {})
-        self._last: dict[str, float] = {}
-
-    def heard(self, topic: str, now: float) -> None:
-        self._last[topic] = now
-
-    def name(self, topic: str) -> str:
-        return self._names.get(topic, topic)
-
-    def describe(self, topic: str, now: float) -> str:
-        seen = self._last.get(topic)
-        since = now - (seen if seen is not None else self._started)
-        never = "" if seen is not None else " (never heard)"
-        return f"{self.name(topic)} silent for {since:.1f} s{never}"
 
 
 class Phase(enum.Enum):

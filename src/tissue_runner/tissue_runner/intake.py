@@ -17,11 +17,11 @@ from rclpy.serialization import deserialize_message, serialize_message
 
 from tissue_contract import topics
 from tissue_contract.codecs import MessageError, without_modes
+from tissue_record.bag.steplog import StepLog
+from tissue_record.bag.writer import BagRecorder
 
-from .episode import Silence
 from .precision import reduce_precision, reduce_precision_cdr
-from .recorder import BagRecorder
-from .steplog import StepLog
+from .silence import Silence
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from .metrics import EpisodeRecord, RunInfo, encode_record, write_metrics
+from tissue_record.metrics import EpisodeRecord, RunInfo, encode_record, write_metrics
+
 
 ON_FAILURE = ("continue", "stop")
 """What the runner does after a failed episode."""

@@ -27,8 +27,7 @@ from tissue_contract.codecs import MessageError, ns_to_stamp, stamp_to_ns
 from tissue_contract.grid import COLS, ROWS
 from tissue_contract.target import Target
 from tissue_contract.topics import PULL_COMMAND_TOPIC, contract_name, resolve
-
-from .steplog import StepLog
+from tissue_record.bag.steplog import StepLog
 
 
 def _edges() -> np.ndarray:

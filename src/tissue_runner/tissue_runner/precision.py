@@ -20,6 +20,7 @@ from sensor_msgs.msg import PointCloud2, PointField
 
 from tissue_contract.codecs import COVARIANCE_FIELDS, psd_vertices
 
+
 FLOAT32_MANTISSA_BITS = 23
 POSITION_FIELDS = ("x", "y", "z")
 DEFAULT_POSITION_BITS = 17

@@ -13,6 +13,7 @@ from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+
 SpinUntil = Callable[[Callable[[], bool], float], bool]
 """Spin the caller's executor until the condition holds (True) or the timeout passes (False)."""
 

@@ -1,0 +1,25 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>tissue_study</name>
+  <version>0.1.0</version>
+  <description>The study: conditions, launching graphs, the report and the experiment</description>
+  <maintainer email="maintainers@tissue-retraction.invalid">tissue retraction maintainers</maintainer>
+  <license>Apache-2.0</license>
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>tissue_contract</exec_depend>
+  <exec_depend>tissue_model</exec_depend>
+  <exec_depend>tissue_record</exec_depend>
+  <exec_depend>tissue_sim</exec_depend>
+  <exec_depend>tissue_estimator</exec_depend>
+  <exec_depend>tissue_planner</exec_depend>
+  <exec_depend>tissue_runner</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <test_depend>python3-pytest</test_depend>
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

@@ -1,0 +1,100 @@
+"""Condition to parameters: the study's shipped graph parameters (``config/graph.yaml``), a
+condition's values set into the nodes' blocks, and the values several nodes must share made to
+agree. No rclpy; used by the launchers, the experiment and the report.
+
+Every function returns a new dict; the input is never changed.
+"""
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+from tissue_record.params_file import (ESTIMATOR, NODE_NAMES, PLANNER, RUNNER, SIM, Params,
+                                       node_params, read_params)
+
+from .study import FUSE_OFF, FUSE_ON, ROBUST_OFF, ROBUST_ON, SENSOR_FAULTS, Condition
+
+
+DEFAULT_PARAMS = Path(__file__).resolve().parent / "config" / "graph.yaml"
+"""The graph's shipped parameters, every node's block."""
+FUSE_PARAMETER = "fuse_pulls"
+"""The estimator node's parameter a condition's ``fuse`` sets."""
+OBJECTIVE_PARAMETER = "objective"
+"""The planner node's parameter a condition's ``objective`` sets. A node that does not declare
+a parameter of its params-file block ignores it (rclpy keeps undeclared overrides unused), so
+a condition can name a parameter an older node does not know yet."""
+ROBUST_PARAMETER = "robust"
+"""The estimator node's parameter a condition's ``robust`` sets."""
+SAMPLES_PARAMETERS = ("num_samples", "top_k")
+"""The planner node's parameters a condition's ``samples`` sets (both to it)."""
+
+
+def load_params(path: Path | None = None) -> Params:
+    """A params file, by default the shipped graph.yaml (``params_file.read_params``)."""
+    return read_params(Path(path or DEFAULT_PARAMS))
+
+
+def with_overrides(params: Params, episodes: int | None = None, steps: int | None = None,
+                   seed: int | None = None, scenario: str | None = None,
+                   method: str | None = None, num_candidates: int | None = None) -> Params:
+    """Copy of ``params`` with the given values set where they belong (None: left as is). The
+    runner holds the shared ones; ``consistent`` passes them on to the other nodes."""
+    params = copy.deepcopy(params)
+    run = node_params(params, RUNNER)
+    for key, value in (("episodes", episodes), ("steps", steps), ("seed", seed),
+                       ("scenario", scenario)):
+        if value is not None:
+            run[key] = value
+    if method:
+        node_params(params, ESTIMATOR)["method"] = method
+    if num_candidates:
+        node_params(params, PLANNER)["num_candidates"] = num_candidates
+    return params
+
+
+
+def condition_params(base: Params, scenario: str, seed: int, episodes: int,
+                     condition: Condition) -> Params:
+    """Copy of ``base`` set up for one condition of the study, without a progress bar; its
+    ``fuse``, ``robust`` and ``objective`` (where set) go into the estimator's and the
+    planner's blocks, its ``sensor``'s faults into the simulator's, its ``samples`` into the
+    planner's ``num_samples`` and ``top_k``."""
+    params = with_overrides(base, episodes=episodes, steps=condition.steps, seed=seed,
+                            scenario=scenario, method=condition.method,
+                            num_candidates=condition.num_candidates)
+    node_params(params, RUNNER)["progress"] = False
+    if condition.fuse is not None:
+        if condition.fuse not in (FUSE_ON, FUSE_OFF):
+            raise ValueError(f"fuse must be {FUSE_ON!r} or {FUSE_OFF!r}, got {condition.fuse!r}")
+        node_params(params, ESTIMATOR)[FUSE_PARAMETER] = condition.fuse == FUSE_ON
+    if condition.objective is not None:
+        node_params(params, PLANNER)[OBJECTIVE_PARAMETER] = condition.objective
+    if condition.sensor is not None:
+        if condition.sensor not in SENSOR_FAULTS:
+            raise ValueError(f"sensor must be one of {sorted(SENSOR_FAULTS)}, got "
+                             f"{condition.sensor!r}")
+        node_params(params, SIM).update(SENSOR_FAULTS[condition.sensor])
+    if condition.robust is not None:
+        if condition.robust not in (ROBUST_ON, ROBUST_OFF):
+            raise ValueError(f"robust must be {ROBUST_ON!r} or {ROBUST_OFF!r}, got "
+                             f"{condition.robust!r}")
+        node_params(params, ESTIMATOR)[ROBUST_PARAMETER] = condition.robust == ROBUST_ON
+    if condition.samples is not None:
+        node_params(params, PLANNER).update(dict.fromkeys(SAMPLES_PARAMETERS, condition.samples))
+    return params
+
+
+
+def consistent(params: Params, output: Path) -> Params:
+    """Copy of ``params`` where the values several nodes must share are the runner's."""
+    params = copy.deepcopy(params)
+    node = {role: node_params(params, name) for role, name in NODE_NAMES.items()}
+    run = node["runner"]
+    run["output"] = str(output)
+    scenario = run.setdefault("scenario", "paper")
+    seed = run.setdefault("seed", 0)
+    node["sim"].update(seed=seed, scenario=scenario, pulls_per_episode=run.setdefault("steps", 1))
+    node["estimator"]["scenario"] = scenario
+    # pca_map must assume the noise the simulator adds.
+    node["estimator"]["noise_std"] = node["sim"].setdefault("noise_std", 0.02)
+    return params

@@ -1,0 +1,2 @@
+"""The experiment: every condition of the study through the graph, its record, the report
+(``tissue-experiment``)."""

@@ -1,0 +1,169 @@
+"""The experiment's workers: ``jobs`` threads that take the study's graph runs off one queue,
+each keeping its session of nodes (``launch.session.Session``) across the conditions of a
+scenario, and the shared state they report into (``StudyState``: the record, written after
+every run, the progress, the first failed write, which stops the study). No rclpy here: the
+nodes are processes.
+"""
+from __future__ import annotations
+
+import os
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from tissue_contract.launch import IO_ERROR
+from tissue_record.layout import (ELAPSED_KEY, EXIT_CODES_KEY, EXPERIMENT_FILE, METRICS_FILE,
+                                  RUNNER_LOG, SESSIONS, STOPPED_KEY)
+from tissue_record.params_file import Params
+
+from ..configure import condition_params
+from ..launch.graph import run_graph
+from ..launch.session import Session
+from ..read_off import write_prefix_condition
+from ..record import completed_episodes, write_record
+from ..shard import Run, run_key
+from .io_lines import io_line, runner_io_line
+
+
+class StudyState:
+    """What the workers share: the plan's queue, the record, the runs now active, progress."""
+
+    def __init__(self, run_dir: Path, record: dict[str, Any], base: Params, seed: int,
+                 episodes: int, queue: list[Run], read_off: dict[Run, list[Run]],
+                 done: set[Run], stop: threading.Event,
+                 on_finished: Callable[[Path], None] | None) -> None:
+        self.run_dir, self.record, self.base = run_dir, record, base
+        self.seed, self.episodes = seed, episodes
+        self.queue, self.read_off, self.done = queue, read_off, done
+        self.stop, self.on_finished = stop, on_finished
+        self.lock = threading.Lock()
+        self.active: dict[str, Path] = {}
+        self.finished = sum(completed_episodes(self.folder_of(r)) for r in done)
+
+    def folder_of(self, run: Run) -> Path:
+        return self.run_dir / run[0] / run[1].name
+
+    def io_failure(self, line: str) -> None:
+        """The first failed write stops the study: later writes would fail the same way."""
+        self.record.setdefault(STOPPED_KEY, line)
+        self.stop.set()
+
+    def save(self) -> None:
+        try:
+            write_record(self.run_dir, self.record)
+        except OSError as err:
+            self.io_failure(io_line(err, self.run_dir / EXPERIMENT_FILE, "the study's record"))
+
+    def next_run(self) -> tuple[Run, str, Path] | None:
+        """The next graph run to start (marked active), or None once the queue is empty or
+        the study is stopping."""
+        with self.lock:
+            if not self.queue or self.stop.is_set():
+                return None
+            run = self.queue.pop(0)
+            key, folder = run_key(*run), self.folder_of(run)
+            self.active[key] = folder
+            return run, key, folder
+
+    def ended(self, run: Run, key: str, folder: Path, code: int, start: float) -> None:
+        """A graph run ended with ``code``: recorded, reported, and its read-off runs written."""
+        with self.lock:
+            self.record[ELAPSED_KEY][key] = round(time.monotonic() - start, 1)
+            self.record[EXIT_CODES_KEY][key] = code
+            del self.active[key]
+            self.finished += completed_episodes(folder)
+            self.save()
+        if self.on_finished is not None and (folder / METRICS_FILE).exists():
+            self.on_finished(folder)
+        for other in self.read_off[run]:
+            if other not in self.done:
+                self.read_prefix(other, folder, code)
+
+    def failed(self, key: str, err: Exception) -> None:
+        with self.lock:
+            self.record.setdefault("errors", {})[key] = repr(err)
+
+    def read_prefix(self, run: Run, source: Path, code: int) -> None:
+        """Write a read-off run's folder from its source's; its exit code is the source's."""
+        key, folder, start = run_key(*run), self.folder_of(run), time.monotonic()
+        try:
+            write_prefix_condition(source, folder, run[1], self.base, run[0], self.seed,
+                                   self.episodes)
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            code = -1
+            with self.lock:
+                self.record.setdefault("errors", {})[key] = f"read off {source.name}: {err!r}"
+            if isinstance(err, OSError):
+                self.io_failure(io_line(err, folder, f"{key}, read off {source.name}"))
+        with self.lock:
+            self.record[ELAPSED_KEY][key] = round(time.monotonic() - start, 1)
+            self.record[EXIT_CODES_KEY][key] = code
+            self.finished += completed_episodes(folder)
+            self.save()
+        if self.on_finished is not None and code != -1:
+            self.on_finished(folder)
+
+    def progress(self) -> tuple[int, str]:
+        """Episodes finished so far (the active runs' too) and the active runs' names."""
+        with self.lock:
+            return (self.finished + sum(completed_episodes(f) for f in self.active.values()),
+                    ", ".join(self.active))
+
+
+class Worker:
+    """One of the study's concurrent workers: its own DDS domain, its session of nodes."""
+
+    def __init__(self, state: StudyState, slot: int, fresh_graphs: bool) -> None:
+        self.state, self.slot, self.fresh_graphs = state, slot, fresh_graphs
+        # Each concurrent graph gets its own DDS domain so their topics never mix.
+        base_domain = int(os.environ.get("ROS_DOMAIN_ID", "0"))
+        self.env = {"ROS_DOMAIN_ID": str((base_domain + slot) % 101),
+                    "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+        self.session: Session | None = None
+        self.sessions = 0
+
+    def run(self) -> None:
+        """Take runs off the queue until it is empty or the study stops."""
+        try:
+            while (taken := self.state.next_run()) is not None:
+                self._run_one(*taken)
+        finally:
+            if self.session is not None:
+                self.session.close()
+
+    def _run_one(self, run: Run, key: str, folder: Path) -> None:
+        state, (scenario, condition) = self.state, run
+        start = time.monotonic()
+        code = -1  # stays so if the graph could not even start
+        try:
+            params = condition_params(state.base, scenario, state.seed, state.episodes,
+                                      condition)
+            with open(state.run_dir / RUNNER_LOG, "ab") as log:
+                code = self._run_graph(params, scenario, folder, log.fileno())
+            if code == IO_ERROR:  # the runner's status for a failed write
+                state.io_failure(runner_io_line(state.run_dir / RUNNER_LOG, folder, key))
+        except OSError as err:
+            state.failed(key, err)
+            state.io_failure(io_line(err, folder, f"{key}'s run folder"))
+        except Exception as err:  # noqa: BLE001 - recorded, and the run fails at the end
+            state.failed(key, err)
+        finally:
+            state.ended(run, key, folder, code, start)
+
+    def _run_graph(self, params: Params, scenario: str, folder: Path, log: int) -> int:
+        if self.fresh_graphs:
+            return run_graph(params, folder, quiet=True, env=self.env, runner_output=log,
+                             stop=self.state.stop)
+        if self.session is None or not self.session.serves(params):
+            if self.session is not None:
+                self.session.close()
+            self.sessions += 1
+            self.session = Session(params, self.state.run_dir / SESSIONS /
+                                   f"{scenario}-worker{self.slot}-{self.sessions}", self.env)
+        code = self.session.run(params, folder, log, self.state.stop)
+        if code != 0:  # a node may be wedged: the next condition starts anew
+            self.session.close()
+            self.session = None
+        return code

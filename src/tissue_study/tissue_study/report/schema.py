@@ -1,0 +1,269 @@
+"""The summary's types. summary.json is ``to_dict`` of a ``RunSummary``: ``dataclasses.asdict``,
+where a field holding ``OMITTED`` leaves its key out (as summary.json always has)."""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from enum import Enum
+from typing import Any
+
+from .latency import StageLatency
+
+
+class _Omitted(Enum):
+    OMITTED = "omitted"
+
+
+OMITTED = _Omitted.OMITTED
+"""A field's value when its key is not in summary.json (an Enum member survives asdict's
+deep copy as itself)."""
+
+
+def to_dict(summary: Any) -> dict[str, Any]:
+    """summary.json's content of a summary dataclass."""
+    return asdict(summary, dict_factory=lambda pairs: {k: v for k, v in pairs if v is not OMITTED})
+
+
+@dataclass(frozen=True)
+class Definitions:
+    success_threshold: float
+    improvable_below: float
+    fully_exposed: float
+    near_fully_exposed: float
+    confidence: float
+
+
+@dataclass(frozen=True)
+class Settings:
+    """The run's settings as experiment.json has them (None: not recorded)."""
+
+    seed: Any = None
+    episodes: Any = None
+    scenarios: Any = None
+    started: Any = None
+    machine: Any = None
+    total_elapsed_s: Any = None
+    jobs: Any = None
+    elapsed_s: Any = None
+    exit_codes: Any = None
+    shard: Any = None
+    """This run is one shard of a study: ``{"index", "count", "runs"}`` (``tissue_study.shard``)."""
+    merged_from: Any = None
+    """This run was merged from shards (``report.merge``): per shard its index, count, folder
+    name, machine, start, elapsed time, jobs and runs."""
+    kernels: Any = OMITTED
+    """The numerical kernels the study computed with (``tissue_contract.kernels.KernelState``
+    as a dict); not in summary.json where experiment.json has none."""
+    first_steps_of: Any = OMITTED
+    """``{run: source run}`` of the runs read off a longer twin's first steps
+    (``tissue_study.read_off``); not in summary.json where experiment.json has none."""
+
+
+@dataclass(frozen=True)
+class InitialExposures:
+    """How the episodes' initial exposures fall: fully exposed, improvable."""
+
+    n: int
+    fully_exposed: int
+    fully_exposed_share: float | None
+    near_fully_exposed_share: float | None
+    improvable: int
+    improvable_share: float | None
+
+
+@dataclass(frozen=True)
+class Histogram:
+    edges: list[float]
+    counts: list[int]
+    note: str
+
+
+@dataclass(frozen=True)
+class Distribution(InitialExposures):
+    """A scenario's initial-exposure distribution, from one condition's completed episodes."""
+
+    source: str
+    source_method: str
+    between_improvable_and_full: int
+    successes_on_improvable: int
+    success_on_improvable: float | None
+    histogram: Histogram
+
+
+@dataclass(frozen=True)
+class UnreadableBag:
+    error: str
+
+
+@dataclass(frozen=True)
+class BagStats:
+    """What a condition's bag says: estimation error, the pulls' outcomes, the exposure check."""
+
+    rmse: float | None
+    rmse_pairs: int
+    estimates_unpaired: int
+    pulls: int
+    missed_grasps: int
+    noop_pulls: int
+    pulls_not_in_bag: int
+    missed_grasp_episodes: list[int]
+    grasp_tolerance: float
+    unusable_messages: int
+    exposures_reproduced: bool
+    max_exposure_difference: float | None
+    reproduction_error: str | None
+    missed_episodes_mean_improvement: float | None | _Omitted = OMITTED
+    """Mean improvement on the episodes with a missed grasp (only where there are some)."""
+    missed_episodes_oracle_mean_improvement: float | None | _Omitted = OMITTED
+    """The oracle's (same step count) on those episodes."""
+
+
+@dataclass(frozen=True)
+class ConditionSummary:
+    method: str
+    steps: int
+    num_candidates: int
+    scenario: str
+    seed: int
+    episodes_requested: int
+    episodes_recorded: int
+    n: int
+    failed: int
+    mean_improvement: float | None
+    ci95: list[float] | None
+    std: float | None
+    success_rate: float | None
+    successes: int
+    recovery: float | None
+    """Mean improvement / the oracle's at the same step count (main conditions only)."""
+    initial: InitialExposures
+    rmse: float | None
+    bag: BagStats | UnreadableBag | None
+    """None: the condition has no bag."""
+
+
+@dataclass(frozen=True)
+class TestResult:
+    """One t-test of condition a against b; mean_difference is a minus b."""
+
+    name: str
+    test: str
+    kind: str
+    a: str
+    b: str
+    n: int
+    n_a: int
+    n_b: int
+    mean_difference: float | None
+    statistic: float | None
+    pvalue: float | None
+    paper_pvalue: float | _Omitted = OMITTED
+
+
+@dataclass(frozen=True)
+class OraclePoint:
+    condition: str
+    num_candidates: int
+    n: int
+    mean_improvement: float | None
+    ci95: list[float] | None
+    success_rate: float | None
+
+
+@dataclass(frozen=True)
+class OracleAnalysis:
+    points: list[OraclePoint]
+    change_200_to_2000: float | None
+    success_constant: bool | None
+
+
+@dataclass(frozen=True)
+class Check:
+    """A relation that must hold on correct data; passed None: not decidable."""
+
+    check: str
+    kind: str
+    condition: str | None
+    passed: bool | None
+    detail: str
+
+
+@dataclass(frozen=True)
+class StepAccuracy:
+    """Estimation error and calibration at one observation of the episodes, recomputed from the
+    bag (estimate and true mesh of the same stamp; completed episodes)."""
+
+    observation: int
+    """0: before the first pull; k: after the k-th pull (the last one plans a pull never applied)."""
+    estimates: int
+    rmse: float | None
+    with_covariance: int
+    """Estimates of this observation that carry covariance fields."""
+    calibration: float | None
+    """Share of the true vertices inside the 95% ellipse of the published covariance (over the
+    estimates with covariance); 0.95 is calibrated."""
+
+
+@dataclass(frozen=True)
+class DetectableEffect:
+    """Smallest true mean difference a paired t-test detects (two-sided alpha, power) with
+    ``episodes`` pairs, from the observed SD of the paired differences."""
+
+    episodes: int
+    difference: float | None
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """A paired comparison the study asks for: the new estimator against others, fusion on
+    against off, the planner objective on against off."""
+
+    group: str
+    test: TestResult
+    sd_difference: float | None
+    detectable: list[DetectableEffect]
+
+
+@dataclass(frozen=True)
+class TargetResult:
+    """One target of the study, met or missed with its figure (met None: not decidable)."""
+
+    scenario: str
+    target: str
+    figure: float | None
+    threshold: float
+    met: bool | None
+    detail: str
+
+
+@dataclass(frozen=True)
+class ScenarioSummary:
+    conditions: dict[str, ConditionSummary]
+    missing_conditions: list[str]
+    unreadable_conditions: dict[str, str]
+    tests: list[TestResult]
+    oracle_analysis: OracleAnalysis
+    distribution: Distribution | None
+    consistency: list[Check]
+    accuracy: dict[str, list[StepAccuracy]]
+    """Per condition with a readable bag, per observation."""
+    comparisons: list[Comparison]
+    plots: dict[str, str] | _Omitted = OMITTED
+    """Title -> path relative to the run folder of each plot drawn (build_report only)."""
+
+    def find_test(self, a: str, b: str, kind: str = "paired") -> TestResult | None:
+        return next((t for t in self.tests if t.a == a and t.b == b and t.kind == kind), None)
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    run: str
+    settings: Settings
+    definitions: Definitions
+    paper: dict[str, Any]
+    """The paper's figures as printed (report.paper.PAPER)."""
+    scenarios: dict[str, ScenarioSummary]
+    targets: list[TargetResult]
+    paper_inconsistencies: list[str] | _Omitted = OMITTED
+    """build_report only."""
+    latency: list[StageLatency] = field(default_factory=list)
+    """The loop's latency per stage, pooled over every condition's bag (``latency.STAGES``)."""

@@ -1,0 +1,89 @@
+"""The report's statistics (scipy): means with confidence intervals, t-tests, ratios, RMSE."""
+from __future__ import annotations
+
+import math
+import warnings
+from typing import Any
+
+import numpy as np
+from scipy import stats
+
+from tissue_record.bag.steplog import StepLog
+
+
+CONFIDENCE = 0.95
+SIGNIFICANCE = 0.05
+
+PAIRED, INDEPENDENT = "paired", "independent"
+TEST_NAMES = {
+    PAIRED: "paired t-test (scipy.stats.ttest_rel)",
+    INDEPENDENT: "independent two-sample t-test, equal variances (scipy.stats.ttest_ind)",
+}
+
+
+def finite(x: Any) -> float | None:
+    """A JSON-safe float: NaN and inf (undefined statistics) become None."""
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def mean_ci(values: np.ndarray) -> tuple[float | None, list[float] | None]:
+    """Mean and its two-sided t-distribution confidence interval (None below two values)."""
+    if values.size == 0:
+        return None, None
+    mean = float(values.mean())
+    if values.size < 2:
+        return mean, None
+    sem = values.std(ddof=1) / math.sqrt(values.size)
+    half = float(stats.t.ppf(0.5 + CONFIDENCE / 2, values.size - 1) * sem)
+    return mean, [mean - half, mean + half]
+
+
+def paired_arrays(a: dict[int, float], b: dict[int, float]) -> tuple[np.ndarray, np.ndarray]:
+    """Values of the episode indices present in both, paired by index."""
+    common = sorted(a.keys() & b.keys())
+    return (np.array([a[k] for k in common], dtype=np.float64),
+            np.array([b[k] for k in common], dtype=np.float64))
+
+
+def t_test(kind: str, x: np.ndarray, y: np.ndarray) -> tuple[float | None, float | None]:
+    """Statistic and p-value of a paired or independent t-test (None: undefined)."""
+    if min(x.size, y.size) < 2:
+        return None, None
+    with warnings.catch_warnings():
+        # Identical samples (zero variance) give NaN with a warning; reported as undefined.
+        warnings.simplefilter("ignore", RuntimeWarning)
+        result = stats.ttest_rel(x, y) if kind == PAIRED else stats.ttest_ind(x, y)
+    return finite(result.statistic), finite(result.pvalue)
+
+
+def ratio(a: float | None, b: float | None) -> float | None:
+    return a / b if a is not None and b is not None and b > 0 else None
+
+
+def change(new: float | None, old: float | None) -> float | None:
+    """Relative change new/old - 1 (None when old is not positive)."""
+    r = ratio(new, old)
+    return r - 1.0 if r is not None else None
+
+
+def observation_rmse(estimates: list[np.ndarray], true: list[np.ndarray]) -> list[float]:
+    """Per-vertex RMSE of each estimate against its true mesh (float64), all at once: the same
+    numbers as one at a time (each row's mean is the same pairwise sum of its 900 values)."""
+    if not estimates:
+        return []
+    error = np.stack(estimates).astype(np.float64) - np.stack(true).astype(np.float64)
+    squared = (error ** 2).sum(axis=-1).reshape(len(estimates), -1)
+    return [math.sqrt(float(v)) for v in squared.mean(axis=1)]
+
+
+def rmse(log: StepLog) -> tuple[float | None, int, int]:
+    """Mean over observations of the per-vertex RMSE, pairs used, estimates without a true mesh."""
+    paired = [s for s in sorted(log.estimates) if s in log.true]  # sorted: a deterministic sum
+    unpaired = len(log.estimates) - len(paired)
+    per_observation = observation_rmse([log.estimates[s] for s in paired],
+                                       [log.true[s] for s in paired])
+    mean = float(np.mean(per_observation)) if per_observation else None
+    return mean, len(per_observation), unpaired

@@ -1,0 +1,118 @@
+"""The study's targets (issues 12 and 10), each met or missed with its figure, from the
+summaries."""
+from __future__ import annotations
+
+from ..study import (BEST_METHOD, DEFAULT_CANDIDATES, PAPER_METHOD, REFERENCE_METHOD, STEP_COUNTS,
+                     fault_conditions, main_condition)
+from . import fmt, stats
+from .load import LoadedCondition
+from .schema import BagStats, ScenarioSummary, TargetResult
+
+
+Loaded = dict[str, LoadedCondition]
+
+RECOVERY_TARGETS = (("beyond_edge", 1, 0.95), ("beyond_edge", 2, 0.95), ("paper", 2, 0.985))
+"""(scenario, steps, least share of the oracle's mean improvement) the best non-oracle
+estimator must keep; the paper reports 98.1% at two steps."""
+MISSED_GRASPS_AT_MOST = 0.01
+"""Most missed grasps, as a share of BEST_METHOD's pulls (its main conditions), per scenario."""
+MISSED_GRASP_SCENARIOS = ("paper", "beyond_edge")
+BEATS_PAPER = ("beyond_edge", 0.01)
+"""BEST_METHOD beats PAPER_METHOD there with a paired p below this, at every step count."""
+FAULTS_KEEP_AT_LEAST = 0.90
+"""Share of its own clean-sensor mean improvement BEST_METHOD keeps on the faulty sensor
+(``study.fault_conditions``' first pair), per scenario."""
+FAULT_SCENARIOS = ("paper", "beyond_edge")
+
+
+def paired_recovery(cond: LoadedCondition, oracle: LoadedCondition) -> tuple[float | None, int]:
+    """Mean improvement over the oracle's on the episodes completed in both (so a failed
+    episode changes neither side), and how many those are."""
+    x, y = stats.paired_arrays(cond.improvement, oracle.improvement)
+    if not x.size:
+        return None, 0
+    return stats.ratio(float(x.mean()), float(y.mean())), int(x.size)
+
+
+def _recovery(scenario: str, conds: Loaded, steps: int, least: float) -> TargetResult:
+    target = (f"best non-oracle estimator keeps >= {fmt.pct(least)} of the oracle's mean "
+              f"improvement, {steps} step")
+    oracle = conds.get(main_condition(REFERENCE_METHOD, steps).name)
+    found = []
+    for name, cond in conds.items():
+        c = cond.condition
+        if (oracle is None or c is None or c.method == REFERENCE_METHOD or c.steps != steps
+                or c.num_candidates != DEFAULT_CANDIDATES or c.sensor is not None):
+            continue
+        recovery, n = paired_recovery(cond, oracle)
+        if recovery is not None:
+            found.append((recovery, name, n))
+    if not found:
+        return TargetResult(scenario, target, None, least, None, "no such condition in this run")
+    recovery, name, n = max(found)
+    detail = (f"`{name}` {fmt.pct(recovery)} on the {n} episodes completed in both it and the "
+              f"oracle's; best of {len(found)} non-oracle conditions")
+    return TargetResult(scenario, target, recovery, least, recovery >= least, detail)
+
+
+def _missed(scenario: str, s: ScenarioSummary | None) -> TargetResult:
+    target = f"missed grasps <= {fmt.pct(MISSED_GRASPS_AT_MOST)} of {BEST_METHOD}'s pulls"
+    bags: list[tuple[str, BagStats]] = []
+    for steps in STEP_COUNTS:
+        name = main_condition(BEST_METHOD, steps).name
+        bag = s.conditions[name].bag if s is not None and name in s.conditions else None
+        if isinstance(bag, BagStats):
+            bags.append((name, bag))
+    pulls = sum(bag.pulls for _, bag in bags)
+    if not pulls:
+        return TargetResult(scenario, target, None, MISSED_GRASPS_AT_MOST, None,
+                            f"no bag of {BEST_METHOD} with pulls in this run")
+    missed = sum(bag.missed_grasps for _, bag in bags)
+    share = missed / pulls
+    detail = f"{missed} of {pulls} pulls (" + ", ".join(
+        f"`{name}` {bag.missed_grasps}/{bag.pulls}" for name, bag in bags) + ")"
+    return TargetResult(scenario, target, share, MISSED_GRASPS_AT_MOST,
+                        share <= MISSED_GRASPS_AT_MOST, detail)
+
+
+def _beats(scenario: str, s: ScenarioSummary | None, steps: int, alpha: float) -> TargetResult:
+    a, b = main_condition(BEST_METHOD, steps).name, main_condition(PAPER_METHOD, steps).name
+    target = f"{BEST_METHOD} beats {PAPER_METHOD} (paper's MLP), paired p < {alpha}, {steps} step"
+    c = None if s is None else next((c for c in s.comparisons
+                                     if c.test.a == a and c.test.b == b), None)
+    t = c.test if c is not None else None
+    if t is None or t.pvalue is None or t.mean_difference is None:
+        return TargetResult(scenario, target, None, alpha, None, "no test possible in this run")
+    met = t.mean_difference > 0 and t.pvalue < alpha
+    detail = (f"difference {t.mean_difference:+.4f}, p = {fmt.p(t.pvalue)}, n = {t.n}")
+    return TargetResult(scenario, target, t.pvalue, alpha, met, detail)
+
+
+def _keeps_under_faults(scenario: str, conds: Loaded) -> TargetResult:
+    clean, faulty = fault_conditions()[0]
+    target = (f"{BEST_METHOD} on the {faulty.sensor} sensor keeps >= "
+              f"{fmt.pct(FAULTS_KEEP_AT_LEAST)} of its clean mean improvement, {faulty.steps} step")
+    a, b = conds.get(faulty.name), conds.get(clean.name)
+    if a is None or b is None:
+        return TargetResult(scenario, target, None, FAULTS_KEEP_AT_LEAST, None,
+                            "no such conditions in this run")
+    kept, n = paired_recovery(a, b)
+    if kept is None:
+        return TargetResult(scenario, target, None, FAULTS_KEEP_AT_LEAST, None,
+                            "no episode completed in both")
+    detail = f"`{faulty.name}` over `{clean.name}` on the {n} episodes completed in both"
+    return TargetResult(scenario, target, kept, FAULTS_KEEP_AT_LEAST,
+                        kept >= FAULTS_KEEP_AT_LEAST, detail)
+
+
+def evaluate_targets(scenarios: dict[str, ScenarioSummary],
+                     loaded: dict[str, Loaded]) -> list[TargetResult]:
+    """Every target, in the order of the constants above, from the scenarios' summaries and
+    loaded conditions (recovery is paired by episode, so failed episodes do not bias it)."""
+    out = [_recovery(name, loaded.get(name, {}), steps, least)
+           for name, steps, least in RECOVERY_TARGETS]
+    out += [_missed(name, scenarios.get(name)) for name in MISSED_GRASP_SCENARIOS]
+    name, alpha = BEATS_PAPER
+    out += [_beats(name, scenarios.get(name), steps, alpha) for steps in STEP_COUNTS]
+    out += [_keeps_under_faults(name, loaded.get(name, {})) for name in FAULT_SCENARIOS]
+    return out

@@ -1,0 +1,201 @@
+"""The study's definition: its conditions, their names and order, the planning budgets and the
+scenario order. Plain data; nothing from the runner, no rclpy.
+
+The experiment runs these conditions and the report reads them back by name, so a condition's
+identity (method, steps, candidates) is this typed value, never a name taken apart.
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+from tissue_estimator.registry import METHODS, fusing_methods
+from tissue_model.scenarios import SCENARIOS
+from tissue_planner.planner import PlannerConfig
+
+
+DEFAULT_CANDIDATES = 200
+"""The paper's planning budget: candidate pulls per step in the main conditions."""
+BUDGETS = (500, 1000, 2000)
+"""The oracle analysis' larger budgets (single step), beside DEFAULT_CANDIDATES."""
+STEP_COUNTS = (1, 2)
+SCENARIO_ORDER = tuple(SCENARIOS)
+"""Scenarios in the order they run and are reported: the paper's first."""
+REFERENCE_METHOD = "oracle"
+"""The estimator the others are measured against (it passes the true mesh on)."""
+PAPER_METHOD = "learned"
+"""The paper's estimator."""
+BEST_METHOD = "residual_mlp"
+"""The estimator the study puts forward: the planner objective is compared on it, its missed
+grasps are a target, and it is t-tested against BEST_TESTED_AGAINST."""
+BEST_TESTED_AGAINST = (PAPER_METHOD, "gaussian", REFERENCE_METHOD)
+"""The estimators BEST_METHOD is t-tested against (the report's "best estimator" group)."""
+PAPER_TESTED_AGAINST = (REFERENCE_METHOD, "naive", "pca_map")
+"""The estimators PAPER_METHOD is t-tested against, in summary.json's order; report.md puts
+the tests in words in METHOD_ORDER's."""
+FUSING_METHODS = fusing_methods()
+"""The estimators that fuse executed pulls (their registration's ``fuses``,
+``tissue_estimator.registry``): their two-step conditions run with fusion on
+(the main condition, the node's ``fuse_pulls`` default) and off (``FUSE_OFF``)."""
+FUSE_ON, FUSE_OFF = "on", "off"
+"""``Condition.fuse`` values: the estimator node's ``fuse_pulls`` true / false."""
+OBJECTIVES = ("expected", "mean")
+"""``Condition.objective`` values (the planner node's ``objective`` parameter): the expected
+exposure over posterior samples (on) and the exposure of the posterior mean (off, today's)."""
+OBJECTIVE_STEPS = STEP_COUNTS
+"""The step counts at which the objective conditions run."""
+DEFAULT_OBJECTIVE = PlannerConfig().objective
+"""The planner node's default objective, which every condition that sets none plans with."""
+DEFAULT_SAMPLES, DEFAULT_TOP_K = PlannerConfig().num_samples, PlannerConfig().top_k
+"""The planner node's defaults, which every condition that sets no ``samples`` plans with."""
+FAULTY = "faulty"
+"""``Condition.sensor`` of the corrupted-observation conditions (None: a clean sensor)."""
+SENSOR_FAULTS: dict[str, dict[str, float]] = {
+    FAULTY: {"outlier_share": 0.1, "swap_share": 0.1, "blind_probability": 0.1}}
+"""Sensor name -> the simulator's fault parameters it sets (issue 10's study setting)."""
+ROBUST_ON, ROBUST_OFF = "on", "off"
+"""``Condition.robust`` values: the estimator node's ``robust`` true / false."""
+FAULT_STEPS = 2
+"""The step count of the corrupted-observation conditions."""
+SEARCH_CANDIDATES, SEARCH_SAMPLES = 1000, 32
+"""A larger planning budget BEST_METHOD also runs with: 1,000 candidates, each of the 32 best
+on the mean scored on 32 posterior samples (``Condition.samples``), the knee of recovery against
+plan time in process (BENCHMARKS.md, "Planning budgets"), against the planner's default."""
+
+_ROLE_ORDER = (REFERENCE_METHOD, PAPER_METHOD, "pca_map", "naive")
+METHOD_ORDER = tuple(sorted(METHODS, key=lambda m: (_ROLE_ORDER + (m,)).index(m)))
+"""``tissue_estimator.registry.METHODS`` in the study's order: the reference first, then
+the paper's estimator, ours, the baseline, then any other method."""
+
+
+@dataclass(frozen=True)
+class Condition:
+    """One condition of the study: how the graph is set up for all its episodes."""
+
+    method: str
+    steps: int
+    num_candidates: int = DEFAULT_CANDIDATES
+    fuse: str | None = None
+    """Fusion of executed pulls in the estimator (``FUSE_ON`` | ``FUSE_OFF``), where the
+    condition sets it (None: the node's default)."""
+    objective: str | None = None
+    """Planner objective (one of ``OBJECTIVES``), where the condition sets it (None: the
+    node's default)."""
+    sensor: str | None = None
+    """A key of ``SENSOR_FAULTS``: the simulator corrupts its observations so (None: clean)."""
+    robust: str | None = None
+    """The estimator's screen of inconsistent points (``ROBUST_ON`` | ``ROBUST_OFF``), where
+    the condition sets it (None: the node's default)."""
+    samples: int | None = None
+    """The planner's ``num_samples`` and ``top_k`` (posterior samples, and the candidates
+    scored on them), where the condition sets them (None: the node's defaults)."""
+
+    @property
+    def name(self) -> str:
+        """The condition's folder and table name, e.g. ``pca_map_2step``,
+        ``oracle_1step_2000cand``, ``gaussian_2step_fuse-off``,
+        ``residual_mlp_1step_objective-mean``, ``residual_mlp_2step_sensor-faulty_robust-off``,
+        ``residual_mlp_2step_1000cand_samples-32``."""
+        name = f"{self.method}_{self.steps}step"
+        if self.num_candidates != DEFAULT_CANDIDATES:
+            name += f"_{self.num_candidates}cand"
+        for key in ("fuse", "objective", "sensor", "robust", "samples"):
+            if getattr(self, key) is not None:
+                name += f"_{key}-{getattr(self, key)}"
+        return name
+
+
+def main_condition(method: str, steps: int) -> Condition:
+    """The paper's setting for an estimator and a step count (DEFAULT_CANDIDATES candidates)."""
+    return Condition(method, steps)
+
+
+ORACLE_BASELINE = main_condition(REFERENCE_METHOD, 1)
+"""The oracle analysis' DEFAULT_CANDIDATES point: the main single-step oracle condition."""
+
+
+def budget_conditions() -> list[Condition]:
+    """The oracle analysis' points, smallest budget (ORACLE_BASELINE) first."""
+    return [ORACLE_BASELINE] + [Condition(REFERENCE_METHOD, 1, n) for n in BUDGETS]
+
+
+def fusion_conditions() -> list[tuple[Condition, Condition]]:
+    """(fused, unfused) two-step pairs of the estimators that fuse: the main condition (the
+    node's default, fusion on) and the same with ``fuse_pulls`` false."""
+    steps = max(STEP_COUNTS)
+    return [(main_condition(m, steps), Condition(m, steps, fuse=FUSE_OFF))
+            for m in METHOD_ORDER if m in FUSING_METHODS]
+
+
+def objective_conditions() -> list[tuple[Condition, Condition]]:
+    """(default, other) pairs of BEST_METHOD per step count: its main condition, which plans
+    with DEFAULT_OBJECTIVE, against each other objective of ``OBJECTIVES`` set explicitly (a
+    condition repeating the default would only rerun the main one)."""
+    return [(main_condition(BEST_METHOD, s), Condition(BEST_METHOD, s, objective=o))
+            for s in OBJECTIVE_STEPS for o in OBJECTIVES if o != DEFAULT_OBJECTIVE]
+
+
+def fault_conditions() -> list[tuple[Condition, Condition]]:
+    """(a, b) pairs of BEST_METHOD at FAULT_STEPS on a faulty sensor: its clean main condition
+    against the same on the ``FAULTY`` sensor (what the faults cost, the robust screen on, the
+    node's default), and that against the screen off (what the screen buys)."""
+    clean = main_condition(BEST_METHOD, FAULT_STEPS)
+    faulty = Condition(BEST_METHOD, FAULT_STEPS, sensor=FAULTY)
+    return [(clean, faulty), (faulty, Condition(BEST_METHOD, FAULT_STEPS, sensor=FAULTY,
+                                                robust=ROBUST_OFF))]
+
+
+def search_conditions() -> list[tuple[Condition, Condition]]:
+    """(default, larger) pairs of BEST_METHOD per step count: its main condition against the
+    same with SEARCH_CANDIDATES candidates and SEARCH_SAMPLES samples."""
+    return [(main_condition(BEST_METHOD, s),
+             Condition(BEST_METHOD, s, SEARCH_CANDIDATES, samples=SEARCH_SAMPLES))
+            for s in STEP_COUNTS]
+
+
+def same_budget_oracle(condition: Condition) -> Condition:
+    """The oracle a condition's recovery is measured against: at its step count and with its
+    candidates (the oracle gains from more candidates too)."""
+    return Condition(REFERENCE_METHOD, condition.steps, condition.num_candidates)
+
+
+def conditions() -> list[Condition]:
+    """The study's conditions, in the order they run and are reported: the main ones, fusion
+    off, the planner objective, the faulty sensor, the larger search and its oracles, then the
+    oracle's larger budgets."""
+    main = [main_condition(m, s) for s in STEP_COUNTS for m in METHOD_ORDER]
+    fusion = [off for _, off in fusion_conditions()]
+    objective = [other for _, other in objective_conditions()]
+    faults = [b for _, b in fault_conditions()]
+    search = [larger for _, larger in search_conditions()]
+    budgets = budget_conditions()[1:]
+    # the search's own oracles (its candidates, each step count) that the budgets lack
+    oracles = [o for o in dict.fromkeys(same_budget_oracle(c) for c in search)
+               if o not in budgets]
+    return main + fusion + objective + faults + search + oracles + budgets
+
+
+def condition_names() -> list[str]:
+    return [c.name for c in conditions()]
+
+
+def condition_named(name: str) -> Condition | None:
+    """The study's condition of that name, None for a name the study does not define."""
+    return next((c for c in conditions() if c.name == name), None)
+
+
+def longer_twin(condition: Condition, among: Sequence[Condition]) -> Condition | None:
+    """The condition of ``among`` that is ``condition`` with more steps (the most steps, where
+    several are), None if there is none.
+
+    Its episodes' first ``condition.steps`` steps are ``condition``'s episodes, step for step:
+    the planner is myopic (a plan depends on the estimate it answers, its candidates drawn from
+    a seed keyed by that estimate, never on the steps left), the estimator's state on the
+    episode's observations and pulls so far, and the simulator's draws (initial state, noise,
+    sensor faults) on the seed, the episode and the step. So the experiment reads such a
+    condition off its twin's run instead of running it (``tissue_study.read_off``);
+    ``tests/test_prefix.py`` runs both ways through the graph and compares.
+    """
+    twins = [c for c in among if c.steps > condition.steps and replace(c, steps=condition.steps)
+             == condition]
+    return max(twins, key=lambda c: c.steps, default=None)
