@@ -88,7 +88,7 @@ def missing(folder: Path, episodes: int, with_bag: bool) -> str | None:
     """Why the run in ``folder`` is not done (None: it is): too few episodes in its metrics, or
     (``with_bag``) a bag that does not read back."""
     try:
-        records = json.loads((folder / METRICS_FILE).read_text())["episode_records"]
+        records = _episode_records(folder)
     except FileNotFoundError:
         return "not run"
     except (OSError, ValueError, KeyError, TypeError) as err:
@@ -123,6 +123,12 @@ def _bag_problem(bag: Path) -> str | None:
 def completed_episodes(folder: Path) -> int:
     """Episodes the run folder's metrics.json holds so far (0 without one)."""
     try:
-        return len(json.loads((folder / METRICS_FILE).read_text())["episode_records"])
+        return len(_episode_records(folder))
     except (OSError, ValueError, KeyError):
         return 0
+
+
+def _episode_records(folder: Path) -> list[Any]:
+    """The episode records of the run folder's metrics.json as stored; OSError, ValueError,
+    KeyError or TypeError as they come."""
+    return json.loads((folder / METRICS_FILE).read_text())["episode_records"]

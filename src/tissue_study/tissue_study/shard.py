@@ -15,6 +15,7 @@ from __future__ import annotations
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 from .study import Condition
 
@@ -38,6 +39,11 @@ def run_key(scenario: str, condition: Condition) -> str:
     """A run's key in experiment.json (``elapsed_s``, ``exit_codes``) and its folder, relative
     to the run folder: ``<scenario>/<condition>``."""
     return f"{scenario}/{condition.name}"
+
+
+def run_folder(run_dir: Path, run: Run) -> Path:
+    """The folder of ``run`` in the study's folder ``run_dir``: ``run_dir / run_key(*run)``."""
+    return Path(run_dir) / run[0] / run[1].name
 
 
 @dataclass(frozen=True)

@@ -40,7 +40,7 @@ from tissue_record.params_file import Params, params_digest
 from ..configure import load_params
 from ..read_off import split_plan
 from ..record import StudySettings, missing, read_record, recorded_status
-from ..shard import Run, Shard, parse_shard, run_key, shard_plan, shard_record
+from ..shard import Run, Shard, parse_shard, run_folder, run_key, shard_plan, shard_record
 from ..study import Condition, condition_names, conditions
 from .host import cpu_probe, kernel_record, machine
 from .io_lines import io_line
@@ -108,9 +108,6 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
     if sources:
         record[PREFIX_KEY] = {run_key(*r): run_key(*source) for r, source in sources.items()}
 
-    def folder_of(run: Run) -> Path:
-        return run_dir / run[0] / run[1].name
-
     done: set[Run] = set()
     if previous is not None:
         # A killed study's nodes end with it, within seconds; until then they would answer
@@ -119,21 +116,21 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
         if left:
             raise ValueError(f"processes {left} of the interrupted study are still running; "
                              "stop them first")
-        done = {r for r in graph_runs if missing(folder_of(r), episodes, with_bag=True) is None}
-        done |= {r for r in sources if missing(folder_of(r), episodes, with_bag=False) is None}
+        done = {r for r in graph_runs if missing(run_folder(run_dir, r), episodes, with_bag=True) is None}
+        done |= {r for r in sources if missing(run_folder(run_dir, r), episodes, with_bag=False) is None}
         kept = {run_key(*r) for r in done}
         for key in ("started", "machine", "jobs", "cpu_probe_ms"):
             record[key] = previous.get(key, record[key])
         for key in ("elapsed_s", "exit_codes", "errors"):
             record[key] = {k: v for k, v in previous.get(key, {}).items() if k in kept}
         for run in done:
-            record["exit_codes"].setdefault(run_key(*run), recorded_status(folder_of(run)))
+            record["exit_codes"].setdefault(run_key(*run), recorded_status(run_folder(run_dir, run)))
         record[RESUMED_KEY] = [*previous.get(RESUMED_KEY, []), {
             "started": datetime.now().isoformat(timespec="seconds"), "jobs": jobs,
             "runs": [run_key(*r) for r in plan if r not in done and (r in graph_runs or r in sources)]}]
         for run in [*graph_runs, *sources]:
             if run not in done:  # cut short: run again from scratch, which is exact
-                shutil.rmtree(folder_of(run), ignore_errors=True)
+                shutil.rmtree(run_folder(run_dir, run), ignore_errors=True)
     read_off = {run: [r for r, source in sources.items() if source == run] for run in graph_runs}
     state = StudyState(run_dir, record, base, seed, episodes,
                        [run for run in graph_runs if run not in done], read_off, done, stop,
@@ -148,7 +145,7 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
     state.save()
     for run, source in sources.items():  # a resumed study's twins that are done already
         if run not in done and source in done:
-            state.read_prefix(run, folder_of(source),
+            state.read_prefix(run, run_folder(run_dir, source),
                               previous[EXIT_CODES_KEY].get(run_key(*source), 0) if previous else 0)
     threads = [threading.Thread(target=Worker(state, slot, fresh_graphs).run)
                for slot in range(jobs)]

@@ -23,7 +23,7 @@ from ..launch.graph import run_graph
 from ..launch.session import Session
 from ..read_off import write_prefix_condition
 from ..record import completed_episodes, write_record
-from ..shard import Run, run_key
+from ..shard import Run, run_folder, run_key
 from .io_lines import io_line, runner_io_line
 
 
@@ -43,7 +43,7 @@ class StudyState:
         self.finished = sum(completed_episodes(self.folder_of(r)) for r in done)
 
     def folder_of(self, run: Run) -> Path:
-        return self.run_dir / run[0] / run[1].name
+        return run_folder(self.run_dir, run)
 
     def io_failure(self, line: str) -> None:
         """The first failed write stops the study: later writes would fail the same way."""
@@ -69,21 +69,27 @@ class StudyState:
 
     def ended(self, run: Run, key: str, folder: Path, code: int, start: float) -> None:
         """A graph run ended with ``code``: recorded, reported, and its read-off runs written."""
-        with self.lock:
-            self.record[ELAPSED_KEY][key] = round(time.monotonic() - start, 1)
-            self.record[EXIT_CODES_KEY][key] = code
-            del self.active[key]
-            self.finished += completed_episodes(folder)
-            self.save()
+        self._record_end(key, code, start, folder)
         if self.on_finished is not None and (folder / METRICS_FILE).exists():
             self.on_finished(folder)
         for other in self.read_off[run]:
             if other not in self.done:
                 self.read_prefix(other, folder, code)
 
-    def failed(self, key: str, err: Exception) -> None:
+    def failed(self, key: str, error: str) -> None:
+        """The record's line on why run ``key`` failed."""
         with self.lock:
-            self.record.setdefault("errors", {})[key] = repr(err)
+            self.record.setdefault("errors", {})[key] = error
+
+    def _record_end(self, key: str, code: int, start: float, folder: Path) -> None:
+        """A run ended with ``code``: its time and exit code into the record, its episodes into
+        the progress (it is no longer active), and the record saved."""
+        with self.lock:
+            self.record[ELAPSED_KEY][key] = round(time.monotonic() - start, 1)
+            self.record[EXIT_CODES_KEY][key] = code
+            self.active.pop(key, None)
+            self.finished += completed_episodes(folder)
+            self.save()
 
     def read_prefix(self, run: Run, source: Path, code: int) -> None:
         """Write a read-off run's folder from its source's; its exit code is the source's."""
@@ -93,15 +99,10 @@ class StudyState:
                                    self.episodes)
         except (OSError, ValueError, KeyError, TypeError) as err:
             code = -1
-            with self.lock:
-                self.record.setdefault("errors", {})[key] = f"read off {source.name}: {err!r}"
+            self.failed(key, f"read off {source.name}: {err!r}")
             if isinstance(err, OSError):
                 self.io_failure(io_line(err, folder, f"{key}, read off {source.name}"))
-        with self.lock:
-            self.record[ELAPSED_KEY][key] = round(time.monotonic() - start, 1)
-            self.record[EXIT_CODES_KEY][key] = code
-            self.finished += completed_episodes(folder)
-            self.save()
+        self._record_end(key, code, start, folder)
         if self.on_finished is not None and code != -1:
             self.on_finished(folder)
 
@@ -145,10 +146,10 @@ class Worker:
             if code == IO_ERROR:  # the runner's status for a failed write
                 state.io_failure(runner_io_line(state.run_dir / RUNNER_LOG, folder, key))
         except OSError as err:
-            state.failed(key, err)
+            state.failed(key, repr(err))
             state.io_failure(io_line(err, folder, f"{key}'s run folder"))
         except Exception as err:  # noqa: BLE001 - recorded, and the run fails at the end
-            state.failed(key, err)
+            state.failed(key, repr(err))
         finally:
             state.ended(run, key, folder, code, start)
 
