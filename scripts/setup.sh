@@ -13,4 +13,8 @@ fi
 echo "setup: installing requirements.txt into .venv"
 .venv/bin/python -m pip install -qq --upgrade pip
 .venv/bin/python -m pip install -qq -r requirements.txt
+# The example estimator plugins (tps, idw): a package of their own, registered only through its
+# entry points, as a user's would be; the study runs them beside the built-ins.
+echo "setup: installing the example plugins (examples/tissue_baselines)"
+.venv/bin/python -m pip install -qq --no-deps -e examples/tissue_baselines
 echo "setup: done ($(.venv/bin/python -m pip list --format=freeze 2>/dev/null | wc -l) packages; executables in .venv/bin)"

@@ -127,7 +127,7 @@ def plugin_root(tmp_path, monkeypatch):
     registry.clear_cache()
     yield root
     monkeypatch.undo()
-    for name in ("tiny_estimators", "bad_estimators"):
+    for name in ("tiny_estimators", "bad_estimators", "bare_estimators"):
         sys.modules.pop(name, None)
     registry.clear_cache()
 
@@ -172,9 +172,14 @@ def test_the_lists_of_methods_derive_from_the_registry():
 
 
 def test_a_plugin_is_one_module_and_one_registration_line(plugin_root, monkeypatch, capsys):
+    before = registry.METHODS
+    registry.clear_cache()
     _install(plugin_root, "tiny_estimators", PLUGIN,
              ["prior_mean = tiny_estimators:PRIOR_MEAN", "blind = tiny_estimators:BLIND"])
-    assert registry.METHODS == (*BUILTIN, "blind", "prior_mean")  # plugins after, by name
+    assert registry.METHODS[:len(BUILTIN)] == BUILTIN
+    # plugins after the built-ins, by name (the installed example plugins among them)
+    assert registry.METHODS == (*BUILTIN, *sorted({*before[len(BUILTIN):], "blind", "prior_mean"}))
+    assert registry.builtin_methods() == BUILTIN
     assert fusing_methods() == ("residual_mlp", "gaussian")
     assert "prior_mean" in trainable_methods() and "blind" not in trainable_methods()
     # tissue-train fits it and writes the file its estimator reads by default.
@@ -195,14 +200,97 @@ def test_a_plugin_is_one_module_and_one_registration_line(plugin_root, monkeypat
                                            np.zeros((0, 2), np.float32))).mesh.shape == (30, 30, 2)
 
 
-def test_a_plugin_registered_under_another_name_is_refused(plugin_root):
+def test_a_plugin_registered_under_another_name_is_left_out_saying_why(plugin_root):
     _install(plugin_root, "bad_estimators",
              "from tissue_estimator.interface import Registration\n"
              "WRONG = Registration('right', lambda scenario, path, settings: None)\n",
              ["wrong = bad_estimators:WRONG"])
-    with pytest.raises(RuntimeError, match="entry point wrong = bad_estimators:WRONG"):
-        registry.registrations()
+    with pytest.warns(RuntimeWarning, match="entry point wrong = bad_estimators:WRONG"):
+        methods = registry.methods()
+    assert "wrong" not in methods and "right" not in methods
+    assert methods[:len(BUILTIN)] == BUILTIN  # the others are untouched
+    assert "under another name" in registry.broken_methods()["wrong"]
+    with pytest.raises(ValueError, match="'wrong' is registered but cannot be used: entry "
+                                         "point wrong = bad_estimators:WRONG"):
+        make_estimator("wrong")
 
+
+BARE = '''
+"""The smallest plugins: a factory (scenario) -> an object with estimate(observation) -> mesh."""
+import numpy as np
+from tissue_contract.grid import REFERENCE
+
+
+class Reference:
+    def __init__(self, scenario):
+        self.scenario = scenario
+
+    def estimate(self, observation):
+        return REFERENCE.astype(np.float64)  # float64: the registry hands on float32
+
+
+class Flat(Reference):
+    def estimate(self, observation):
+        return np.zeros((30, 30))
+
+
+class Nan(Reference):
+    def estimate(self, observation):
+        mesh = REFERENCE.copy()
+        mesh[3, 4, 0] = np.nan
+        return mesh
+
+
+class Raises(Reference):
+    def estimate(self, observation):
+        raise KeyError("lookup table")
+
+
+def reference(scenario):
+    return Reference(scenario)
+
+
+def flat(scenario):
+    return Flat(scenario)
+
+
+def nan(scenario):
+    return Nan(scenario)
+
+
+def raises(scenario):
+    return Raises(scenario)
+
+
+NOT_A_FACTORY = 42
+'''
+
+
+def test_a_bare_factory_is_a_plugin_and_a_broken_one_says_what_is_wrong(plugin_root):
+    _install(plugin_root, "bare_estimators", BARE,
+             ["reference = bare_estimators:reference", "flat = bare_estimators:flat",
+              "nan = bare_estimators:nan", "raises = bare_estimators:raises",
+              "number = bare_estimators:NOT_A_FACTORY", "gone = no_such_module:make"])
+    with pytest.warns(RuntimeWarning, match="estimator plugins left out"):
+        methods = registry.methods()
+    assert {"reference", "flat", "nan", "raises"} <= set(methods)
+    broken = registry.broken_methods()
+    assert "does not load: ModuleNotFoundError" in broken["gone"]
+    assert "is a int, neither a Registration nor a factory" in broken["number"]
+    observation = observe(sample_states(get_scenario("paper"), np.random.default_rng(3),
+                                        1).states[0], np.random.default_rng(4))
+    estimator = make_estimator("reference", "paper")
+    assert (estimator.method, estimator.fuses, estimator.needs_true_mesh) == (
+        "reference", False, False)
+    full = estimator.estimate_full(observation)
+    assert full.covariance is None and full.modes is None and full.mesh.dtype == np.float32
+    with pytest.raises(ValueError, match=r"'flat': its mesh has shape \(30, 30\), not "
+                                         r"\(30, 30, 2\)"):
+        make_estimator("flat", "paper").estimate(observation)
+    with pytest.raises(ValueError, match="'nan': its mesh has 1 NaN or inf value"):
+        make_estimator("nan", "paper").estimate_full(observation)
+    with pytest.raises(KeyError):  # the node logs it and drops the frame (test_estimator_node)
+        make_estimator("raises", "paper").estimate(observation)
 
 def test_the_node_import_path_loads_no_training_code():
     code = textwrap.dedent("""

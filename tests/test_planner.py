@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+import sys
 
 import numpy as np
 import pytest
@@ -246,3 +247,38 @@ def test_an_objective_may_choose_its_own_displacement_or_the_noop():
             assert plan.is_noop and plan.grasp_vertex == NOOP_VERTEX
             assert plan.predicted_exposure == plan.current_exposure
             assert plan.objective_used == "never" and plan.note is None
+
+
+def test_an_objective_plugin_registers_through_its_entry_point(tmp_path, monkeypatch):
+    """A package of its own names its objective in the entry-point group
+    tissue_planner.objectives; the planner finds it by name, and one that does not load is left
+    out with a warning."""
+    from tissue_planner import objectives
+
+    (tmp_path / "my_objectives").mkdir()
+    (tmp_path / "my_objectives" / "__init__.py").write_text(
+        "import numpy as np\n"
+        "from tissue_planner.objectives import Choice, Objective\n"
+        "FIRST = Objective('first_candidate', lambda scoring: Choice(0), 'candidate 0')\n")
+    dist = tmp_path / "my_objectives-0.1.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: my_objectives\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text(
+        f"[{objectives.PLUGIN_GROUP}]\nfirst_candidate = my_objectives:FIRST\n"
+        "missing = my_objectives:NOT_THERE\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    objectives._load_plugins.cache_clear()
+    try:
+        with pytest.warns(RuntimeWarning, match="entry point missing = my_objectives:NOT_THERE"):
+            names = objective_names()
+        assert names[:2] == ("mean", "expected") and "first_candidate" in names
+        assert "missing" not in names and "AttributeError" in objectives.broken_objectives()["missing"]
+        state = improvable_states(PAPER, 1)[0]
+        planner = Planner(PAPER.target, PlannerConfig(objective="first_candidate"))
+        grasp, _ = planner.candidates(state)
+        assert planner.plan(state).grasp_vertex == grasp[0]
+    finally:
+        REGISTRY.pop("first_candidate", None)
+        objectives._BROKEN.clear()
+        objectives._load_plugins.cache_clear()
+        sys.modules.pop("my_objectives", None)

@@ -18,6 +18,7 @@ from tissue_model.physics import nearest_vertex, pull
 from tissue_model.scenarios import get_scenario, make_episode
 from tissue_record.bag.writer import BagRecorder
 from tissue_record.metrics import EpisodeRecord, RunInfo, write_metrics
+from tissue_estimator import registry
 from tissue_study import report, study
 
 
@@ -245,8 +246,9 @@ def test_rmse_and_missed_grasps_from_the_bags(run: dict):
 
 def test_report_text_states_missing_conditions_and_the_paper_inconsistencies(run: dict):
     s = run["summary"]["scenarios"]
-    assert set(s["paper"]["missing_conditions"]) == set(study.condition_names()) - set(
-        s["paper"]["conditions"])
+    # A run without a plan is measured against the built-ins' study (no installed plugin's).
+    builtin = {c.name for c in study.conditions() if registry.is_builtin(c.method)}
+    assert set(s["paper"]["missing_conditions"]) == builtin - set(s["paper"]["conditions"])
     assert {"naive_2step", "pca_map_2step", "oracle_1step_1000cand"} <= set(
         s["paper"]["missing_conditions"])
     assert s["beyond_edge"]["conditions"] == {}

@@ -18,6 +18,7 @@ from conftest import executable
 from tissue_contract.launch import wait_for_orphans
 from tissue_record.layout import RESUMED_KEY, SETTINGS_KEY
 from tissue_study.record import missing
+from tissue_study.report.leaderboard import untimed
 
 
 STUDY = ["--quick", "--scenarios", "paper", "--jobs", "1",
@@ -42,8 +43,7 @@ def _outcome(run: Path) -> dict:
     """summary.json less its timing: the folder's name, the clock, receive times, workers."""
     summary = json.loads((run / "summary.json").read_text())
     settings = {k: v for k, v in summary["settings"].items() if k not in TIMING}
-    return {**{k: v for k, v in summary.items() if k not in ("run", "latency", "settings")},
-            "settings": settings}
+    return {**untimed(summary), "settings": settings}
 
 
 @pytest.fixture(scope="module")

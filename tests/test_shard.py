@@ -20,6 +20,7 @@ from tissue_study.report.text import report_text
 from tissue_study.shard import (Shard, assign, expected_cost, parse_shard, run_key, shard_plan,
                                 shard_record)
 from tissue_study.study import SCENARIO_ORDER, Condition, condition_named, conditions
+from tissue_study.report.leaderboard import untimed
 
 # ---------------------------------------------------------------- which runs a shard runs
 
@@ -273,7 +274,7 @@ def test_the_merged_shards_equal_the_unsharded_run(runs):
     timing = {"run", "settings", "latency"}  # the folder's name, the clock, receive times
     assert set(merged) == set(whole) and {"scenarios", "targets"} < set(whole) - timing
     for key in set(whole) - timing:
-        assert merged[key] == whole[key], key
+        assert untimed(merged)[key] == untimed(whole)[key], key
     improvements = {}
     for name in RUN_NAMES:
         got, want = (json.loads((runs / f / SCENARIO / name / "metrics.json").read_text())

@@ -104,9 +104,10 @@ def test_a_conditions_fuse_and_objective_go_into_the_estimator_and_planner_block
 
 @pytest.mark.parametrize("method", METHODS)
 def test_the_studys_fusing_methods_are_the_estimators_that_fuse(method: str):
-    from tissue_estimator.registry import default_model_path, make_estimator
+    from tissue_estimator.registry import make_estimator, registration
 
-    if method != "oracle" and not default_model_path("paper", method).exists():
+    path = registration(method).model_path("paper")
+    if path is not None and not path.exists():
         pytest.skip(f"no shipped model for {method} in this tree")
     assert make_estimator(method, "paper").fuses == (method in study.FUSING_METHODS)
 
@@ -197,3 +198,23 @@ def test_a_bad_params_file_is_one_error_line(tmp_path: Path, capsys: pytest.Capt
         assert stop.value.code == 2
         assert "bad.yaml: expected one block per node" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_choosing_estimators_keeps_the_oracle_and_the_best_estimators_extras():
+    chosen = study.conditions(["naive"])
+    assert [c.name for c in chosen] == ["oracle_1step", "naive_1step", "oracle_2step",
+                                        "naive_2step"]
+    best = {c.name for c in study.conditions([study.BEST_METHOD])}
+    assert {c.name for c in study.search_conditions()[0]} <= best
+    assert "oracle_1step_2000cand" not in best  # the oracle budgets come with the whole study
+    outside = [Condition("mine", 1), Condition("mine", 2)]
+    assert study.conditions(["naive"], outside) == chosen + outside  # after the main ones
+    fused = study.conditions(["gaussian"], outside)
+    assert fused[4:] == [*outside, Condition("gaussian", 2, fuse="off")]
+    # a run folder's condition from its name and its runner's record
+    assert study.condition_of_run("mine_2step", "mine", 2, 200) == Condition("mine", 2)
+    assert study.condition_of_run("residual_mlp_1step_planner-ours", "residual_mlp", 1, 200) \
+        == Condition("residual_mlp", 1, planner="ours")
+    assert study.condition_of_run("mine_2step_odd", "mine", 2, 200) is None
+    assert study.study_order(["zeta", "naive", "oracle", "learned"]) == (
+        "oracle", "learned", "naive", "zeta")

@@ -110,9 +110,14 @@ class EstimatorNode(Node):
     def _use(self, method: str, fuse: bool, robust: bool) -> None:
         """Switch to ``method`` with fusion ``fuse`` and screen ``robust``; raises what
         ``make_estimator`` raises, leaving the current estimator in place."""
-        if method not in METHODS:
-            raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
-        estimator = self._build(method, robust=bool(robust))
+        registration(method)  # ValueError: unknown, or a plugin that does not load and why
+        try:
+            estimator = self._build(method, robust=bool(robust))
+        except (ValueError, OSError):
+            raise
+        except Exception as err:  # a plugin's factory may raise anything: one line, not a trace
+            raise ValueError(f"method {method!r} could not be built: {type(err).__name__}: "
+                             f"{err}") from err
         self.estimator = estimator
         self.tracker = FusionTracker(estimator, fuse)
         self._waiting_obs.clear()
@@ -135,8 +140,8 @@ class EstimatorNode(Node):
         method, fuse, robust = (new.get(name, self.get_parameter(name).value) for name in RUNTIME)
         try:
             self._use(method, fuse, robust)
-        except (ValueError, FileNotFoundError, OSError) as err:
-            return SetParametersResult(successful=False, reason=str(err))
+        except Exception as err:  # noqa: BLE001 - a plugin's factory may raise anything
+            return SetParametersResult(successful=False, reason=f"{type(err).__name__}: {err}")
         return SetParametersResult(successful=True)
 
     def _warn(self, reason: str) -> None:
@@ -197,6 +202,10 @@ class EstimatorNode(Node):
                                                  true_mesh)
         except (ValueError, np.linalg.LinAlgError) as err:
             self._warn(f"no estimate for this observation: {err}")
+            return
+        except Exception as err:  # noqa: BLE001 - a plugin's bug drops the frame, not the node
+            self._warn(f"no estimate for this observation: method {self.estimator.method} "
+                       f"raised {type(err).__name__}: {err}")
             return
         self._pub.publish(encode_mesh(result.mesh, msg.header.stamp, self.frame_id,
                                       result.covariance, result.modes))

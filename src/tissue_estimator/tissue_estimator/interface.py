@@ -44,8 +44,9 @@ class Estimate:
 
     mesh: np.ndarray
     """(ROWS, COLS, 2) float32."""
-    covariance: np.ndarray
-    """(ROWS, COLS, 3) float32: (xx, xy, yy) per vertex."""
+    covariance: np.ndarray | None
+    """(ROWS, COLS, 3) float32: (xx, xy, yy) per vertex; None: an estimator without
+    uncertainty (a plugin's ``estimate`` only; the wire then carries no covariance fields)."""
     belief: Belief | None = None
     modes: np.ndarray | None = None
     """(r, ROWS, COLS, 2) float32 or None: r coherent posterior modes, so

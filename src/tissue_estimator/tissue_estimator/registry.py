@@ -5,10 +5,14 @@ in-process episode loop and the benchmarks build the same estimators.
 Every method is one ``interface.Registration`` (name, factory, needs the true mesh, fuses
 pulls, model file, trainer), defined in its module and named in the entry-point group
 ``tissue_estimator.methods`` (``GROUP``) of its package's metadata: this package's setup.py
-for the built-ins, a plugin's own metadata the same way. They are read on first use and
-cached (``clear_cache`` reads them again). Every list of methods derives from it: ``METHODS``
-(the built-ins in their ``order``, then plugins by name), ``MODEL_SUFFIX``,
-``fusing_methods``, ``trainable_methods`` (``tissue-train --model``).
+for the built-ins, a plugin's own metadata the same way. A plugin may instead name a bare
+factory, ``name = module:factory`` with ``factory(scenario) -> estimator`` whose estimator
+has at least ``estimate(observation) -> mesh`` (``plugin``; docs/plugins.md). They are read on
+first use and cached (``clear_cache`` reads them again); an entry point that does not load is
+left out with a warning, and ``broken_methods`` says why. Every list of methods derives from
+it: ``METHODS`` (the built-ins in their ``order``, then plugins by name), ``MODEL_SUFFIX``,
+``fusing_methods``, ``trainable_methods`` (``tissue-train --model``), ``builtin_methods``.
+A plugin's estimates are checked (``plugin.checked``) before they reach a node or a study.
 
 The built-ins (one interface, ``interface.Estimator``, for all):
 
@@ -34,6 +38,8 @@ posterior through an executed pull (``propagate``); ``fusion.FusionTracker`` dec
 from __future__ import annotations
 
 import functools
+import warnings
+from dataclasses import dataclass
 from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any
@@ -45,6 +51,7 @@ from tissue_model.scenarios import get_scenario
 from .interface import DEFAULT_POSTERIOR_MODES as DEFAULT_POSTERIOR_MODES
 from .interface import MODELS_DIR as MODELS_DIR
 from .interface import Estimator, Registration, Settings
+from .plugin import bare_registration, checked
 from .robust import Robustness
 
 GROUP = "tissue_estimator.methods"
@@ -61,31 +68,92 @@ MODEL_SUFFIX: dict[str, str]
 read one (from the registry, on first access)."""
 
 
+BUILTIN_DISTRIBUTION = "tissue_estimator"
+"""The distribution whose entry points are the built-in methods (``builtin_methods``)."""
+
+
+@dataclass(frozen=True)
+class _Read:
+    """What the entry-point group holds: the methods that load, those that do not (name ->
+    why), and which of the loaded ones are built in."""
+
+    loaded: tuple[Registration, ...]
+    broken: dict[str, str]
+    builtin: frozenset[str]
+
+
 @functools.cache
-def registrations() -> tuple[Registration, ...]:
-    """Every registered method, in ``METHODS`` order. RuntimeError naming the entry point if
-    one does not load or is not a ``Registration`` of its own name, or if none is registered
-    (this package's metadata is missing: it is not installed)."""
+def _read() -> _Read:
     found: dict[str, Registration] = {}
+    broken: dict[str, str] = {}
+    builtin: set[str] = set()
     for point in entry_points(group=GROUP):
         where = f"entry point {point.name} = {point.value} ({_distribution(point)})"
         try:
-            entry = point.load()
-        except Exception as err:
-            raise RuntimeError(f"{where} does not load: {type(err).__name__}: {err}") from err
-        if not isinstance(entry, Registration):
-            raise RuntimeError(f"{where} is a {type(entry).__name__}, not a Registration")
-        if entry.name != point.name:
-            raise RuntimeError(f"{where} registers method {entry.name!r} under another name")
+            entry = _registration_of(point.name, point.load())
+        except Exception as err:  # noqa: BLE001 - a plugin's import may raise anything
+            broken[point.name] = f"{where} does not load: {type(err).__name__}: {err}"
+            continue
+        if isinstance(entry, str):
+            broken[point.name] = f"{where} {entry}"
+            continue
         if entry.name in found:
-            raise RuntimeError(f"{where}: method {entry.name!r} is registered twice")
+            broken[entry.name] = f"{where}: method {entry.name!r} is registered twice"
+            continue
         found[entry.name] = entry
-    if not found:
+        dist = getattr(point, "dist", None)
+        if dist is not None and dist.name.replace("-", "_") == BUILTIN_DISTRIBUTION:
+            builtin.add(entry.name)
+    if broken:
+        warnings.warn("estimator plugins left out: " + "; ".join(broken.values()),
+                      RuntimeWarning, stacklevel=3)
+    loaded = tuple(sorted(found.values(), key=lambda r: (r.order is None, r.order or 0, r.name)))
+    return _Read(loaded, broken, frozenset(builtin))
+
+
+def _registration_of(name: str, entry: Any) -> Registration | str:
+    """The registration an entry point names: a ``Registration`` of its own name, or a plugin's
+    bare factory ``factory(scenario) -> estimator`` (``plugin.bare_registration``); else why
+    not (a string)."""
+    if isinstance(entry, Registration):
+        if entry.name != name:
+            return f"registers method {entry.name!r} under another name"
+        return entry
+    if callable(entry):
+        if not name.isidentifier():
+            return "is not an identifier: a method's name must be one"
+        return bare_registration(name, entry)
+    return (f"is a {type(entry).__name__}, neither a Registration nor a factory "
+            "(scenario) -> estimator")
+
+
+def registrations() -> tuple[Registration, ...]:
+    """Every registered method that loads, in ``METHODS`` order. A plugin whose entry point
+    does not load, or names neither a ``Registration`` of its own name nor a factory, is left
+    out with a warning (``broken_methods`` says why); RuntimeError if none is registered (this
+    package's metadata is missing: it is not installed)."""
+    read = _read()
+    if not read.loaded:
         raise RuntimeError(f"no estimator is registered in the entry-point group {GROUP!r}: "
                            "tissue_estimator's metadata is missing "
                            "(pip install -e src/tissue_estimator, or build with colcon)")
-    return tuple(sorted(found.values(),
-                        key=lambda r: (r.order is None, r.order or 0, r.name)))
+    return read.loaded
+
+
+def broken_methods() -> dict[str, str]:
+    """The registered methods that do not load: name -> one line saying which entry point
+    and why."""
+    return dict(_read().broken)
+
+
+def builtin_methods() -> tuple[str, ...]:
+    """The methods this package ships (its own entry points), in ``METHODS`` order."""
+    builtin = _read().builtin
+    return tuple(r.name for r in registrations() if r.name in builtin)
+
+
+def is_builtin(method: str) -> bool:
+    return method in _read().builtin
 
 
 def _distribution(point: Any) -> str:
@@ -95,7 +163,7 @@ def _distribution(point: Any) -> str:
 
 def clear_cache() -> None:
     """Read the entry points again on next use (after installing or removing a plugin)."""
-    registrations.cache_clear()
+    _read.cache_clear()
 
 
 def methods() -> tuple[str, ...]:
@@ -104,10 +172,14 @@ def methods() -> tuple[str, ...]:
 
 
 def registration(method: str) -> Registration:
-    """The registration of ``method``; ValueError naming the known ones."""
+    """The registration of ``method``; ValueError naming the known ones, or saying why a
+    registered one does not load."""
     for entry in registrations():
         if entry.name == method:
             return entry
+    broken = _read().broken.get(method)
+    if broken is not None:
+        raise ValueError(f"method {method!r} is registered but cannot be used: {broken}")
     raise ValueError(f"unknown method {method!r}; known: {', '.join(methods())}")
 
 
@@ -156,4 +228,6 @@ def make_estimator(method: str, scenario: str = "paper", model_path: str | Path 
     get_scenario(scenario)  # an unknown scenario is an error for every method
     path = Path(model_path) if model_path else entry.model_path(scenario)
     robustness = (Robustness() if robust is True else robust) or None
-    return entry.factory(scenario, path, Settings(noise_std, posterior_modes, robustness))
+    estimator = entry.factory(scenario, path, Settings(noise_std, posterior_modes, robustness))
+    # A plugin's estimates are checked (shape, finite values) before anyone uses them.
+    return estimator if is_builtin(method) else checked(estimator, entry)

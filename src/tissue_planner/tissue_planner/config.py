@@ -16,9 +16,9 @@ from .objectives import REGISTRY, objective_names
 
 PROPOSALS = ("uniform", "target_weighted")
 """The candidate distributions ``PlannerConfig.proposal`` can name (module docstring)."""
-OBJECTIVES = objective_names()
-"""The objectives registered when the package loaded, by name (``mean``, ``expected``); what
-``PlannerConfig.objective`` can name is the live registry, ``objectives.REGISTRY``."""
+OBJECTIVES = tuple(REGISTRY)
+"""The built-in objectives, by name (``mean``, ``expected``); what ``PlannerConfig.objective``
+can name is the live registry with the plugins (``objectives.objective_names``)."""
 
 
 @dataclass(frozen=True)
@@ -85,9 +85,9 @@ class PlannerConfig:
             raise ValueError("grasp_spread must be > 0")
         if not 0.0 <= self.uniform_share <= 1.0:
             raise ValueError("uniform_share must be in [0, 1]")
-        if self.objective not in REGISTRY:
+        if self.objective not in objective_names():
             raise ValueError(f"unknown objective {self.objective!r}; "
-                             f"known: {', '.join(REGISTRY)}")
+                             f"known: {', '.join(objective_names())}")
         if not 0.0 <= self.max_miss_probability <= 1.0:
             raise ValueError("max_miss_probability must be in [0, 1]")
         if self.top_k < 1 or self.num_samples < 1 or self.miss_samples < self.num_samples:

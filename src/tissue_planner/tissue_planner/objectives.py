@@ -10,15 +10,21 @@ objective answers a ``Choice``: a candidate (or a displacement of its own for th
 grasp vertex) or the no-op, and what the plan reports; the planner makes the ``Plan``.
 
 ``REGISTRY`` holds the objectives by name: ``mean``, then ``expected`` (the planner module's
-docstring, "Uncertainty", describes both); ``register_objective`` adds one (a later plugin
-mechanism registers through it), ``get_objective`` looks one up, ``objective_names`` lists them.
+docstring, "Uncertainty", describes both); ``register_objective`` adds one, ``get_objective``
+looks one up, ``objective_names`` lists them. A plugin package registers its own through the
+entry-point group ``tissue_planner.objectives`` (``PLUGIN_GROUP``: ``name = module:OBJECTIVE``,
+an ``Objective`` of that name), read on first lookup; one that does not load is left out with a
+warning (``broken_objectives``).
 An objective that cannot score an estimate as asked says so in ``Choice.note`` (``expected``
 on an estimate without modes scores on the mean: ``Plan.objective_used`` is then ``mean``).
 """
 from __future__ import annotations
 
+import functools
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from importlib.metadata import entry_points
 from typing import Protocol
 
 import numpy as np
@@ -31,9 +37,10 @@ from tissue_model.physics import LinearPulls, Relaxation
 from . import fast
 from .uncertainty import SampledPulls, Samples, draw_samples, miss_flags
 
-__all__ = ["EXPECTED_WITHOUT_MODES", "NOOP", "REGISTRY", "Choice", "MeanPrediction", "Objective",
-           "Scoring", "Settings", "get_objective", "objective_names", "register_objective",
-           "score_expected", "score_mean"]
+__all__ = ["EXPECTED_WITHOUT_MODES", "NOOP", "PLUGIN_GROUP", "REGISTRY", "Choice",
+           "MeanPrediction", "Objective", "Scoring", "Settings", "broken_objectives",
+           "get_objective", "objective_names", "register_objective", "score_expected",
+           "score_mean"]
 
 EXPECTED_WITHOUT_MODES = "expected objective asked but the estimate has no modes: scored on the mean"
 """``Plan.note`` of a plan under ``expected`` on an estimate without modes (``mean`` scored it)."""
@@ -210,8 +217,39 @@ def register_objective(objective: Objective, *, replace: bool = False) -> Object
     return objective
 
 
+PLUGIN_GROUP = "tissue_planner.objectives"
+"""The entry-point group of plugin objectives (``name = module:OBJECTIVE``)."""
+_BROKEN: dict[str, str] = {}
+
+
+@functools.cache
+def _load_plugins() -> None:
+    for point in entry_points(group=PLUGIN_GROUP):
+        try:
+            objective = point.load()
+            if not isinstance(objective, Objective) or objective.name != point.name:
+                raise TypeError(f"is a {type(objective).__name__}, not an Objective named "
+                                f"{point.name!r}")
+            if REGISTRY.get(objective.name) is not objective:  # its module may register it
+                register_objective(objective)
+        except Exception as err:  # noqa: BLE001 - a plugin's import may raise anything
+            _BROKEN[point.name] = (f"entry point {point.name} = {point.value}: "
+                                   f"{type(err).__name__}: {err}")
+    if _BROKEN:
+        warnings.warn("planner objective plugins left out: " + "; ".join(_BROKEN.values()),
+                      RuntimeWarning, stacklevel=3)
+
+
+def broken_objectives() -> dict[str, str]:
+    """The plugin objectives that do not load: name -> why."""
+    _load_plugins()
+    return dict(_BROKEN)
+
+
 def get_objective(name: str) -> Objective:
-    """The registered objective ``name``; ValueError naming the known ones if there is none."""
+    """The registered objective ``name`` (plugins included); ValueError naming the known ones
+    if there is none."""
+    _load_plugins()
     try:
         return REGISTRY[name]
     except KeyError:
@@ -219,7 +257,8 @@ def get_objective(name: str) -> Objective:
 
 
 def objective_names() -> tuple[str, ...]:
-    """The registered objectives' names, in registration order."""
+    """The registered objectives' names, in registration order (plugins after the built-ins)."""
+    _load_plugins()
     return tuple(REGISTRY)
 
 

@@ -86,9 +86,12 @@ class RunnerConfig:
             simulator_node=p("simulator_node", "tissue_sim",
                              "node whose pulls_per_episode the runner sets (relative names are in "
                              "the runner's namespace)"),
-            estimator_node=p("estimator_node", "tissue_estimator", "node whose `method` is recorded"),
+            estimator_node=p("estimator_node", "tissue_estimator",
+                             "node whose `method` is recorded (empty: none is asked, `method` "
+                             "is recorded)"),
             planner_node=p("planner_node", "tissue_planner",
-                           "node whose `num_candidates` is recorded"),
+                           "node whose `num_candidates` is recorded (empty: none is asked, "
+                           "`num_candidates` is recorded)"),
             method=p("method", "", "estimator method label, if the estimator node cannot be asked"),
             num_candidates=p("num_candidates", 0,
                              "candidate count label, if the planner cannot be asked"),

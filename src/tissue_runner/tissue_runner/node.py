@@ -320,8 +320,12 @@ class RunnerNode(Node):
             self._check_alone()
             self._configure_simulator()
             self._configure_nodes()
-            method = self.remote.get(self.config.estimator_node, "method") or self.config.method
-            candidates = (self.remote.get(self.config.planner_node, "num_candidates")
+            # An empty node name: a node of its own (another package's) that is not asked.
+            method = ((self.config.estimator_node
+                       and self.remote.get(self.config.estimator_node, "method"))
+                      or self.config.method)
+            candidates = ((self.config.planner_node
+                           and self.remote.get(self.config.planner_node, "num_candidates"))
                           or self.config.num_candidates)
             phase("configured")
             tries = self._warm_up(self.config.startup_timeout) if self.config.warm_up else 0

@@ -45,6 +45,10 @@ class StudySettings:
     """Whether one-step conditions are read off their two-step twins."""
     shard: str | None
     """``I/N`` for one shard of the study, else None."""
+    estimators: list[str] | None = None
+    """The estimators chosen with ``--estimators``; None: every registered one."""
+    outside: dict[str, Any] | None = None
+    """The outside nodes (``outside.OutsideNodes.as_dict``); None: none."""
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -126,6 +130,16 @@ def completed_episodes(folder: Path) -> int:
         return len(_episode_records(folder))
     except (OSError, ValueError, KeyError):
         return 0
+
+
+def first_failure(folder: Path) -> str | None:
+    """The first failed episode's reason in the run folder's metrics.json (None: none, or no
+    readable file)."""
+    try:
+        return next((str(r["failed"]) for r in _episode_records(folder) if r.get("failed")),
+                    None)
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return None
 
 
 def _episode_records(folder: Path) -> list[Any]:

@@ -6,10 +6,10 @@ identity (method, steps, candidates) is this typed value, never a name taken apa
 """
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, replace
 
-from tissue_estimator.registry import METHODS, fusing_methods
+from tissue_estimator.registry import METHODS, builtin_methods, fusing_methods
 from tissue_model.scenarios import SCENARIOS
 from tissue_planner.planner import PlannerConfig
 
@@ -63,9 +63,25 @@ on the mean scored on 32 posterior samples (``Condition.samples``), the knee of 
 plan time in process (BENCHMARKS.md, "Planning budgets"), against the planner's default."""
 
 _ROLE_ORDER = (REFERENCE_METHOD, PAPER_METHOD, "pca_map", "naive")
-METHOD_ORDER = tuple(sorted(METHODS, key=lambda m: (_ROLE_ORDER + (m,)).index(m)))
-"""``tissue_estimator.registry.METHODS`` in the study's order: the reference first, then
-the paper's estimator, ours, the baseline, then any other method."""
+
+
+def study_order(methods: Sequence[str]) -> tuple[str, ...]:
+    """``methods`` in the study's order: the reference first, then the paper's estimator, the
+    others as ``tissue_estimator.registry.METHODS`` has them (ours, the baseline, plugins), then
+    any method the registry lacks (an outside node's, a broken plugin's) by name."""
+    rank = {m: i for i, m in enumerate(dict.fromkeys((*_ROLE_ORDER, *METHODS)))}
+    return tuple(sorted(dict.fromkeys(methods), key=lambda m: (rank.get(m, len(rank)), m)))
+
+
+METHOD_ORDER = study_order(METHODS)
+"""``tissue_estimator.registry.METHODS`` in the study's order."""
+
+
+def reported_methods(present: Iterable[str]) -> tuple[str, ...]:
+    """The estimators a report's per-method tables list: every built-in (a missing one shows
+    as not run) and every other method of the run (``present``), in the study's order; so a
+    plugin installed on this machine but not in the run adds no row."""
+    return study_order([*builtin_methods(), *present])
 
 
 @dataclass(frozen=True)
@@ -89,6 +105,9 @@ class Condition:
     samples: int | None = None
     """The planner's ``num_samples`` and ``top_k`` (posterior samples, and the candidates
     scored on them), where the condition sets them (None: the node's defaults)."""
+    planner: str | None = None
+    """An outside planner node's name (``tissue-experiment --planner-name``) that plans
+    instead of the built-in planner (None: the built-in)."""
 
     @property
     def name(self) -> str:
@@ -99,7 +118,7 @@ class Condition:
         name = f"{self.method}_{self.steps}step"
         if self.num_candidates != DEFAULT_CANDIDATES:
             name += f"_{self.num_candidates}cand"
-        for key in ("fuse", "objective", "sensor", "robust", "samples"):
+        for key in ("fuse", "objective", "sensor", "robust", "samples", "planner"):
             if getattr(self, key) is not None:
                 name += f"_{key}-{getattr(self, key)}"
         return name
@@ -159,20 +178,28 @@ def same_budget_oracle(condition: Condition) -> Condition:
     return Condition(REFERENCE_METHOD, condition.steps, condition.num_candidates)
 
 
-def conditions() -> list[Condition]:
-    """The study's conditions, in the order they run and are reported: the main ones, fusion
-    off, the planner objective, the faulty sensor, the larger search and its oracles, then the
-    oracle's larger budgets."""
-    main = [main_condition(m, s) for s in STEP_COUNTS for m in METHOD_ORDER]
-    fusion = [off for _, off in fusion_conditions()]
-    objective = [other for _, other in objective_conditions()]
-    faults = [b for _, b in fault_conditions()]
-    search = [larger for _, larger in search_conditions()]
-    budgets = budget_conditions()[1:]
+def conditions(estimators: Sequence[str] | None = None,
+               extra: Sequence[Condition] = ()) -> list[Condition]:
+    """The study's conditions, in the order they run and are reported: the main ones, then
+    ``extra`` (outside nodes'), fusion off, the planner objective, the faulty sensor, the larger
+    search and its oracles, then the oracle's larger budgets.
+
+    ``estimators``: only these estimators' conditions (``tissue-experiment --estimators``), the
+    oracle's main ones always among them so recovery is defined, and BEST_METHOD's further
+    conditions where it is chosen; no oracle budgets. None: every registered estimator."""
+    methods = METHOD_ORDER if estimators is None else study_order(
+        [REFERENCE_METHOD, *estimators])
+    main = [main_condition(m, s) for s in STEP_COUNTS for m in methods]
+    fusion = [off for on, off in fusion_conditions() if on.method in methods]
+    best = BEST_METHOD in methods
+    objective = [other for _, other in objective_conditions()] if best else []
+    faults = [b for _, b in fault_conditions()] if best else []
+    search = [larger for _, larger in search_conditions()] if best else []
+    budgets = budget_conditions()[1:] if estimators is None else []
     # the search's own oracles (its candidates, each step count) that the budgets lack
     oracles = [o for o in dict.fromkeys(same_budget_oracle(c) for c in search)
                if o not in budgets]
-    return main + fusion + objective + faults + search + oracles + budgets
+    return main + list(extra) + fusion + objective + faults + search + oracles + budgets
 
 
 def condition_names() -> list[str]:
@@ -182,6 +209,21 @@ def condition_names() -> list[str]:
 def condition_named(name: str) -> Condition | None:
     """The study's condition of that name, None for a name the study does not define."""
     return next((c for c in conditions() if c.name == name), None)
+
+
+def condition_of_run(name: str, method: str, steps: int, num_candidates: int) -> Condition | None:
+    """The condition a run folder of that name holds, whose runner recorded that method, step
+    count and candidates: the study's own, else a main condition of an estimator the study does
+    not define (a plugin installed since, an outside node) or one of an outside planner
+    (``Condition.planner``); None if the name is none of these."""
+    known = condition_named(name)
+    if known is not None:
+        return known
+    main = Condition(method, steps, num_candidates)
+    if name == main.name:
+        return main
+    planner = name.removeprefix(main.name + "_planner-")
+    return replace(main, planner=planner) if planner != name and planner.isidentifier() else None
 
 
 def longer_twin(condition: Condition, among: Sequence[Condition]) -> Condition | None:

@@ -314,6 +314,7 @@ def _evaluate(model: ResidualModel, config: ResidualConfig, rng: np.random.Gener
             for truth, i, p in zip(s, idx, pts):
                 est = estimator.estimate_full(Observation(i, p))
                 errors.append(est.mesh - truth)
+                assert est.covariance is not None  # the residual network always has one
                 covs.append(est.covariance)
                 gauss.append(condition(base, i, p, config.noise_std).mesh() - truth)
     errors_a, covs_a, gauss_a = np.stack(errors), np.stack(covs), np.stack(gauss)

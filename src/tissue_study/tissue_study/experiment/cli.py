@@ -14,6 +14,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import NoReturn
 
+from tissue_estimator.registry import METHODS, broken_methods
 from tissue_record.layout import STOPPED_KEY
 
 from ..configure import load_params
@@ -22,6 +23,7 @@ from ..report import build_report
 from ..report.load import LOAD_WORKERS
 from ..report.preload import BackgroundLoader
 from ..shard import Shard, parse_shard
+from ..outside import OutsideNodes
 from ..study import SCENARIO_ORDER, condition_names, conditions
 from .io_lines import io_line
 from .run import __doc__ as STUDY_DOC
@@ -36,7 +38,8 @@ def _shard_argument(text: str) -> Shard:
 
 
 _SETTING_FLAGS = ("episodes", "quick", "seed", "scenarios", "run", "root", "params", "conditions",
-                  "fresh_graphs", "run_every_condition", "shard")
+                  "fresh_graphs", "run_every_condition", "shard", "estimators",
+                  "estimator_command", "estimator_name", "planner_command", "planner_name")
 """The flags that decide a study's numbers: --resume takes them from the run folder."""
 
 
@@ -63,6 +66,21 @@ def main(argv: list[str] | None = None) -> None:
                         help="run only shard I of N of the plan (numbered from 1; every shard "
                              "with the same other arguments); `tissue-report --merge` puts the "
                              "N shard folders together")
+    parser.add_argument("--estimators", nargs="+", metavar="NAME",
+                        help="run the study for these estimators only (the oracle always comes "
+                             "along; default: every registered one, built-ins and installed "
+                             "plugins: " + ", ".join((*METHODS, *broken_methods())) + ")")
+    parser.add_argument("--estimator-command", action="append", metavar="CMD",
+                        help="an estimator node of your own: CMD (with --ros-args appended "
+                             "where the graph has a namespace) plays the estimator in the "
+                             "conditions of the matching --estimator-name; repeatable")
+    parser.add_argument("--estimator-name", action="append", metavar="NAME",
+                        help="the name of --estimator-command's estimator in the study")
+    parser.add_argument("--planner-command", action="append", metavar="CMD",
+                        help="a planner node of your own, planning on the best estimator's "
+                             "estimates in the conditions of the matching --planner-name")
+    parser.add_argument("--planner-name", action="append", metavar="NAME",
+                        help="the name of --planner-command's planner in the study")
     parser.add_argument("--resume", type=Path, metavar="RUN",
                         help="run what the interrupted study in RUN lacks, with the settings it "
                              "recorded (takes no other flag but --jobs), then its report")
@@ -74,7 +92,8 @@ def main(argv: list[str] | None = None) -> None:
             parser.error(f"--resume runs with the settings {args.resume} recorded; drop {given}")
         run_dir = args.resume
     else:
-        run_dir = _new_run_dir(parser, args)
+        outside = _outside(parser, args)
+        run_dir = _new_run_dir(parser, args, outside)
     signal.signal(signal.SIGTERM, interrupt_on_signal)
     loader = BackgroundLoader()  # reads each finished condition's folder while the rest run
     try:
@@ -86,7 +105,8 @@ def main(argv: list[str] | None = None) -> None:
                     run_dir, 10 if args.quick else args.episodes or 200, args.seed or 0,
                     args.scenarios or list(SCENARIO_ORDER), args.jobs, args.params,
                     args.conditions, fresh_graphs=args.fresh_graphs, shard=args.shard,
-                    on_finished=loader.submit, prefixes=not args.run_every_condition)
+                    on_finished=loader.submit, prefixes=not args.run_every_condition,
+                    estimators=args.estimators, outside=outside)
         except KeyboardInterrupt:
             print(f"interrupted; what ran is in {run_dir}; continue with: "
                   f"tissue-experiment --resume {run_dir}")
@@ -112,16 +132,45 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(1)
 
 
-def _new_run_dir(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Path:
+def _outside(parser: argparse.ArgumentParser, args: argparse.Namespace) -> OutsideNodes:
+    """The outside nodes of --estimator-command / --planner-command, each with its name;
+    and the --estimators check (registered methods only, or an outside name)."""
+    named = {}
+    for role in ("estimator", "planner"):
+        commands = getattr(args, f"{role}_command") or []
+        names = getattr(args, f"{role}_name") or []
+        if len(commands) != len(names):
+            parser.error(f"give each --{role}-command its --{role}-name ({len(commands)} "
+                         f"command(s), {len(names)} name(s))")
+        taken = [n for n in names if n in METHODS or names.count(n) > 1]
+        if taken:
+            parser.error(f"--{role}-name {taken[0]}: the name is registered already or given "
+                         "twice; choose another")
+        named[role] = dict(zip(names, commands))
+    known = (*METHODS, *broken_methods(), *named["estimator"])
+    unknown = [m for m in args.estimators or [] if m not in known]
+    if unknown:
+        parser.error(f"--estimators: unknown {unknown}; registered: {', '.join(METHODS)}")
+    if args.estimators is not None:  # an outside estimator is run through its command
+        args.estimators = [m for m in args.estimators if m not in named["estimator"]]
+    try:
+        return OutsideNodes(named["estimator"], named["planner"])
+    except ValueError as err:
+        parser.error(str(err))
+
+
+def _new_run_dir(parser: argparse.ArgumentParser, args: argparse.Namespace,
+                 outside: OutsideNodes) -> Path:
     """The new run's folder, after the checks that need no graph (a bad params file, too many
     shards, a folder in use): each one error line."""
     try:
         load_params(args.params)  # a bad file is one error line, before any graph starts
     except (OSError, ValueError) as err:
         parser.error(str(err))
-    names = set(args.conditions or condition_names())
+    chosen = conditions(args.estimators, outside.conditions())
+    names = set(args.conditions or [c.name for c in chosen])
     runs = len(plan_runs(list(dict.fromkeys(args.scenarios or SCENARIO_ORDER)),
-                         [c for c in conditions() if c.name in names],
+                         [c for c in chosen if c.name in names],
                          not args.run_every_condition)[1])
     if args.shard and args.shard.count > runs:
         parser.error(f"--shard {args.shard}: the plan has {runs} graph run(s) (scenarios x "

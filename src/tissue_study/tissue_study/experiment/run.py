@@ -33,15 +33,18 @@ from typing import Any
 from tqdm import tqdm
 
 from tissue_contract.launch import wait_for_orphans
+from tissue_estimator.registry import broken_methods
 from tissue_record.layout import (ELAPSED_KEY, EXIT_CODES_KEY, EXPERIMENT_FILE, LAUNCHER_KEY,
                                   PREFIX_KEY, RESUMED_KEY, SETTINGS_KEY, SHARD_KEY)
 from tissue_record.params_file import Params, params_digest
 
 from ..configure import load_params
+from ..outside import OutsideNodes
+from ..preflight import preflight
 from ..read_off import split_plan
 from ..record import StudySettings, missing, read_record, recorded_status
 from ..shard import Run, Shard, parse_shard, run_folder, run_key, shard_plan, shard_record
-from ..study import Condition, condition_names, conditions
+from ..study import STEP_COUNTS, Condition, conditions, main_condition
 from .host import cpu_probe, kernel_record, machine
 from .io_lines import io_line
 from .workers import StudyState, Worker
@@ -56,6 +59,13 @@ def plan_runs(scenarios: list[str], chosen: list[Condition], prefixes: bool = Tr
     return plan, graph_runs, sources
 
 
+def extra_conditions(estimators: list[str] | None, outside: OutsideNodes) -> list[Condition]:
+    """The conditions beside the study's own: the outside nodes', and (every estimator
+    chosen) the main ones of each plugin that does not load, which fail with its line."""
+    broken = sorted(broken_methods()) if estimators is None else []
+    return outside.conditions() + [main_condition(m, s) for s in STEP_COUNTS for m in broken]
+
+
 def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str],
                    jobs: int = 1, params_file: Path | None = None,
                    only: list[str] | None = None, stop: threading.Event | None = None,
@@ -63,7 +73,9 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
                    shard: Shard | None = None,
                    on_finished: Callable[[Path], None] | None = None,
                    prefixes: bool = True, params: Params | None = None,
-                   previous: dict[str, Any] | None = None) -> dict:
+                   previous: dict[str, Any] | None = None,
+                   estimators: list[str] | None = None,
+                   outside: OutsideNodes | None = None) -> dict:
     """Run every condition (or those named in ``only``) of every scenario; returns the
     experiment record, also written to experiment.json when the study starts and after every
     run (``resume.write_record``). ``chosen``: these conditions instead of the study's (a
@@ -79,18 +91,27 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
     of its own; False: every condition runs. ``params``: the graph parameters themselves
     instead of ``params_file``'s. ``previous``: the record of an interrupted run of the same
     study in ``run_dir`` (``resume``): only the runs it did not finish are run.
+    ``estimators``: the study's conditions for only these estimators (``study.conditions``;
+    None: every registered one). ``outside``: estimators and planners of the user's own,
+    started by their commands, with their conditions (``outside``). A plugin estimator that
+    fails its pre-flight (``preflight``) fails its conditions with one line; the rest run.
 
     A write that fails (a full disk, any I/O error) stops the study; the record's
     ``STOPPED_KEY`` then says which path and what was being written."""
     stop = stop or threading.Event()
     base = load_params(params_file) if params is None else params
     custom = only is not None or chosen is not None
-    chosen = [c for c in (conditions() if chosen is None else chosen)
+    outside = outside or OutsideNodes()
+    chosen = [c for c in (conditions(estimators, extra_conditions(estimators, outside))
+                          if chosen is None else chosen)
               if only is None or c.name in only]
     plan, graph_runs, sources = plan_runs(scenarios, chosen, prefixes)
     settings = StudySettings(episodes, seed, list(scenarios),
                              [c.name for c in chosen] if custom else None, base, fresh_graphs,
-                             prefixes, str(shard) if shard else None)
+                             prefixes, str(shard) if shard else None,
+                             list(estimators) if estimators is not None else None,
+                             outside.as_dict() if outside.estimators or outside.planners
+                             else None)
     record: dict[str, Any] = {"seed": seed, "episodes": episodes, "scenarios": scenarios,
               "conditions": {s: [c.name for c in chosen] for s in scenarios},
               "params_sha256": params_digest(base),
@@ -134,7 +155,7 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
     read_off = {run: [r for r, source in sources.items() if source == run] for run in graph_runs}
     state = StudyState(run_dir, record, base, seed, episodes,
                        [run for run in graph_runs if run not in done], read_off, done, stop,
-                       on_finished)
+                       on_finished, outside)
 
     start = time.monotonic()
     try:
@@ -143,6 +164,10 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
         state.io_failure(io_line(err, run_dir, "the run folder"))
         return record
     state.save()
+    for run in list(state.queue):  # a plugin that cannot answer fails before any graph starts
+        line = preflight(run[1].method, run[0])
+        if line is not None:
+            state.refuse(run, line)
     for run, source in sources.items():  # a resumed study's twins that are done already
         if run not in done and source in done:
             state.read_prefix(run, run_folder(run_dir, source),
@@ -182,7 +207,9 @@ def resume_experiment(run_dir: Path, jobs: int, stop: threading.Event | None = N
     (``resume``); ValueError if it cannot be resumed."""
     previous = read_record(run_dir)
     settings = StudySettings.from_record(previous, run_dir / EXPERIMENT_FILE)
-    known = condition_names()
+    outside = OutsideNodes.from_dict(settings.outside)
+    known = [c.name for c in conditions(settings.estimators,
+                                        extra_conditions(settings.estimators, outside))]
     unknown = [name for name in settings.conditions or [] if name not in known]
     if unknown:
         raise ValueError(f"{run_dir}: conditions {unknown} are not the study's: it cannot be "
@@ -191,4 +218,5 @@ def resume_experiment(run_dir: Path, jobs: int, stop: threading.Event | None = N
                           only=settings.conditions, stop=stop, fresh_graphs=settings.fresh_graphs,
                           shard=parse_shard(settings.shard) if settings.shard else None,
                           on_finished=on_finished, prefixes=settings.prefixes,
-                          params=settings.params, previous=previous)
+                          params=settings.params, previous=previous,
+                          estimators=settings.estimators, outside=outside)

@@ -21,8 +21,9 @@ from tissue_record.params_file import Params
 from ..configure import condition_params
 from ..launch.graph import run_graph
 from ..launch.session import Session
+from ..outside import OutsideNodeError, OutsideNodes, describe, outside_params
 from ..read_off import write_prefix_condition
-from ..record import completed_episodes, write_record
+from ..record import completed_episodes, first_failure, write_record
 from ..shard import Run, run_folder, run_key
 from .io_lines import io_line, runner_io_line
 
@@ -33,8 +34,10 @@ class StudyState:
     def __init__(self, run_dir: Path, record: dict[str, Any], base: Params, seed: int,
                  episodes: int, queue: list[Run], read_off: dict[Run, list[Run]],
                  done: set[Run], stop: threading.Event,
-                 on_finished: Callable[[Path], None] | None) -> None:
+                 on_finished: Callable[[Path], None] | None,
+                 outside: OutsideNodes | None = None) -> None:
         self.run_dir, self.record, self.base = run_dir, record, base
+        self.outside = outside or OutsideNodes()
         self.seed, self.episodes = seed, episodes
         self.queue, self.read_off, self.done = queue, read_off, done
         self.stop, self.on_finished = stop, on_finished
@@ -72,9 +75,27 @@ class StudyState:
         self._record_end(key, code, start, folder)
         if self.on_finished is not None and (folder / METRICS_FILE).exists():
             self.on_finished(folder)
+        with self.lock:
+            error = self.record.get("errors", {}).get(key)
         for other in self.read_off[run]:
-            if other not in self.done:
+            if other in self.done:
+                continue
+            if error is None or (folder / METRICS_FILE).exists():
                 self.read_prefix(other, folder, code)
+            else:  # nothing to read off: it fails as its source did
+                self._record_end(run_key(*other), code, time.monotonic(), self.folder_of(other))
+            if error is not None:
+                self.failed(run_key(*other), error)
+
+    def refuse(self, run: Run, line: str) -> None:
+        """A graph run that is not started (a plugin that failed its pre-flight): it and the
+        runs read off it fail with ``line``."""
+        with self.lock:
+            self.queue.remove(run)
+        for other in [run, *self.read_off[run]]:
+            key = run_key(*other)
+            self.failed(key, line)
+            self._record_end(key, -1, time.monotonic(), self.folder_of(other))
 
     def failed(self, key: str, error: str) -> None:
         """The record's line on why run ``key`` failed."""
@@ -124,6 +145,8 @@ class Worker:
                     "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
         self.session: Session | None = None
         self.sessions = 0
+        self.last_failure: str | None = None
+        """What the last run's session knew of why it failed (a node that died)."""
 
     def run(self) -> None:
         """Take runs off the queue until it is empty or the study stops."""
@@ -139,12 +162,19 @@ class Worker:
         start = time.monotonic()
         code = -1  # stays so if the graph could not even start
         try:
-            params = condition_params(state.base, scenario, state.seed, state.episodes,
-                                      condition)
+            commands = state.outside.commands(condition)
+            params = outside_params(condition_params(state.base, scenario, state.seed,
+                                                     state.episodes, condition), commands)
             with open(state.run_dir / RUNNER_LOG, "ab") as log:
-                code = self._run_graph(params, scenario, folder, log.fileno())
+                code = self._run_graph(params, scenario, folder, log.fileno(), commands)
             if code == IO_ERROR:  # the runner's status for a failed write
                 state.io_failure(runner_io_line(state.run_dir / RUNNER_LOG, folder, key))
+            elif code != 0:
+                line = self._failure_line(commands, folder)
+                if line is not None:
+                    state.failed(key, line)
+        except OutsideNodeError as err:
+            state.failed(key, str(err))
         except OSError as err:
             state.failed(key, repr(err))
             state.io_failure(io_line(err, folder, f"{key}'s run folder"))
@@ -153,17 +183,33 @@ class Worker:
         finally:
             state.ended(run, key, folder, code, start)
 
-    def _run_graph(self, params: Params, scenario: str, folder: Path, log: int) -> int:
+    def _failure_line(self, commands: dict[str, str], folder: Path) -> str | None:
+        """Why a run failed, where it is known: a node of the session that died, or an outside
+        node that never answered (the first failed episode's reason)."""
+        if self.last_failure is not None:
+            return self.last_failure
+        if not commands:
+            return None
+        reason = first_failure(folder) or "no episode ran"
+        who = " and ".join(describe(role, command) for role, command in commands.items())
+        return f"{who} never answered: {reason}"
+
+    def _run_graph(self, params: Params, scenario: str, folder: Path, log: int,
+                   commands: dict[str, str]) -> int:
+        self.last_failure = None
         if self.fresh_graphs:
             return run_graph(params, folder, quiet=True, env=self.env, runner_output=log,
-                             stop=self.state.stop)
-        if self.session is None or not self.session.serves(params):
+                             stop=self.state.stop, commands=commands)
+        if self.session is None or not self.session.serves(params, commands):
             if self.session is not None:
                 self.session.close()
+                self.session = None
             self.sessions += 1
             self.session = Session(params, self.state.run_dir / SESSIONS /
-                                   f"{scenario}-worker{self.slot}-{self.sessions}", self.env)
+                                   f"{scenario}-worker{self.slot}-{self.sessions}", self.env,
+                                   commands)
         code = self.session.run(params, folder, log, self.state.stop)
+        self.last_failure = self.session.failure
         if code != 0:  # a node may be wedged: the next condition starts anew
             self.session.close()
             self.session = None

@@ -20,6 +20,7 @@ from tissue_record.layout import BAG_FOLDER, PARAMS_FILE
 from tissue_record.params_file import NODE_NAMES, write_params
 
 from ..configure import DEFAULT_PARAMS, consistent, load_params, with_overrides
+from ..outside import outside_command
 from .processes import (interrupt_on_signal, node_command, pump_output, stop_process,
                         stop_processes, wait_for_exit)
 
@@ -27,7 +28,8 @@ from .processes import (interrupt_on_signal, node_command, pump_output, stop_pro
 def run_graph(params: dict[str, Any], output: Path, quiet: bool = False,
               env: dict[str, str] | None = None, runner_output: int | None = None,
               stop: threading.Event | None = None, namespace: str | None = None,
-              roles: Sequence[str] = tuple(NODE_NAMES)) -> int:
+              roles: Sequence[str] = tuple(NODE_NAMES),
+              commands: dict[str, str] | None = None) -> int:
     """Run one graph to completion; returns the runner's exit code.
 
     The runner's own output (its progress bar) goes straight to the terminal (or to the file
@@ -36,7 +38,8 @@ def run_graph(params: dict[str, Any], output: Path, quiet: bool = False,
     A ``namespace`` (e.g. ``/left_arm``) moves every node's names into it, so several graphs
     share one DDS domain. ``roles`` starts only some of the nodes (the others run elsewhere, e.g.
     on another host); without the runner it serves until stopped or until one of its nodes
-    exits, and returns that node's exit code.
+    exits, and returns that node's exit code. ``commands``: role -> an outside node's command
+    that plays it instead of the built-in node (``tissue_study.outside``).
     """
     unknown = set(roles) - set(NODE_NAMES)
     if unknown or not roles:
@@ -50,7 +53,9 @@ def run_graph(params: dict[str, Any], output: Path, quiet: bool = False,
     child_env = launched_environment(env)
     try:
         for role in (role for role in NODE_NAMES if role in roles):
-            cmd = node_command(role, params_file, namespace)
+            outside = (commands or {}).get(role)
+            cmd = (node_command(role, params_file, namespace) if outside is None
+                   else outside_command(outside, namespace))
             if role == "runner":
                 procs[role] = subprocess.Popen(cmd, start_new_session=True, env=child_env,
                                                stdout=runner_output, stderr=runner_output)

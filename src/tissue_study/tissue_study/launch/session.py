@@ -38,6 +38,7 @@ from tissue_runner.config import format_node_parameter
 from tissue_runner.serve_protocol import parse_reply
 
 from ..configure import consistent
+from ..outside import NODE_PARAMETER, OutsideNodeError, describe, outside_command
 from ..study import DEFAULT_OBJECTIVE, DEFAULT_SAMPLES, DEFAULT_TOP_K
 from .processes import node_command, served_runner_command, stop_process, stop_processes
 
@@ -74,9 +75,15 @@ def session_key(params: Params) -> str:
 
 def runner_settings(params: Params) -> list[str]:
     """The runner's ``node_parameters``: every run-time value of the condition, defaults
-    included, so nothing a previous condition set carries over."""
+    included, so nothing a previous condition set carries over; none for a node the runner
+    does not ask (an outside node's role: ``outside.outside_params``)."""
     entries = []
+    run = node_params(params, RUNNER)
+    asked = {ESTIMATOR: run.get(NODE_PARAMETER["estimator"]) != "",
+             PLANNER: run.get(NODE_PARAMETER["planner"]) != "", SIM: True}
     for node, names in RUNTIME_PARAMETERS.items():
+        if not asked[node]:
+            continue
         for name, default in names.items():
             value = node_value(params, node, name, default)
             if value is None:
@@ -98,10 +105,16 @@ def session_params(params: Params, output: Path) -> Params:
 class Session:
     """A simulator, an estimator and a planner, started once, serving one runner at a time."""
 
-    def __init__(self, params: Params, folder: Path, env: dict[str, str] | None = None) -> None:
+    def __init__(self, params: Params, folder: Path, env: dict[str, str] | None = None,
+                 commands: dict[str, str] | None = None) -> None:
         """Start the three nodes with ``params`` (their blocks; the params file and the nodes'
-        logs go to ``folder``)."""
-        self.key = session_key(params)
+        logs go to ``folder``); ``commands``: role -> an outside node's command that plays it
+        instead of the built-in node (``outside``; OutsideNodeError if it does not start)."""
+        self.commands = dict(commands or {})
+        self.key = session_key(params) + repr(sorted(self.commands.items()))
+        self.folder = folder
+        self.failure: str | None = None
+        """Why the last run failed, where the session knows (a node that died)."""
         folder.mkdir(parents=True, exist_ok=True)
         self._env = launched_environment(env)
         params_file = folder / PARAMS_FILE
@@ -114,16 +127,27 @@ class Session:
             for role in SERVED:
                 log = open(folder / f"{role}.log", "ab")
                 self._logs.append(log)
-                self._procs[role] = subprocess.Popen(
-                    node_command(role, params_file), stdout=log, stderr=subprocess.STDOUT,
-                    start_new_session=True, env=self._env)
+                outside = self.commands.get(role)
+                command = (node_command(role, params_file) if outside is None
+                           else outside_command(outside))
+                try:
+                    self._procs[role] = subprocess.Popen(
+                        command, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+                        env=self._env)
+                except OSError as err:
+                    if outside is None:
+                        raise
+                    raise OutsideNodeError(f"{describe(role, outside)} did not start: "
+                                           f"{type(err).__name__}: {err}") from None
         except BaseException:
             self.close()
             raise
 
-    def serves(self, params: Params) -> bool:
-        """Whether a condition with ``params`` can run here (and every node is still up)."""
-        return session_key(params) == self.key and all(
+    def serves(self, params: Params, commands: dict[str, str] | None = None) -> bool:
+        """Whether a condition with ``params`` (and outside ``commands``) can run here (and
+        every node is still up)."""
+        key = session_key(params) + repr(sorted((commands or {}).items()))
+        return key == self.key and all(
             proc.poll() is None for proc in self._procs.values())
 
     def run(self, params: Params, output: Path, runner_output: int | None = None,
@@ -138,6 +162,7 @@ class Session:
         write_params(session_params(params, output), params_file)
         runner = self._serving_runner(runner_output)
         code = None
+        self.failure = None
         try:
             assert runner.stdin is not None
             runner.stdin.write(f"{params_file.resolve()}\n".encode())
@@ -176,15 +201,30 @@ class Session:
         return runner
 
     def _reply(self, stop: threading.Event | None) -> int | None:
-        """The runner's answer to the current run; 130 as soon as ``stop`` is set; None if it
-        exited without answering."""
+        """The runner's answer to the current run; 130 as soon as ``stop`` is set; 1 as soon as
+        a node of the session exits (``failure`` says which); None if the runner exited
+        without answering."""
         while True:
             if stop is not None and stop.is_set():
                 return 130
+            died = self._died()
+            if died is not None:
+                self.failure = died
+                return 1
             try:
                 return self._replies.get(timeout=0.5)
             except queue.Empty:
                 continue
+
+    def _died(self) -> str | None:
+        """A line on the first of the session's nodes that has exited, None while all run."""
+        for role, proc in self._procs.items():
+            if proc.poll() is not None:
+                outside = self.commands.get(role)
+                who = describe(role, outside) if outside else f"the {role} node"
+                return (f"{who} exited with status {proc.returncode} "
+                        f"(its log: {self.folder / f'{role}.log'})")
+        return None
 
     def _stop_runner(self) -> None:
         """End the runner between runs: at the end of its input, or by signal if it lingers."""

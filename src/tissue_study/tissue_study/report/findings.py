@@ -5,7 +5,8 @@ from __future__ import annotations
 from tissue_record.metrics import IMPROVABLE_BELOW, SUCCESS_THRESHOLD
 
 from ..study import (BUDGETS, DEFAULT_CANDIDATES, METHOD_ORDER, PAPER_METHOD, PAPER_TESTED_AGAINST,
-                     REFERENCE_METHOD, STEP_COUNTS, condition_named, main_condition)
+                     REFERENCE_METHOD, STEP_COUNTS, condition_named, main_condition,
+                     reported_methods)
 from . import fmt, stats
 from .paper import PAPER
 from .schema import BagStats, ConditionSummary, ScenarioSummary, TestResult
@@ -16,7 +17,7 @@ from .schema import BagStats, ConditionSummary, ScenarioSummary, TestResult
 def _ordered(s: ScenarioSummary, steps: int, key: str, reverse: bool) -> list[tuple[str, float]]:
     """(method, value) of the main conditions with that step count, sorted by the value."""
     pairs = []
-    for m in METHOD_ORDER:
+    for m in reported_methods(c.method for c in s.conditions.values()):
         c = s.conditions.get(main_condition(m, steps).name)
         value = getattr(c, key) if c else None
         if value is not None:
@@ -78,7 +79,7 @@ def observations(s: ScenarioSummary) -> list[str]:
     out = []
     for steps in STEP_COUNTS:
         out += _ranking(s, steps)
-    for method in METHOD_ORDER:
+    for method in reported_methods(c.method for c in conds.values()):
         one_c, two_c = main_condition(method, 1), main_condition(method, 2)
         one, two = conds.get(one_c.name), conds.get(two_c.name)
         if one and two:

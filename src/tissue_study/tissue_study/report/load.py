@@ -25,7 +25,7 @@ from tissue_record.metrics import EpisodeRecord, RunInfo, metrics_from_json
 from tissue_record.params_file import SIM, Params, node_value, run_params
 
 from ..read_off import bag_folder, prefix_of
-from ..study import SCENARIO_ORDER, Condition, condition_named, condition_names
+from ..study import SCENARIO_ORDER, Condition, condition_names, condition_of_run
 
 
 @dataclass(frozen=True)
@@ -91,7 +91,8 @@ def load_condition(folder: Path) -> LoadedCondition:
         log = log.restricted({s for r in records for s in r.stamps},
                              {s for r in records for s in r.stamps[:-1]})
     merged = run_params(folder)
-    return LoadedCondition(folder.name, folder, condition_named(folder.name), info, records,
+    condition = condition_of_run(folder.name, info.method, info.steps, info.num_candidates)
+    return LoadedCondition(folder.name, folder, condition, info, records,
                            stored, log, error, grasp_tolerance(merged), merged, source)
 
 

@@ -17,7 +17,8 @@ from tissue_contract.target import Target
 from tissue_record.bag.steplog import StepLog
 from tissue_record.metrics import IMPROVABLE_BELOW, SUCCESS_THRESHOLD, EpisodeRecord
 
-from ..study import METHOD_ORDER, ORACLE_BASELINE, PAPER_METHOD, condition_names, main_condition
+from ..study import (ORACLE_BASELINE, PAPER_METHOD, condition_names, main_condition,
+                     reported_methods)
 from .load import LoadedCondition
 from .schema import Distribution, OracleAnalysis, ScenarioSummary
 from .stats import paired_arrays
@@ -43,7 +44,8 @@ def _save(fig: Figure, path: Path) -> None:
 def _plot_scatter(scenario: str, conds: dict[str, LoadedCondition], path: Path) -> bool:
     """Per-episode improvement of each estimator against the oracle's, single step."""
     oracle = conds.get(ORACLE_BASELINE.name)
-    others = [m for m in METHOD_ORDER if m != ORACLE_BASELINE.method
+    present = {c.condition.method for c in conds.values() if c.condition is not None}
+    others = [m for m in reported_methods(present) if m != ORACLE_BASELINE.method
               and main_condition(m, 1).name in conds]
     if oracle is None or not others:
         return False

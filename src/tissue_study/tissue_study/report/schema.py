@@ -53,6 +53,10 @@ class Settings:
     kernels: Any = OMITTED
     """The numerical kernels the study computed with (``tissue_contract.kernels.KernelState``
     as a dict); not in summary.json where experiment.json has none."""
+    errors: Any = OMITTED
+    """``{run: one line}``: why each failed run failed, where the study knows (a plugin that
+    failed its pre-flight, an outside node's command that did not start, died or never
+    answered); not in summary.json where experiment.json has none."""
     first_steps_of: Any = OMITTED
     """``{run: source run}`` of the runs read off a longer twin's first steps
     (``tissue_study.read_off``); not in summary.json where experiment.json has none."""
@@ -236,6 +240,31 @@ class TargetResult:
 
 
 @dataclass(frozen=True)
+class LeaderRow:
+    """One row of the leaderboard (``leaderboard``)."""
+
+    condition: str
+    method: str
+    planner: str | None
+    """An outside planner's name; None: the built-in planner."""
+    kind: str
+    """``built-in``, ``plugin``, ``outside node`` or ``outside planner``."""
+    steps: int
+    n: int
+    recovery: float | None
+    recovery_ci: list[float] | None
+    rmse: float | None
+    calibration: float | None
+    estimate_ms: float | None
+    missed_grasps: int | None
+    pulls: int | None
+    best_builtin: str | None
+    """The best built-in estimator's condition at this step count, which ``tests`` compares."""
+    tests: list[TestResult]
+    """Paired t-tests of this row against the oracle and the best built-in."""
+
+
+@dataclass(frozen=True)
 class ScenarioSummary:
     conditions: dict[str, ConditionSummary]
     missing_conditions: list[str]
@@ -247,6 +276,7 @@ class ScenarioSummary:
     accuracy: dict[str, list[StepAccuracy]]
     """Per condition with a readable bag, per observation."""
     comparisons: list[Comparison]
+    leaderboard: list[LeaderRow]
     plots: dict[str, str] | _Omitted = OMITTED
     """Title -> path relative to the run folder of each plot drawn (build_report only)."""
 

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tissue_estimator.registry import is_builtin
 from tissue_record.bag.steplog import ABSENT
 from tissue_record.layout import EXPERIMENT_FILE, read_json
 from tissue_record.metrics import (FULLY_EXPOSED, IMPROVABLE_BELOW, SUCCESS_THRESHOLD,
@@ -24,11 +25,12 @@ from . import stats
 from .accuracy import step_accuracy
 from .checks import consistency
 from .effects import comparisons, t_test_of
+from .leaderboard import leaderboard
 from .latency import merge_samples, stage_samples, summarise_stages
 from .load import (LoadedCondition, Mapper, exposures_from_log, load_scenario, parallel_mapper,
                    scenarios_of)
 from .paper import PAPER
-from .schema import (BagStats, ConditionSummary, Definitions, Distribution, Histogram,
+from .schema import (OMITTED, BagStats, ConditionSummary, Definitions, Distribution, Histogram,
                      InitialExposures, OracleAnalysis, OraclePoint, RunSummary, ScenarioSummary,
                      Settings, TestResult, UnreadableBag)
 from .targets import evaluate_targets
@@ -189,7 +191,8 @@ def summarise_scenario(conds: Loaded, unreadable: dict[str, str],
     accuracy = {name: step_accuracy(cond) for name, cond in conds.items() if cond.log is not None}
     return ScenarioSummary(per, [n for n in expected if n not in conds], unreadable, tests,
                            _oracle_analysis(conds, per), _distribution(conds, per),
-                           consistency(conds, per, tests), accuracy, comparisons(conds))
+                           consistency(conds, per, tests), accuracy, comparisons(conds),
+                           leaderboard(conds, per, accuracy))
 
 
 def definitions() -> Definitions:
@@ -207,6 +210,8 @@ def summarise_folder(run_dir: Path, workers: int | None = None,
     planned = named if isinstance(named, dict) else {}
     settings = Settings(**{k: experiment.get(k, f.default)
                            for k, f in Settings.__dataclass_fields__.items()})
+    if not settings.errors:  # a resumed study keeps an empty record of errors: none
+        settings = replace(settings, errors=OMITTED)
     scenarios, loaded = {}, {}
     names = scenarios_of(run_dir, experiment)
     if mapper is not None:
@@ -217,7 +222,10 @@ def summarise_folder(run_dir: Path, workers: int | None = None,
     for scenario in names:
         conds, unreadable = read[scenario]
         loaded[scenario] = conds
-        expected = planned.get(scenario) or [c.name for c in conditions()]
+        # A run that lists no plan is measured against the study of the built-ins (a plugin
+        # installed on this machine since is no missing condition of it).
+        expected = planned.get(scenario) or [c.name for c in conditions()
+                                             if is_builtin(c.method)]
         scenarios[scenario] = summarise_scenario(conds, unreadable, expected)
     latency = summarise_stages(merge_samples(
         stage_samples(cond.records, cond.log.received)

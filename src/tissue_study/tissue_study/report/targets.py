@@ -2,6 +2,8 @@
 summaries."""
 from __future__ import annotations
 
+from tissue_estimator.registry import is_builtin
+
 from ..study import (BEST_METHOD, DEFAULT_CANDIDATES, PAPER_METHOD, REFERENCE_METHOD, STEP_COUNTS,
                      fault_conditions, main_condition)
 from . import fmt, stats
@@ -35,15 +37,16 @@ def paired_recovery(cond: LoadedCondition, oracle: LoadedCondition) -> tuple[flo
 
 
 def _recovery(scenario: str, conds: Loaded, steps: int, least: float) -> TargetResult:
-    target = (f"best non-oracle estimator keeps >= {fmt.pct(least)} of the oracle's mean "
+    target = (f"best non-oracle built-in estimator keeps >= {fmt.pct(least)} of the oracle's mean "
               f"improvement, {steps} step")
     oracle = conds.get(main_condition(REFERENCE_METHOD, steps).name)
     found = []
     for name, cond in conds.items():
         c = cond.condition
         if (oracle is None or c is None or c.method == REFERENCE_METHOD or c.steps != steps
-                or c.num_candidates != DEFAULT_CANDIDATES or c.sensor is not None):
-            continue
+                or c.num_candidates != DEFAULT_CANDIDATES or c.sensor is not None
+                or not is_builtin(c.method) or c.planner is not None):
+            continue  # the targets judge the built-in estimators, not plugins or outside nodes
         recovery, n = paired_recovery(cond, oracle)
         if recovery is not None:
             found.append((recovery, name, n))

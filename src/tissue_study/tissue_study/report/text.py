@@ -4,7 +4,7 @@ from __future__ import annotations
 from tissue_contract.kernels import KernelState
 from tissue_record.metrics import IMPROVABLE_BELOW, SUCCESS_THRESHOLD
 
-from ..study import (BUDGETS, DEFAULT_CANDIDATES, METHOD_ORDER, REFERENCE_METHOD, STEP_COUNTS,
+from ..study import (BUDGETS, DEFAULT_CANDIDATES, reported_methods, REFERENCE_METHOD, STEP_COUNTS,
                      condition_named, main_condition)
 from . import fmt, stats
 from .checks import SUCCESS_BOUND
@@ -13,6 +13,7 @@ from .paper import PAPER
 from .schema import OMITTED, BagStats, Check, RunSummary, ScenarioSummary, Settings
 from .sections import (accuracy_section, comparisons_section, missed_section, recovery_section,
                        targets_section)
+from .leaderboard import leaderboard_section
 from .summary import NEAR_FULLY_EXPOSED
 
 
@@ -35,8 +36,9 @@ def _results_section(scenario: str, s: ScenarioSummary) -> list[str]:
     if paper:
         header += ["paper: mean", "paper: success", "paper: recovery"]
     rows = []
+    methods = reported_methods(c.method for c in s.conditions.values())
     for steps in STEP_COUNTS:
-        for method in METHOD_ORDER:
+        for method in methods:
             name = main_condition(method, steps).name
             c = s.conditions.get(name)
             row = [method, str(steps)]
@@ -123,7 +125,7 @@ def _distribution_section(scenario: str, s: ScenarioSummary) -> list[str]:
 
 def _accuracy_section(s: ScenarioSummary) -> list[str]:
     rows = []
-    for method in METHOD_ORDER:
+    for method in reported_methods(c.method for c in s.conditions.values()):
         row = [method]
         for steps in STEP_COUNTS:
             c = s.conditions.get(main_condition(method, steps).name)
@@ -219,8 +221,11 @@ def _settings_section(summary: RunSummary) -> list[str]:
     failed = {k: v for k, v in exit_codes.items() if v != 0}
     if failed:
         rows.append(["non-zero exit codes", ", ".join(f"{k}: {v}" for k, v in failed.items())])
-    return (["## Run settings", ""] + fmt.table(["setting", "value"], rows)
-            + _latency_table(summary))
+    lines = ["## Run settings", ""] + fmt.table(["setting", "value"], rows)
+    if isinstance(st.errors, dict) and st.errors:
+        lines += ["Failed runs, and why:", ""] + [f"- `{k}`: {v}" for k, v in st.errors.items()]
+        lines += [""]
+    return lines + _latency_table(summary)
 
 
 def _kernels_text(state: dict) -> str:
@@ -255,7 +260,8 @@ def _scenario_text(scenario: str, s: ScenarioSummary, plots: dict[str, str]) -> 
                                                      s.unreadable_conditions.items()) + ".", ""]
     if not s.conditions:
         return lines + ["No condition of this scenario has metrics.", ""]
-    lines += _results_section(scenario, s) + _tests_section(s) + _oracle_section(scenario, s)
+    lines += _results_section(scenario, s) + leaderboard_section(s)
+    lines += _tests_section(s) + _oracle_section(scenario, s)
     lines += _distribution_section(scenario, s) + _accuracy_section(s)
     lines += recovery_section(s) + accuracy_section(s) + missed_section(s) + comparisons_section(s)
     lines += _consistency_section(s)

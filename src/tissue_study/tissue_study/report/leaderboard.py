@@ -1,0 +1,163 @@
+"""The leaderboard: every estimator of the run (built-in, plugin or outside node) and every
+outside planner, at each step count, from the run's contents alone (no method list here).
+
+A row is a condition in the paper's setting (its method and steps, the study's candidates, no
+other setting; or that planned by an outside planner, ``Condition.planner``): its oracle
+recovery with a paired bootstrap CI, RMSE, calibration where it publishes a covariance, the
+estimator's time per estimate from the bag, missed grasps, and paired t-tests against the
+oracle and against the best built-in estimator of that step count (the built-in non-oracle row
+with the highest recovery).
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+from scipy import stats as scipy_stats
+
+from tissue_estimator.registry import METHODS, is_builtin
+
+from ..study import DEFAULT_CANDIDATES, REFERENCE_METHOD, Condition, main_condition
+from . import fmt, stats
+from .effects import t_test_of
+from .latency import stage_samples
+from .load import LoadedCondition
+from .schema import BagStats, ConditionSummary, LeaderRow, ScenarioSummary, StepAccuracy
+
+BOOTSTRAP_RESAMPLES = 2000
+BOOTSTRAP_SEED = 0
+"""The recovery CI's resampling: fixed, so a run's report is the same every time."""
+ESTIMATE_STAGE = "observation -> estimate"
+TIMING_FIELDS = ("estimate_ms",)
+"""A row's fields measured by the clock (receive times): the same folder gives the same, a
+rerun of the same seeds does not."""
+
+
+def untimed(summary: dict) -> dict:
+    """summary.json (as loaded) less every clock-measured field: the run's name, its settings'
+    times, the latency block and the leaderboard's ``TIMING_FIELDS``; what two runs of the same
+    study (resumed, sharded, rerun) agree on."""
+    out = {k: v for k, v in summary.items() if k not in ("run", "latency", "settings")}
+    out["scenarios"] = {name: {**s, "leaderboard": [
+        {k: v for k, v in row.items() if k not in TIMING_FIELDS} for row in s["leaderboard"]]}
+        for name, s in summary["scenarios"].items()}
+    return out
+
+
+def kind_of(condition: Condition) -> str:
+    """Where the row's method comes from: ``built-in``, ``plugin`` (an installed entry
+    point), ``outside node`` (a command of the run), or ``outside planner``."""
+    if condition.planner is not None:
+        return "outside planner"
+    if condition.method not in METHODS:
+        return "outside node"
+    return "built-in" if is_builtin(condition.method) else "plugin"
+
+
+def _is_row(condition: Condition | None) -> bool:
+    if condition is None:
+        return False
+    plain = replace(condition, planner=None)
+    return plain == main_condition(condition.method, condition.steps) and (
+        condition.num_candidates == DEFAULT_CANDIDATES)
+
+
+def recovery_ci(cond: LoadedCondition, oracle: LoadedCondition) -> list[float] | None:
+    """Percentile bootstrap CI of mean improvement / the oracle's, resampling the episodes
+    completed in both (paired)."""
+    x, y = stats.paired_arrays(cond.improvement, oracle.improvement)
+    if x.size < 3 or not y.any():
+        return None
+
+    def ratio(a: np.ndarray, b: np.ndarray, axis: int = -1) -> np.ndarray:
+        with np.errstate(divide="ignore", invalid="ignore"):  # a resample of zeros: inf, dropped
+            return a.mean(axis=axis) / b.mean(axis=axis)
+
+    result = scipy_stats.bootstrap((x, y), ratio, paired=True, vectorized=True,
+                                   n_resamples=BOOTSTRAP_RESAMPLES, method="percentile",
+                                   confidence_level=stats.CONFIDENCE,
+                                   random_state=np.random.default_rng(BOOTSTRAP_SEED))
+    low, high = (float(v) for v in result.confidence_interval)
+    return [low, high] if np.isfinite([low, high]).all() else None
+
+
+def _calibration(steps: list[StepAccuracy]) -> float | None:
+    """Share inside the 95% ellipse over every observation with a covariance."""
+    weighted = [(a.calibration, a.with_covariance) for a in steps
+                if a.calibration is not None and a.with_covariance]
+    total = sum(n for _, n in weighted)
+    return sum(c * n for c, n in weighted) / total if total else None
+
+
+def _estimate_ms(cond: LoadedCondition) -> float | None:
+    if cond.log is None:
+        return None
+    samples = stage_samples(cond.completed, cond.log.received)[ESTIMATE_STAGE]
+    return float(np.median(samples)) if samples else None
+
+
+def leaderboard(conds: dict[str, LoadedCondition], per: dict[str, ConditionSummary],
+                accuracy: dict[str, list[StepAccuracy]]) -> list[LeaderRow]:
+    """The rows, by step count, best recovery first."""
+    chosen = {name: c.condition for name, c in conds.items()
+              if c.condition is not None and _is_row(c.condition)}
+    recovery = {name: per[name].recovery for name in chosen}
+    rows = []
+    for steps in sorted({c.steps for c in chosen.values()}):
+        oracle = conds.get(main_condition(REFERENCE_METHOD, steps).name)
+        names = [n for n, c in chosen.items() if c.steps == steps]
+        ranked = {n: r for n in names if (r := recovery[n]) is not None}
+        builtin = [n for n in ranked if kind_of(chosen[n]) == "built-in"
+                   and chosen[n].method != REFERENCE_METHOD]
+        best = max(builtin, key=ranked.__getitem__, default=None)
+        for name in sorted(names, key=lambda n: (-ranked.get(n, -np.inf), n)):
+            cond, summary, condition = conds[name], per[name], chosen[name]
+            bag = summary.bag if isinstance(summary.bag, BagStats) else None
+            partners = [other for other in (oracle, conds.get(best) if best else None)
+                        if other is not None and other.name != name]
+            tests = [t_test_of(f"{name} vs {other.name}", stats.PAIRED, cond, other)
+                     for other in partners]
+            rows.append(LeaderRow(
+                name, condition.method, condition.planner, kind_of(condition), steps, summary.n,
+                summary.recovery,
+                recovery_ci(cond, oracle) if oracle is not None and name != oracle.name
+                else None,
+                summary.rmse, _calibration(accuracy.get(name, [])), _estimate_ms(cond),
+                bag.missed_grasps if bag else None, bag.pulls if bag else None, best, tests))
+    return rows
+
+
+def leaderboard_section(s: ScenarioSummary) -> list[str]:
+    lines = ["### Leaderboard", "",
+             "Every estimator of this run (built-in, plugin, outside node) and every outside "
+             "planner, in the paper's setting (200 candidates), best oracle recovery first. "
+             "Recovery: mean improvement / the oracle's on the episodes completed in both, "
+             f"with a paired percentile bootstrap {fmt.pct(stats.CONFIDENCE)} CI "
+             f"({BOOTSTRAP_RESAMPLES} resamples). RMSE over every estimate of the bag; "
+             "calibration: share of true vertices inside the published 95% ellipse ('n/a': "
+             "no covariance); estimate: the observation -> estimate stage's median, from the "
+             "bag's receive times (includes a DDS hop). Paired t-tests (a − b, p) against the "
+             "oracle and the best built-in estimator at that step count. The study's targets "
+             "judge the built-in estimators only.", ""]
+    if not s.leaderboard:
+        return lines + ["No condition in the paper's setting in this run.", ""]
+    rows = []
+    for r in s.leaderboard:
+        def test(against: str | None, r: LeaderRow = r) -> str:
+            t = next((t for t in r.tests if t.b == against), None)
+            return "" if t is None else f"{fmt.f(t.mean_difference)} (p {fmt.p(t.pvalue)})"
+
+        oracle = main_condition(REFERENCE_METHOD, r.steps).name
+        rows.append([f"`{r.method}`" + (f" + planner `{r.planner}`" if r.planner else ""),
+                     r.kind, str(r.steps), str(r.n),
+                     fmt.pct(r.recovery) + (f" [{fmt.pct(r.recovery_ci[0])}, "
+                                            f"{fmt.pct(r.recovery_ci[1])}]" if r.recovery_ci
+                                            else ""),
+                     fmt.f(r.rmse), fmt.pct(r.calibration),
+                     "n/a" if r.estimate_ms is None else f"{r.estimate_ms:.1f} ms",
+                     "n/a" if r.pulls is None else f"{r.missed_grasps} / {r.pulls}",
+                     test(oracle), test(r.best_builtin) and f"{test(r.best_builtin)} vs "
+                                                          f"`{r.best_builtin}`"])
+    return lines + fmt.table(["estimator", "kind", "steps", "n", "recovery [95% CI]", "RMSE",
+                              "calibration", "estimate", "missed grasps", "vs oracle",
+                              "vs best built-in"], rows)
