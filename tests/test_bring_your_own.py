@@ -182,3 +182,25 @@ def test_the_example_plugins_are_installed_and_published_with_a_calibrated_covar
             observe(state, np.random.default_rng(6)))
         assert estimate.mesh.shape == (30, 30, 2) and estimate.covariance is not None
         assert float(np.sqrt(((estimate.mesh - state) ** 2).sum(-1).mean())) < 0.08
+
+
+def test_an_outside_planner_plans_its_conditions(tmp_path):
+    """``--planner-command`` in place of the built-in planner: the built-in planner's own
+    executable started as an outside node (so with its defaults, its parameters never set by
+    the study) plans exactly what the built-in planner does on the same episodes."""
+    from tissue_study.experiment.run import run_experiment
+    from tissue_study.outside import OutsideNodes
+    from tissue_study.study import Condition
+
+    planner = str(Path(sys.executable).parent / "tissue-planner")
+    builtin, outside = Condition("naive", 2), Condition("naive", 2, planner="ours")
+    record = run_experiment(tmp_path / "run", 3, 0, [SCENARIO], chosen=[builtin, outside],
+                            outside=OutsideNodes(planners={"ours": planner}))
+    assert record["exit_codes"] == {f"{SCENARIO}/naive_2step": 0,
+                                    f"{SCENARIO}/naive_2step_planner-ours": 0}, record
+    exposures = [[r["exposures"] for r in json.loads(
+        (tmp_path / "run" / SCENARIO / c.name / "metrics.json").read_text())["episode_records"]]
+        for c in (builtin, outside)]
+    assert exposures[0] == exposures[1] and len(exposures[0]) == 3
+    merged = (tmp_path / "run" / SCENARIO / outside.name / "params.yaml").read_text()
+    assert "planner_node: ''" in merged  # the runner asked no planner node

@@ -27,7 +27,7 @@ from ..outside import OutsideNodes
 from ..study import SCENARIO_ORDER, condition_names, conditions
 from .io_lines import io_line
 from .run import __doc__ as STUDY_DOC
-from .run import plan_runs, resume_experiment, run_experiment
+from .run import extra_conditions, plan_runs, resume_experiment, run_experiment
 
 
 def _shard_argument(text: str) -> Shard:
@@ -54,8 +54,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--root", type=Path, help="where run folders go (default: bags)")
     parser.add_argument("--jobs", type=int, default=2, help="conditions run concurrently")
     parser.add_argument("--params", type=Path, help="graph params YAML (default: the shipped one)")
-    parser.add_argument("--conditions", nargs="+", choices=condition_names(),
-                        help="run only these conditions (default: all)")
+    parser.add_argument("--conditions", nargs="+", metavar="NAME",
+                        help="run only these conditions (default: all; e.g. "
+                             f"{', '.join(condition_names()[:3])}, ...)")
     parser.add_argument("--fresh-graphs", action="store_true",
                         help="start a whole graph per condition (default: each worker keeps its "
                              "simulator, estimator and planner across a scenario's conditions)")
@@ -167,7 +168,11 @@ def _new_run_dir(parser: argparse.ArgumentParser, args: argparse.Namespace,
         load_params(args.params)  # a bad file is one error line, before any graph starts
     except (OSError, ValueError) as err:
         parser.error(str(err))
-    chosen = conditions(args.estimators, outside.conditions())
+    chosen = conditions(args.estimators, extra_conditions(args.estimators, outside))
+    unknown = [n for n in args.conditions or [] if n not in {c.name for c in chosen}]
+    if unknown:
+        parser.error(f"--conditions: {unknown} are not conditions of this study; its "
+                     f"conditions: {', '.join(c.name for c in chosen)}")
     names = set(args.conditions or [c.name for c in chosen])
     runs = len(plan_runs(list(dict.fromkeys(args.scenarios or SCENARIO_ORDER)),
                          [c for c in chosen if c.name in names],
