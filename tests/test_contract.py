@@ -125,7 +125,7 @@ def test_qos_profiles_are_built_on_first_use_and_shared():
 
     assert qos.reliable() is qos.reliable()
     assert (qos.reliable().depth, qos.reliable().reliability, qos.reliable().durability) == (
-        10, ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE)
+        100, ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE)
     assert (qos.latched().depth, qos.latched().reliability, qos.latched().durability) == (
         1, ReliabilityPolicy.RELIABLE, DurabilityPolicy.TRANSIENT_LOCAL)
     assert qos.sensor_data() is qos_profile_sensor_data

@@ -159,3 +159,30 @@ def test_the_loop_keeps_metrics_when_an_episode_raises(tmp_path: Path):
     with pytest.raises(GraphConflict):
         run_episodes(info, episode, tmp_path / "m.json", FailurePolicy(), print, progress=False)
     assert len(json.loads((tmp_path / "m.json").read_text())["episode_records"]) == 2
+
+
+def test_with_frames_a_step_is_measured_on_its_last_frame():
+    """K frames per observation: the step waits for all K, measures the last (the one the plan
+    is asked on, whose pull it waits for) and checks the simulator's frames_per_step."""
+    log = StepLog(target=TARGET)
+    silence = Silence(0.0, {MESH_ESTIMATE_TOPIC: "/a/tissue/mesh_estimate"})
+    expected = Expected(seed=4, scenario="paper", pulls_per_episode=1, frames_per_step=3)
+    m = EpisodeMachine(0, 1, log, silence, expected, step_timeout=5.0, final_grace=1.0, now=0.0)
+    m.reset_answered(True, reply(100, pulls_per_episode=1, frames_per_step=3), 0.1)
+    for stamp, shift in ((100, 0.0), (101, 0.0)):
+        log.true[stamp] = mesh(shift)
+        log.true_order.append(stamp)
+    assert m.poll(0.2) == [] and m.phase is Phase.FIRST_TRUE  # two of three frames
+    log.true[102] = mesh(0.0)
+    log.true_order.append(102)
+    assert m.poll(0.3) == [] and m.phase is Phase.PULL
+    log.estimates[102], log.pulls[102] = mesh(0.0), PULL
+    for stamp in (200, 201, 202):
+        log.true[stamp] = mesh(0.1)
+        log.true_order.append(stamp)
+    assert m.poll(0.4) == [102] and m.phase is Phase.GRACE
+    log.estimates[202] = mesh(0.1)
+    assert m.poll(0.5) == [202] and m.record.stamps == [102, 202] and m.record.failed is None
+    other = EpisodeMachine(0, 1, StepLog(target=TARGET), silence, expected, 5.0, 1.0, 0.0)
+    with pytest.raises(GraphConflict, match="frames_per_step=1 \\(runner expects 3\\)"):
+        other.reset_answered(True, reply(100, pulls_per_episode=1), 0.1)

@@ -13,6 +13,8 @@ from sensor_msgs.msg import PointCloud2, PointField
 from std_srvs.srv import Trigger
 from nav_msgs.msg import Path
 
+from std_msgs.msg import Header
+
 from tissue_contract import qos, topics
 from tissue_contract.codecs import (MessageError, decode_mesh, decode_mesh_covariance,
                                     decode_observation, encode_observation, encode_pull,
@@ -20,7 +22,7 @@ from tissue_contract.codecs import (MessageError, decode_mesh, decode_mesh_covar
 from tissue_contract.grid import REFERENCE
 from tissue_contract.observation import Observation
 from tissue_estimator.registry import METHODS, default_model_path, make_estimator
-from tissue_estimator.fusion import FusionTracker
+from tissue_estimator.fusion import BeliefFilter
 
 
 def _good(n: int = 8, stamp_ns: int = 1) -> PointCloud2:
@@ -187,9 +189,16 @@ def test_every_method_answers_every_observation_and_survives_malformed_clouds(
     counts = {m: len(estimates[m]) for m in METHODS}
     answered = len(REDUCED) + len(BLIND)
     builds = [b for b, _ in [*DROPPED.values(), *REDUCED.values()]] + list(BLIND.values())
+    resets = node.create_publisher(Header, topics.RESET_BELIEF_TOPIC, qos.reliable())
+    client.spin_until(lambda: resets.get_subscription_count() >= len(METHODS), 30,
+                      "every estimator's reset subscription")
+    after = stamps[-1] + 1_000  # newer than every frame taken: not out of order
     for k, build in enumerate(builds):
         msg = build()
-        msg.header.stamp = ns_to_stamp(1_000 + k)
+        msg.header.stamp = ns_to_stamp(after + k)
+        if k == len(builds) - len(BLIND):  # a new tissue before the blind cloud: the prior
+            resets.publish(Header(stamp=ns_to_stamp(after + k - 1), frame_id="tissue"))
+            client.spin_for(0.1)
         bad_pub.publish(msg)
         client.spin_for(0.03)  # keep the best-effort readers' 5-deep queues from overflowing
     client.spin_until(lambda: len(estimates["naive"]) >= counts["naive"] + answered, 10,
@@ -197,7 +206,7 @@ def test_every_method_answers_every_observation_and_survives_malformed_clouds(
     client.spin_for(0.5)
     for m in ("learned", "naive", "pca_map", "gaussian", "residual_mlp"):
         assert len(estimates[m]) == counts[m] + answered, m
-    # The empty cloud (the last one sent) is answered with the scenario prior.
+    # The empty cloud (the last one sent, after a reset) is answered with the scenario prior.
     prior = make_estimator("gaussian", "beyond_edge").estimate_full(
         Observation(np.zeros(0, np.uint32), np.zeros((0, 2), np.float32)))
     np.testing.assert_array_equal(decode_mesh(estimates["gaussian"][-1]), prior.mesh)
@@ -233,7 +242,7 @@ def test_missing_or_corrupt_model_stops_start_up_naming_the_file(start_node, tmp
 
 def test_fusion_over_dds_equals_the_tracker_and_survives_bad_pulls(start_node, client, tmp_path):
     """The simulator executes a pull and echoes it; a fusing estimator conditions the next
-    observation on the pushed posterior (exactly what FusionTracker gives in process), a
+    observation on the pushed posterior (exactly what BeliefFilter gives in process), a
     non-fusing one on the prior; stale, foreign and malformed pulls are logged and survived."""
     sim = start_node("tissue-sim", "--ros-args", "-p", "seed:=3", "-p", "scenario:=beyond_edge")
     nodes = {fuse: _start_estimator(start_node, tmp_path / str(fuse), "-p", "method:=gaussian",
@@ -279,7 +288,7 @@ def test_fusion_over_dds_equals_the_tracker_and_survives_bad_pulls(start_node, c
     assert stamp_to_ns(second.header.stamp) > stamp_to_ns(first.header.stamp)
     fused, plain = (decode_mesh(estimates[f][-1]) for f in ("true", "false"))
 
-    tracker = FusionTracker(make_estimator("gaussian", "beyond_edge"))
+    tracker = BeliefFilter(make_estimator("gaussian", "beyond_edge"))
     tracker.on_observation(1, decode_observation(first).observation)
     tracker.on_pull(1, grasp, release)
     want = tracker.on_observation(2, decode_observation(second).observation)

@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from tissue_estimator.registry import make_estimator
-from tissue_estimator.fusion import FusionTracker
+from tissue_estimator.fusion import BeliefFilter
 from tissue_planner.planner import Planner, PlannerConfig
 from tissue_study.launch.inprocess import run_inprocess
 from tissue_record.metrics import load_metrics
@@ -80,12 +80,16 @@ def test_the_faults_are_recorded_and_blind_steps_answered(faulty_run):
         estimates[first], recorded(make_estimator("gaussian", "paper").estimate_full(EMPTY).mesh))
     # Every estimate, blind ones after a pull too, is what the tracker makes of the same messages.
     executed = {stamp_to_ns(m.header.stamp): decode_pull(m) for m in msgs["/tissue/pull_executed"]}
-    tracker = FusionTracker(make_estimator("gaussian", "paper"))
+    tracker = BeliefFilter(make_estimator("gaussian", "paper"))
+    resets = sorted(stamp_to_ns(m.stamp) for m in msgs["/tissue/reset_belief"])
     previous = None
     fused_blind = 0
     for stamp in sorted(observations):
         if previous in executed:
             tracker.on_pull(previous, *executed[previous])
+        for reset in resets:  # a new episode: the simulator reset the estimator's belief
+            if (previous or 0) < reset < stamp:
+                tracker.reset(reset)
         want = tracker.on_observation(stamp, observations[stamp])
         np.testing.assert_array_equal(estimates[stamp], recorded(want.mesh))
         assert reports[stamp].fused == tracker.fused_last

@@ -9,7 +9,7 @@ from tissue_contract.codecs import (EstimateReport, MessageError, decode_estimat
                                     encode_estimate_report, ns_to_stamp)
 from tissue_contract.observation import Observation
 from tissue_estimator.registry import METHODS, make_estimator
-from tissue_estimator.fusion import FusionTracker
+from tissue_estimator.fusion import BeliefFilter
 from tissue_estimator.robust import Robustness, gate
 from tissue_model.observation import observe
 from tissue_model.scenarios import get_scenario, observation_rng
@@ -153,7 +153,7 @@ def test_every_method_answers_a_blind_step_with_its_prior(method):
 def test_a_blind_step_after_a_pull_is_the_fused_prediction(method):
     est = make_estimator(method, "paper")
     _, obs = _observed()
-    tracker = FusionTracker(est)
+    tracker = BeliefFilter(est)
     first = tracker.on_observation(1, obs)
     grasp = first.mesh[25, 15].astype(np.float64)
     tracker.on_pull(1, grasp, grasp + np.array([0.02, -0.15]))

@@ -12,7 +12,7 @@ from tissue_contract.observation import Observation
 from tissue_estimator.belief import (ZERO_PROCESS_NOISE, Belief, condition, observed_coordinates,
                                      propagate)
 from tissue_estimator.calibration import inside_ellipse
-from tissue_estimator.fusion import FusionTracker
+from tissue_estimator.fusion import BeliefFilter
 from tissue_estimator.gaussian_posterior import GaussianEstimator
 from tissue_estimator.gaussian_prior import fit_prior, load_gaussian
 from tissue_estimator.registry import make_estimator
@@ -106,10 +106,12 @@ def test_fusion_lowers_the_step_two_error_and_a_reset_goes_back_to_the_prior():
     errors = {True: [], False: []}
     for fuse in (True, False):
         world = SheetWorld(scenario, seed=11, pulls_per_episode=1)
-        tracker = FusionTracker(estimator, fuse)
+        tracker = BeliefFilter(estimator, fuse)
         stamp = 0
         for _ in range(12):
             step = world.reset()
+            stamp += 1
+            tracker.reset(stamp)  # what the simulator's tissue/reset_belief says
             stamp += 1
             first = tracker.on_observation(stamp, step.observation)
             assert not tracker.fused_last  # a reset: the scenario prior
@@ -127,23 +129,26 @@ def test_fusion_lowers_the_step_two_error_and_a_reset_goes_back_to_the_prior():
 
 def test_tracker_ignores_pulls_that_answer_nothing():
     estimator = make_estimator("gaussian", "paper")
-    tracker = FusionTracker(estimator)
+    tracker = BeliefFilter(estimator)
     obs = Observation(indices=np.arange(40, dtype=np.uint32) * 20,
                       points=np.zeros((40, 2), np.float32) + 0.5)
     grasp, release = np.array([0.5, 0.9]), np.array([0.5, 0.8])
     assert "answers no estimate" in tracker.on_pull(5, grasp, release)  # before any estimate
     tracker.on_observation(10, obs)
-    assert "answers no estimate" in tracker.on_pull(9, grasp, release)  # stale
     assert tracker.on_pull(10, grasp, release) is None
     assert "taken already" in tracker.on_pull(10, grasp, release)
-    # An older observation (out of order) is estimated from the prior and changes nothing.
-    tracker.on_observation(8, obs)
-    assert not tracker.fused_last
+    assert "answers no estimate" in tracker.on_pull(9, grasp, release)  # stale
+    # An older observation (out of order) is refused, not estimated.
+    assert "not newer than the newest taken" in tracker.stale(8)
+    # The stale pull may have moved the sheet: the next frame starts from the prior.
     tracker.on_observation(11, obs)
+    assert not tracker.fused_last
+    # A second frame of that state is conditioned on the first one's belief.
+    tracker.on_observation(12, obs)
     assert tracker.fused_last
     # A gap: the observation the pull answered was never estimated here.
-    assert "answers no estimate" in tracker.on_pull(12, grasp, release)
-    tracker.on_observation(13, obs)
+    assert "answers no estimate" in tracker.on_pull(13, grasp, release)
+    tracker.on_observation(14, obs)
     assert not tracker.fused_last
 
 

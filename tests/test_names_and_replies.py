@@ -12,8 +12,11 @@ def test_reset_reply_round_trip():
                        pulls_per_episode=2)
     text = encode_reset_reply(reply)
     assert text == ("episode=7 stamp=1765000000123456789 seed=3 scenario=beyond_edge "
-                    "pulls_per_episode=2")
+                    "pulls_per_episode=2 frames_per_step=1")
     assert decode_reset_reply(text) == reply
+    # A simulator from before frames answers without frames_per_step: one frame.
+    assert decode_reset_reply(text.replace(" frames_per_step=1", "")) == reply
+    assert decode_reset_reply(text.replace("=1", "=4")).frames_per_step == 4
     # Words it does not know are ignored (a simulator may add fields), order does not matter.
     assert decode_reset_reply("extra=1 " + " ".join(reversed(text.split()))) == reply
 

@@ -1,4 +1,5 @@
-"""tissue-planner as a process over DDS, with tissue-sim: estimate in, pull out, pull applied."""
+"""tissue-planner as a process over DDS, with tissue-sim: estimate and plan request in, pull
+out, pull applied; no pull unasked, one per request, bad requests warned about."""
 from __future__ import annotations
 
 import numpy as np
@@ -39,17 +40,28 @@ def test_planner_node_answers_estimates_and_the_sim_applies_its_pulls(start_node
     node.create_subscription(Path, topics.PULL_COMMAND_TOPIC, pulls.append, qos.reliable())
     node.create_subscription(PolygonStamped, topics.TARGET_TOPIC, targets.append, qos.latched())
     estimates = node.create_publisher(PointCloud2, topics.MESH_ESTIMATE_TOPIC, qos.reliable())
+    requests = node.create_publisher(Header, topics.PLAN_REQUEST_TOPIC, qos.reliable())
 
-    # Before any target exists the planner drops estimates (with a warning) and stays up.
+    def request(stamp) -> None:
+        requests.publish(Header(stamp=stamp, frame_id="tissue"))
+
+    # Before any target exists the planner drops what it is asked to plan on (with a warning)
+    # and stays up.
     planner = start_node("tissue-planner", "--ros-args", "-p", "seed:=5", "-p", "num_candidates:=300")
-    client.spin_until(lambda: estimates.get_subscription_count() > 0, 30, "planner subscription")
+    client.spin_until(lambda: estimates.get_subscription_count() > 0
+                      and requests.get_subscription_count() > 0, 30, "planner subscriptions")
     flat = encode_mesh(np.zeros((30, 30, 2), np.float32), ns_to_stamp(1), "tissue")
     estimates.publish(flat)
+    client.spin_for(0.5)
+    assert not pulls  # an estimate alone is no request
+    request(flat.header.stamp)
     client.spin_for(1.0)
     assert planner.alive() and not pulls
     assert "no target yet" in planner.log()
 
-    sim = start_node("tissue-sim", "--ros-args", "-p", "seed:=3", "-p", "scenario:=paper")
+    # The simulator's own plan requests go elsewhere: this test asks for every plan itself.
+    sim = start_node("tissue-sim", "--ros-args", "-p", "seed:=3", "-p", "scenario:=paper",
+                     "-r", "tissue/plan_request:=/elsewhere/plan_request")
     # Reset only once the simulator's publishers have matched ours (DDS discovery).
     client.spin_until(lambda: mesh_sub.get_publisher_count() and obs_sub.get_publisher_count(), 30,
                       "the simulator's publishers")
@@ -68,9 +80,11 @@ def test_planner_node_answers_estimates_and_the_sim_applies_its_pulls(start_node
     truth = meshes[-1]
     client.spin_until(lambda: "target x [" in planner.log(), 30, "planner to receive the target")
 
-    # Malformed estimates: dropped with warnings, no pull, the planner survives.
-    for msg in malformed_meshes(truth):
+    # Malformed estimates, each asked for: dropped with warnings, no pull, the planner survives.
+    for k, msg in enumerate(malformed_meshes(truth)):
+        msg.header.stamp = ns_to_stamp(stamp_to_ns(truth.header.stamp) - 100 - k)
         estimates.publish(msg)
+        request(msg.header.stamp)
     client.spin_for(1.5)
     assert planner.alive() and not pulls
     assert planner.log().count("dropping estimate") >= 1
@@ -79,6 +93,7 @@ def test_planner_node_answers_estimates_and_the_sim_applies_its_pulls(start_node
     # in-process planner's, which the simulator applies (a new true mesh follows).
     seen_meshes, seen_observations = len(meshes), len(observations)
     estimates.publish(truth)
+    request(truth.header.stamp)
     client.spin_until(lambda: pulls, 30, "pull command")
     pull = pulls[-1]
     assert stamp_to_ns(pull.header.stamp) == stamp_to_ns(truth.header.stamp)
@@ -99,12 +114,24 @@ def test_planner_node_answers_estimates_and_the_sim_applies_its_pulls(start_node
         assert np.abs(decode_mesh(meshes[-1]) - decode_mesh(truth)).max() > 1e-3
     assert planner.alive() and sim.alive()
 
-    # An estimate of an observation announced final gets no pull (none would be applied).
-    final = node.create_publisher(Header, topics.FINAL_OBSERVATION_TOPIC, qos.reliable())
-    client.spin_until(lambda: final.get_subscription_count() >= 1, 30, "the planner's subscription")
-    answered = len(pulls)
-    final.publish(Header(stamp=meshes[-1].header.stamp, frame_id="tissue"))
-    client.spin_for(0.5)
-    estimates.publish(meshes[-1])
+    # One pull per request: asked again, the planner warns and stays quiet.
     client.spin_for(1.0)
-    assert len(pulls) == answered and planner.alive()
+    assert len(pulls) == 1
+    request(truth.header.stamp)
+    client.spin_until(lambda: "answered already" in planner.log(), 10, "the second request's warning")
+    # An estimate nobody asks for gets no pull; a request for an estimate the planner never had
+    # gets a warning and none; a zero stamp asks for the latest.
+    newest = meshes[-1]
+    estimates.publish(newest)
+    client.spin_for(0.5)
+    assert len(pulls) == 1
+    request(ns_to_stamp(stamp_to_ns(newest.header.stamp) - 7))
+    client.spin_until(lambda: "never received" in planner.log(), 10, "the unknown request's warning")
+    assert len(pulls) == 1
+    request(ns_to_stamp(0))
+    client.spin_until(lambda: len(pulls) == 2, 10, "the pull for the latest estimate")
+    assert stamp_to_ns(pulls[-1].header.stamp) == stamp_to_ns(newest.header.stamp)
+    # A request for an estimate that never comes is dropped after request_timeout, said.
+    request(ns_to_stamp(stamp_to_ns(newest.header.stamp) + 10**9))
+    client.spin_until(lambda: "no estimate within" in planner.log(), 10, "the timeout's warning")
+    assert len(pulls) == 2 and planner.alive()

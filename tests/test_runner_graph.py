@@ -70,10 +70,15 @@ def test_bag_opens_and_matches_metrics(graph_run):
     assert len(msgs["/tissue/mesh_true"]) == meshes
     assert len(msgs["/tissue/observation"]) == meshes
     assert len(msgs["/tissue/mesh_estimate"]) == meshes
-    # The simulator announces each episode's final observation; the planner does not plan on it.
+    # The simulator asks for a plan on every observation but each episode's final one, and
+    # resets the estimator's belief before each episode's first frame; the planner plans only
+    # when asked.
     _, records = load_metrics(graph_run / "metrics.json")
-    assert [stamp_to_ns(m.stamp) for m in msgs["/tissue/final_observation"]] == [
-        r.stamps[-1] for r in records]
+    assert [stamp_to_ns(m.stamp) for m in msgs["/tissue/plan_request"]] == [
+        s for r in records for s in r.stamps[:-1]]
+    resets = [stamp_to_ns(m.stamp) for m in msgs["/tissue/reset_belief"]]
+    assert len(resets) == EPISODES and all(
+        reset < r.stamps[0] for reset, r in zip(resets, records))
     assert len(msgs["/tissue/pull_command"]) == EPISODES * STEPS
     assert len(msgs["/tissue/target"]) == 1
     assert "/tissue/markers" not in msgs  # a view of the others: published, not recorded

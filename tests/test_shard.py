@@ -89,9 +89,9 @@ def test_the_shards_split_the_study_disjoint_covering_and_balanced(count):
 
 
 def test_the_costly_runs_spread_over_the_shards():
-    cheap, costly = Condition("naive", 1), Condition("oracle", 2, 2000)
+    cheap, costly = Condition("naive", 1), Condition("residual_mlp", 2, frames=16)
     plan = [("paper", costly), ("paper", costly)] + [("paper", cheap)] * 6
-    assert expected_cost(costly, 50) > 4 * expected_cost(cheap, 50)
+    assert expected_cost(costly, 50) > 3 * expected_cost(cheap, 50)
     # A split by position (first half, second half) would put both costly runs in shard 1.
     assert [sum(i < 2 for i in s) for s in assign(plan, 2, 50)] == [1, 1]
 

@@ -21,7 +21,19 @@ def test_conditions_are_typed_values_whose_names_read_back():
     assert len(names) == len(set(names)) == (
         len(METHODS) * len(study.STEP_COUNTS) + len(study.FUSING_METHODS)
         + (len(study.OBJECTIVES) - 1) * len(study.OBJECTIVE_STEPS) + len(study.fault_conditions())
-        + len(study.search_conditions()) + 1 + len(study.BUDGETS))  # + the search's 2-step oracle
+        + len(study.search_conditions()) + 1 + len(study.BUDGETS)  # + the search's 2-step oracle
+        + len(study.frame_conditions()))
+    # More frames per observation: BEST_METHOD at every step count and K, on the first episodes.
+    assert [b for _, b in study.frame_conditions()] == [
+        Condition(study.BEST_METHOD, s, frames=k) for k in study.FRAME_COUNTS
+        for s in study.STEP_COUNTS]
+    assert study.condition_named("residual_mlp_1step_frames-16") == Condition(
+        "residual_mlp", 1, frames=16)
+    assert study.longer_twin(Condition("residual_mlp", 1, frames=4), study.conditions()) == \
+        Condition("residual_mlp", 2, frames=4)
+    assert study.run_episodes(Condition("residual_mlp", 2, frames=4), 200) == study.FRAME_EPISODES
+    assert study.run_episodes(Condition("residual_mlp", 2), 200) == 200
+    assert study.run_episodes(Condition("residual_mlp", 2, frames=4), 10) == 10
     assert study.condition_named("gaussian_2step_fuse-off") == Condition("gaussian", 2, fuse="off")
     assert study.condition_named("residual_mlp_1step_objective-mean") == Condition(
         "residual_mlp", 1, objective="mean")

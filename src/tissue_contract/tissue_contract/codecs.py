@@ -1,5 +1,5 @@
-"""Message codecs: numpy arrays <-> common_interfaces messages, with strict input checks, and
-the reset reply (the text of the reset service's ``std_srvs/Trigger`` response).
+"""Message codecs: numpy arrays <-> common_interfaces messages, with strict input checks. The
+estimator's report and the reset reply are ``reports``' (re-exported here).
 
 No ``rclpy`` here, only message classes, so codecs are unit-tested without a ROS graph.
 Decoders raise ``MessageError`` with a reason a human can act on.
@@ -12,7 +12,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point32, PolygonStamped, PoseStamped
 from nav_msgs.msg import Path
 from sensor_msgs.msg import PointCloud2, PointField
@@ -21,19 +20,13 @@ from std_msgs.msg import Header
 from .target import Target
 from .grid import COLS, DTYPE, NUM_VERTICES, ROWS
 from .observation import Observation
+from .reports import (ESTIMATE_STATUS_NAME, EstimateReport, ResetReply, decode_estimate_report,
+                      decode_reset_reply, encode_estimate_report, encode_reset_reply)
+from .stamps import MessageError, ns_to_stamp, stamp_to_ns
 
-
-class MessageError(ValueError):
-    """A message that cannot be used; the text says why."""
-
-
-def stamp_to_ns(stamp: Time) -> int:
-    """A header stamp as integer nanoseconds: the key that pairs messages of one step."""
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
-
-
-def ns_to_stamp(ns: int) -> Time:
-    return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+__all__ = ["ESTIMATE_STATUS_NAME", "EstimateReport", "MessageError", "ResetReply",
+           "decode_estimate_report", "decode_reset_reply", "encode_estimate_report",
+           "encode_reset_reply", "ns_to_stamp", "stamp_to_ns"]
 
 
 def _header(stamp: Time, frame_id: str) -> Header:
@@ -289,49 +282,6 @@ def without_modes(msg: PointCloud2) -> PointCloud2:
                        decode_mesh_covariance(msg))
 
 
-@dataclass(frozen=True)
-class EstimateReport:
-    """What the estimator did with one observation (``ESTIMATE_DIAGNOSTICS_TOPIC``, stamped
-    like the observation and its estimate)."""
-
-    points: int
-    """Valid points of the observation (0: a blind step, answered with the prior)."""
-    discounted: int
-    """Of those, how many the robust screen discounted as inconsistent."""
-    fused: bool
-    """Whether the prior was the previous posterior pushed through a pull."""
-
-
-ESTIMATE_STATUS_NAME = "tissue_estimator: estimate"
-_REPORT_KEYS = ("points", "discounted", "fused")
-
-
-def encode_estimate_report(report: EstimateReport, stamp: Time,
-                           frame_id: str) -> DiagnosticArray:
-    """One ``DiagnosticStatus`` (OK; WARN when points were discounted or none were seen) with
-    the report's values as key/value pairs."""
-    level = DiagnosticStatus.WARN if report.discounted or not report.points else DiagnosticStatus.OK
-    text = (f"{report.discounted} of {report.points} point(s) discounted" if report.points
-            else "blind step: answered with the prior")
-    values = [KeyValue(key=k, value=str(getattr(report, k)).lower()) for k in _REPORT_KEYS]
-    return DiagnosticArray(header=_header(stamp, frame_id), status=[DiagnosticStatus(
-        level=level, name=ESTIMATE_STATUS_NAME, message=text, values=values)])
-
-
-def decode_estimate_report(msg: DiagnosticArray) -> EstimateReport:
-    """The report in an estimate diagnostics message; MessageError if it has none."""
-    for status in msg.status:
-        if status.name == ESTIMATE_STATUS_NAME:
-            values = {kv.key: kv.value for kv in status.values}
-            try:
-                return EstimateReport(points=int(values["points"]),
-                                      discounted=int(values["discounted"]),
-                                      fused=values["fused"] == "true")
-            except (KeyError, ValueError) as err:
-                raise MessageError(f"estimate diagnostics: bad values {values}: {err}") from None
-    raise MessageError(f"no {ESTIMATE_STATUS_NAME!r} status in the diagnostics")
-
-
 def _pose(point: np.ndarray, stamp: Time, frame_id: str) -> PoseStamped:
     pose = PoseStamped(header=_header(stamp, frame_id))
     pose.pose.position.x, pose.pose.position.y = float(point[0]), float(point[1])
@@ -368,50 +318,3 @@ def decode_target(msg: PolygonStamped) -> Target:
         return Target.from_corners(np.array([[p.x, p.y] for p in msg.polygon.points]))
     except ValueError as err:
         raise MessageError(str(err)) from None
-
-
-@dataclass(frozen=True)
-class ResetReply:
-    """What the simulator answers a reset with: the episode it started, the stamp of that
-    episode's first observation and true mesh, and the settings it runs with."""
-
-    episode: int
-    stamp: int
-    """Header stamp (integer nanoseconds) of the episode's first observation and true mesh."""
-    seed: int
-    scenario: str
-    pulls_per_episode: int
-
-
-_RESET_REPLY_FIELDS = ("episode", "stamp", "seed", "scenario", "pulls_per_episode")
-
-
-def encode_reset_reply(reply: ResetReply) -> str:
-    """The reply as ``key=value`` words, e.g. ``episode=0 stamp=17... seed=0 scenario=paper
-    pulls_per_episode=1`` (a Trigger response carries one string)."""
-    if not reply.scenario or any(c.isspace() or c == "=" for c in reply.scenario):
-        raise MessageError(f"reset reply: scenario {reply.scenario!r} cannot be sent as one word")
-    return " ".join(f"{key}={getattr(reply, key)}" for key in _RESET_REPLY_FIELDS)
-
-
-def decode_reset_reply(text: str) -> ResetReply:
-    """Read a reset reply; ``MessageError`` names what is missing or malformed. Unknown words
-    are ignored, so a simulator may add fields."""
-    fields: dict[str, str] = {}
-    for word in text.split():
-        key, sep, value = word.partition("=")
-        if sep and key in _RESET_REPLY_FIELDS:
-            fields.setdefault(key, value)
-    missing = [key for key in _RESET_REPLY_FIELDS if key not in fields]
-    if missing:
-        raise MessageError(f"reset reply {text[:120]!r} lacks {', '.join(missing)}")
-
-    def integer(key: str) -> int:
-        try:
-            return int(fields[key])
-        except ValueError:
-            raise MessageError(f"reset reply: {key}={fields[key]!r} is not an integer") from None
-
-    return ResetReply(episode=integer("episode"), stamp=integer("stamp"), seed=integer("seed"),
-                      scenario=fields["scenario"],
-                      pulls_per_episode=integer("pulls_per_episode"))

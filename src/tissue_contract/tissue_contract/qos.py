@@ -13,12 +13,18 @@ if TYPE_CHECKING:
     from rclpy.qos import QoSProfile
 
 
+RELIABLE_DEPTH = 100
+"""History depth of ``reliable``: 16 frames of 3 messages each, twice over, with room."""
+
+
 @cache
 def reliable() -> QoSProfile:
-    """Publishers of the loop's topics: reliable, so both reliable and best-effort readers match."""
+    """Publishers of the loop's topics: reliable, so both reliable and best-effort readers match.
+    Keep last ``RELIABLE_DEPTH``: a burst of frames (the simulator's ``frames_per_step``) reaches
+    a reader that falls behind (the runner records every message) without being overwritten."""
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=RELIABLE_DEPTH,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
 

@@ -14,15 +14,16 @@ MESH_TRUE_TOPIC = "tissue/mesh_true"
 MESH_ESTIMATE_TOPIC = "tissue/mesh_estimate"
 PULL_COMMAND_TOPIC = "tissue/pull_command"
 PULL_EXECUTED_TOPIC = "tissue/pull_executed"
-FINAL_OBSERVATION_TOPIC = "tissue/final_observation"
+RESET_BELIEF_TOPIC = "tissue/reset_belief"
+PLAN_REQUEST_TOPIC = "tissue/plan_request"
 TARGET_TOPIC = "tissue/target"
 MARKERS_TOPIC = "tissue/markers"
 ESTIMATE_DIAGNOSTICS_TOPIC = "tissue/estimate_diagnostics"
 RESET_SERVICE = "tissue/reset"
 
 CONTRACT_NAMES = (OBSERVATION_TOPIC, MESH_TRUE_TOPIC, MESH_ESTIMATE_TOPIC, PULL_COMMAND_TOPIC,
-                  PULL_EXECUTED_TOPIC, FINAL_OBSERVATION_TOPIC, TARGET_TOPIC, MARKERS_TOPIC,
-                  ESTIMATE_DIAGNOSTICS_TOPIC, RESET_SERVICE)
+                  PULL_EXECUTED_TOPIC, RESET_BELIEF_TOPIC, PLAN_REQUEST_TOPIC, TARGET_TOPIC,
+                  MARKERS_TOPIC, ESTIMATE_DIAGNOSTICS_TOPIC, RESET_SERVICE)
 
 
 def resolve(name: str, namespace: str = "/") -> str:

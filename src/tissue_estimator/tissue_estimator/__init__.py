@@ -9,7 +9,7 @@
 - Their parts: ``belief`` (Gaussian beliefs: conditioning, propagation), ``robust`` (screens
   before conditioning), ``gaussian_prior`` (the scenario prior and the gaussian model file),
   ``learned_mlp`` (the paper's MLP and its model file), ``pca``, ``safetensors_file`` (model
-  files), ``calibration`` (95% ellipse coverage), ``fusion`` (``FusionTracker``).
+  files), ``calibration`` (95% ellipse coverage), ``fusion`` (``BeliefFilter``, the recursive filter).
 - ``estimator_node``: the ROS node.
 - ``training``: ``tissue-train`` and what only training needs (torch); the node never imports it.
 """

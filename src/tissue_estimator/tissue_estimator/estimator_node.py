@@ -7,12 +7,15 @@ estimators with a joint posterior) coherent posterior modes ``mode{j}_x``, ``mod
 ``oracle`` method also reads ``/tissue/mesh_true`` and answers when both halves of a step
 (observation and true mesh, same stamp) have arrived, in either order.
 
-Fusion (``fuse_pulls``, methods that fuse): the node subscribes ``/tissue/pull_executed`` (on a
-real system: remap it to the robot controller's executed-pull topic) and hands every executed
-pull and observation to a ``fusion.FusionTracker``, which conditions an observation that follows
-a pull answering the node's previous estimate on that estimate's posterior pushed through the
-pull, and anything else on the scenario prior. Pulls that answer nothing (stale, another graph's)
-and malformed pulls are logged and ignored.
+The recursive filter (``fuse_pulls``, methods that fuse; ``fusion.BeliefFilter``): every frame
+is conditioned on the current belief, an executed pull (``/tissue/pull_executed``; on a real
+system remap it to the robot controller's executed-pull topic) pushes the belief at the stamp it
+answers through the pull, and ``/tissue/reset_belief`` (``std_msgs/Header``, a new tissue)
+returns it to the scenario prior. A frame not newer than the newest taken (out of order, or from
+before the last reset) is dropped, counted and warned about; it never queues. Optional
+``process_noise`` widens the belief per second of wall time for a drifting sheet. The
+diagnostics say how many frames the belief holds and how many were dropped. Pulls the filter
+cannot place and malformed pulls are logged (the belief then starts from the prior).
 
 Robustness (``robust``, gaussian and residual_mlp): points the leave-one-out gate finds
 inconsistent with the others (``robust.py``) are discounted; how many, of how many valid points,
@@ -31,9 +34,9 @@ rate-limited per kind of fault, so a burst of different faults still names every
 """
 from __future__ import annotations
 
-from functools import partial
-
+import time
 from collections import OrderedDict
+from functools import partial
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
@@ -42,6 +45,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import PointCloud2
+from std_msgs.msg import Header
 
 from tissue_contract import qos, ros_node, topics
 from tissue_contract.codecs import (EstimateReport, MessageError, decode_mesh,
@@ -54,7 +58,7 @@ from tissue_model.scenarios import SCENARIOS
 
 from .registry import (DEFAULT_POSTERIOR_MODES, DEFAULT_ROBUST, METHODS, make_estimator,
                        registration)
-from .fusion import DEFAULT_FUSE_PULLS, FusionTracker
+from .fusion import DEFAULT_FUSE_PULLS, DEFAULT_HISTORY, BeliefFilter
 
 NODE_NAME = "tissue_estimator"
 RUNTIME = ("method", "fuse_pulls", "robust")
@@ -83,6 +87,14 @@ class EstimatorNode(Node):
         robust = p("robust", DEFAULT_ROBUST,
                    "discount observed points inconsistent with the others (gaussian, "
                    "residual_mlp; settable at run time)", read_only=False)
+        self._process_noise = p("process_noise", 0.0,
+                                "variance per coordinate (sheet units^2) the belief widens by per "
+                                "second of wall time between frames (a drifting sheet; 0: static)")
+        self._history = p("belief_history", DEFAULT_HISTORY,
+                          "frames whose beliefs are kept for executed pulls to be matched to")
+        if not self._process_noise >= 0.0 or self._history < 1:
+            raise ValueError(f"process_noise must be >= 0 and belief_history >= 1, got "
+                             f"{self._process_noise} and {self._history}")
         modes = p("posterior_modes", DEFAULT_POSTERIOR_MODES,
                   "coherent posterior modes published as mode{j}_x, mode{j}_y (gaussian; 0 = none)")
         self.frame_id = p("frame_id", topics.FRAME_ID, "frame of the published estimate")
@@ -98,6 +110,9 @@ class EstimatorNode(Node):
         # led to are both waiting, the executor takes the pull first. Always there: fusion can
         # be switched on at run time (an unfused tracker ignores the pulls).
         self.create_subscription(Path, topics.PULL_EXECUTED_TOPIC, self._on_pull, qos.reliable())
+        # Likewise a reset and the episode's first frame: the reset first.
+        self.create_subscription(Header, topics.RESET_BELIEF_TOPIC, self._on_reset_belief,
+                                 qos.reliable())
         self.create_subscription(PointCloud2, topics.OBSERVATION_TOPIC, self._on_observation,
                                  qos.sensor_data())
         self._waiting_obs: OrderedDict[int, PointCloud2] = OrderedDict()
@@ -119,7 +134,7 @@ class EstimatorNode(Node):
             raise ValueError(f"method {method!r} could not be built: {type(err).__name__}: "
                              f"{err}") from err
         self.estimator = estimator
-        self.tracker = FusionTracker(estimator, fuse)
+        self.tracker = BeliefFilter(estimator, fuse, self._process_noise, self._history)
         self._waiting_obs.clear()
         self._waiting_mesh.clear()
         if estimator.needs_true_mesh and self._true_mesh_sub is None:
@@ -162,7 +177,19 @@ class EstimatorNode(Node):
         if ignored:
             self._warn(f"not fusing an executed pull: {ignored}")
 
+    def _on_reset_belief(self, msg: Header) -> None:
+        stamp = stamp_to_ns(msg.stamp)
+        if self.tracker.frames and self.tracker.fuse:
+            self.get_logger().debug(f"belief reset at {stamp} after {self.tracker.frames} frame(s)")
+        self.tracker.reset(stamp)
+        self._waiting_obs.clear()
+        self._waiting_mesh.clear()
+
     def _on_observation(self, msg: PointCloud2) -> None:
+        stale = self.tracker.stale(stamp_to_ns(msg.header.stamp))
+        if stale is not None:
+            self._warn(f"dropped frame: {stale} ({self.tracker.dropped} dropped so far)")
+            return
         try:
             decoded = decode_observation(msg)
         except MessageError as err:
@@ -199,7 +226,7 @@ class EstimatorNode(Node):
     def _answer(self, msg: PointCloud2, observation: Observation, true_mesh: np.ndarray | None) -> None:
         try:
             result = self.tracker.on_observation(stamp_to_ns(msg.header.stamp), observation,
-                                                 true_mesh)
+                                                 true_mesh, time.monotonic())
         except (ValueError, np.linalg.LinAlgError) as err:
             self._warn(f"no estimate for this observation: {err}")
             return
@@ -210,7 +237,8 @@ class EstimatorNode(Node):
         self._pub.publish(encode_mesh(result.mesh, msg.header.stamp, self.frame_id,
                                       result.covariance, result.modes))
         report = EstimateReport(points=int(observation.indices.size),
-                                discounted=result.discounted, fused=self.tracker.fused_last)
+                                discounted=result.discounted, fused=self.tracker.fused_last,
+                                frames=max(1, self.tracker.frames), dropped=self.tracker.dropped)
         self._diagnostics.publish(encode_estimate_report(report, msg.header.stamp, self.frame_id))
         self.get_logger().debug(f"stamp {stamp_to_ns(msg.header.stamp)}: {report.discounted} of "
                                 f"{report.points} point(s) discounted"

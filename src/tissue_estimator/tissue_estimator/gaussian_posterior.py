@@ -4,7 +4,7 @@ points the others contradict), fusing pulls. No ROS, no torch.
 
 Covariance (``Estimate.covariance``): its posterior marginals times the model's calibration.
 Fusion: ``estimate_full`` takes a ``prior`` belief, ``propagate`` pushes a posterior through an
-executed pull; ``fusion.FusionTracker`` decides when.
+executed pull; ``fusion.BeliefFilter`` decides when.
 """
 from __future__ import annotations
 

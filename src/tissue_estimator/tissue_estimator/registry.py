@@ -33,7 +33,7 @@ posterior covariance of the same observation (the paper's MLP has none of its ow
 ``gaussian`` its posterior, calibrated; ``residual_mlp`` its own head.
 
 Fusion: estimators with ``fuses`` accept a ``prior`` belief in ``estimate_full`` and can push a
-posterior through an executed pull (``propagate``); ``fusion.FusionTracker`` decides when.
+posterior through an executed pull (``propagate``); ``fusion.BeliefFilter`` decides when.
 """
 from __future__ import annotations
 

@@ -48,7 +48,8 @@ CONTRACT_CHANNELS: tuple[ChannelSpec, ...] = (
     ChannelSpec(topics.ESTIMATE_DIAGNOSTICS_TOPIC, "diagnostic_msgs/msg/DiagnosticArray", RELIABLE),
     ChannelSpec(topics.PULL_COMMAND_TOPIC, "nav_msgs/msg/Path", RELIABLE),
     ChannelSpec(topics.PULL_EXECUTED_TOPIC, "nav_msgs/msg/Path", RELIABLE),
-    ChannelSpec(topics.FINAL_OBSERVATION_TOPIC, "std_msgs/msg/Header", RELIABLE),
+    ChannelSpec(topics.RESET_BELIEF_TOPIC, "std_msgs/msg/Header", RELIABLE),
+    ChannelSpec(topics.PLAN_REQUEST_TOPIC, "std_msgs/msg/Header", RELIABLE),
     # Transient local: a viewer that connects mid-run still gets the target.
     ChannelSpec(topics.TARGET_TOPIC, "geometry_msgs/msg/PolygonStamped", LATCHED),
     ChannelSpec(topics.MARKERS_TOPIC, "visualization_msgs/msg/MarkerArray", RELIABLE),

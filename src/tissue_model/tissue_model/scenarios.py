@@ -143,9 +143,11 @@ def episode_rng(seed: int, episode: int) -> np.random.Generator:
     return np.random.default_rng([_STREAM_EPISODE, int(seed), int(episode)])
 
 
-def observation_rng(seed: int, episode: int, step: int) -> np.random.Generator:
-    """The generator of the observation after ``step`` pulls of an episode."""
-    return np.random.default_rng([_STREAM_OBSERVATION, int(seed), int(episode), int(step)])
+def observation_rng(seed: int, episode: int, step: int, frame: int = 0) -> np.random.Generator:
+    """The generator of frame ``frame`` of the observation after ``step`` pulls of an episode
+    (frame 0: the stream there was before frames, so one frame per step draws what it did)."""
+    key = [_STREAM_OBSERVATION, int(seed), int(episode), int(step)]
+    return np.random.default_rng(key + [int(frame)] if frame else key)
 
 
 @dataclass(frozen=True)

@@ -1,9 +1,13 @@
 """``tissue-planner``: the planner node, a thin ROS shell around ``Planner``.
 
-Subscribes ``/tissue/target`` (latched) and ``/tissue/mesh_estimate``; answers each estimate
-with one ``/tissue/pull_command`` carrying the estimate's stamp, except an estimate of an
-observation the simulator announced on ``/tissue/final_observation`` (no pull answering it is
-applied, so planning it is wasted work; ``plan_final:=true`` plans it anyway). The estimate's
+Subscribes ``/tissue/target`` (latched), ``/tissue/mesh_estimate`` and ``/tissue/plan_request``
+(``std_msgs/Header``: the stamp of the estimate to plan on, zero for the latest). With
+``plan_on: request`` (the default) it plans only when asked, once per request, on the named
+estimate, and publishes the pull on ``/tissue/pull_command`` stamped with that estimate's
+stamp; a request it cannot answer (an estimate never received or no longer held, one answered
+already, none within ``request_timeout``) gets one rate-limited warning and no pull
+(``requests.PlanRequests``). ``plan_on: every_estimate`` answers every estimate, as a planner
+for a robot that is always ready. The estimate's
 covariance and posterior modes, when present, go to the planner (``Planner.plan``); without
 them it plans on the mean (a plan's ``note``, e.g. ``expected`` asked on an estimate without
 modes, is logged at info level, one line per ``NOTE_PERIOD`` seconds). Until the target has
@@ -15,7 +19,7 @@ next plan uses.
 from __future__ import annotations
 
 import dataclasses
-from collections import deque
+import time
 from functools import partial
 
 from geometry_msgs.msg import PolygonStamped
@@ -34,16 +38,19 @@ from tissue_contract.throttle import RateLimiter, ThrottledWarnings
 
 from .objectives import objective_names
 from .planner import PROPOSALS, Planner, PlannerConfig, warm_up_kernels
+from .requests import PlanRequests
 
 NODE_NAME = "tissue_planner"
 RUNTIME_PARAMETERS = ("num_candidates", "objective", "num_samples", "top_k")
 """The parameters a running planner takes (the rest are read at start-up only)."""
+PLAN_ON = ("request", "every_estimate")
+"""``plan_on`` values, the default first."""
 NOTE_PERIOD = 10.0
 """Seconds between two log lines of one kind of plan note (``Plan.note``)."""
 
 
 class PlannerNode(Node):
-    """Plans one pull per mesh estimate."""
+    """Plans one pull per plan request (or per estimate)."""
 
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
@@ -97,10 +104,13 @@ class PlannerNode(Node):
                            "score pulls with compiled kernels (numba): the same plans, 2-4x "
                            "faster"))
         self.frame_id = p("frame_id", topics.FRAME_ID, "frame of the published pull commands")
-        self.plan_final = p("plan_final", False,
-                            "also plan on an observation announced final (its pull is not applied)")
-        self._final_stamps: deque[int] = deque(maxlen=16)
-        """Stamps of the latest observations announced final."""
+        self.plan_on = p("plan_on", PLAN_ON[0], "when to plan: " + " | ".join(PLAN_ON)
+                         + " (request: once per tissue/plan_request)")
+        if self.plan_on not in PLAN_ON:
+            raise ValueError(f"plan_on must be one of {', '.join(PLAN_ON)}, got {self.plan_on!r}")
+        self._requests: PlanRequests[PointCloud2] = PlanRequests(
+            p("estimate_history", 64, "estimates kept for plan requests to name"),
+            p("request_timeout", 1.0, "seconds a request waits for the estimate it names"))
         self.planner: Planner | None = None
         self._warnings = ThrottledWarnings(self.get_logger().warning)
         # Not a ThrottledWarnings on info: rclpy refuses two severities from one call site.
@@ -112,10 +122,12 @@ class PlannerNode(Node):
         self._pull_pub = self.create_publisher(Path, topics.PULL_COMMAND_TOPIC, qos.reliable())
         self._target_sub = self.create_subscription(PolygonStamped, topics.TARGET_TOPIC,
                                                     self._on_target, qos.latched())
-        self.create_subscription(Header, topics.FINAL_OBSERVATION_TOPIC, self._on_final,
-                                 qos.reliable())
         self.create_subscription(PointCloud2, topics.MESH_ESTIMATE_TOPIC, self._on_estimate,
                                  qos.reliable())
+        if self.plan_on == "request":
+            self.create_subscription(Header, topics.PLAN_REQUEST_TOPIC, self._on_request,
+                                     qos.reliable())
+            self.create_timer(0.1, self._expire_requests)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         fields = ", ".join(f"{f.name}={getattr(self.config, f.name)}"
                            for f in dataclasses.fields(self.config)
@@ -150,14 +162,26 @@ class PlannerNode(Node):
             self.planner = Planner(target, self.config)
             self.get_logger().info(f"target {_describe(target)}")
 
-    def _on_final(self, msg: Header) -> None:
-        self._final_stamps.append(stamp_to_ns(msg.stamp))
-
     def _on_estimate(self, msg: PointCloud2) -> None:
-        if not self.plan_final and stamp_to_ns(msg.header.stamp) in self._final_stamps:
-            self.get_logger().debug(f"stamp {stamp_to_ns(msg.header.stamp)}: final observation, "
-                                    "no pull")
+        if self.plan_on == "every_estimate":
+            self._plan(msg)
             return
+        for due in self._requests.estimate(stamp_to_ns(msg.header.stamp), msg, time.monotonic()):
+            self._plan(due.estimate)
+
+    def _on_request(self, msg: Header) -> None:
+        due, warning = self._requests.request(stamp_to_ns(msg.stamp), time.monotonic())
+        if warning is not None:
+            self._warnings.warn(warning)
+        for item in due:
+            self._plan(item.estimate)
+
+    def _expire_requests(self) -> None:
+        for warning in self._requests.expire(time.monotonic()):
+            self._warnings.warn(warning)
+
+    def _plan(self, msg: PointCloud2) -> None:
+        """Plan on one estimate and publish the pull, stamped with the estimate's stamp."""
         if self.planner is None:
             self._warnings.warn(f"no target yet on {self._target_sub.topic_name}: "
                                 "dropping estimate")

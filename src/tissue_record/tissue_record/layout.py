@@ -47,6 +47,9 @@ METADATA = "metadata.yaml"
 BAG_KEY = "bag"
 """metrics.json's ``extra`` key of the folder's bag, relative to the run folder (the runner
 writes ``BAG_FOLDER``; a condition read off another's run, ``read_off``, that one's)."""
+FRAMES_KEY = "frames_per_step"
+"""metrics.json's ``extra`` key of the frames the simulator published per observation (the plan
+asked on the last); a run without it had one."""
 PREFIX_KEY = "first_steps_of"
 """metrics.json's ``extra`` key naming the condition (a sibling folder) whose run it is read
 off; experiment.json's key of ``{run: source run}`` (``shard.run_key``) for every such run."""

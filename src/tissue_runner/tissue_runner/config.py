@@ -31,6 +31,7 @@ class RunnerConfig:
     output: Path
     episodes: int = 200
     steps: int = 1
+    frames_per_step: int = 1
     seed: int = 0
     scenario: str = "paper"
     step_timeout: float = 10.0
@@ -57,6 +58,8 @@ class RunnerConfig:
                            ("record_estimate_covariance_bits", self.record_covariance_bits)):
             if not 0 <= bits <= FLOAT32_MANTISSA_BITS:
                 raise ValueError(f"{name} must be in 0..{FLOAT32_MANTISSA_BITS}, got {bits}")
+        if self.frames_per_step < 1:
+            raise ValueError(f"frames_per_step must be >= 1, got {self.frames_per_step}")
         if self.steps < 1 or self.episodes < 0:
             raise ValueError(f"need steps >= 1 and episodes >= 0, got steps={self.steps}, "
                              f"episodes={self.episodes}")
@@ -70,6 +73,9 @@ class RunnerConfig:
             episodes=p("episodes", 200, "number of episodes to run"),
             steps=p("steps", 1, "pulls per episode; the runner sets the simulator's "
                                 "pulls_per_episode to it"),
+            frames_per_step=p("frames_per_step", 1, "frames the simulator publishes after each "
+                              "reset and pull (the plan is asked on the last); the runner sets "
+                              "the simulator's frames_per_step to it"),
             seed=p("seed", 0, "seed the simulator runs with (checked against its reset reply)"),
             scenario=p("scenario", "paper", "scenario the simulator runs (checked)"),
             output=Path(p("output", f"bags/run-{stamp}", "run folder: bag/ and metrics.json")),

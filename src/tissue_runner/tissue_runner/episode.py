@@ -3,10 +3,12 @@
 The node calls the reset service, hands the reply to ``EpisodeMachine.reset_answered``, keeps
 adding the messages it receives to the ``StepLog`` and calls ``poll`` after each spin; the
 machine measures exposure on every true mesh of the episode and says whose markers are due.
-Per episode: the reset's true mesh, then ``steps`` times estimate -> pull -> next true mesh,
-then a short grace for the estimate of the last observation, so the bag holds it (the planner
-does not answer it: the simulator announces it final, and would not apply its pull). Every wait
-has its own timeout; a silent node fails the episode with its name.
+Per episode: the reset's frames, then ``steps`` times estimate -> pull -> the next frames,
+then a short grace for the estimate of the last frame, so the bag holds it (no plan is asked
+on it: its pull would not apply). An observation is ``frames`` frames of one true state (the
+simulator as a camera, ``frames_per_step``): a step's exposure is measured on the true mesh of
+its last frame, the one the plan is asked on and its pull answers. Every wait has its own
+timeout; a silent node fails the episode with its name.
 """
 from __future__ import annotations
 
@@ -35,11 +37,13 @@ class Expected:
     seed: int
     scenario: str
     pulls_per_episode: int
+    frames_per_step: int = 1
 
     def check(self, reply: ResetReply) -> None:
         """``GraphConflict`` naming every setting the reply disagrees on."""
         want = {"seed": self.seed, "scenario": self.scenario,
-                "pulls_per_episode": self.pulls_per_episode}
+                "pulls_per_episode": self.pulls_per_episode,
+                "frames_per_step": self.frames_per_step}
         wrong = {key: (getattr(reply, key), value) for key, value in want.items()
                  if getattr(reply, key) != value}
         if wrong:
@@ -73,6 +77,7 @@ class EpisodeMachine:
         self.log = log
         self.silence = silence
         self.expected = expected
+        self.frames = expected.frames_per_step
         self.step_timeout = step_timeout
         self.final_grace = final_grace
         self.phase = Phase.RESET
@@ -98,7 +103,7 @@ class EpisodeMachine:
                                 f"simulator: {err}") from None
         self.expected.check(reply)
         self.record.index = reply.episode
-        self._current = reply.stamp
+        self._current = reply.stamp - 1  # the first frame's stamp is the reply's
         self._enter(Phase.FIRST_TRUE, now, self.step_timeout)
 
     def poll(self, now: float) -> list[int]:
@@ -115,8 +120,9 @@ class EpisodeMachine:
         current = self._current
         if current is None:  # no reply yet
             return False
-        if self.phase is Phase.FIRST_TRUE and current in self.log.true:
-            self._measure(current)
+        if self.phase is Phase.FIRST_TRUE and (first := self._following(current)) is not None:
+            self._measure(first)
+            self._current = first
             self._enter(Phase.PULL, now, self.step_timeout)
         elif self.phase is Phase.PULL and current in self.log.pulls:
             self._enter(Phase.NEXT_TRUE, now, self.step_timeout)
@@ -151,8 +157,10 @@ class EpisodeMachine:
             self._fail(self.silence.describe(MESH_TRUE_TOPIC, now))
 
     def _following(self, after: int) -> int | None:
-        """The first true mesh after the stamp ``after``: the result of its pull."""
-        return next((s for s in self.log.true_order if s > after), None)
+        """The last frame's true mesh of the observation after the stamp ``after`` (the result
+        of its pull, or the reset): the ``frames``-th true mesh after it, None until it came."""
+        later = [s for s in self.log.true_order if s > after]
+        return later[self.frames - 1] if len(later) >= self.frames else None
 
     def _measure(self, stamp: int) -> None:
         assert self.log.target is not None, "the runner starts episodes once it has the target"

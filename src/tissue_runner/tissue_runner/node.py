@@ -40,7 +40,7 @@ from tissue_contract.codecs import ns_to_stamp
 from tissue_contract.throttle import ThrottledWarnings
 from tissue_record.bag.steplog import StepLog
 from tissue_record.bag.writer import BagRecorder
-from tissue_record.layout import BAG_FOLDER, BAG_KEY, METRICS_FILE
+from tissue_record.layout import BAG_FOLDER, BAG_KEY, FRAMES_KEY, METRICS_FILE
 from tissue_record.metrics import RunInfo
 
 from .config import RunnerConfig
@@ -62,7 +62,8 @@ SUBSCRIBED = {
     topics.MESH_ESTIMATE_TOPIC: (PointCloud2, qos.reliable()),
     topics.PULL_COMMAND_TOPIC: (PathMsg, qos.reliable()),
     topics.PULL_EXECUTED_TOPIC: (PathMsg, qos.reliable()),
-    topics.FINAL_OBSERVATION_TOPIC: (Header, qos.reliable()),
+    topics.RESET_BELIEF_TOPIC: (Header, qos.reliable()),
+    topics.PLAN_REQUEST_TOPIC: (Header, qos.reliable()),
     topics.TARGET_TOPIC: (PolygonStamped, qos.latched()),
     topics.ESTIMATE_DIAGNOSTICS_TOPIC: (DiagnosticArray, qos.reliable()),
 }
@@ -75,6 +76,7 @@ SPIN_TIMEOUT = 0.05
 how late a timeout is noticed (each wait rebuilds the wait set: shorter costs CPU)."""
 
 SIM_PULLS_PARAMETER = "pulls_per_episode"
+SIM_FRAMES_PARAMETER = "frames_per_step"
 """The simulator parameter the runner sets to its ``steps``."""
 SIM_REWIND_PARAMETER = "next_episode"
 """The simulator parameter that makes its next reset start a given episode."""
@@ -200,7 +202,8 @@ class RunnerNode(Node):
     def _configure_simulator(self) -> None:
         """Set the simulator's pulls_per_episode to ``steps`` (if that fails, the reset reply's
         check names the disagreement) and, with ``first_episode``, its next episode."""
-        settings = [(SIM_PULLS_PARAMETER, self.config.steps)]
+        settings = [(SIM_PULLS_PARAMETER, self.config.steps),
+                    (SIM_FRAMES_PARAMETER, self.config.frames_per_step)]
         if self.config.first_episode >= 0:
             settings.append((SIM_REWIND_PARAMETER, self.config.first_episode))
         for name, value in settings:
@@ -251,8 +254,9 @@ class RunnerNode(Node):
         """Ask for the reset of episode ``index`` and make its state machine."""
         self._check_alone()
         self.steplog.clear()
-        machine = EpisodeMachine(index, self.config.steps, self.steplog, self._silence,
-                                 Expected(self.config.seed, self.config.scenario, self.config.steps),
+        expected = Expected(self.config.seed, self.config.scenario, self.config.steps,
+                            self.config.frames_per_step)
+        machine = EpisodeMachine(index, self.config.steps, self.steplog, self._silence, expected,
                                  step_timeout or self.config.step_timeout, self.config.final_grace,
                                  time.monotonic())
         machine.record.reset_ns = self.get_clock().now().nanoseconds
@@ -336,6 +340,7 @@ class RunnerNode(Node):
                            num_candidates=int(candidates), steps=self.config.steps, seed=self.config.seed,
                            episodes=self.config.episodes,
                            extra={BAG_KEY: BAG_FOLDER, "step_timeout": self.config.step_timeout,
+                                  FRAMES_KEY: self.config.frames_per_step,
                                   "warm_up_tries": tries, "startup_s": phases})
             last = self.config.episodes - 1
             records = run_episodes(info, lambda k: self._run_episode(

@@ -56,9 +56,11 @@ class SensorFaults:
 NO_FAULTS = SensorFaults()
 
 
-def fault_rng(seed: int, episode: int, step: int) -> np.random.Generator:
-    """The generator of the faults of the observation after ``step`` pulls of an episode."""
-    return np.random.default_rng([_STREAM_FAULTS, int(seed), int(episode), int(step)])
+def fault_rng(seed: int, episode: int, step: int, frame: int = 0) -> np.random.Generator:
+    """The generator of the faults of frame ``frame`` of the observation after ``step`` pulls
+    of an episode (frame 0: the stream there was before frames)."""
+    key = [_STREAM_FAULTS, int(seed), int(episode), int(step)]
+    return np.random.default_rng(key + [int(frame)] if frame else key)
 
 
 def fault_counts(num_points: int, faults: SensorFaults) -> tuple[int, int]:

@@ -8,14 +8,32 @@ Every parameter is read-only but these, which take effect at the next reset:
   at the episode the warm-up ran;
 - the sensor faults ``outlier_share``, ``swap_share`` and ``blind_probability`` (the study's
   runners set them per condition, so clean and faulty conditions share one simulator). Their
-  draws are keyed by seed, episode and step, so an episode's faults do not depend on when they
-  were set.
+  draws are keyed by seed, episode, step and frame, so an episode's faults do not depend on when
+  they were set;
+- ``frames_per_step`` K, set to the runner's ``frames_per_step`` like ``pulls_per_episode``.
+
+The simulator as a camera. Before each episode's first frame it publishes ``tissue/reset_belief``
+(the estimator's filter returns to the scenario prior). After a reset or a pull it publishes K
+frames of the same true state (observation and true mesh, each with its own stamp; a fresh
+vertex draw and noise per frame, seeded by seed, episode, step and frame, frame 0 drawing what a
+single frame always drew), then ``tissue/plan_request`` for the K-th, unless the episode has had
+its pulls (its final observation: no plan is asked for). In this lockstep, frames go out at most
+``FRAMES_IN_FLIGHT`` ahead of their estimates (``tissue/mesh_estimate``; at most
+``frame_timeout`` s without one), so no frame overflows the estimator's queue and every frame
+is estimated; it executes only a pull for the frame it asked a plan on. With ``frame_rate`` > 0
+it is free-running instead: it publishes the current state at that rate whatever the loop does,
+asks for a plan on the K-th frame after each reset or pull, and executes any pull for a frame of
+the current state as it comes (for live use and tests; the study stays in lockstep, which is
+deterministic).
 """
 from __future__ import annotations
 
 import dataclasses
+import struct
+import time
 from functools import partial
 
+from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PolygonStamped
 from nav_msgs.msg import Path
 from rcl_interfaces.msg import SetParametersResult
@@ -34,19 +52,23 @@ from tissue_model.observation import NOISE_STD, NUM_OBSERVED
 from tissue_model.physics import MAX_PULL_DISPLACEMENT
 from tissue_model.scenarios import SCENARIOS, get_scenario
 from .faults import SensorFaults
-from .world import PullBudgetSpent, PullRejected, SheetWorld, Step
+from .world import PullRejected, SheetWorld, Step
 
 NODE_NAME = "tissue_sim"
 PULLS_PER_EPISODE = "pulls_per_episode"
+FRAMES_PER_STEP = "frames_per_step"
+FRAMES_IN_FLIGHT = 3
+"""Lockstep: frames published ahead of the estimates, so the estimator always has the next one
+(the pipeline never idles) and never more than its observation queue holds (sensor-data QoS,
+keep last 5): every frame is estimated, in order."""
 NEXT_EPISODE = "next_episode"
 FAULT_PARAMETERS = tuple(f.name for f in dataclasses.fields(SensorFaults))
 """The parameters that may change at run time (the runner sets them), with ``PULLS_PER_EPISODE``."""
 
 
 class SimNode(Node):
-    """Publishes observations and the true mesh after each reset and applied pull, and announces
-    an episode's final observation (the one after its last accepted pull) on
-    ``/tissue/final_observation`` just before it."""
+    """Publishes K frames (observation and true mesh) after each reset and applied pull, and a
+    plan request for the K-th unless the episode has had its pulls (module docstring)."""
 
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
@@ -79,18 +101,39 @@ class SimNode(Node):
                 blind_probability=p("blind_probability", 0.0,
                                     "probability that a step's observation has no points "
                                     "(from the next reset)", read_only=False)))
+        frames = p(FRAMES_PER_STEP, 1, "frames published after each reset and pull, a plan "
+                   "requested on the last; the runner sets it to its `frames_per_step`; a new "
+                   "value takes effect at the next reset", read_only=False)
+        _check_frames_per_step(frames)
+        self.frame_rate = p("frame_rate", 0.0, "Hz: publish the current state at this rate, "
+                            "free-running (0: lockstep, paced by the estimates)")
+        if not self.frame_rate >= 0.0:
+            raise ValueError(f"frame_rate must be >= 0 Hz (0: lockstep), got {self.frame_rate}")
+        self.frame_timeout = p("frame_timeout", 1.0, "lockstep: seconds to wait for a frame's "
+                               "estimate before the next frame is published anyway")
+        if not self.frame_timeout > 0.0:
+            raise ValueError(f"frame_timeout must be > 0 s, got {self.frame_timeout}")
         self.frame_id = p("frame_id", topics.FRAME_ID, "frame of every published message")
         p(NEXT_EPISODE, -1, "if >= 0, the episode the next reset starts (once; then -1 again): "
                             "how the runner rewinds after its warm-up episode", read_only=False)
         self._next_pulls_per_episode = pulls
+        self._next_frames = self.frames_per_step = frames
         self._next_faults = self.world.faults
         self._rewind_to: int | None = None
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._obs_pub = self.create_publisher(PointCloud2, topics.OBSERVATION_TOPIC, qos.reliable())
         self._mesh_pub = self.create_publisher(PointCloud2, topics.MESH_TRUE_TOPIC, qos.reliable())
         self._executed_pub = self.create_publisher(Path, topics.PULL_EXECUTED_TOPIC, qos.reliable())
-        self._final_pub = self.create_publisher(Header, topics.FINAL_OBSERVATION_TOPIC,
-                                                qos.reliable())
+        self._reset_belief_pub = self.create_publisher(Header, topics.RESET_BELIEF_TOPIC,
+                                                       qos.reliable())
+        self._request_pub = self.create_publisher(Header, topics.PLAN_REQUEST_TOPIC,
+                                                  qos.reliable())
+        self._frames = FrameClock()
+        self._estimates_sub = None  # lockstep with K > 1: paced by the estimates
+        if self.frame_rate > 0:
+            self.create_timer(1.0 / self.frame_rate, self._free_running_frame)
+        else:
+            self.create_timer(min(0.05, self.frame_timeout / 4), self._check_frame_timeout)
         target_pub = self.create_publisher(PolygonStamped, topics.TARGET_TOPIC, qos.latched())
         self.create_subscription(Path, topics.PULL_COMMAND_TOPIC, self._on_pull, qos.reliable())
         reset = self.create_service(Trigger, topics.RESET_SERVICE, self._on_reset)
@@ -112,6 +155,8 @@ class SimNode(Node):
             for param in params:
                 if param.name == PULLS_PER_EPISODE:
                     _check_pulls_per_episode(param.value)
+                elif param.name == FRAMES_PER_STEP:
+                    _check_frames_per_step(param.value)
                 elif param.name == NEXT_EPISODE:
                     _check_next_episode(param.value)
             next_faults = dataclasses.replace(self._next_faults, **faults)
@@ -125,54 +170,127 @@ class SimNode(Node):
             if param.name == PULLS_PER_EPISODE:
                 self._next_pulls_per_episode = int(param.value)
                 self.get_logger().info(f"{PULLS_PER_EPISODE} = {param.value} from the next reset")
+            elif param.name == FRAMES_PER_STEP:
+                self._next_frames = int(param.value)
+                self.get_logger().info(f"{FRAMES_PER_STEP} = {param.value} from the next reset")
             elif param.name == NEXT_EPISODE and param.value >= 0:
                 self._rewind_to = int(param.value)
                 self.get_logger().info(f"the next reset starts episode {param.value}")
         return SetParametersResult(successful=True)
 
-    def _publish(self, step: Step) -> None:
+    def _stamp(self) -> Time:
         now = self.get_clock().now().nanoseconds
-        # Stamps identify steps, so they must be unique even if the clock has not moved.
+        # Stamps identify frames, so they must be unique even if the clock has not moved.
         if self._latest_ns is not None and now <= self._latest_ns:
             now = self._latest_ns + 1
         self._latest_ns = now
-        stamp = ns_to_stamp(now)
-        if self.world.budget_spent():
-            # Before the observation, so a planner knows not to plan on it: its pull never applies.
-            self._final_pub.publish(Header(stamp=stamp, frame_id=self.frame_id))
+        return ns_to_stamp(now)
+
+    def _publish(self, step: Step) -> None:
+        """One frame: the observation and the true mesh, with a stamp of its own."""
+        stamp = self._stamp()
         self._obs_pub.publish(encode_observation(step.observation, stamp, self.frame_id))
         self._mesh_pub.publish(encode_mesh(step.state, stamp, self.frame_id))
+        assert self._latest_ns is not None
+        self._frames.published(self._latest_ns, time.monotonic())
+        if self._frames.count == self.frames_per_step:
+            self._request_plan()
+
+    def _request_plan(self) -> None:
+        """Ask for a plan on the latest frame, unless no pull answering it would apply."""
+        if self.world.budget_spent():
+            return  # the episode's final observation
+        assert self._latest_ns is not None
+        self._frames.requested = self._latest_ns
+        self._request_pub.publish(Header(stamp=ns_to_stamp(self._latest_ns),
+                                         frame_id=self.frame_id))
+
+    def _start_state(self, step: Step) -> None:
+        """A new state (a reset or a pull): its first frame now, the others as they are due."""
+        self._frames.new_state()
+        self._publish(step)
+        if self.frames_per_step > 1 and not self.frame_rate:
+            if self._estimates_sub is None:
+                self._estimates_sub = self.create_subscription(
+                    PointCloud2, topics.MESH_ESTIMATE_TOPIC, self._on_estimate, qos.reliable(),
+                    raw=True)
+            self._publish_due_frames()
+        elif self._estimates_sub is not None:  # one frame again: no estimate need come here
+            self.destroy_subscription(self._estimates_sub)
+            self._estimates_sub = None
+
+    def _next_frame(self) -> None:
+        self._publish(self.world.frame(self._frames.count))
+
+    def _on_estimate(self, data: bytes) -> None:
+        # Lockstep pacing reads only the estimate's stamp, from its CDR bytes (after the
+        # 4-byte encapsulation: the header's stamp, sec int32 and nanosec uint32, little-endian).
+        if self.frame_rate or len(data) < 12:
+            return
+        sec, nanosec = struct.unpack_from("<iI", data, 4)
+        if self._frames.estimated(sec * 1_000_000_000 + nanosec):
+            self._publish_due_frames()
+
+    def _publish_due_frames(self) -> None:
+        """Frames up to ``FRAMES_IN_FLIGHT`` ahead of the estimates, until the state has K."""
+        while (self._frames.count < self.frames_per_step
+               and self._frames.in_flight < FRAMES_IN_FLIGHT):
+            self._next_frame()
+
+    def _check_frame_timeout(self) -> None:
+        if (self._frames.count and self._frames.count < self.frames_per_step
+                and time.monotonic() - self._frames.last_time > self.frame_timeout):
+            self.get_logger().warning(f"no estimate of frame {self._frames.count - 1} within "
+                                      f"{self.frame_timeout:g} s; publishing the next anyway")
+            self._frames.answered = self._frames.count  # those are given up on
+            self._publish_due_frames()
+
+    def _free_running_frame(self) -> None:
+        if self.world.started:
+            self._next_frame()
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self.world.pulls_per_episode = self._next_pulls_per_episode
+        self.frames_per_step = self._next_frames
         self.world.faults = self._next_faults
         if self._rewind_to is not None:
             self.world.rewind(self._rewind_to)
             self._rewind_to = None
             self.set_parameters([Parameter(NEXT_EPISODE, value=-1)])  # used: reads -1 again
+        # Before the episode's first frame (and before drawing it, so it is well on its way):
+        # the estimator's belief starts from the scenario prior again.
+        self._reset_belief_pub.publish(Header(stamp=self._stamp(), frame_id=self.frame_id))
         step = self.world.reset()
-        self._publish(step)
-        assert self._latest_ns is not None
+        self._start_state(step)
+        first = self._frames.first
+        assert first is not None
         response.success = True
         response.message = encode_reset_reply(ResetReply(
-            episode=step.episode, stamp=self._latest_ns, seed=self.world.seed,
-            scenario=self.world.scenario.name, pulls_per_episode=self.world.pulls_per_episode))
+            episode=step.episode, stamp=first, seed=self.world.seed,
+            scenario=self.world.scenario.name, pulls_per_episode=self.world.pulls_per_episode,
+            frames_per_step=self.frames_per_step))
         return response
 
     def _on_pull(self, msg: Path) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
-        if stamp != self._latest_ns:
-            self.get_logger().warning(f"dropping stale pull: stamp {stamp} is not the latest "
-                                      f"observation's {self._latest_ns}")
+        if not self._frames.holds(stamp):
+            self.get_logger().warning(f"dropping stale pull: stamp {stamp} is no frame of the "
+                                      f"current state (latest {self._latest_ns})")
+            return
+        if self.world.budget_spent():
+            # A planner asked for no plan (or planning on every estimate) answers the episode's
+            # last observation too; that pull is not applied.
+            self.get_logger().debug(f"ignored pull for stamp {stamp}: the episode had its "
+                                    f"{self.world.pulls_per_episode} pull(s)")
+            return
+        if not self.frame_rate and stamp != self._frames.requested:
+            self.get_logger().warning(
+                f"dropping pull for frame {stamp}: the plan was asked on frame "
+                f"{self._frames.requested}")
             return
         try:
             grasp, release = decode_pull(msg)
             step = self.world.apply_pull(grasp, release)
-        except PullBudgetSpent as err:
-            # A planner that does not read /tissue/final_observation answers the episode's last
-            # observation too; that pull is not applied.
-            self.get_logger().debug(f"ignored pull: {err}")
-            return
         except (MessageError, PullRejected) as err:
             # Commands are few and each rejection matters, so these are not rate-limited.
             self.get_logger().warning(f"rejected pull: {err}")
@@ -180,15 +298,60 @@ class SimNode(Node):
         if step.missed_grasp:
             self.get_logger().warning(f"missed grasp, sheet unchanged: {step.missed_grasp}")
         # What a robot controller reports: the pull it executed (missed grasps too), stamped
-        # with the observation it answered, before the observation it leads to.
+        # with the frame it answered, before the frames it leads to.
         self._executed_pub.publish(msg)
-        self._publish(step)
+        self._start_state(step)
+
+
+class FrameClock:
+    """The frames of the current state: how many, their stamps, the one a plan was asked on."""
+
+    def __init__(self) -> None:
+        self.new_state()
+
+    def new_state(self) -> None:
+        self.count = 0
+        self.first: int | None = None
+        self.stamps: set[int] = set()
+        self.requested: int | None = None
+        self.last_time = 0.0
+        self.answered = 0
+        """Frames counted as estimated (or given up on after ``frame_timeout``)."""
+        self._estimated: set[int] = set()
+
+    def published(self, stamp: int, now: float) -> None:
+        self.count += 1
+        self.first = stamp if self.first is None else self.first
+        self.stamps.add(stamp)
+        self.last_time = now
+
+    @property
+    def in_flight(self) -> int:
+        """Frames published and not yet estimated."""
+        return self.count - self.answered
+
+    def estimated(self, stamp: int) -> bool:
+        """An estimate of ``stamp`` came; whether it is one of this state's frames."""
+        if stamp not in self.stamps or stamp in self._estimated:
+            return False
+        self._estimated.add(stamp)
+        self.answered = max(self.answered, len(self._estimated))
+        self.last_time = time.monotonic()
+        return True
+
+    def holds(self, stamp: int) -> bool:
+        return stamp in self.stamps
 
 
 def _check_pulls_per_episode(value: object) -> None:
     if not isinstance(value, int) or value < 0:
         raise ValueError(f"{PULLS_PER_EPISODE} must be an integer >= 0 (0 = unlimited), "
                          f"got {value!r}")
+
+
+def _check_frames_per_step(value: object) -> None:
+    if not isinstance(value, int) or value < 1:
+        raise ValueError(f"{FRAMES_PER_STEP} must be an integer >= 1, got {value!r}")
 
 
 def _check_next_episode(value: object) -> None:

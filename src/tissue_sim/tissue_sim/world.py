@@ -37,6 +37,8 @@ class Step:
     observation: Observation
     missed_grasp: str | None = None
     """Why the last pull grasped nothing (its grasp point was off the sheet), else None."""
+    frame: int = 0
+    """Which frame of this state the observation is (``SheetWorld.frame``)."""
 
 
 class SheetWorld:
@@ -62,6 +64,11 @@ class SheetWorld:
         self._step = 0
 
     @property
+    def started(self) -> bool:
+        """Whether an episode has started (``reset`` was called)."""
+        return self._episode is not None
+
+    @property
     def next_episode(self) -> int:
         """Index of the episode the next ``reset`` starts."""
         return self._next_episode
@@ -80,13 +87,24 @@ class SheetWorld:
         self._step = 0
         return self._current()
 
-    def _current(self, missed_grasp: str | None = None) -> Step:
+    def _current(self, missed_grasp: str | None = None, frame: int = 0) -> Step:
         assert self._episode is not None and self._state is not None
-        rng = observation_rng(self.seed, self._episode.index, self._step)
+        index = self._episode.index
+        rng = observation_rng(self.seed, index, self._step, frame)
         obs = observe(self._state, rng, self.num_observed, self.noise_std)
         if not self.faults.clean:
-            obs = corrupt(obs, self.faults, fault_rng(self.seed, self._episode.index, self._step))
-        return Step(self._episode.index, self._step, self._state.copy(), obs, missed_grasp)
+            obs = corrupt(obs, self.faults, fault_rng(self.seed, index, self._step, frame))
+        return Step(index, self._step, self._state.copy(), obs, missed_grasp, frame)
+
+    def frame(self, frame: int) -> Step:
+        """Frame ``frame`` of the current state: another camera frame of the same sheet, a fresh
+        vertex draw and noise seeded by seed, episode, step and frame (frame 0 is what ``reset``
+        and ``apply_pull`` return)."""
+        if self._episode is None:
+            raise PullRejected("no episode yet: call reset first")
+        if frame < 0:
+            raise ValueError(f"a frame index is >= 0, got {frame}")
+        return self._current(frame=frame)
 
     def budget_spent(self) -> bool:
         """True once the episode had its ``pulls_per_episode`` pulls (never with 0, unlimited):

@@ -12,7 +12,8 @@ from pathlib import Path
 from tissue_record.params_file import (ESTIMATOR, NODE_NAMES, PLANNER, RUNNER, SIM, Params,
                                        node_params, read_params)
 
-from .study import FUSE_OFF, FUSE_ON, ROBUST_OFF, ROBUST_ON, SENSOR_FAULTS, Condition
+from .study import (FUSE_OFF, FUSE_ON, ROBUST_OFF, ROBUST_ON, SENSOR_FAULTS, Condition,
+                    run_episodes)
 
 
 DEFAULT_PARAMS = Path(__file__).resolve().parent / "config" / "graph.yaml"
@@ -27,6 +28,8 @@ ROBUST_PARAMETER = "robust"
 """The estimator node's parameter a condition's ``robust`` sets."""
 SAMPLES_PARAMETERS = ("num_samples", "top_k")
 """The planner node's parameters a condition's ``samples`` sets (both to it)."""
+FRAMES_PARAMETER = "frames_per_step"
+"""The runner's parameter a condition's ``frames`` sets (it sets the simulator's)."""
 
 
 def load_params(path: Path | None = None) -> Params:
@@ -36,13 +39,14 @@ def load_params(path: Path | None = None) -> Params:
 
 def with_overrides(params: Params, episodes: int | None = None, steps: int | None = None,
                    seed: int | None = None, scenario: str | None = None,
-                   method: str | None = None, num_candidates: int | None = None) -> Params:
+                   method: str | None = None, num_candidates: int | None = None,
+                   frames_per_step: int | None = None) -> Params:
     """Copy of ``params`` with the given values set where they belong (None: left as is). The
     runner holds the shared ones; ``consistent`` passes them on to the other nodes."""
     params = copy.deepcopy(params)
     run = node_params(params, RUNNER)
     for key, value in (("episodes", episodes), ("steps", steps), ("seed", seed),
-                       ("scenario", scenario)):
+                       ("scenario", scenario), ("frames_per_step", frames_per_step)):
         if value is not None:
             run[key] = value
     if method:
@@ -55,11 +59,14 @@ def with_overrides(params: Params, episodes: int | None = None, steps: int | Non
 
 def condition_params(base: Params, scenario: str, seed: int, episodes: int,
                      condition: Condition) -> Params:
-    """Copy of ``base`` set up for one condition of the study, without a progress bar; its
+    """Copy of ``base`` set up for one condition of the study (``study.run_episodes`` of its
+    ``episodes``), without a progress bar; its
     ``fuse``, ``robust`` and ``objective`` (where set) go into the estimator's and the
     planner's blocks, its ``sensor``'s faults into the simulator's, its ``samples`` into the
-    planner's ``num_samples`` and ``top_k``."""
-    params = with_overrides(base, episodes=episodes, steps=condition.steps, seed=seed,
+    planner's ``num_samples`` and ``top_k``, its ``frames`` into the runner's
+    ``frames_per_step``."""
+    params = with_overrides(base, episodes=run_episodes(condition, episodes),
+                            steps=condition.steps, seed=seed,
                             scenario=scenario, method=condition.method,
                             num_candidates=condition.num_candidates)
     node_params(params, RUNNER)["progress"] = False
@@ -81,6 +88,8 @@ def condition_params(base: Params, scenario: str, seed: int, episodes: int,
         node_params(params, ESTIMATOR)[ROBUST_PARAMETER] = condition.robust == ROBUST_ON
     if condition.samples is not None:
         node_params(params, PLANNER).update(dict.fromkeys(SAMPLES_PARAMETERS, condition.samples))
+    if condition.frames is not None:
+        node_params(params, RUNNER)[FRAMES_PARAMETER] = condition.frames
     return params
 
 
@@ -93,7 +102,8 @@ def consistent(params: Params, output: Path) -> Params:
     run["output"] = str(output)
     scenario = run.setdefault("scenario", "paper")
     seed = run.setdefault("seed", 0)
-    node["sim"].update(seed=seed, scenario=scenario, pulls_per_episode=run.setdefault("steps", 1))
+    node["sim"].update(seed=seed, scenario=scenario, pulls_per_episode=run.setdefault("steps", 1),
+                       frames_per_step=run.setdefault("frames_per_step", 1))
     node["estimator"]["scenario"] = scenario
     # pca_map must assume the noise the simulator adds.
     node["estimator"]["noise_std"] = node["sim"].setdefault("noise_std", 0.02)

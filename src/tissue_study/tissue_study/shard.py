@@ -17,22 +17,26 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from .study import Condition
+from .study import Condition, run_episodes
 
 
 Run = tuple[str, Condition]
 """(scenario, condition): one graph of the study."""
 
 
-# Expected cost of a run, for balancing only (relative sizes matter, not seconds), on the 2-core
-# machine under load. Start: about 2.5 s for a condition's runner and its warm-up in a running
-# session (tests/test_shard.py's runs, load about 8; a whole graph, --fresh-graphs, about 9.5 s;
-# a session's own start, about 4 s per scenario and worker, is shared and left out). Steps: the
-# study-time table in BENCHMARKS.md, about 0.22 s per step at 200 candidates and 0.49 s at 1,000
-# (single step, oracle), so a fixed part plus a part proportional to the candidates.
+# Expected cost of a run, for balancing the shards and ordering the workers' queue only
+# (relative sizes matter, not seconds), on the 2-core machine in the main job (two workers,
+# bags/full-22b's elapsed times): about 2.5 s for a condition's runner and its warm-up in a
+# running session (a session's own start, about 4 s per scenario and worker, is shared and
+# left out); about 0.031 s per step with the planner's compiled scoring, hardly more at 2,000
+# candidates (oracle, one step: 9.1 s at 500, 9.6 s at 2,000 for 200 episodes); each frame
+# beyond an observation's first about 0.012 s per step (K = 4: 8 s, K = 16: 25-35 s for 50
+# two-step episodes).
 RUN_START_S = 2.5
-STEP_S = 0.15
-CANDIDATE_S = 0.27 / 800
+STEP_S = 0.031
+CANDIDATE_S = 0.0025 / 1500
+FRAME_S = 0.012
+"""Each frame beyond the first of an observation (the estimator, the runner, the bag)."""
 
 
 def run_key(scenario: str, condition: Condition) -> str:
@@ -74,8 +78,8 @@ def parse_shard(text: str) -> Shard:
 
 def expected_cost(condition: Condition, episodes: int) -> float:
     """A run's expected cost in seconds of the 2-core machine under load (for balancing)."""
-    step = STEP_S + CANDIDATE_S * condition.num_candidates
-    return RUN_START_S + episodes * condition.steps * step
+    step = STEP_S + CANDIDATE_S * condition.num_candidates + FRAME_S * ((condition.frames or 1) - 1)
+    return RUN_START_S + run_episodes(condition, episodes) * condition.steps * step
 
 
 def assign(plan: Sequence[Run], count: int, episodes: int) -> list[list[int]]:

@@ -57,6 +57,15 @@ ROBUST_ON, ROBUST_OFF = "on", "off"
 """``Condition.robust`` values: the estimator node's ``robust`` true / false."""
 FAULT_STEPS = 2
 """The step count of the corrupted-observation conditions."""
+FRAME_COUNTS = (4, 16)
+"""Frames per observation (the simulator as a camera, ``frames_per_step``) BEST_METHOD also
+runs with, at every step count: the recursive filter's gain from more frames of each state,
+against its main conditions (one frame, the paper's setting)."""
+FRAME_EPISODES = 30
+"""Episodes of the frames conditions at most (the study's first ones): each frame is a trip
+through the estimator, the runner and the bag (about 7 ms of CPU), so 16 frames per
+observation cost about 6x a one-frame condition's time per episode (BENCHMARKS.md, "Frames per
+observation"); 30 keep the main job within its 4 minutes on the 2-core machine (50: 250 s)."""
 SEARCH_CANDIDATES, SEARCH_SAMPLES = 1000, 32
 """A larger planning budget BEST_METHOD also runs with: 1,000 candidates, each of the 32 best
 on the mean scored on 32 posterior samples (``Condition.samples``), the knee of recovery against
@@ -108,6 +117,9 @@ class Condition:
     planner: str | None = None
     """An outside planner node's name (``tissue-experiment --planner-name``) that plans
     instead of the built-in planner (None: the built-in)."""
+    frames: int | None = None
+    """Frames the simulator publishes per observation (the runner's ``frames_per_step``),
+    where the condition sets it (None: one, the paper's setting)."""
 
     @property
     def name(self) -> str:
@@ -118,10 +130,16 @@ class Condition:
         name = f"{self.method}_{self.steps}step"
         if self.num_candidates != DEFAULT_CANDIDATES:
             name += f"_{self.num_candidates}cand"
-        for key in ("fuse", "objective", "sensor", "robust", "samples", "planner"):
+        for key in ("fuse", "objective", "sensor", "robust", "samples", "planner", "frames"):
             if getattr(self, key) is not None:
                 name += f"_{key}-{getattr(self, key)}"
         return name
+
+
+def run_episodes(condition: Condition, episodes: int) -> int:
+    """How many of the study's ``episodes`` a condition runs: its first FRAME_EPISODES with
+    more frames per observation, else all."""
+    return min(episodes, FRAME_EPISODES) if condition.frames is not None else episodes
 
 
 def main_condition(method: str, steps: int) -> Condition:
@@ -172,6 +190,12 @@ def search_conditions() -> list[tuple[Condition, Condition]]:
             for s in STEP_COUNTS]
 
 
+def frame_conditions() -> list[tuple[Condition, Condition]]:
+    """(one frame, K frames) pairs of BEST_METHOD per step count and K of FRAME_COUNTS."""
+    return [(main_condition(BEST_METHOD, s), Condition(BEST_METHOD, s, frames=k))
+            for k in FRAME_COUNTS for s in STEP_COUNTS]
+
+
 def same_budget_oracle(condition: Condition) -> Condition:
     """The oracle a condition's recovery is measured against: at its step count and with its
     candidates (the oracle gains from more candidates too)."""
@@ -182,7 +206,7 @@ def conditions(estimators: Sequence[str] | None = None,
                extra: Sequence[Condition] = ()) -> list[Condition]:
     """The study's conditions, in the order they run and are reported: the main ones, then
     ``extra`` (outside nodes'), fusion off, the planner objective, the faulty sensor, the larger
-    search and its oracles, then the oracle's larger budgets.
+    search and its oracles, more frames per observation, then the oracle's larger budgets.
 
     ``estimators``: only these estimators' conditions (``tissue-experiment --estimators``), the
     oracle's main ones always among them so recovery is defined, and BEST_METHOD's further
@@ -195,11 +219,12 @@ def conditions(estimators: Sequence[str] | None = None,
     objective = [other for _, other in objective_conditions()] if best else []
     faults = [b for _, b in fault_conditions()] if best else []
     search = [larger for _, larger in search_conditions()] if best else []
+    frames = [more for _, more in frame_conditions()] if best else []
     budgets = budget_conditions()[1:] if estimators is None else []
     # the search's own oracles (its candidates, each step count) that the budgets lack
     oracles = [o for o in dict.fromkeys(same_budget_oracle(c) for c in search)
                if o not in budgets]
-    return main + list(extra) + fusion + objective + faults + search + oracles + budgets
+    return main + list(extra) + fusion + objective + faults + search + oracles + frames + budgets
 
 
 def condition_names() -> list[str]:

@@ -21,8 +21,8 @@ from tissue_contract.codecs import MessageError, decode_pull, decode_target, sta
 from tissue_contract.observation import Observation
 from tissue_contract.target import Target
 from tissue_contract.topics import (MESH_ESTIMATE_TOPIC, MESH_TRUE_TOPIC, OBSERVATION_TOPIC,
-                                    PULL_COMMAND_TOPIC, PULL_EXECUTED_TOPIC, TARGET_TOPIC,
-                                    contract_name, resolve)
+                                    PLAN_REQUEST_TOPIC, PULL_COMMAND_TOPIC, PULL_EXECUTED_TOPIC,
+                                    RESET_BELIEF_TOPIC, TARGET_TOPIC, contract_name, resolve)
 from tissue_model.grasp import classify_pull
 
 from .batch_decode import decode_mesh_covariances, decode_meshes, decode_observations
@@ -30,8 +30,10 @@ from .cdr import parse
 from .typestore import TYPESTORE
 
 
+HEADER_TOPICS = (RESET_BELIEF_TOPIC, PLAN_REQUEST_TOPIC)
+"""The ``std_msgs/Header`` topics: a stamp is all they say."""
 DECODED_TOPICS = (TARGET_TOPIC, MESH_TRUE_TOPIC, MESH_ESTIMATE_TOPIC, PULL_COMMAND_TOPIC,
-                  PULL_EXECUTED_TOPIC, OBSERVATION_TOPIC)
+                  PULL_EXECUTED_TOPIC, OBSERVATION_TOPIC, *HEADER_TOPICS)
 """Contract names of the topics a StepLog decodes; others (markers) are ignored."""
 
 ABSENT = "absent"
@@ -54,6 +56,10 @@ class StepLog:
     executed: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
     """Pulls the simulator (a robot controller) reports executed, by the stamp they answered."""
     observations: dict[int, Observation] = field(default_factory=dict)
+    requests: list[int] = field(default_factory=list)
+    """Stamps of the plan requests (the frames a plan was asked on), in arrival order."""
+    resets: list[int] = field(default_factory=list)
+    """Stamps of the belief resets (a new tissue), in arrival order."""
     true_order: list[int] = field(default_factory=list)
     """Stamps of the true meshes in arrival order."""
     unusable: int = 0
@@ -77,6 +83,11 @@ class StepLog:
         """Keep one message of contract topic ``name`` with what ``_decoded`` made of it."""
         if name == TARGET_TOPIC:
             self.target = _value(self, decoded)
+            return
+        if name in HEADER_TOPICS:
+            (self.requests if name == PLAN_REQUEST_TOPIC else self.resets).append(decoded)
+            if received_ns is not None:
+                self.received.setdefault(name, {})[decoded] = int(received_ns)
             return
         stamp = stamp_to_ns(msg.header.stamp)
         if received_ns is not None:
@@ -109,8 +120,21 @@ class StepLog:
         self.pulls.clear()
         self.executed.clear()
         self.observations.clear()
+        self.requests.clear()
+        self.resets.clear()
         self.true_order.clear()
         self.received.clear()
+
+    def step_frames(self, stamp: int) -> list[int]:
+        """The frames of the step whose last frame is ``stamp`` (the one a plan was asked on,
+        or an episode's final observation's last): the observation stamps after the step
+        before it (a pull answered, a plan asked, or a belief reset) up to ``stamp``, in order;
+        one per step with one frame per step."""
+        bounds = [s for s in (*self.pulls, *self.executed, *self.requests, *self.resets)
+                  if s < stamp]
+        after = max(bounds, default=None)
+        return sorted(s for s in self.observations
+                      if s <= stamp and (after is None or s > after))
 
     def restricted(self, measured: Collection[int], pulled: Collection[int]) -> StepLog:
         """The log of some steps only (a shorter condition read off a longer run's first
@@ -128,6 +152,7 @@ class StepLog:
         return StepLog(self.target, keep(self.true, measured), keep(self.estimates, measured),
                        keep(self.covariances, measured), keep(self.pulls, pulled),
                        keep(self.executed, pulled), keep(self.observations, measured),
+                       [s for s in self.requests if s in pulled], list(self.resets),
                        [s for s in self.true_order if s in measured], self.unusable,
                        self.bad_covariances,
                        {topic: keep(times, by_topic.get(topic, set()))
@@ -189,6 +214,8 @@ def _decoded(name: str, msgs: list[Any]) -> list[Any]:
     if name == OBSERVATION_TOPIC:
         return [d if isinstance(d, MessageError) else d.observation
                 for d in decode_observations(msgs)]
+    if name in HEADER_TOPICS:
+        return [stamp_to_ns(msg.stamp) for msg in msgs]
     decode = decode_target if name == TARGET_TOPIC else decode_pull
     out: list[Any] = []
     for msg in msgs:

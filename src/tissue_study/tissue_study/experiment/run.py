@@ -43,8 +43,9 @@ from ..outside import OutsideNodes
 from ..preflight import preflight
 from ..read_off import split_plan
 from ..record import StudySettings, missing, read_record, recorded_status
-from ..shard import Run, Shard, parse_shard, run_folder, run_key, shard_plan, shard_record
-from ..study import STEP_COUNTS, Condition, conditions, main_condition
+from ..shard import (Run, Shard, expected_cost, parse_shard, run_folder, run_key, shard_plan,
+                     shard_record)
+from ..study import STEP_COUNTS, Condition, conditions, main_condition, run_episodes
 from .host import cpu_probe, kernel_record, machine
 from .io_lines import io_line
 from .workers import StudyState, Worker
@@ -57,6 +58,14 @@ def plan_runs(scenarios: list[str], chosen: list[Condition], prefixes: bool = Tr
     plan = [(s, c) for s in scenarios for c in chosen]
     graph_runs, sources = split_plan(plan) if prefixes else (list(plan), {})
     return plan, graph_runs, sources
+
+
+def longest_first(runs: list[Run], scenarios: list[str], episodes: int) -> list[Run]:
+    """The order the workers take the runs in: scenario by scenario (each worker keeps its
+    session's nodes across a scenario's runs), the longest expected first within one
+    (``shard.expected_cost``), so no long run is left to the end while the other workers idle.
+    The results do not depend on the order."""
+    return sorted(runs, key=lambda r: (scenarios.index(r[0]), -expected_cost(r[1], episodes)))
 
 
 def extra_conditions(estimators: list[str] | None, outside: OutsideNodes) -> list[Condition]:
@@ -137,8 +146,10 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
         if left:
             raise ValueError(f"processes {left} of the interrupted study are still running; "
                              "stop them first")
-        done = {r for r in graph_runs if missing(run_folder(run_dir, r), episodes, with_bag=True) is None}
-        done |= {r for r in sources if missing(run_folder(run_dir, r), episodes, with_bag=False) is None}
+        done = {r for r in graph_runs if missing(run_folder(run_dir, r),
+                                                 run_episodes(r[1], episodes), True) is None}
+        done |= {r for r in sources if missing(run_folder(run_dir, r),
+                                               run_episodes(r[1], episodes), False) is None}
         kept = {run_key(*r) for r in done}
         for key in ("started", "machine", "jobs", "cpu_probe_ms"):
             record[key] = previous.get(key, record[key])
@@ -154,8 +165,8 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
                 shutil.rmtree(run_folder(run_dir, run), ignore_errors=True)
     read_off = {run: [r for r, source in sources.items() if source == run] for run in graph_runs}
     state = StudyState(run_dir, record, base, seed, episodes,
-                       [run for run in graph_runs if run not in done], read_off, done, stop,
-                       on_finished, outside)
+                       longest_first([run for run in graph_runs if run not in done], scenarios,
+                                     episodes), read_off, done, stop, on_finished, outside)
 
     start = time.monotonic()
     try:
@@ -177,7 +188,8 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
     for t in threads:
         t.start()
     try:
-        with tqdm(total=(len(graph_runs) + len(sources)) * episodes, unit="ep",
+        with tqdm(total=sum(run_episodes(r[1], episodes) for r in (*graph_runs, *sources)),
+                  unit="ep",
                   desc="experiment", dynamic_ncols=True) as bar:
             while any(t.is_alive() for t in threads):
                 done_now, active = state.progress()

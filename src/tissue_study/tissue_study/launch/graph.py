@@ -100,6 +100,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--scenario", choices=list(SCENARIOS))
     parser.add_argument("--method", choices=METHODS, help="estimator: " + " | ".join(METHODS))
     parser.add_argument("--num-candidates", type=int)
+    parser.add_argument("--frames-per-step", type=int,
+                        help="frames the simulator publishes per observation (default 1)")
     parser.add_argument("--namespace", help="namespace of every node, e.g. /left_arm (default: none)")
     parser.add_argument("--roles", nargs="+", choices=list(NODE_NAMES), default=list(NODE_NAMES),
                         help="start only these nodes, e.g. `--roles sim runner` on the robot's "
@@ -112,7 +114,8 @@ def main(argv: list[str] | None = None) -> None:
         parser.error(str(err))
     params = with_overrides(params, episodes=args.episodes, steps=args.steps, seed=args.seed,
                             scenario=args.scenario, method=args.method,
-                            num_candidates=args.num_candidates)
+                            num_candidates=args.num_candidates,
+                            frames_per_step=args.frames_per_step)
     output = args.output or Path("bags") / f"graph-{datetime.now():%Y%m%d-%H%M%S}"
     signal.signal(signal.SIGTERM, interrupt_on_signal)
     sys.exit(run_graph(params, output, quiet=args.quiet, namespace=args.namespace,

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from tqdm import tqdm
 
-from tissue_estimator.fusion import FusionTracker
+from tissue_estimator.fusion import BeliefFilter
 from tissue_estimator.interface import Estimator
 from tissue_model.exposure import exposure
 from tissue_model.observation import NOISE_STD, NUM_OBSERVED
@@ -24,13 +24,17 @@ def run_inprocess(scenario: str, seed: int, episodes: int, steps: int, estimator
                   planner: Planner, num_observed: int = NUM_OBSERVED, noise_std: float = NOISE_STD,
                   first_episode: int = 0, progress: bool = False,
                   fuse: bool = True, pull_log: list | None = None,
-                  faults: SensorFaults = NO_FAULTS) -> list[EpisodeRecord]:
+                  faults: SensorFaults = NO_FAULTS,
+                  frames_per_step: int = 1) -> list[EpisodeRecord]:
     """Run ``episodes`` episodes of ``steps`` pulls; exposures as the graph's runner measures them.
 
-    Fusion as the estimator node does it (``FusionTracker``, ``fuse`` = its ``fuse_pulls``): every
-    executed pull is handed over with the stamp of the observation it answered; stamps here are a
-    step counter, increasing like the simulator's. ``pull_log``, if given, gets one
-    ``(plan, missed_grasp)`` per pull (``Step.missed_grasp``: why it grasped nothing, else None).
+    The filter as the estimator node runs it (``BeliefFilter``, ``fuse`` = its ``fuse_pulls``):
+    reset before each episode's first frame, ``frames_per_step`` frames after each reset and
+    pull (``SheetWorld.frame``), the plan made on the last, every executed pull handed over with
+    the stamp of the frame it answered; stamps here are a frame counter, increasing like the
+    simulator's. The episode's final observation is not estimated (nothing uses it).
+    ``pull_log``, if given, gets one ``(plan, missed_grasp)`` per pull (``Step.missed_grasp``:
+    why it grasped nothing, else None).
     ``faults``: the simulator's sensor faults (its ``outlier_share``, ``swap_share``,
     ``blind_probability``); a blind step's empty observation is estimated like any other, as
     the estimator node does with an empty cloud.
@@ -38,24 +42,24 @@ def run_inprocess(scenario: str, seed: int, episodes: int, steps: int, estimator
     world = SheetWorld(get_scenario(scenario), seed, num_observed=num_observed, noise_std=noise_std,
                        pulls_per_episode=steps, first_episode=first_episode, faults=faults)
     target = planner.target
-    tracker = FusionTracker(estimator, fuse)
+    tracker = BeliefFilter(estimator, fuse)
     stamp = 0
     records = []
     for _ in tqdm(range(episodes), disable=not progress, desc=f"{estimator.method} in-process"):
-        step = world.reset()
         stamp += 1
+        tracker.reset(stamp)
+        step = world.reset()
         record = EpisodeRecord(index=step.episode, exposures=[exposure(step.state, target)])
         for _ in range(steps):
-            estimate = tracker.on_observation(stamp, step.observation, step.state)
+            for frame in range(frames_per_step):
+                stamp += 1
+                seen = step if frame == 0 else world.frame(frame)
+                estimate = tracker.on_observation(stamp, seen.observation, seen.state)
             plan = planner.plan(estimate.mesh, estimate.covariance, estimate.modes)
             step = world.apply_pull(plan.grasp_point, plan.release_point)
             if pull_log is not None:
                 pull_log.append((plan, step.missed_grasp))
             tracker.on_pull(stamp, plan.grasp_point, plan.release_point)
-            stamp += 1
             record.exposures.append(exposure(step.state, target))
-        # The graph's estimator answers the last observation too, which takes the last pull's
-        # belief; without this the next episode would start from it.
-        tracker.on_observation(stamp, step.observation, step.state)
         records.append(record)
     return records

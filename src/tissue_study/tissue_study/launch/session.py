@@ -54,7 +54,7 @@ RUNTIME_PARAMETERS: dict[str, dict[str, Any]] = {
 }
 """Node -> the parameters a running node takes -> its default where a condition's params do
 not set it (None: ``params.condition_params`` always sets it)."""
-SIM_RUNTIME = ("pulls_per_episode", "next_episode")
+SIM_RUNTIME = ("pulls_per_episode", "next_episode", "frames_per_step")
 """The simulator's run-time parameters; every runner sets them itself."""
 SERVED = ("sim", "estimator", "planner")
 """The roles a session keeps running."""

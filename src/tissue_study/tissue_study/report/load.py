@@ -88,7 +88,8 @@ def load_condition(folder: Path) -> LoadedCondition:
     elif source is not None:
         error = f"its episodes are {source}'s first steps, and {bag} is missing"
     if log is not None and source is not None:
-        log = log.restricted({s for r in records for s in r.stamps},
+        # Every frame of the steps (one per step with one frame per observation).
+        log = log.restricted({f for r in records for s in r.stamps for f in log.step_frames(s)},
                              {s for r in records for s in r.stamps[:-1]})
     merged = run_params(folder)
     condition = condition_of_run(folder.name, info.method, info.steps, info.num_candidates)

@@ -189,6 +189,33 @@ def _plot_episodes(scenario: str, conds: dict[str, LoadedCondition], path: Path)
     return name
 
 
+def _plot_frames(scenario: str, s: ScenarioSummary, path: Path) -> bool:
+    """Recovery and RMSE against K, one line per step count."""
+    if len({r.frames for r in s.frames}) < 2:
+        return False
+    fig = _figure(8.0, 3.4)
+    recovery_ax, rmse_ax = fig.subplots(1, 2)
+    for steps in sorted({r.steps for r in s.frames}):
+        rows = sorted((r for r in s.frames if r.steps == steps), key=lambda r: r.frames)
+        ks = [r.frames for r in rows]
+        # One frame on the episodes the K conditions ran (the study's first), where known.
+        same = next((r.one_frame_recovery for r in rows if r.one_frame_recovery is not None),
+                    None)
+        recovery = [same if r.frames == 1 and same is not None else r.recovery for r in rows]
+        recovery_ax.plot(ks, [100 * (v if v is not None else np.nan) for v in recovery], "o-",
+                         label=f"{steps} step")
+        rmse_ax.plot(ks, [r.rmse or np.nan for r in rows], "o-", label=f"{steps} step")
+    for ax, label in ((recovery_ax, "oracle recovery (%)"), (rmse_ax, "RMSE (planned on)")):
+        ax.set_xscale("log", base=2)
+        ax.set(xlabel="frames per observation K", ylabel=label)
+        ax.legend(fontsize=8)
+    method = s.frames[0].condition.rsplit("_", 1)[0]
+    fig.suptitle(f"{scenario}: {method} with K frames per observation (recovery on the same "
+                 "episodes)", fontsize=10)
+    _save(fig, path)
+    return True
+
+
 def draw_plots(run_dir: Path, scenario: str, s: ScenarioSummary,
                conds: dict[str, LoadedCondition]) -> dict[str, str]:
     """Draw the scenario's plots; returns title -> path relative to run_dir for the ones drawn."""
@@ -200,6 +227,8 @@ def draw_plots(run_dir: Path, scenario: str, s: ScenarioSummary,
         out["initial exposure"] = f"{rel}initial_exposure.png"
     if _plot_budget(scenario, s.oracle_analysis, run_dir / f"{rel}oracle_budget.png"):
         out["oracle planning budget"] = f"{rel}oracle_budget.png"
+    if _plot_frames(scenario, s, run_dir / f"{rel}frames.png"):
+        out["recovery and RMSE against frames per observation"] = f"{rel}frames.png"
     drawn = _plot_episodes(scenario, conds, run_dir / f"{rel}episodes.png")
     if drawn:
         out[f"episodes of {drawn}"] = f"{rel}episodes.png"

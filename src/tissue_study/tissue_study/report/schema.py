@@ -265,6 +265,25 @@ class LeaderRow:
 
 
 @dataclass(frozen=True)
+class FramesRow:
+    """One row of the frames table (``frames``)."""
+
+    condition: str
+    steps: int
+    frames: int
+    n: int
+    recovery: float | None
+    rmse: float | None
+    """Of the estimates the plans were made on (each observation's last frame)."""
+    first_frame_rmse: float | None
+    calibration: float | None
+    test: TestResult | None
+    """Paired t-test of the improvement against the one-frame condition (None for it)."""
+    one_frame_recovery: float | None = None
+    """The one-frame condition's recovery on this row's episodes (None for it)."""
+
+
+@dataclass(frozen=True)
 class ScenarioSummary:
     conditions: dict[str, ConditionSummary]
     missing_conditions: list[str]
@@ -277,6 +296,7 @@ class ScenarioSummary:
     """Per condition with a readable bag, per observation."""
     comparisons: list[Comparison]
     leaderboard: list[LeaderRow]
+    frames: list[FramesRow]
     plots: dict[str, str] | _Omitted = OMITTED
     """Title -> path relative to the run folder of each plot drawn (build_report only)."""
 

@@ -25,6 +25,7 @@ from . import stats
 from .accuracy import step_accuracy
 from .checks import consistency
 from .effects import comparisons, t_test_of
+from .frames import frame_rows, planned_on_only
 from .leaderboard import leaderboard
 from .latency import merge_samples, stage_samples, summarise_stages
 from .load import (LoadedCondition, Mapper, exposures_from_log, load_scenario, parallel_mapper,
@@ -116,7 +117,8 @@ def _bag_stats(cond: LoadedCondition, oracle: LoadedCondition | None) -> BagStat
 
 def _recovery(name: str, conds: Loaded) -> float | None:
     """A condition's mean improvement over the oracle's at its step count and with its
-    candidates (``study.same_budget_oracle``: for the main conditions the main oracle)."""
+    candidates (``study.same_budget_oracle``: for the main conditions the main oracle), on the
+    oracle's same episodes where the condition ran only the first ones (``study.run_episodes``)."""
     condition = conds[name].condition
     if condition is None or (condition.method == REFERENCE_METHOD
                              and condition.num_candidates != DEFAULT_CANDIDATES):
@@ -124,8 +126,12 @@ def _recovery(name: str, conds: Loaded) -> float | None:
     oracle = conds.get(same_budget_oracle(condition).name)
     if oracle is None:
         return None
+    records = oracle.records
+    if conds[name].info.episodes < oracle.info.episodes:  # a run of the first episodes only
+        ran = {r.index for r in conds[name].records}
+        records = [r for r in records if r.index in ran]
     return stats.ratio(summarise(conds[name].records)["mean_improvement"],
-                       summarise(oracle.records)["mean_improvement"])
+                       summarise(records)["mean_improvement"])
 
 
 def _condition_summary(cond: LoadedCondition, conds: Loaded) -> ConditionSummary:
@@ -184,15 +190,17 @@ def _distribution(conds: Loaded, per: dict[str, ConditionSummary]) -> Distributi
                         histogram=histogram)
 
 
-def summarise_scenario(conds: Loaded, unreadable: dict[str, str],
+def summarise_scenario(loaded: Loaded, unreadable: dict[str, str],
                        expected: list[str]) -> ScenarioSummary:
+    # A step's estimate is the one its plan was made on (the last of its frames).
+    conds = {name: planned_on_only(cond) for name, cond in loaded.items()}
     per = {name: _condition_summary(cond, conds) for name, cond in conds.items()}
     tests = _tests(conds)
     accuracy = {name: step_accuracy(cond) for name, cond in conds.items() if cond.log is not None}
     return ScenarioSummary(per, [n for n in expected if n not in conds], unreadable, tests,
                            _oracle_analysis(conds, per), _distribution(conds, per),
                            consistency(conds, per, tests), accuracy, comparisons(conds),
-                           leaderboard(conds, per, accuracy))
+                           leaderboard(conds, per, accuracy), frame_rows(loaded, per, accuracy))
 
 
 def definitions() -> Definitions:

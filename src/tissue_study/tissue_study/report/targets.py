@@ -45,7 +45,7 @@ def _recovery(scenario: str, conds: Loaded, steps: int, least: float) -> TargetR
         c = cond.condition
         if (oracle is None or c is None or c.method == REFERENCE_METHOD or c.steps != steps
                 or c.num_candidates != DEFAULT_CANDIDATES or c.sensor is not None
-                or not is_builtin(c.method) or c.planner is not None):
+                or not is_builtin(c.method) or c.planner is not None or c.frames is not None):
             continue  # the targets judge the built-in estimators, not plugins or outside nodes
         recovery, n = paired_recovery(cond, oracle)
         if recovery is not None:

@@ -13,6 +13,7 @@ from .paper import PAPER
 from .schema import OMITTED, BagStats, Check, RunSummary, ScenarioSummary, Settings
 from .sections import (accuracy_section, comparisons_section, missed_section, recovery_section,
                        targets_section)
+from .frames import frames_section
 from .leaderboard import leaderboard_section
 from .summary import NEAR_FULLY_EXPOSED
 
@@ -264,6 +265,7 @@ def _scenario_text(scenario: str, s: ScenarioSummary, plots: dict[str, str]) -> 
     lines += _tests_section(s) + _oracle_section(scenario, s)
     lines += _distribution_section(scenario, s) + _accuracy_section(s)
     lines += recovery_section(s) + accuracy_section(s) + missed_section(s) + comparisons_section(s)
+    lines += frames_section(s)
     lines += _consistency_section(s)
     lines += ["### What the data show", ""]
     lines += [f"- {t}" for t in observations(s)] + [""]
