@@ -19,7 +19,7 @@ from tissue_model.observation import NOISE_STD
 from .belief import Belief, propagate_pull
 from .gaussian_prior import GaussianModel, load_gaussian
 from .interface import (DEFAULT_POSTERIOR_MODES, Estimate, Registration, Settings, check_indices,
-                        model_file)
+                        checked_settings, model_file)
 from .robust import Robustness, robust_condition
 
 class GaussianEstimator:
@@ -32,14 +32,9 @@ class GaussianEstimator:
     def __init__(self, model: GaussianModel, noise_std: float = NOISE_STD,
                  posterior_modes: int = DEFAULT_POSTERIOR_MODES,
                  robustness: Robustness | None = None) -> None:
-        if not noise_std > 0:
-            raise ValueError(f"noise_std must be > 0, got {noise_std}")
-        if not 0 <= posterior_modes <= model.prior.rank:
-            raise ValueError(f"posterior_modes must be in 0..{model.prior.rank}, "
-                             f"got {posterior_modes}")
+        self.noise_std, self.posterior_modes = checked_settings(noise_std, posterior_modes,
+                                                                model.prior.rank)
         self.model = model
-        self.noise_std = float(noise_std)
-        self.posterior_modes = int(posterior_modes)
         self.robustness = robustness
         """The screen that discounts inconsistent points; None: every point is conditioned on."""
         self._prior = model.prior.belief()

@@ -89,6 +89,16 @@ class NonFusing:
         return self.estimate_full(observation, true_mesh).mesh
 
 
+def checked_settings(noise_std: float, posterior_modes: int, rank: int) -> tuple[float, int]:
+    """A Gaussian-prior estimator's noise and mode count, checked: ValueError unless
+    ``noise_std`` > 0 and 0 <= ``posterior_modes`` <= the prior's ``rank``."""
+    if not noise_std > 0:
+        raise ValueError(f"noise_std must be > 0, got {noise_std}")
+    if not 0 <= posterior_modes <= rank:
+        raise ValueError(f"posterior_modes must be in 0..{rank}, got {posterior_modes}")
+    return float(noise_std), int(posterior_modes)
+
+
 def check_indices(observation: Observation) -> np.ndarray:
     """The observation's vertex indices as intp; ValueError for one outside the grid."""
     idx = np.asarray(observation.indices, dtype=np.intp)

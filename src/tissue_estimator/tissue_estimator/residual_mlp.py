@@ -45,7 +45,8 @@ from tissue_model.observation import NOISE_STD, NUM_OBSERVED
 from .belief import STATE_DIM, Belief, propagate_pull
 from .gaussian_prior import TENSORS as GAUSSIAN_TENSORS
 from .gaussian_prior import GaussianModel, GaussianPrior, gaussian_from_parts
-from .interface import Estimate, Registration, Settings, check_indices, model_file
+from .interface import (Estimate, Registration, Settings, check_indices, checked_settings,
+                        model_file)
 from .robust import Robustness, robust_condition
 from .safetensors_file import read_model_file, write_model_file
 
@@ -222,14 +223,9 @@ class ResidualEstimator:
 
     def __init__(self, model: ResidualModel, noise_std: float = NOISE_STD,
                  posterior_modes: int = 0, robustness: Robustness | None = None) -> None:
-        if not noise_std > 0:
-            raise ValueError(f"noise_std must be > 0, got {noise_std}")
-        if not 0 <= posterior_modes <= model.gaussian.prior.rank:
-            raise ValueError(f"posterior_modes must be in 0..{model.gaussian.prior.rank}, "
-                             f"got {posterior_modes}")
+        self.noise_std, self.posterior_modes = checked_settings(noise_std, posterior_modes,
+                                                                model.gaussian.prior.rank)
         self.model = model
-        self.noise_std = float(noise_std)
-        self.posterior_modes = int(posterior_modes)
         self.robustness = robustness
         self.network = ResidualInference(model)
         self.correct_fused = bool(model.config.get("correct_fused", True))

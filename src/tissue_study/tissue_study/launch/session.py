@@ -60,9 +60,10 @@ SERVED = ("sim", "estimator", "planner")
 """The roles a session keeps running."""
 
 
-def session_key(params: Params) -> str:
+def session_key(params: Params, commands: dict[str, str] | None = None) -> str:
     """What must be equal for two conditions to share a session: every node's parameters but
-    the run-time ones (and the runner's, which is started per condition)."""
+    the run-time ones (and the runner's, which is started per condition), and the outside
+    nodes' ``commands`` (role -> command) that play some of them."""
     fixed = consistent(params, Path("."))  # the runner's shared values into the others' blocks
     fixed.pop(RUNNER, None)
     for node, names in {**RUNTIME_PARAMETERS,
@@ -70,7 +71,7 @@ def session_key(params: Params) -> str:
         block = node_params(fixed, node)
         for name in names:
             block.pop(name, None)
-    return yaml.safe_dump(fixed, sort_keys=True)
+    return yaml.safe_dump(fixed, sort_keys=True) + repr(sorted((commands or {}).items()))
 
 
 def runner_settings(params: Params) -> list[str]:
@@ -111,7 +112,7 @@ class Session:
         logs go to ``folder``); ``commands``: role -> an outside node's command that plays it
         instead of the built-in node (``outside``; OutsideNodeError if it does not start)."""
         self.commands = dict(commands or {})
-        self.key = session_key(params) + repr(sorted(self.commands.items()))
+        self.key = session_key(params, self.commands)
         self.folder = folder
         self.failure: str | None = None
         """Why the last run failed, where the session knows (a node that died)."""
@@ -146,8 +147,7 @@ class Session:
     def serves(self, params: Params, commands: dict[str, str] | None = None) -> bool:
         """Whether a condition with ``params`` (and outside ``commands``) can run here (and
         every node is still up)."""
-        key = session_key(params) + repr(sorted((commands or {}).items()))
-        return key == self.key and all(
+        return session_key(params, commands) == self.key and all(
             proc.poll() is None for proc in self._procs.values())
 
     def run(self, params: Params, output: Path, runner_output: int | None = None,

@@ -45,3 +45,12 @@ def step_accuracy(cond: LoadedCondition) -> list[StepAccuracy]:
         out.append(StepAccuracy(k, len(errors[k]), float(np.mean(errors[k])), len(counts),
                                 calibration))
     return out
+
+
+def pooled_calibration(steps: list[StepAccuracy]) -> float | None:
+    """Share inside the 95% ellipse over every observation of ``steps`` with a covariance
+    (weighted by the estimates that carry one); None without any."""
+    weighted = [(a.calibration, a.with_covariance) for a in steps
+                if a.calibration is not None and a.with_covariance]
+    total = sum(n for _, n in weighted)
+    return sum(c * n for c, n in weighted) / total if total else None

@@ -16,6 +16,7 @@ from tissue_record.layout import FRAMES_KEY
 
 from ..study import FRAME_COUNTS, Condition, frame_conditions, same_budget_oracle
 from . import fmt, stats
+from .accuracy import pooled_calibration
 from .effects import t_test_of
 from .load import LoadedCondition
 from .schema import ConditionSummary, FramesRow, ScenarioSummary, StepAccuracy
@@ -60,13 +61,10 @@ def frame_rows(conds: dict[str, LoadedCondition], per: dict[str, ConditionSummar
             one = conds.get(base.name)
             test = (t_test_of(f"{c.name} vs {base.name}", stats.PAIRED, cond, one)
                     if one is not None and c != base else None)
-            calibrations = [(a.calibration, a.with_covariance) for a in accuracy.get(c.name, [])
-                            if a.calibration is not None and a.with_covariance]
-            total = sum(n for _, n in calibrations)
             rows.append(FramesRow(
                 c.name, c.steps, frames_of(cond), per[c.name].n, per[c.name].recovery,
                 per[c.name].rmse, first_frame_rmse(cond),
-                sum(v * n for v, n in calibrations) / total if total else None, test,
+                pooled_calibration(accuracy.get(c.name, [])), test,
                 None if one is None or c == base else _same_episodes(one, cond, conds, c)))
     return rows
 

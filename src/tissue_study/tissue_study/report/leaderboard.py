@@ -17,8 +17,9 @@ from scipy import stats as scipy_stats
 
 from tissue_estimator.registry import METHODS, is_builtin
 
-from ..study import DEFAULT_CANDIDATES, REFERENCE_METHOD, Condition, main_condition
+from ..study import REFERENCE_METHOD, Condition, main_condition
 from . import fmt, stats
+from .accuracy import pooled_calibration
 from .effects import t_test_of
 from .latency import stage_samples
 from .load import LoadedCondition
@@ -57,9 +58,8 @@ def kind_of(condition: Condition) -> str:
 def _is_row(condition: Condition | None) -> bool:
     if condition is None:
         return False
-    plain = replace(condition, planner=None)
-    return plain == main_condition(condition.method, condition.steps) and (
-        condition.num_candidates == DEFAULT_CANDIDATES)
+    # the paper's setting: the main condition (its candidates too), maybe an outside planner
+    return replace(condition, planner=None) == main_condition(condition.method, condition.steps)
 
 
 def recovery_ci(cond: LoadedCondition, oracle: LoadedCondition) -> list[float] | None:
@@ -79,14 +79,6 @@ def recovery_ci(cond: LoadedCondition, oracle: LoadedCondition) -> list[float] |
                                    random_state=np.random.default_rng(BOOTSTRAP_SEED))
     low, high = (float(v) for v in result.confidence_interval)
     return [low, high] if np.isfinite([low, high]).all() else None
-
-
-def _calibration(steps: list[StepAccuracy]) -> float | None:
-    """Share inside the 95% ellipse over every observation with a covariance."""
-    weighted = [(a.calibration, a.with_covariance) for a in steps
-                if a.calibration is not None and a.with_covariance]
-    total = sum(n for _, n in weighted)
-    return sum(c * n for c, n in weighted) / total if total else None
 
 
 def _estimate_ms(cond: LoadedCondition) -> float | None:
@@ -122,7 +114,7 @@ def leaderboard(conds: dict[str, LoadedCondition], per: dict[str, ConditionSumma
                 summary.recovery,
                 recovery_ci(cond, oracle) if oracle is not None and name != oracle.name
                 else None,
-                summary.rmse, _calibration(accuracy.get(name, [])), _estimate_ms(cond),
+                summary.rmse, pooled_calibration(accuracy.get(name, [])), _estimate_ms(cond),
                 bag.missed_grasps if bag else None, bag.pulls if bag else None, best, tests))
     return rows
 
