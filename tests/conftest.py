@@ -85,6 +85,10 @@ def start_node(tmp_path: Path) -> Iterator[Callable[..., NodeProcess]]:
         node.stop()
 
 
+RESEND_AFTER = 3.0
+"""Seconds the test client waits for a parameter service's reply before asking again."""
+
+
 class Client:
     """An rclpy node inside the test process, with helpers to spin until something happens."""
 
@@ -124,19 +128,35 @@ class Client:
         from rclpy.parameter import Parameter
 
         cli = self._parameter_client(SetParameters, f"{node}/set_parameters", timeout)
-        future = cli.call_async(SetParameters.Request(
-            parameters=[Parameter(name, value=value).to_parameter_msg()]))
-        self.spin_until(future.done, timeout, f"{node}/set_parameters")
-        return future.result().results[0]
+        request = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
+        return self._idempotent_call(cli, request, timeout, f"{node}/set_parameters").results[0]
 
     def get_parameter(self, node: str, name: str, timeout: float = 20.0):
         """One parameter of ``node`` as a ParameterValue message."""
         from rcl_interfaces.srv import GetParameters
 
         cli = self._parameter_client(GetParameters, f"{node}/get_parameters", timeout)
-        future = cli.call_async(GetParameters.Request(names=[name]))
-        self.spin_until(future.done, timeout, f"{node}/get_parameters")
-        return future.result().values[0]
+        request = GetParameters.Request(names=[name])
+        return self._idempotent_call(cli, request, timeout, f"{node}/get_parameters").values[0]
+
+    def _idempotent_call(self, cli, request, timeout: float, what: str):
+        """The reply to ``request``, sent again every RESEND_AFTER seconds until one comes.
+
+        Fast DDS drops a reply when the server has not yet matched the client's reply reader
+        (it waits 100 ms; a loaded machine's discovery can take longer), though
+        ``service_is_ready`` already holds: the future then never completes. Only for requests
+        that may be repeated (getting and setting a parameter to the same value)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            future = cli.call_async(request)
+            wait = min(RESEND_AFTER, max(deadline - time.monotonic(), 0.0))
+            try:
+                self.spin_until(future.done, wait, what)
+                return future.result()
+            except AssertionError:
+                cli.remove_pending_request(future)
+                if time.monotonic() >= deadline:
+                    raise AssertionError(f"timed out after {timeout:.0f}s waiting for {what}")
 
     def _parameter_client(self, srv_type, service: str, timeout: float):
         clients = self.__dict__.setdefault("_clients", {})

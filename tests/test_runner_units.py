@@ -101,3 +101,68 @@ def test_graph_params_agree_across_nodes(tmp_path: Path):
     assert merged["tissue_estimator"]["ros__parameters"]["noise_std"] == sim["noise_std"]
     assert merged["tissue_runner"]["ros__parameters"]["output"] == str(tmp_path)
     assert params["tissue_sim"]["ros__parameters"].get("pulls_per_episode") is None  # input untouched
+
+
+def test_remote_parameters_ask_again_when_a_reply_is_lost():
+    """A reply Fast DDS dropped (the server had not matched the reply reader yet) leaves a
+    future that never completes; the runner asks again within its timeout instead of failing."""
+    from rcl_interfaces.msg import SetParametersResult
+    from rcl_interfaces.srv import SetParameters
+
+    from tissue_runner import remote_params
+    from tissue_runner.remote_params import RemoteParameters
+
+    class Future:
+        def __init__(self, answered: bool) -> None:
+            self.answered = answered
+
+        def done(self) -> bool:
+            return self.answered
+
+        def result(self):
+            return SetParameters.Response(results=[SetParametersResult(successful=True)])
+
+    class LossyClient:
+        def __init__(self, lost: int) -> None:
+            self.lost, self.sent, self.abandoned = lost, 0, 0
+
+        def service_is_ready(self) -> bool:
+            return True
+
+        def call_async(self, request) -> Future:
+            self.sent += 1
+            return Future(answered=self.sent > self.lost)
+
+        def remove_pending_request(self, future) -> None:
+            self.abandoned += 1
+
+    class Node:
+        def __init__(self, client: LossyClient) -> None:
+            self.client = client
+
+        def get_namespace(self) -> str:
+            return "/"
+
+        def get_node_names_and_namespaces(self):
+            return [("tissue_sim", "/")]
+
+        def create_client(self, srv_type, name):
+            return self.client
+
+    def spin_until(done, timeout: float) -> bool:
+        return done()  # no time passes: a lost reply stays lost
+
+    original = remote_params.RESEND_AFTER
+    remote_params.RESEND_AFTER = 0.0
+    try:
+        lossy = LossyClient(lost=2)
+        remote = RemoteParameters(Node(lossy), spin_until, timeout=0.2)
+        assert remote.set("tissue_sim", "seed", 3) is None
+        assert (lossy.sent, lossy.abandoned) == (3, 2)
+        # A service that never answers still fails, with the reason, once the timeout passes.
+        silent = LossyClient(lost=10**9)
+        remote = RemoteParameters(Node(silent), spin_until, timeout=0.05)
+        assert "did not answer on its parameter service" in remote.set("tissue_sim", "seed", 3)
+        assert silent.sent >= 2 and silent.abandoned == silent.sent
+    finally:
+        remote_params.RESEND_AFTER = original

@@ -5,6 +5,7 @@ the caller's namespace, so a runner under ``/left_arm`` asks ``/left_arm/tissue_
 """
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -16,6 +17,9 @@ from rclpy.parameter import Parameter
 
 SpinUntil = Callable[[Callable[[], bool], float], bool]
 """Spin the caller's executor until the condition holds (True) or the timeout passes (False)."""
+
+RESEND_AFTER = 1.5
+"""Seconds to wait for a parameter service's reply before sending the request again."""
 
 _VALUE_FIELD = {ParameterType.PARAMETER_BOOL: "bool_value",
                 ParameterType.PARAMETER_INTEGER: "integer_value",
@@ -51,11 +55,18 @@ class RemoteParameters:
             client = self._clients[name] = self._node.create_client(srv_type, name)
         if not self._spin_until(client.service_is_ready, self.timeout):
             return None
-        future = client.call_async(request)
-        if not self._spin_until(future.done, self.timeout):
+        # Sent again while no reply comes: Fast DDS drops a reply when the server has not yet
+        # matched this client's reply reader (it waits 100 ms), though the service is ready.
+        # Getting or setting a parameter to one value may be repeated.
+        deadline = time.monotonic() + self.timeout
+        while True:
+            future = client.call_async(request)
+            wait = min(RESEND_AFTER, max(deadline - time.monotonic(), 0.0))
+            if self._spin_until(future.done, wait):
+                return future.result()
             client.remove_pending_request(future)
-            return None
-        return future.result()
+            if time.monotonic() >= deadline:
+                return None
 
     def get(self, node_name: str, name: str) -> bool | int | float | str | None:
         """The parameter's value, or None if the node does not answer or lacks it."""
