@@ -49,7 +49,7 @@ import tissue_contract  # noqa: F401  (pins the kernels before numpy loads)
 from tissue_contract import kernels
 from tissue_estimator.registry import make_estimator
 from tissue_model.scenarios import get_scenario
-from tissue_planner.planner import Planner, PlannerConfig
+from tissue_planner.planner import Planner, PlannerConfig, paper_budget
 from tissue_study.experiment.host import machine
 from tissue_study.launch.inprocess import run_inprocess
 
@@ -57,8 +57,9 @@ from tissue_study.launch.inprocess import run_inprocess
 RESULTS = Path(__file__).resolve().parent / "results"
 BUDGETS = ["200x16x16", "200x32x32", "500x16x16", "500x32x32", "1000x16x16", "1000x32x32",
            "1000x64x64", "2000x64x64"]
-"""candidates x samples x top_k; 200x16x16 is the default."""
-TIMED = ["200x16x16", "500x32x32", "1000x64x64", "2000x64x64"]
+"""candidates x samples x top_k; 200x16x16 is the paper's, 1000x32x32 the planner's default
+(chosen from this bench's curve)."""
+TIMED = ["200x16x16", "500x32x32", "1000x32x32", "1000x64x64", "2000x64x64"]
 
 
 def config_of(budget: str, fast: bool) -> PlannerConfig:
@@ -70,7 +71,8 @@ def config_of(budget: str, fast: bool) -> PlannerConfig:
 def timing(scenario: str, episodes: int, budgets: list[str]) -> dict:
     sc = get_scenario(scenario)
     # bench_plan_speed's states: the first- and second-step gaussian estimates
-    inputs = plan_speed_states(scenario, episodes, Planner(sc.target, PlannerConfig(fast_scoring=True)))
+    inputs = plan_speed_states(scenario, episodes,
+                               Planner(sc.target, paper_budget(PlannerConfig(fast_scoring=True))))
     out = {}
     for budget in budgets:
         planners = {"reference": Planner(sc.target, config_of(budget, False)),

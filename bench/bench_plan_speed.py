@@ -3,11 +3,12 @@
     .venv/bin/python bench/bench_plan_speed.py                      # -> bench/results/plan_speed.json
     .venv/bin/python bench/bench_plan_speed.py --compare OLD.json   # also: same plans as OLD?
 
-``Planner.plan(mesh, covariance, modes)`` with the default ``PlannerConfig`` (200 candidates,
-``expected`` over 16 coherent samples of 8 posterior modes, ``refine``, ``grasp_nearest``) on
-the first-step ``gaussian`` estimates (covariance and 8 modes) of episodes 0..N-1 of both
-scenarios, and on the second-step estimate after the chosen pull (so the states include
-pulled sheets). BLAS limited to one thread; wall clock (``perf_counter``) and this thread's CPU
+``Planner.plan(mesh, covariance, modes)`` with the default ``PlannerConfig`` (1,000 candidates,
+``expected`` over 32 coherent samples of 8 posterior modes for the top 32, ``refine``,
+``grasp_nearest``; ``--paper-budget``: 200 x 16 x 16, as before issue 24) on the first-step
+``gaussian`` estimates (covariance and 8 modes) of episodes 0..N-1 of both scenarios, and on
+the second-step estimate after the paper-budget planner's pull (so the states include pulled
+sheets, the same states at every budget). BLAS limited to one thread; wall clock (``perf_counter``) and this thread's CPU
 time (``thread_time``), after one warm-up call; every estimate is planned ``--repeats`` times,
 round robin, so load from other jobs falls on all alike, and each state's least CPU time over
 the repeats is reported too (``cpu_least_of_repeats``: on a shared machine the least disturbed
@@ -35,7 +36,7 @@ from tissue_estimator.registry import make_estimator
 from tissue_model.observation import observe
 from tissue_model.physics import pull
 from tissue_model.scenarios import get_scenario, make_episode, observation_rng
-from tissue_planner.planner import Plan, Planner, PlannerConfig
+from tissue_planner.planner import Plan, Planner, PlannerConfig, paper_budget
 
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -76,16 +77,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--out", type=Path, default=RESULTS / "plan_speed.json")
     ap.add_argument("--compare", type=Path, help="a previous run's JSON: are the plans the same?")
+    ap.add_argument("--paper-budget", action="store_true",
+                    help="plan with the paper's 200 x 16 x 16 (the default before issue 24)")
     args = ap.parse_args(argv)
+    config = paper_budget() if args.paper_budget else PlannerConfig()
     result: dict = {"machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
                                 "python": sys.version.split()[0], "numpy": np.__version__,
                                 "load_average_start": list(os.getloadavg())},
-                    "episodes": args.episodes, "repeats": args.repeats, "config": "default",
+                    "episodes": args.episodes, "repeats": args.repeats,
+                    "config": "paper_budget" if args.paper_budget else "default",
+                    "budget": f"{config.num_candidates}x{config.num_samples}x{config.top_k}",
                     "timing": {}, "plans": {}}
     with threadpool_limits(1):
         for scenario in ("paper", "beyond_edge"):
-            planner = Planner(get_scenario(scenario).target, PlannerConfig())
-            inputs = _inputs(scenario, args.episodes, planner)
+            planner = Planner(get_scenario(scenario).target, config)
+            inputs = _inputs(scenario, args.episodes,
+                             Planner(get_scenario(scenario).target, paper_budget()))
             planner.plan(*inputs[0])  # warm-up
             wall, cpu, plans = [], [], []
             for _ in range(args.repeats):

@@ -13,7 +13,7 @@ import yaml
 
 from tissue_estimator.registry import make_estimator
 from tissue_estimator.fusion import BeliefFilter
-from tissue_planner.planner import Planner, PlannerConfig
+from tissue_planner.planner import Planner, paper_budget
 from tissue_study.launch.inprocess import run_inprocess
 from tissue_record.metrics import load_metrics
 from tissue_record.params_file import SIM, node_params, write_params
@@ -103,6 +103,6 @@ def test_the_faulty_graph_equals_the_faulty_in_process_loop(faulty_run):
     local = run_inprocess("paper", seed=SEED, episodes=EPISODES, steps=STEPS,
                           estimator=make_estimator("gaussian", "paper"),
                           planner=Planner(get_scenario("paper").target,
-                                          PlannerConfig(num_candidates=200, seed=0)),
+                                          paper_budget()),
                           faults=FAULTS)
     assert [r.exposures for r in local] == [r.exposures for r in records]

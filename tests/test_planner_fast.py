@@ -32,7 +32,7 @@ from tissue_model.observation import observe
 from tissue_model.physics import NOMINAL_RELAXATION, LinearPulls, patch_responses, pull
 from tissue_model.scenarios import SCENARIOS, get_scenario, make_episode, observation_rng
 from tissue_planner import fast, fast_pulls
-from tissue_planner.planner import Plan, Planner, PlannerConfig, warm_up_kernels
+from tissue_planner.planner import Plan, Planner, PlannerConfig, paper_budget, warm_up_kernels
 from tissue_planner.uncertainty import NEAREST_WINDOW, window_indices
 
 from fixtures.adversarial_states import adversarial_states
@@ -42,15 +42,16 @@ pytestmark = pytest.mark.skipif(not fast.AVAILABLE, reason="numba is not install
 FIXTURE = Path(__file__).resolve().parent / "fixtures" / "planner_fast_reference.npz"
 EPISODES = 200
 """Per scenario; two states each (first- and second-step estimates): 800 states."""
-REFERENCE_SCORING = PlannerConfig(fast_scoring=False)
-"""The default planner with the numpy reference scoring."""
-BUDGETS = {"default": REFERENCE_SCORING,
-           "500x32x32": dataclasses.replace(REFERENCE_SCORING, num_candidates=500, num_samples=32,
-                                            top_k=32),
+REFERENCE_SCORING = paper_budget(PlannerConfig(fast_scoring=False))
+"""The paper's budget (200 x 16 x 16) with the numpy reference scoring."""
+BUDGETS = {"200x16x16": REFERENCE_SCORING,
+           "1000x32x32": PlannerConfig(fast_scoring=False),
            "1000x64x64": dataclasses.replace(REFERENCE_SCORING, num_candidates=1000,
                                              num_samples=64, top_k=64)}
 """The three budgets (candidates x samples x top_k) the fast plans are checked at, as the
-reference scores them."""
+reference scores them: the paper's, the planner's default, and twice its samples."""
+PAPER_KEY = "200x16x16"
+"""The fixture's plans at the paper's budget: the second-step states follow them."""
 LIVE_EVERY = 40
 """Every LIVE_EVERY-th state is re-planned by the reference here (20 of 800 per budget)."""
 
@@ -128,8 +129,8 @@ def _choice(plan: Plan) -> list[float]:
 
 def benchmark_states(first_step_plans: np.ndarray | None = None) -> tuple[list, str]:
     """The 800 states: first- and second-step ``gaussian`` estimates (8 modes) of episodes
-    0..199 of both scenarios, the second after the default planner's pull (from
-    ``first_step_plans`` when given: the fixture's default plans of the 800 states, so no plan
+    0..199 of both scenarios, the second after the paper-budget planner's pull (from
+    ``first_step_plans`` when given: the fixture's paper-budget plans of the 800 states, so no plan
     is needed here), as bench/bench_plan_speed.py; and a digest of them."""
     out, digest, j = [], hashlib.blake2b(digest_size=16), 0
     for scenario in ("paper", "beyond_edge"):
@@ -169,7 +170,7 @@ def reference():
     if not FIXTURE.exists():
         pytest.fail(f"{FIXTURE} is missing: .venv/bin/python tests/test_planner_fast.py --write")
     saved = np.load(FIXTURE)
-    states, digest = benchmark_states(saved["default"])
+    states, digest = benchmark_states(saved[PAPER_KEY])
     if digest != str(saved["digest"]):
         # The estimates differ from the fixture's: the kernels are not the pinned ones here
         # (tissue_contract.kernels), so the saved plans are not this machine's.

@@ -105,14 +105,14 @@ def test_bag_opens_and_matches_metrics(graph_run):
 
 def test_graph_equals_in_process_loop(graph_run):
     from tissue_estimator.registry import make_estimator
-    from tissue_planner.planner import Planner, PlannerConfig
+    from tissue_planner.planner import Planner, paper_budget
     from tissue_study.launch.inprocess import run_inprocess
 
     _, records = load_metrics(graph_run / "metrics.json")
     scenario = get_scenario("paper")
     local = run_inprocess("paper", seed=5, episodes=EPISODES, steps=STEPS,
                           estimator=make_estimator("gaussian", "paper"),
-                          planner=Planner(scenario.target, PlannerConfig(num_candidates=200, seed=0)))
+                          planner=Planner(scenario.target, paper_budget()))
     assert [r.exposures for r in local] == [r.exposures for r in records]
 
 

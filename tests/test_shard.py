@@ -271,7 +271,7 @@ def test_the_merged_shards_equal_the_unsharded_run(runs):
         f"{SCENARIO}/naive_1step": f"{SCENARIO}/naive_2step"}
     assert len(merged["settings"]["merged_from"]) == 2
     assert set(merged["scenarios"][SCENARIO]["conditions"]) == set(RUN_NAMES)
-    timing = {"run", "settings", "latency"}  # the folder's name, the clock, receive times
+    timing = {"run", "settings", "latency", "planning_latency"}  # the folder's name, the clock, receive times
     assert set(merged) == set(whole) and {"scenarios", "targets"} < set(whole) - timing
     for key in set(whole) - timing:
         assert untimed(merged)[key] == untimed(whole)[key], key

@@ -11,6 +11,7 @@ from conftest import REPO
 
 from tissue_estimator.registry import METHODS
 from tissue_model.scenarios import SCENARIOS
+from tissue_planner.planner import PlannerConfig
 from tissue_record import layout, params_file
 from tissue_study import configure, study
 from tissue_study.study import Condition
@@ -98,7 +99,10 @@ def test_a_conditions_fuse_and_objective_go_into_the_estimator_and_planner_block
     assert params_file.node_value(on, params_file.ESTIMATOR, configure.FUSE_PARAMETER) is True
     mean = configure.condition_params(base, "paper", 0, 3, Condition("naive", 1, objective="mean"))
     assert params_file.node_value(mean, params_file.PLANNER, configure.OBJECTIVE_PARAMETER) == "mean"
-    assert params_file.node_value(mean, params_file.PLANNER, "num_samples") is None  # the node's
+    # The paper's search, set explicitly: the planner node's own default is the larger one.
+    assert [params_file.node_value(mean, params_file.PLANNER, n) for n in ("num_candidates", "num_samples",
+                                                                "top_k")] == [200, 16, 16]
+    assert PlannerConfig().num_samples != study.STUDY_SAMPLES
     larger = configure.condition_params(base, "paper", 0, 3, Condition("gaussian", 2, 1000, samples=32))
     assert [params_file.node_value(larger, params_file.PLANNER, n) for n in ("num_candidates", "num_samples",
                                                                   "top_k")] == [1000, 32, 32]

@@ -3,7 +3,7 @@ objectives are described in ``tissue_planner.planner``'s docstring, the objectiv
 ``tissue_planner.objectives``. No rclpy here."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -21,11 +21,24 @@ OBJECTIVES = tuple(REGISTRY)
 can name is the live registry with the plugins (``objectives.objective_names``)."""
 
 
+PAPER_CANDIDATES = 200
+"""The paper's candidate pulls per plan (its oracle's too): the study's main conditions."""
+PAPER_SAMPLES = 16
+"""``num_samples`` and ``top_k`` of the study's main conditions (the planner's default before
+the faster scoring made a larger search affordable)."""
+DEFAULT_CANDIDATES, DEFAULT_SAMPLES = 1000, 32
+"""The planner's default search: 1,000 candidates, the 32 best on the mean scored on 32
+posterior samples. The knee of recovery against plan time of the study's best estimator, in
+the 15 / 25 ms p50 / p99 latency budget (BENCHMARKS.md, "Planning budgets"); the paper's 200 x
+16 x 16 gives 4 points less recovery in ``beyond_edge`` at one step."""
+
+
 @dataclass(frozen=True)
 class PlannerConfig:
-    """How the planner samples and predicts; see the module docstring for the proposals."""
+    """How the planner samples and predicts; see the module docstring for the proposals.
+    ``paper_budget`` gives the paper's search size (the study's main conditions)."""
 
-    num_candidates: int = 200
+    num_candidates: int = DEFAULT_CANDIDATES
     seed: int = 0
     proposal: str = "target_weighted"
     min_displacement: float = 0.05
@@ -45,12 +58,12 @@ class PlannerConfig:
     (``Plan.note`` says so)."""
     max_miss_probability: float = 1.0
     """Candidates whose grasp misses the sheet with a higher probability are not chosen (1: off)."""
-    top_k: int = 16
+    top_k: int = DEFAULT_SAMPLES
     """expected, with modes: the candidates best on the mean that are scored on samples."""
     grasp_nearest: bool = True
     """expected, with modes: in each sample the pull holds the sample's vertex nearest the grasp
     point, as the simulator's gripper does (else the grasp vertex itself)."""
-    num_samples: int = 16
+    num_samples: int = DEFAULT_SAMPLES
     """expected, with modes: coherent samples each of the top_k candidates is predicted on."""
     refine: bool = True
     """expected, with modes: also score 6 displacements around the chosen pull's (turned,
@@ -97,6 +110,13 @@ class PlannerConfig:
         if self.fast_scoring and not fast.AVAILABLE:
             raise ValueError("fast_scoring needs numba (pinned in requirements.txt), which is "
                              "not installed")
+
+
+def paper_budget(config: PlannerConfig | None = None) -> PlannerConfig:
+    """``config`` (default: the defaults) with the paper's search size: PAPER_CANDIDATES
+    candidates, PAPER_SAMPLES samples and top_k."""
+    return replace(config or PlannerConfig(), num_candidates=PAPER_CANDIDATES,
+                   num_samples=PAPER_SAMPLES, top_k=PAPER_SAMPLES)
 
 
 @dataclass(frozen=True)

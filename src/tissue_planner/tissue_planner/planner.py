@@ -23,8 +23,8 @@ improvement, with ``uniform`` it does (BENCHMARKS.md).
 Both draw the displacement length uniform in [min_displacement, max_displacement] and its
 direction uniform on the circle.
 
-Uncertainty (``plan(mesh, covariance, modes)``; ``uncertainty`` has the risk terms). The 200
-candidates are drawn and predicted on the mean as always; then
+Uncertainty (``plan(mesh, covariance, modes)``; ``uncertainty`` has the risk terms). The
+``num_candidates`` candidates are drawn and predicted on the mean as always; then
 
 - the miss probability of a grasp vertex: the share of samples of its neighbourhood (coherent
   samples from the modes plus what they leave of the vertex's covariance, or a rigid shift by
@@ -63,8 +63,8 @@ plans, bit for bit, from compiled kernels (``tissue_planner.fast``, numba): each
 state's exposure is computed from its parts (a relaxed base plus a displacement times a patch
 response) without the state being made, relaxation and the nearest-vertex search are compiled
 too, and the samples' bases are made one grasp vertex at a time while in cache. About 4x less
-CPU at 1,000 candidates x 64 samples x top 64, 2x at the default budget (BENCHMARKS.md, "Planning
-budgets"); tests/test_planner_fast.py checks the plans against the reference on 800 states at
+CPU at 1,000 candidates x 64 samples x top 64, 2x at the paper's 200 x 16 x 16 (BENCHMARKS.md,
+"Planning budgets"); tests/test_planner_fast.py checks the plans against the reference on 800 states at
 three budgets. Inputs that are not finite take the numpy path.
 """
 from __future__ import annotations
@@ -81,12 +81,12 @@ from tissue_model.exposure import exposure_batch_planar
 from tissue_model.physics import LinearPulls
 
 from . import fast, fast_pulls
-from .config import OBJECTIVES, PROPOSALS, Plan, PlannerConfig
+from .config import OBJECTIVES, PROPOSALS, Plan, PlannerConfig, paper_budget
 from .objectives import Scoring, get_objective
 from .uncertainty import sample_meshes
 
 __all__ = ["NOOP_VERTEX", "OBJECTIVES", "PROPOSALS", "Plan", "Planner", "PlannerConfig",
-           "warm_up_kernels"]
+           "paper_budget", "warm_up_kernels"]
 
 NOOP_VERTEX = vertex_index(ROWS // 2, COLS // 2)
 """The grasp vertex of a no-op pull: the sheet's centre, whose estimate lies well inside the

@@ -11,11 +11,15 @@ from dataclasses import dataclass, replace
 
 from tissue_estimator.registry import METHODS, builtin_methods, fusing_methods
 from tissue_model.scenarios import SCENARIOS
+from tissue_planner.config import (DEFAULT_CANDIDATES as PLANNER_CANDIDATES,
+                                   DEFAULT_SAMPLES as PLANNER_SAMPLES, PAPER_CANDIDATES,
+                                   PAPER_SAMPLES)
 from tissue_planner.planner import PlannerConfig
 
 
-DEFAULT_CANDIDATES = 200
-"""The paper's planning budget: candidate pulls per step in the main conditions."""
+DEFAULT_CANDIDATES = PAPER_CANDIDATES
+"""The paper's planning budget: candidate pulls per step in the main conditions (set
+explicitly: the planner node's own default is the larger search, SEARCH_CANDIDATES)."""
 BUDGETS = (500, 1000, 2000)
 """The oracle analysis' larger budgets (single step), beside DEFAULT_CANDIDATES."""
 STEP_COUNTS = (1, 2)
@@ -46,8 +50,10 @@ OBJECTIVE_STEPS = STEP_COUNTS
 """The step counts at which the objective conditions run."""
 DEFAULT_OBJECTIVE = PlannerConfig().objective
 """The planner node's default objective, which every condition that sets none plans with."""
-DEFAULT_SAMPLES, DEFAULT_TOP_K = PlannerConfig().num_samples, PlannerConfig().top_k
-"""The planner node's defaults, which every condition that sets no ``samples`` plans with."""
+STUDY_SAMPLES = PAPER_SAMPLES
+"""``num_samples`` and ``top_k`` of every condition that sets no ``samples`` (the main ones),
+set explicitly: the paper-setting search, against which the planner node's default search
+(SEARCH_SAMPLES) is compared."""
 FAULTY = "faulty"
 """``Condition.sensor`` of the corrupted-observation conditions (None: a clean sensor)."""
 SENSOR_FAULTS: dict[str, dict[str, float]] = {
@@ -66,10 +72,11 @@ FRAME_EPISODES = 30
 through the estimator, the runner and the bag (about 7 ms of CPU), so 16 frames per
 observation cost about 6x a one-frame condition's time per episode (BENCHMARKS.md, "Frames per
 observation"); 30 keep the main job within its 4 minutes on the 2-core machine (50: 250 s)."""
-SEARCH_CANDIDATES, SEARCH_SAMPLES = 1000, 32
-"""A larger planning budget BEST_METHOD also runs with: 1,000 candidates, each of the 32 best
-on the mean scored on 32 posterior samples (``Condition.samples``), the knee of recovery against
-plan time in process (BENCHMARKS.md, "Planning budgets"), against the planner's default."""
+SEARCH_CANDIDATES, SEARCH_SAMPLES = PLANNER_CANDIDATES, PLANNER_SAMPLES
+"""The planner node's default search, which BEST_METHOD also runs with: 1,000 candidates, each
+of the 32 best on the mean scored on 32 posterior samples (``Condition.samples``), the knee of
+recovery against plan time in process (BENCHMARKS.md, "Planning budgets"), against the paper's
+search of the main conditions."""
 
 _ROLE_ORDER = (REFERENCE_METHOD, PAPER_METHOD, "pca_map", "naive")
 
@@ -113,7 +120,7 @@ class Condition:
     the condition sets it (None: the node's default)."""
     samples: int | None = None
     """The planner's ``num_samples`` and ``top_k`` (posterior samples, and the candidates
-    scored on them), where the condition sets them (None: the node's defaults)."""
+    scored on them), where the condition sets other than STUDY_SAMPLES (None: STUDY_SAMPLES)."""
     planner: str | None = None
     """An outside planner node's name (``tissue-experiment --planner-name``) that plans
     instead of the built-in planner (None: the built-in)."""
@@ -183,8 +190,8 @@ def fault_conditions() -> list[tuple[Condition, Condition]]:
 
 
 def search_conditions() -> list[tuple[Condition, Condition]]:
-    """(default, larger) pairs of BEST_METHOD per step count: its main condition against the
-    same with SEARCH_CANDIDATES candidates and SEARCH_SAMPLES samples."""
+    """(paper's, larger) pairs of BEST_METHOD per step count: its main condition against the
+    same with SEARCH_CANDIDATES candidates and SEARCH_SAMPLES samples (the planner's default)."""
     return [(main_condition(BEST_METHOD, s),
              Condition(BEST_METHOD, s, SEARCH_CANDIDATES, samples=SEARCH_SAMPLES))
             for s in STEP_COUNTS]

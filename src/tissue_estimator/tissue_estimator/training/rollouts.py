@@ -18,7 +18,7 @@ from tissue_model.grasp import GRASP_TOLERANCE, PullOutcome, pull_outcome
 from tissue_model.observation import NOISE_STD, NUM_OBSERVED, observe
 from tissue_model.physics import nearest_vertex, pull
 from tissue_model.scenarios import Scenario, sample_states
-from tissue_planner.planner import Planner, PlannerConfig
+from tissue_planner.planner import Planner, PlannerConfig, paper_budget
 
 MeshEstimator = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """(indices (M,), points (M, 2)) -> estimated (ROWS, COLS, 2) mesh the planner plans on."""
@@ -43,9 +43,11 @@ def rollouts(scenario: Scenario, rng: np.random.Generator, count: int, estimate:
              planner_config: PlannerConfig | None = None,
              grasp_tolerance: float = GRASP_TOLERANCE) -> Rollouts:
     """``count`` random initial states and what ``steps`` planner pulls on ``estimate`` make of
-    them. Observations are drawn from ``rng`` (so they differ from any episode's)."""
+    them. Observations are drawn from ``rng`` (so they differ from any episode's). The planner
+    searches the paper's budget unless ``planner_config`` says otherwise (the shipped models
+    were trained on such rollouts)."""
     drawn = sample_states(scenario, rng, count)
-    planner = Planner(scenario.target, planner_config or PlannerConfig())
+    planner = Planner(scenario.target, planner_config or paper_budget())
     states = [drawn.states.copy()]
     grasps, points, disps, missed = [], [], [], []
     seen: list[list[Observation]] = []

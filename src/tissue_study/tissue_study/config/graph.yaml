@@ -12,7 +12,11 @@ tissue_estimator:
     scenario: paper
 tissue_planner:
   ros__parameters:
+    # The paper's search (the study's main conditions); the node's own default is larger
+    # (1000 x 32 x 32, docs/interfaces.md).
     num_candidates: 200
+    num_samples: 16
+    top_k: 16
     seed: 0
 tissue_runner:
   ros__parameters:

@@ -39,7 +39,7 @@ from tissue_runner.serve_protocol import parse_reply
 
 from ..configure import consistent
 from ..outside import NODE_PARAMETER, OutsideNodeError, describe, outside_command
-from ..study import DEFAULT_OBJECTIVE, DEFAULT_SAMPLES, DEFAULT_TOP_K
+from ..study import DEFAULT_OBJECTIVE
 from .processes import node_command, served_runner_command, stop_process, stop_processes
 
 
@@ -48,8 +48,8 @@ FAULT_PARAMETERS = ("outlier_share", "swap_share", "blind_probability")
 
 RUNTIME_PARAMETERS: dict[str, dict[str, Any]] = {
     ESTIMATOR: {"method": None, "fuse_pulls": DEFAULT_FUSE_PULLS, "robust": DEFAULT_ROBUST},
-    PLANNER: {"num_candidates": None, "objective": DEFAULT_OBJECTIVE,
-              "num_samples": DEFAULT_SAMPLES, "top_k": DEFAULT_TOP_K},
+    PLANNER: {"num_candidates": None, "objective": DEFAULT_OBJECTIVE, "num_samples": None,
+              "top_k": None},
     SIM: dict.fromkeys(FAULT_PARAMETERS, 0.0),
 }
 """Node -> the parameters a running node takes -> its default where a condition's params do

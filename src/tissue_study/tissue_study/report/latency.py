@@ -74,17 +74,33 @@ def stage_samples(records: Iterable[EpisodeRecord], received: Received) -> dict[
     return samples
 
 
+PLANNING_STAGE = STAGES[2]
+"""The planner node's stage, which ``BudgetLatency`` splits by the planning budget."""
+
+
+@dataclass(frozen=True)
+class BudgetLatency:
+    """The planner node's estimate -> pull at one planning budget (candidates x samples, top_k
+    = samples), pooled over the conditions that ran it through the built-in planner."""
+
+    candidates: int
+    samples: int
+    conditions: list[str]
+    latency: StageLatency
+
+
+def summarise_stage(stage: str, samples: Iterable[float]) -> StageLatency:
+    """p50 / p90 / p99 of one stage's samples (ms)."""
+    values = np.asarray(list(samples), dtype=np.float64)
+    if values.size == 0:
+        return StageLatency(stage, 0, None, None, None)
+    p50, p90, p99 = (float(v) for v in np.percentile(values, [50, 90, 99]))
+    return StageLatency(stage, int(values.size), p50, p90, p99)
+
+
 def summarise_stages(samples: Mapping[str, list[float]]) -> list[StageLatency]:
     """p50 / p90 / p99 of every stage in ``STAGES`` order."""
-    rows = []
-    for stage in STAGES:
-        values = np.asarray(samples.get(stage, []), dtype=np.float64)
-        if values.size == 0:
-            rows.append(StageLatency(stage, 0, None, None, None))
-            continue
-        p50, p90, p99 = (float(v) for v in np.percentile(values, [50, 90, 99]))
-        rows.append(StageLatency(stage, int(values.size), p50, p90, p99))
-    return rows
+    return [summarise_stage(stage, samples.get(stage, [])) for stage in STAGES]
 
 
 def merge_samples(parts: Iterable[Mapping[str, list[float]]]) -> dict[str, list[float]]:

@@ -36,9 +36,10 @@ rerun of the same seeds does not."""
 
 def untimed(summary: dict) -> dict:
     """summary.json (as loaded) less every clock-measured field: the run's name, its settings'
-    times, the latency block and the leaderboard's ``TIMING_FIELDS``; what two runs of the same
+    times, the latency blocks and the leaderboard's ``TIMING_FIELDS``; what two runs of the same
     study (resumed, sharded, rerun) agree on."""
-    out = {k: v for k, v in summary.items() if k not in ("run", "latency", "settings")}
+    out = {k: v for k, v in summary.items()
+           if k not in ("run", "latency", "planning_latency", "settings")}
     out["scenarios"] = {name: {**s, "leaderboard": [
         {k: v for k, v in row.items() if k not in TIMING_FIELDS} for row in s["leaderboard"]]}
         for name, s in summary["scenarios"].items()}

@@ -6,7 +6,7 @@ from dataclasses import asdict, dataclass, field
 from enum import Enum
 from typing import Any
 
-from .latency import StageLatency
+from .latency import BudgetLatency, StageLatency
 
 
 class _Omitted(Enum):
@@ -138,7 +138,11 @@ class ConditionSummary:
     success_rate: float | None
     successes: int
     recovery: float | None
-    """Mean improvement / the oracle's at the same step count (main conditions only)."""
+    """Mean improvement / the oracle's at the same step count and candidate count (None for
+    the oracle's larger budgets, each its own reference)."""
+    recovery_paper_oracle: float | None
+    """Mean improvement / the paper's 200-candidate oracle's at the same step count (equal to
+    ``recovery`` for a condition of 200 candidates)."""
     initial: InitialExposures
     rmse: float | None
     bag: BagStats | UnreadableBag | None
@@ -317,3 +321,5 @@ class RunSummary:
     """build_report only."""
     latency: list[StageLatency] = field(default_factory=list)
     """The loop's latency per stage, pooled over every condition's bag (``latency.STAGES``)."""
+    planning_latency: list[BudgetLatency] = field(default_factory=list)
+    """The planner node's estimate -> pull per planning budget, smallest first."""

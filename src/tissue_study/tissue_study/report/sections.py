@@ -3,9 +3,9 @@ condition, accuracy and calibration per observation, missed grasps, and the pair
 (best estimator, fusion, planner objective) with the difference each could detect."""
 from __future__ import annotations
 
-from ..study import DEFAULT_CANDIDATES, condition_named
+from ..study import DEFAULT_CANDIDATES, STUDY_SAMPLES, condition_named
 from . import fmt, stats
-from .effects import FAULTS, FUSION, POWER, POWER_EPISODES
+from .effects import FAULTS, FUSION, POWER, POWER_EPISODES, SEARCH
 from .schema import BagStats, RunSummary, ScenarioSummary, TargetResult
 
 
@@ -34,15 +34,20 @@ def recovery_section(s: ScenarioSummary) -> list[str]:
         rows.append([f"`{name}`", c.method, str(c.steps),
                      (cond.fuse or "default") if cond else "n/a",
                      (cond.objective or "default") if cond else "n/a", str(c.num_candidates),
+                     str(cond.samples or STUDY_SAMPLES) if cond else "n/a",
                      str(c.n), f"{fmt.f(c.mean_improvement)}{fmt.ci(c.ci95)}",
-                     fmt.pct(c.recovery)])
+                     fmt.pct(c.recovery_paper_oracle), fmt.pct(c.recovery)])
     return (["### Oracle recovery, every condition", "",
-             f"Recovery = mean improvement / the {DEFAULT_CANDIDATES}-candidate oracle's at the "
-             "same step count ('n/a' for the oracle's larger budgets: see the oracle analysis). "
-             "fuse / objective: what the condition sets in the estimator's `fuse_pulls` and the "
-             "planner's `objective` ('default': the node's own default).", ""]
+             f"Recovery = mean improvement / the oracle's at the same step count: the paper's "
+             f"{DEFAULT_CANDIDATES}-candidate oracle's, and the oracle's with the condition's own "
+             "candidates (the oracle gains from more candidates too; 'n/a' for the oracle's "
+             "larger budgets: see the oracle analysis). fuse / objective: what the condition "
+             "sets in the estimator's `fuse_pulls` and the planner's `objective` ('default': the "
+             "node's own default). Samples: the planner's `num_samples` and `top_k`.", ""]
             + fmt.table(["condition", "estimator", "steps", "fuse", "objective", "candidates",
-                         "n", "mean improvement [95% CI]", "recovery"], rows))
+                         "samples", "n", "mean improvement [95% CI]",
+                         f"recovery ({DEFAULT_CANDIDATES}-candidate oracle)",
+                         "recovery (same-budget oracle)"], rows))
 
 
 def accuracy_section(s: ScenarioSummary) -> list[str]:
@@ -110,4 +115,12 @@ def comparisons_section(s: ScenarioSummary) -> list[str]:
                     f"- {c.test.name}: mean improvement {fmt.f(a.mean_improvement)} vs "
                     f"{fmt.f(b.mean_improvement)}, of the oracle's {fmt.pct(a.recovery)} vs "
                     f"{fmt.pct(b.recovery)}; RMSE {fmt.f(a.rmse)} vs {fmt.f(b.rmse)}.")
+        if c.group == SEARCH:
+            a, b = (s.conditions.get(name) for name in (c.test.a, c.test.b))
+            if a is not None and b is not None:
+                lines.append(
+                    f"- {c.test.name}: of the {DEFAULT_CANDIDATES}-candidate oracle's "
+                    f"{fmt.pct(a.recovery_paper_oracle)} vs {fmt.pct(b.recovery_paper_oracle)}; "
+                    f"of the oracle's with {a.num_candidates} candidates "
+                    f"{fmt.pct(a.recovery)}.")
     return lines + [""]

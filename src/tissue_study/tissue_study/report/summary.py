@@ -18,7 +18,8 @@ from tissue_record.metrics import (FULLY_EXPOSED, IMPROVABLE_BELOW, SUCCESS_THRE
                                    EpisodeRecord, summarise)
 
 from ..study import (BUDGETS, DEFAULT_CANDIDATES, METHOD_ORDER, ORACLE_BASELINE, PAPER_METHOD,
-                     PAPER_TESTED_AGAINST, REFERENCE_METHOD, STEP_COUNTS, Condition,
+                     PAPER_TESTED_AGAINST, REFERENCE_METHOD, STEP_COUNTS, STUDY_SAMPLES,
+                     Condition,
                      budget_conditions, condition_names, conditions, main_condition,
                      same_budget_oracle)
 from . import stats
@@ -27,7 +28,8 @@ from .checks import consistency
 from .effects import comparisons, t_test_of
 from .frames import frame_rows, planned_on_only
 from .leaderboard import leaderboard
-from .latency import merge_samples, stage_samples, summarise_stages
+from .latency import (PLANNING_STAGE, BudgetLatency, merge_samples, stage_samples,
+                      summarise_stage, summarise_stages)
 from .load import (LoadedCondition, Mapper, exposures_from_log, load_scenario, parallel_mapper,
                    scenarios_of)
 from .paper import PAPER
@@ -115,15 +117,18 @@ def _bag_stats(cond: LoadedCondition, oracle: LoadedCondition | None) -> BagStat
                    missed_episodes_oracle_mean_improvement=means[1])
 
 
-def _recovery(name: str, conds: Loaded) -> float | None:
+def _recovery(name: str, conds: Loaded, paper_oracle: bool = False) -> float | None:
     """A condition's mean improvement over the oracle's at its step count and with its
-    candidates (``study.same_budget_oracle``: for the main conditions the main oracle), on the
-    oracle's same episodes where the condition ran only the first ones (``study.run_episodes``)."""
+    candidates (``study.same_budget_oracle``: for the main conditions the main oracle), or with
+    ``paper_oracle`` the paper's DEFAULT_CANDIDATES-candidate oracle's; on the oracle's same
+    episodes where the condition ran only the first ones (``study.run_episodes``)."""
     condition = conds[name].condition
     if condition is None or (condition.method == REFERENCE_METHOD
                              and condition.num_candidates != DEFAULT_CANDIDATES):
         return None  # an oracle budget point: its own reference
-    oracle = conds.get(same_budget_oracle(condition).name)
+    reference = (main_condition(REFERENCE_METHOD, condition.steps) if paper_oracle
+                 else same_budget_oracle(condition))
+    oracle = conds.get(reference.name)
     if oracle is None:
         return None
     records = oracle.records
@@ -148,7 +153,8 @@ def _condition_summary(cond: LoadedCondition, conds: Loaded) -> ConditionSummary
         base["mean_improvement"], ci,
         float(improvements.std(ddof=1)) if improvements.size > 1 else None,
         base["success_rate"], int((improvements > SUCCESS_THRESHOLD).sum()),
-        _recovery(cond.name, conds), initial_exposures(done),
+        _recovery(cond.name, conds), _recovery(cond.name, conds, paper_oracle=True),
+        initial_exposures(done),
         bag.rmse if isinstance(bag, BagStats) else None, bag)
 
 
@@ -235,9 +241,28 @@ def summarise_folder(run_dir: Path, workers: int | None = None,
         expected = planned.get(scenario) or [c.name for c in conditions()
                                              if is_builtin(c.method)]
         scenarios[scenario] = summarise_scenario(conds, unreadable, expected)
-    latency = summarise_stages(merge_samples(
-        stage_samples(cond.records, cond.log.received)
-        for conds in loaded.values() for cond in conds.values()
-        if cond.log is not None and cond.prefix_of is None))  # each bag's messages once
+    bagged = [cond for conds in loaded.values() for cond in conds.values()
+              if cond.log is not None and cond.prefix_of is None]  # each bag's messages once
+    samples = {id(cond): stage_samples(cond.records, cond.log.received) for cond in bagged}
+    latency = summarise_stages(merge_samples(samples.values()))
     return (RunSummary(run_dir.name, settings, definitions(), PAPER, scenarios,
-                       evaluate_targets(scenarios, loaded), latency=latency), loaded)
+                       evaluate_targets(scenarios, loaded), latency=latency,
+                       planning_latency=_planning_latency(bagged, samples)), loaded)
+
+
+def _planning_latency(bagged: list[LoadedCondition],
+                      samples: dict[int, dict[str, list[float]]]) -> list[BudgetLatency]:
+    """The planner node's estimate -> pull per planning budget of the study's conditions that
+    the built-in planner ran (not an outside planner's)."""
+    by_budget: dict[tuple[int, int], tuple[list[str], list[float]]] = {}
+    for cond in bagged:
+        c = cond.condition
+        if c is None or c.planner is not None:
+            continue
+        names, values = by_budget.setdefault((c.num_candidates, c.samples or STUDY_SAMPLES),
+                                             ([], []))
+        if cond.name not in names:
+            names.append(cond.name)
+        values.extend(samples[id(cond)][PLANNING_STAGE])
+    return [BudgetLatency(candidates, count, names, summarise_stage(PLANNING_STAGE, values))
+            for (candidates, count), (names, values) in sorted(by_budget.items())]

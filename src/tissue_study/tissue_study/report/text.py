@@ -247,9 +247,19 @@ def _latency_table(summary: RunSummary) -> list[str]:
 
     rows = [[row.stage, str(row.n), ms(row.p50_ms), ms(row.p90_ms), ms(row.p99_ms)]
             for row in summary.latency]
-    return (["Loop latency per stage, pooled over every condition's bag (the runner's receive "
-             "times; each stage includes a DDS hop to the runner):", ""]
-            + fmt.table(["stage", "n", "p50 ms", "p90 ms", "p99 ms"], rows))
+    lines = (["Loop latency per stage, pooled over every condition's bag (the runner's receive "
+              "times; each stage includes a DDS hop to the runner):", ""]
+             + fmt.table(["stage", "n", "p50 ms", "p90 ms", "p99 ms"], rows))
+    budgets = [b for b in summary.planning_latency if b.latency.n]
+    if not budgets:
+        return lines
+    rows = [[f"{b.candidates} x {b.samples} x {b.samples}", str(len(b.conditions)),
+             str(b.latency.n), ms(b.latency.p50_ms), ms(b.latency.p90_ms), ms(b.latency.p99_ms)]
+            for b in budgets]
+    return (lines + ["The planner node's estimate -> pull per planning budget (candidates x "
+                     "samples x top_k; the conditions the built-in planner ran with it, both "
+                     "scenarios; estimates without modes are planned on the mean):", ""]
+            + fmt.table(["budget", "conditions", "n", "p50 ms", "p90 ms", "p99 ms"], rows))
 
 
 def _scenario_text(scenario: str, s: ScenarioSummary, plots: dict[str, str]) -> list[str]:
