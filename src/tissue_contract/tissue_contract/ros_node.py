@@ -1,5 +1,5 @@
-"""The node entry helper every node shares: parameter declaration, ``spin_node`` and
-``run_node``.
+"""The node entry helper every node shares: parameter declaration, the executor
+(``make_executor``), ``spin_node`` and ``run_node``.
 
 The one module of ``tissue_contract`` that imports ``rclpy`` (and the one its ``__init__`` does
 not import): it is ROS plumbing, not contract, but every node package needs it, and here they
@@ -8,6 +8,7 @@ share it without importing the simulator. Names are in ``topics``, QoS in ``qos`
 """
 from __future__ import annotations
 
+import os
 import sys
 from collections.abc import Callable
 from typing import Any, NoReturn, TypeVar
@@ -16,13 +17,38 @@ import rclpy
 import rclpy.logging
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import ParameterException
-from rclpy.executors import Executor, ExternalShutdownException
+from rclpy.context import Context
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 
 from . import kernels
 from .launch import IO_ERROR, bound_orphan_cleanup, end_with_launcher
 
 N = TypeVar("N", bound=Node)
+
+EXECUTOR_ENV = "TISSUE_EXECUTOR"
+"""Environment variable naming the executor every node spins with: ``events`` (default) or
+``single_threaded``."""
+EXECUTORS: dict[str, Callable[..., Executor]] = {"events": EventsExecutor,
+                                                 "single_threaded": SingleThreadedExecutor}
+
+
+def executor_class() -> Callable[..., Executor]:
+    """The executor the project's nodes spin with: rclpy's ``EventsExecutor`` by default (it
+    takes and dispatches in C++: the study's graph used 20% less CPU than with the
+    single-threaded executor, with the same results; BENCHMARKS.md, "The study's time"), or the
+    one ``TISSUE_EXECUTOR`` names (``single_threaded``: rclpy's default, e.g. to rule the
+    executor out while debugging). ValueError for another name."""
+    name = os.environ.get(EXECUTOR_ENV, "events")
+    if name not in EXECUTORS:
+        raise ValueError(f"{EXECUTOR_ENV}={name!r}: must be one of {', '.join(EXECUTORS)}")
+    return EXECUTORS[name]
+
+
+def make_executor(context: Context | None = None) -> Executor:
+    """An executor of ``executor_class`` for ``context`` (default: the default context)."""
+    return executor_class()(context=context)
 
 
 def declare(node: Node, name: str, default: Any, description: str, *,
@@ -73,8 +99,8 @@ def run_node(make_node: Callable[[], N], *, name: str | None = None,
 
     Without ``run`` the node is spun until Ctrl-C, SIGTERM or shutdown (0: that is how a
     serving node ends). With ``run``, ``run(node)`` drives it and returns the status; a signal
-    ends it with 130. ``executor``: makes the executor that spins it (default rclpy's
-    single-threaded one). A start-up error (``STARTUP_ERRORS`` from ``make_node``) is one FATAL log
+    ends it with 130. ``executor``: makes the executor that spins it (default
+    ``executor_class()``). A start-up error (``STARTUP_ERRORS`` from ``make_node``) is one FATAL log
     line of logger ``name`` (the node's name; default the factory's) and status 1, never a
     traceback. A failed write while it runs (``OSError``: a full disk) is one FATAL line and
     ``IO_ERROR``. Any other exception propagates while rclpy is still up.
@@ -83,6 +109,7 @@ def run_node(make_node: Callable[[], N], *, name: str | None = None,
     code = 0
     try:
         try:
+            spinner = executor or executor_class()
             node = make_node()
         except STARTUP_ERRORS as err:
             logger = name or getattr(make_node, "__name__", "node")
@@ -92,7 +119,7 @@ def run_node(make_node: Callable[[], N], *, name: str | None = None,
             _log_kernels(node)
             try:
                 if run is None:
-                    _spin(node, executor)
+                    _spin(node, spinner)
                 else:
                     code = run(node)
             except OSError as err:
@@ -113,10 +140,7 @@ def run_node(make_node: Callable[[], N], *, name: str | None = None,
     return code
 
 
-def _spin(node: Node, executor: Callable[[], Executor] | None) -> None:
-    if executor is None:
-        rclpy.spin(node)
-        return
+def _spin(node: Node, executor: Callable[[], Executor]) -> None:
     # Not rclpy.spin: its spin_once without a timeout can wait past a signal (rclpy's
     # EventsExecutor does: a Ctrl-C waited forever); a bounded wait sees the shutdown.
     spinner = executor()

@@ -27,7 +27,6 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PolygonStamped
 from nav_msgs.msg import Path as PathMsg
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.task import Future
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
@@ -143,7 +142,7 @@ class RunnerNode(Node):
                               EstimateRecording(self.config.record_modes, self.config.record_position_bits,
                                                 self.config.record_covariance_bits),
                               lambda: self.get_clock().now().nanoseconds, self._warnings.warn)
-        self._executor = SingleThreadedExecutor(context=self.context)
+        self._executor = ros_node.make_executor(self.context)
         self._executor.add_node(self)
         self.remote = RemoteParameters(self, self._spin_until)
 
