@@ -33,6 +33,35 @@ def test_a_bad_start_up_parameter_is_one_fatal_line_and_exit_1(exe, params, reas
     assert not (tmp_path / "run").exists()  # the runner refused before creating its bag
 
 
+@pytest.mark.parametrize("exe", ["tissue-planner", "tissue-runner"])
+def test_an_unknown_executor_is_one_fatal_line_and_exit_1(exe, tmp_path):
+    from tissue_contract import ros_node
+
+    args = [executable(exe)] + (["--ros-args", "-p", f"output:={tmp_path / 'run'}"]
+                                if exe == "tissue-runner" else [])
+    proc = subprocess.run(args, capture_output=True, text=True, timeout=60,
+                          env={**os.environ, "ROS_LOG_DIR": str(tmp_path / "log"),
+                               ros_node.EXECUTOR_ENV: "bogus"})
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 1, out
+    fatal = [line for line in out.splitlines() if "FATAL" in line]
+    assert len(fatal) == 1 and "TISSUE_EXECUTOR='bogus'" in fatal[0], out
+    assert "Traceback" not in out
+    assert not (tmp_path / "run").exists()
+
+
+def test_the_executor_is_the_events_one_unless_the_environment_names_another(monkeypatch):
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.experimental import EventsExecutor
+
+    from tissue_contract import ros_node
+
+    monkeypatch.delenv(ros_node.EXECUTOR_ENV, raising=False)
+    assert ros_node.executor_class() is EventsExecutor
+    monkeypatch.setenv(ros_node.EXECUTOR_ENV, "single_threaded")
+    assert ros_node.executor_class() is SingleThreadedExecutor
+
+
 def test_a_running_planner_takes_its_budget_and_objective_and_refuses_the_rest(start_node, client):
     start_node("tissue-planner", "--ros-args", "-p", "num_candidates:=123")
 

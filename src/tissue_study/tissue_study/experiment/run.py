@@ -1,10 +1,11 @@
 """The paper's study through the ROS graph (``tissue-experiment``, ``experiment_cli``).
 
 For each scenario (``paper``, then ``beyond_edge``) and on the same seeded episodes: every
-estimator (``tissue_estimator.registry.METHODS``), single- and two-step, 200 candidates; the
-two-step conditions of the estimators that fuse with fusion off as well; the best estimator
-(``study.BEST_METHOD``) with each planner objective and with a larger planning search (1,000
-candidates x 32 samples, against the oracle with 1,000 candidates); and the oracle with 500,
+estimator (``tissue_estimator.registry.METHODS``), single- and two-step, the paper's search
+(200 candidates x 16 samples); the two-step conditions of the estimators that fuse with fusion
+off as well; the best estimator (``study.BEST_METHOD``) with each planner objective, with a
+faulty sensor, with more frames per observation and with the planner's default search (1,000
+candidates x 32 samples, against the oracle with 1,000 candidates too); and the oracle with 500,
 1,000 and 2,000 candidates (single step). ``tissue_study.study`` defines them. Each condition is one runner
 process, with its bag and metrics under ``bags/<run>/<scenario>/<condition>/``, served by a
 simulator, an estimator and a planner that each worker keeps running across a scenario's

@@ -1,7 +1,7 @@
 """t-tests between loaded conditions, and the comparisons the study asks for: the best
 estimator against the paper's MLP, ``gaussian`` and the oracle; fusion on against off; the
 planner objective on against off; a clean sensor against a faulty one, and the robust screen
-on against off; the larger planning search against the default; each with the smallest
+on against off; the planner's default search against the paper's; each with the smallest
 difference it could detect."""
 from __future__ import annotations
 
