@@ -8,11 +8,11 @@
 ``grasp_nearest``; ``--paper-budget``: 200 x 16 x 16, as before issue 24) on the first-step
 ``gaussian`` estimates (covariance and 8 modes) of episodes 0..N-1 of both scenarios, and on
 the second-step estimate after the paper-budget planner's pull (so the states include pulled
-sheets, the same states at every budget). BLAS limited to one thread; wall clock (``perf_counter``) and this thread's CPU
-time (``thread_time``), after one warm-up call; every estimate is planned ``--repeats`` times,
-round robin, so load from other jobs falls on all alike, and each state's least CPU time over
-the repeats is reported too (``cpu_least_of_repeats``: on a shared machine the least disturbed
-figure). The JSON records the load average.
+sheets, the same states at every budget). BLAS limited to one thread; wall clock
+(``perf_counter``) and this thread's CPU time (``thread_time``), after one warm-up call; every
+estimate is planned ``--repeats`` times, round robin, so load from other jobs falls on all
+alike, and each state's least CPU time over the repeats is reported too
+(``cpu_least_of_repeats``: on a shared machine the least disturbed figure). The JSON records the load average.
 
 Every plan's choice (grasp vertex, grasp and release point, predicted exposure, expected gain,
 miss probability) is written in full float precision under ``plans``; ``--compare`` checks them

@@ -153,10 +153,10 @@ class Client:
             try:
                 self.spin_until(future.done, wait, what)
                 return future.result()
-            except AssertionError:
+            except AssertionError as err:
                 cli.remove_pending_request(future)
                 if time.monotonic() >= deadline:
-                    raise AssertionError(f"timed out after {timeout:.0f}s waiting for {what}")
+                    raise AssertionError(f"timed out after {timeout:.0f}s waiting for {what}") from err
 
     def _parameter_client(self, srv_type, service: str, timeout: float):
         clients = self.__dict__.setdefault("_clients", {})

@@ -257,3 +257,36 @@ def test_a_faulty_conditions_params_must_carry_its_faults_and_screen(tmp_path: P
               .scenarios["paper"].consistency}
     assert checks[f"residual_mlp_2step_sensor-faulty: {NODE_SETTINGS}"] is False
     assert checks[f"residual_mlp_2step_sensor-faulty_robust-off: {NODE_SETTINGS}"] is True
+
+
+def test_a_larger_search_is_measured_against_both_oracles(tmp_path: Path):
+    """The planner's default search (1,000 candidates x 32 samples) against the paper's
+    200-candidate oracle and against the oracle with its own candidates, which gains too."""
+    rng = np.random.default_rng(3)
+    start = list(rng.uniform(0.2, 0.8, BEYOND))
+    base = rng.uniform(0.05, 0.1, BEYOND)
+    scen = tmp_path / "run" / "beyond_edge"
+    for name, method, candidates, gains in [
+            ("oracle_1step", "oracle", 200, base),
+            ("oracle_1step_1000cand", "oracle", 1000, base + 0.02),
+            ("residual_mlp_1step", "residual_mlp", 200, base - 0.03),
+            ("residual_mlp_1step_1000cand_samples-32", "residual_mlp", 1000, base + 0.01)]:
+        records = [EpisodeRecord(k, [e, e + float(g)], [k, k + 1])
+                   for k, (e, g) in enumerate(zip(start, gains))]
+        write_records(scen / name, method, 1, records, candidates)
+    summary = report.build_report(tmp_path / "run")
+    conds = summary.scenarios["beyond_edge"].conditions
+    gain = {name: float(np.mean(g)) for name, g in [
+        ("paper", base), ("same", base + 0.02), ("search", base + 0.01), ("small", base - 0.03)]}
+    search = conds["residual_mlp_1step_1000cand_samples-32"]
+    assert search.recovery_paper_oracle == pytest.approx(gain["search"] / gain["paper"], rel=1e-5)
+    assert search.recovery == pytest.approx(gain["search"] / gain["same"], rel=1e-5)
+    assert search.recovery_paper_oracle > 1.0 > search.recovery
+    small = conds["residual_mlp_1step"]
+    assert small.recovery == small.recovery_paper_oracle == pytest.approx(
+        gain["small"] / gain["paper"], rel=1e-5)
+    assert conds["oracle_1step_1000cand"].recovery is None  # its own reference
+    text = (tmp_path / "run" / "report.md").read_text()
+    assert ("| `residual_mlp_1step_1000cand_samples-32` | residual_mlp | 1 | default | default | "
+            "1000 | 32 | 30 |") in text
+    assert "recovery (200-candidate oracle) | recovery (same-budget oracle)" in text

@@ -36,7 +36,7 @@ EXECUTORS: dict[str, Callable[..., Executor]] = {"events": EventsExecutor,
 
 def executor_class() -> Callable[..., Executor]:
     """The executor the project's nodes spin with: rclpy's ``EventsExecutor`` by default (it
-    takes and dispatches in C++: the study's graph used 20% less CPU than with the
+    takes and dispatches in C++: the study's graph used 15-31% less CPU than with the
     single-threaded executor, with the same results; BENCHMARKS.md, "The study's time"), or the
     one ``TISSUE_EXECUTOR`` names (``single_threaded``: rclpy's default, e.g. to rule the
     executor out while debugging). ValueError for another name."""

@@ -108,19 +108,16 @@ def comparisons_section(s: ScenarioSummary) -> list[str]:
             after = [(_rmse_at(s, name, 1), name) for name in (c.test.a, c.test.b)]
             lines.append(f"- {c.test.name}: RMSE after the first pull (the observation fusion "
                          f"acts on) {fmt.f(after[0][0])} fused vs {fmt.f(after[1][0])} unfused.")
+        a, b = (s.conditions.get(name) for name in (c.test.a, c.test.b))
+        if a is None or b is None:
+            continue
         if c.group == FAULTS:
-            a, b = (s.conditions.get(name) for name in (c.test.a, c.test.b))
-            if a is not None and b is not None:
-                lines.append(
-                    f"- {c.test.name}: mean improvement {fmt.f(a.mean_improvement)} vs "
-                    f"{fmt.f(b.mean_improvement)}, of the oracle's {fmt.pct(a.recovery)} vs "
-                    f"{fmt.pct(b.recovery)}; RMSE {fmt.f(a.rmse)} vs {fmt.f(b.rmse)}.")
+            lines.append(f"- {c.test.name}: mean improvement {fmt.f(a.mean_improvement)} vs "
+                         f"{fmt.f(b.mean_improvement)}, of the oracle's {fmt.pct(a.recovery)} vs "
+                         f"{fmt.pct(b.recovery)}; RMSE {fmt.f(a.rmse)} vs {fmt.f(b.rmse)}.")
         if c.group == SEARCH:
-            a, b = (s.conditions.get(name) for name in (c.test.a, c.test.b))
-            if a is not None and b is not None:
-                lines.append(
-                    f"- {c.test.name}: of the {DEFAULT_CANDIDATES}-candidate oracle's "
-                    f"{fmt.pct(a.recovery_paper_oracle)} vs {fmt.pct(b.recovery_paper_oracle)}; "
-                    f"of the oracle's with {a.num_candidates} candidates "
-                    f"{fmt.pct(a.recovery)}.")
+            lines.append(f"- {c.test.name}: of the {DEFAULT_CANDIDATES}-candidate oracle's "
+                         f"{fmt.pct(a.recovery_paper_oracle)} vs "
+                         f"{fmt.pct(b.recovery_paper_oracle)}; of the oracle's with "
+                         f"{a.num_candidates} candidates {fmt.pct(a.recovery)}.")
     return lines + [""]

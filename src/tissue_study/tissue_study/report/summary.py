@@ -243,7 +243,8 @@ def summarise_folder(run_dir: Path, workers: int | None = None,
         scenarios[scenario] = summarise_scenario(conds, unreadable, expected)
     bagged = [cond for conds in loaded.values() for cond in conds.values()
               if cond.log is not None and cond.prefix_of is None]  # each bag's messages once
-    samples = {id(cond): stage_samples(cond.records, cond.log.received) for cond in bagged}
+    samples = {id(cond): stage_samples(cond.records, cond.log.received)
+               for cond in bagged if cond.log is not None}
     latency = summarise_stages(merge_samples(samples.values()))
     return (RunSummary(run_dir.name, settings, definitions(), PAPER, scenarios,
                        evaluate_targets(scenarios, loaded), latency=latency,
