@@ -139,7 +139,8 @@ def recovery(scenario: str, episodes: int, budgets: list[str], steps_list: list[
             gain = np.asarray(row["improvement"])
             if base is None:
                 base = gain
-            # paired with the default budget, in points of the oracle's improvement
+            # paired with the first budget (the paper's 200x16x16, the default until issue 24),
+            # in points of the oracle's improvement
             diff = (gain - base) / oracle["mean_improvement"] * 100.0
             row["vs_default_points"] = [float(diff.mean()),
                                         float(diff.std(ddof=1) / np.sqrt(diff.size))]

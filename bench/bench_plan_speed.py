@@ -1,6 +1,6 @@
 """The default planner's step time under uncertainty, and its choices, on seeded estimates.
 
-    .venv/bin/python bench/bench_plan_speed.py                      # -> bench/results/plan_speed.json
+    .venv/bin/python bench/bench_plan_speed.py                 # -> bench/results/plan_speed_default_*.json
     .venv/bin/python bench/bench_plan_speed.py --compare OLD.json   # also: same plans as OLD?
 
 ``Planner.plan(mesh, covariance, modes)`` with the default ``PlannerConfig`` (1,000 candidates,
@@ -75,12 +75,17 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--episodes", type=int, default=100, help="per scenario (2 states each)")
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--out", type=Path, default=RESULTS / "plan_speed.json")
+    ap.add_argument("--out", type=Path, help="default: bench/results/plan_speed_default_<budget>.json, "
+                    "with --paper-budget bench/results/plan_speed.json (the earlier rounds')")
     ap.add_argument("--compare", type=Path, help="a previous run's JSON: are the plans the same?")
     ap.add_argument("--paper-budget", action="store_true",
                     help="plan with the paper's 200 x 16 x 16 (the default before issue 24)")
     args = ap.parse_args(argv)
     config = paper_budget() if args.paper_budget else PlannerConfig()
+    if args.out is None:
+        args.out = RESULTS / ("plan_speed.json" if args.paper_budget else
+                              f"plan_speed_default_{config.num_candidates}x{config.num_samples}"
+                              f"x{config.top_k}.json")
     result: dict = {"machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
                                 "python": sys.version.split()[0], "numpy": np.__version__,
                                 "load_average_start": list(os.getloadavg())},

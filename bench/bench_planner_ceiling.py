@@ -38,7 +38,7 @@ from tissue_model.grasp import GRASP_TOLERANCE
 from tissue_model.observation import observe
 from tissue_model.physics import LinearPulls
 from tissue_model.scenarios import get_scenario, make_episode, observation_rng
-from tissue_planner.planner import Planner, PlannerConfig
+from tissue_planner.planner import Planner, paper_budget
 from tissue_planner.uncertainty import (Samples, draw_samples, miss_flags, sample_gains,
                                         sample_meshes)
 
@@ -88,7 +88,7 @@ def episode(sc, est, planner: Planner, k: int, sets: int, average: int, nearest:
     cfg = planner.config
     gains = sample_gains(mesh, modes, few.eps, grasp, disp, miss, sc.target, cfg.relaxation,
                          cfg.raster, nearest)
-    oracle = Planner(sc.target)
+    oracle = Planner(sc.target, paper_budget())
     og, od = oracle.candidates(ep.state)
     opred = oracle.predict(ep.state, og, od)
     best = int(np.argmax(opred))
@@ -122,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     sc = get_scenario(args.scenario)
     est = make_estimator("gaussian", args.scenario, posterior_modes=8)
-    planner = Planner(sc.target, PlannerConfig())
+    planner = Planner(sc.target, paper_budget())  # the paper's 200 x 16 x 16
     started = time.perf_counter()
     with threadpool_limits(1):
         rows = [episode(sc, est, planner, k, args.sample_sets, args.average_proposal, args.nearest)

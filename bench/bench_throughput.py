@@ -21,14 +21,14 @@ import json
 import os
 import tempfile
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 from threadpoolctl import threadpool_limits
 
 from tissue_estimator.registry import make_estimator
 from tissue_model.scenarios import get_scenario
-from tissue_planner.planner import Planner, PlannerConfig
+from tissue_planner.planner import Planner, paper_budget
 from tissue_record.bag.steplog import StepLog
 from tissue_record.metrics import load_metrics
 from tissue_study.configure import load_params
@@ -66,7 +66,9 @@ def graph_run(episodes: int, steps: int, method: str, candidates: int, scenario:
 
 def inprocess_run(episodes: int, steps: int, method: str, candidates: int, scenario: str) -> dict:
     estimator = make_estimator(method, scenario)
-    planner = Planner(get_scenario(scenario).target, PlannerConfig(num_candidates=candidates))
+    # the graph's search (config/graph.yaml: the paper's samples) with these candidates
+    planner = Planner(get_scenario(scenario).target,
+                      replace(paper_budget(), num_candidates=candidates))
     with threadpool_limits(1):
         start = time.perf_counter()
         run_inprocess(scenario, 0, episodes, steps, estimator, planner)

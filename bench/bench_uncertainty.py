@@ -30,6 +30,7 @@ clock and this thread's CPU time, with BLAS limited to one thread as the nodes d
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -42,11 +43,17 @@ from threadpoolctl import threadpool_limits
 
 from tissue_estimator.registry import make_estimator
 from tissue_model.scenarios import get_scenario
-from tissue_planner.planner import Planner, PlannerConfig
+from tissue_planner.planner import Planner, PlannerConfig, paper_budget
 from tissue_study.launch.inprocess import run_inprocess
 
 
 RESULTS = Path(__file__).resolve().parent / "results"
+def paper_config(**fields) -> PlannerConfig:
+    """The paper's search (200 x 16 x 16, the planner's default when these were measured) with
+    ``fields`` changed."""
+    return dataclasses.replace(paper_budget(), **fields)
+
+
 CONDITIONS = {  # name -> PlannerConfig fields, and "modes": the estimator's posterior_modes (8)
     "mean": dict(objective="mean"),
     "mean, miss <= 0.10": dict(objective="mean", max_miss_probability=0.10),
@@ -152,7 +159,7 @@ def timing(scenarios: list[str], count: int) -> dict:
                 with_modes = estimates
         # Round robin: every estimate is planned by each config in turn, so a change of load
         # from other jobs during the run falls on all configs alike.
-        planners = {name: TimedPlanner(Planner(sc.target, PlannerConfig(**CONDITIONS[name])))
+        planners = {name: TimedPlanner(Planner(sc.target, paper_config(**CONDITIONS[name])))
                     for name in TIMED_CONDITIONS}
         for planner in planners.values():
             planner.plan(with_modes[0].mesh, with_modes[0].covariance, with_modes[0].modes)
@@ -212,13 +219,13 @@ def main(argv: list[str] | None = None) -> int:
             for steps in args.steps or [1, 2]:
                 key = f"{scenario} {steps} step"
                 oracle = run_condition(scenario, steps, args.episodes, "oracle",
-                                       PlannerConfig(objective="mean"))
+                                       paper_config(objective="mean"))
                 rows = {"oracle": oracle}
                 for name in conditions:
                     fields = dict(CONDITIONS[name])
                     modes = fields.pop("modes", 8)
                     row = run_condition(scenario, steps, args.episodes, args.method,
-                                        PlannerConfig(**fields), modes)
+                                        paper_config(**fields), modes)
                     row["oracle_recovery"] = row["mean_improvement"] / oracle["mean_improvement"]
                     diff = np.array(row["improvement"]) - np.array(rows.get(
                         f"{args.method} mean", row)["improvement"])
@@ -254,7 +261,7 @@ def seed_sweep(scenarios: list[str], steps_list: list[int], episodes: int, metho
         for steps in steps_list:
             key = f"{scenario} {steps} step"
             oracle = run_condition(scenario, steps, episodes, "oracle",
-                                   PlannerConfig(objective="mean"))["mean_improvement"]
+                                   paper_config(objective="mean"))["mean_improvement"]
             rows: dict = {"oracle_mean_improvement": oracle}
             for name in conditions:
                 fields = dict(CONDITIONS[name])
@@ -262,7 +269,7 @@ def seed_sweep(scenarios: list[str], steps_list: list[int], episodes: int, metho
                 recovery, cpu = [], []
                 for seed in range(seeds):
                     row = run_condition(scenario, steps, episodes, method,
-                                        PlannerConfig(seed=seed, **fields), modes)
+                                        paper_config(seed=seed, **fields), modes)
                     recovery.append(row["mean_improvement"] / oracle)
                     cpu.append(row["plan_cpu"]["p50_ms"])
                 rows[f"{method} {name}"] = {"recovery": recovery,

@@ -186,13 +186,15 @@ def test_the_example_plugins_are_installed_and_published_with_a_calibrated_covar
 
 def test_an_outside_planner_plans_its_conditions(tmp_path):
     """``--planner-command`` in place of the built-in planner: the built-in planner's own
-    executable started as an outside node (so with its defaults, its parameters never set by
-    the study) plans exactly what the built-in planner does on the same episodes."""
+    executable started as an outside node (its parameters never set by the study: the paper's
+    search is on its command line, as the study's condition has it) plans exactly what the
+    built-in planner does on the same episodes."""
     from tissue_study.experiment.run import run_experiment
     from tissue_study.outside import OutsideNodes
     from tissue_study.study import Condition
 
-    planner = str(Path(sys.executable).parent / "tissue-planner")
+    planner = (f"{Path(sys.executable).parent / 'tissue-planner'} --ros-args -p num_candidates:=200 "
+               "-p num_samples:=16 -p top_k:=16")
     builtin, outside = Condition("naive", 2), Condition("naive", 2, planner="ours")
     record = run_experiment(tmp_path / "run", 3, 0, [SCENARIO], chosen=[builtin, outside],
                             outside=OutsideNodes(planners={"ours": planner}))

@@ -78,11 +78,12 @@ def test_a_running_planner_takes_its_budget_and_objective_and_refuses_the_rest(s
     assert set_one("num_candidates", 500).successful and set_one("objective", "mean").successful
     value = client.get_parameter("tissue_planner", "num_candidates")
     assert value.type == ParameterType.PARAMETER_INTEGER and value.integer_value == 500
-    # The search's size too (the study's larger-search conditions), checked like at start-up.
-    assert set_one("num_samples", 32).successful and set_one("top_k", 32).successful
+    # The search's size too (the study sets it per condition), checked like at start-up.
+    assert set_one("num_samples", 16).successful and set_one("top_k", 16).successful
     bad = set_one("num_samples", 65)
     assert not bad.successful and "miss_samples >= num_samples" in bad.reason
-    assert client.get_parameter("tissue_planner", "num_samples").integer_value == 32
+    assert client.get_parameter("tissue_planner", "num_samples").integer_value == 16
+    assert client.get_parameter("tissue_planner", "top_k").integer_value == 16
 
 
 def test_a_running_estimator_switches_method_and_refuses_what_it_cannot_load(start_node, client):

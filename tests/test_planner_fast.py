@@ -45,11 +45,13 @@ EPISODES = 200
 REFERENCE_SCORING = paper_budget(PlannerConfig(fast_scoring=False))
 """The paper's budget (200 x 16 x 16) with the numpy reference scoring."""
 BUDGETS = {"200x16x16": REFERENCE_SCORING,
-           "1000x32x32": PlannerConfig(fast_scoring=False),
+           "1000x32x32": dataclasses.replace(REFERENCE_SCORING, num_candidates=1000,
+                                             num_samples=32, top_k=32),
            "1000x64x64": dataclasses.replace(REFERENCE_SCORING, num_candidates=1000,
                                              num_samples=64, top_k=64)}
 """The three budgets (candidates x samples x top_k) the fast plans are checked at, as the
-reference scores them: the paper's, the planner's default, and twice its samples."""
+reference scores them: the paper's, the planner's default (tested equal to PlannerConfig's
+below), and twice its samples."""
 PAPER_KEY = "200x16x16"
 """The fixture's plans at the paper's budget: the second-step states follow them."""
 LIVE_EVERY = 40
@@ -229,6 +231,7 @@ def test_plans_without_modes_and_non_finite_inputs():
 
 def test_fast_scoring_is_the_default_the_node_declares_it_and_warms_it_up():
     assert PlannerConfig().fast_scoring is True
+    assert dataclasses.replace(BUDGETS["1000x32x32"], fast_scoring=True) == PlannerConfig()
     assert warm_up_kernels(REFERENCE_SCORING) == 0.0
     assert warm_up_kernels(PlannerConfig()) > 0.0
     source = (Path(__file__).resolve().parents[1] / "src" / "tissue_planner" / "tissue_planner"

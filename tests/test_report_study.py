@@ -290,3 +290,19 @@ def test_a_larger_search_is_measured_against_both_oracles(tmp_path: Path):
     assert ("| `residual_mlp_1step_1000cand_samples-32` | residual_mlp | 1 | default | default | "
             "1000 | 32 | 30 |") in text
     assert "recovery (200-candidate oracle) | recovery (same-budget oracle)" in text
+
+
+def test_the_planners_time_per_budget_is_the_best_estimators_like_for_like(run: dict):
+    """estimate -> pull per planning budget on BEST_METHOD's conditions that differ from its
+    main ones in the budget only: not its objective-mean or faulty-sensor ones, no other
+    estimator's (which may publish no modes to score samples on)."""
+    rows = run["summary"]["planning_latency"]
+    assert [(r["method"], r["candidates"], r["samples"]) for r in rows] == [
+        ("residual_mlp", 200, 16)]
+    assert rows[0]["conditions"] == ["residual_mlp_1step", "residual_mlp_2step"]
+    bags = run["bags"]
+    stamps = sum(len(r.stamps) for name in rows[0]["conditions"]
+                 for r in bags[name]["records"] if r.failed is None)
+    assert 0 < rows[0]["latency"]["n"] <= stamps
+    assert ("The planner node's estimate -> pull per planning budget (candidates x samples x "
+            "top_k) on `residual_mlp`'s estimates") in (run["dir"] / "report.md").read_text()

@@ -47,11 +47,16 @@ def _outcome(run: Path) -> dict:
 
 
 @pytest.fixture(scope="module")
-def uninterrupted(tmp_path_factory) -> dict:
+def whole_run(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("whole")
     code, output = _finish(_experiment(*STUDY, "--root", str(root), "--run", "whole"))
     assert code == 0, output[-3000:]
-    return _outcome(root / "whole")
+    return root / "whole"
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(whole_run) -> dict:
+    return _outcome(whole_run)
 
 
 def _wait_until_first_run_is_done(run: Path, proc: subprocess.Popen) -> None:
@@ -91,6 +96,20 @@ def test_a_stopped_study_resumed_equals_an_uninterrupted_one(tmp_path, uninterru
     assert _resume(run) == uninterrupted
     record = json.loads((run / "experiment.json").read_text())
     assert FIRST not in record[RESUMED_KEY][0]["runs"]  # what was done was not run again
+
+
+def test_a_run_stopped_after_its_last_episode_counts_as_done(tmp_path, whole_run, uninterrupted):
+    """Ctrl-C after a condition's runner wrote its last episode and closed its bag, before it
+    answered: the record says 130, the folder says done. The resumed study runs nothing again
+    and takes the run's own status, so it ends with status 0 and the uninterrupted summary."""
+    run = tmp_path / "run"
+    shutil.copytree(whole_run, run)
+    record = json.loads((run / "experiment.json").read_text())
+    record["exit_codes"]["paper/naive_2step"] = 130
+    (run / "experiment.json").write_text(json.dumps(record))
+    (run / "summary.json").unlink()
+    assert _resume(run) == uninterrupted
+    assert json.loads((run / "experiment.json").read_text())[RESUMED_KEY][-1]["runs"] == []
 
 
 def test_resume_refuses_settings_and_folders_it_cannot_continue(tmp_path):

@@ -145,8 +145,12 @@ def _spin(node: Node, executor: Callable[[], Executor]) -> None:
     # EventsExecutor does: a Ctrl-C waited forever); a bounded wait sees the shutdown.
     spinner = executor()
     spinner.add_node(node)
-    while rclpy.ok():
-        spinner.spin_once(timeout_sec=0.1)
+    try:
+        while rclpy.ok():
+            spinner.spin_once(timeout_sec=0.1)
+    finally:  # let go of the node before it is destroyed
+        spinner.remove_node(node)
+        spinner.shutdown(timeout_sec=1.0)
 
 
 def _io_error(node: Node, err: OSError) -> int:

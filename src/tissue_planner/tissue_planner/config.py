@@ -79,10 +79,11 @@ class PlannerConfig:
     """The simulator's: a grasp point farther than this from every true vertex grasps nothing."""
     fast_scoring: bool = fast.AVAILABLE
     """Score the predicted states with ``tissue_planner.fast``'s compiled kernels (numba): the
-    same plans bit for bit (tests/test_planner_fast.py), 2x faster at the default budget and
-    3.6-4.4x at large ones (BENCHMARKS.md, "Planning budgets"). On wherever numba is installed
-    (it is pinned); the first call in a process loads the kernels (0.4 s), or compiles them the
-    first time on a machine (10 s; ``warm_up_kernels`` does it ahead)."""
+    same plans bit for bit (tests/test_planner_fast.py), 2x faster at the paper's 200 x 16 x 16,
+    3.7-4.3x at the default search and 3.6-4.4x at larger ones (BENCHMARKS.md, "Planning
+    budgets"). On wherever numba is installed (it is pinned); the first call in a process loads
+    the kernels (0.4 s), or compiles them the first time on a machine (10 s;
+    ``warm_up_kernels`` does it ahead)."""
 
     def __post_init__(self) -> None:
         if self.num_candidates < 1:

@@ -356,4 +356,7 @@ class RunnerNode(Node):
 
     def destroy_node(self) -> None:
         self.recorder.close()
+        # the executor lets go of the node first (a served runner makes one per condition)
+        self._executor.remove_node(self)
+        self._executor.shutdown(timeout_sec=1.0)
         super().destroy_node()

@@ -43,7 +43,7 @@ from ..configure import load_params
 from ..outside import OutsideNodes
 from ..preflight import preflight
 from ..read_off import split_plan
-from ..record import StudySettings, missing, read_record, recorded_status
+from ..record import INTERRUPTED, StudySettings, missing, read_record, recorded_status
 from ..shard import (Run, Shard, expected_cost, parse_shard, run_folder, run_key, shard_plan,
                      shard_record)
 from ..study import STEP_COUNTS, Condition, conditions, main_condition, run_episodes
@@ -157,7 +157,11 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
         for key in ("elapsed_s", "exit_codes", "errors"):
             record[key] = {k: v for k, v in previous.get(key, {}).items() if k in kept}
         for run in done:
-            record["exit_codes"].setdefault(run_key(*run), recorded_status(run_folder(run_dir, run)))
+            key = run_key(*run)
+            if record["exit_codes"].get(key) == INTERRUPTED:
+                # stopped after its last episode and bag were written: its own status counts
+                del record["exit_codes"][key]
+            record["exit_codes"].setdefault(key, recorded_status(run_folder(run_dir, run)))
         record[RESUMED_KEY] = [*previous.get(RESUMED_KEY, []), {
             "started": datetime.now().isoformat(timespec="seconds"), "jobs": jobs,
             "runs": [run_key(*r) for r in plan if r not in done and (r in graph_runs or r in sources)]}]

@@ -81,8 +81,9 @@ PLANNING_STAGE = STAGES[2]
 @dataclass(frozen=True)
 class BudgetLatency:
     """The planner node's estimate -> pull at one planning budget (candidates x samples, top_k
-    = samples), pooled over the conditions that ran it through the built-in planner."""
+    = samples) on one estimator's estimates, pooled over its conditions with that budget."""
 
+    method: str
     candidates: int
     samples: int
     conditions: list[str]

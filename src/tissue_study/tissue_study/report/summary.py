@@ -17,10 +17,9 @@ from tissue_record.layout import EXPERIMENT_FILE, read_json
 from tissue_record.metrics import (FULLY_EXPOSED, IMPROVABLE_BELOW, SUCCESS_THRESHOLD,
                                    EpisodeRecord, summarise)
 
-from ..study import (BUDGETS, DEFAULT_CANDIDATES, METHOD_ORDER, ORACLE_BASELINE, PAPER_METHOD,
-                     PAPER_TESTED_AGAINST, REFERENCE_METHOD, STEP_COUNTS, STUDY_SAMPLES,
-                     Condition,
-                     budget_conditions, condition_names, conditions, main_condition,
+from ..study import (BEST_METHOD, BUDGETS, DEFAULT_CANDIDATES, METHOD_ORDER, ORACLE_BASELINE,
+                     PAPER_METHOD, PAPER_TESTED_AGAINST, REFERENCE_METHOD, STEP_COUNTS,
+                     STUDY_SAMPLES, Condition, budget_conditions, condition_names, conditions, main_condition,
                      same_budget_oracle)
 from . import stats
 from .accuracy import step_accuracy
@@ -253,17 +252,21 @@ def summarise_folder(run_dir: Path, workers: int | None = None,
 
 def _planning_latency(bagged: list[LoadedCondition],
                       samples: dict[int, dict[str, list[float]]]) -> list[BudgetLatency]:
-    """The planner node's estimate -> pull per planning budget of the study's conditions that
-    the built-in planner ran (not an outside planner's)."""
+    """The planner node's estimate -> pull per planning budget, like for like: BEST_METHOD's
+    conditions that differ from its main ones in the budget only (its estimates carry the
+    posterior modes the samples are drawn from; the built-in planner, the default objective)."""
     by_budget: dict[tuple[int, int], tuple[list[str], list[float]]] = {}
     for cond in bagged:
         c = cond.condition
-        if c is None or c.planner is not None:
+        if c is None or c.method != BEST_METHOD or (
+                replace(c, num_candidates=DEFAULT_CANDIDATES, samples=None)
+                != main_condition(BEST_METHOD, c.steps)):
             continue
         names, values = by_budget.setdefault((c.num_candidates, c.samples or STUDY_SAMPLES),
                                              ([], []))
         if cond.name not in names:
             names.append(cond.name)
         values.extend(samples[id(cond)][PLANNING_STAGE])
-    return [BudgetLatency(candidates, count, names, summarise_stage(PLANNING_STAGE, values))
+    return [BudgetLatency(BEST_METHOD, candidates, count, names,
+                          summarise_stage(PLANNING_STAGE, values))
             for (candidates, count), (names, values) in sorted(by_budget.items())]

@@ -256,9 +256,9 @@ def _latency_table(summary: RunSummary) -> list[str]:
     rows = [[f"{b.candidates} x {b.samples} x {b.samples}", str(len(b.conditions)),
              str(b.latency.n), ms(b.latency.p50_ms), ms(b.latency.p90_ms), ms(b.latency.p99_ms)]
             for b in budgets]
-    return (lines + ["The planner node's estimate -> pull per planning budget (candidates x "
-                     "samples x top_k; the conditions the built-in planner ran with it, both "
-                     "scenarios; estimates without modes are planned on the mean):", ""]
+    return (lines + [f"The planner node's estimate -> pull per planning budget (candidates x "
+                     f"samples x top_k) on `{budgets[0].method}`'s estimates: its conditions "
+                     "that differ from its main ones in the budget only, both scenarios:", ""]
             + fmt.table(["budget", "conditions", "n", "p50 ms", "p90 ms", "p99 ms"], rows))
 
 
