@@ -103,6 +103,8 @@ def test_a_conditions_fuse_and_objective_go_into_the_estimator_and_planner_block
     assert [params_file.node_value(mean, params_file.PLANNER, n) for n in ("num_candidates", "num_samples",
                                                                 "top_k")] == [200, 16, 16]
     assert PlannerConfig().num_samples != study.STUDY_SAMPLES
+    assert Condition("naive", 1).search_samples == study.STUDY_SAMPLES
+    assert Condition("gaussian", 2, 1000, samples=32).search_samples == 32
     larger = configure.condition_params(base, "paper", 0, 3, Condition("gaussian", 2, 1000, samples=32))
     assert [params_file.node_value(larger, params_file.PLANNER, n) for n in ("num_candidates", "num_samples",
                                                                   "top_k")] == [1000, 32, 32]

@@ -12,8 +12,8 @@ from pathlib import Path
 from tissue_record.params_file import (ESTIMATOR, NODE_NAMES, PLANNER, RUNNER, SIM, Params,
                                        node_params, read_params)
 
-from .study import (FUSE_OFF, FUSE_ON, ROBUST_OFF, ROBUST_ON, SENSOR_FAULTS, STUDY_SAMPLES,
-                    Condition, run_episodes)
+from .study import (FUSE_OFF, FUSE_ON, ROBUST_OFF, ROBUST_ON, SENSOR_FAULTS, Condition,
+                    run_episodes)
 
 
 DEFAULT_PARAMS = Path(__file__).resolve().parent / "config" / "graph.yaml"
@@ -87,8 +87,8 @@ def condition_params(base: Params, scenario: str, seed: int, episodes: int,
             raise ValueError(f"robust must be {ROBUST_ON!r} or {ROBUST_OFF!r}, got "
                              f"{condition.robust!r}")
         node_params(params, ESTIMATOR)[ROBUST_PARAMETER] = condition.robust == ROBUST_ON
-    samples = STUDY_SAMPLES if condition.samples is None else condition.samples
-    node_params(params, PLANNER).update(dict.fromkeys(SAMPLES_PARAMETERS, samples))
+    node_params(params, PLANNER).update(dict.fromkeys(SAMPLES_PARAMETERS,
+                                                      condition.search_samples))
     if condition.frames is not None:
         node_params(params, RUNNER)[FRAMES_PARAMETER] = condition.frames
     return params

@@ -129,6 +129,12 @@ class Condition:
     where the condition sets it (None: one, the paper's setting)."""
 
     @property
+    def search_samples(self) -> int:
+        """The planner's ``num_samples`` and ``top_k`` the condition plans with: its
+        ``samples``, else STUDY_SAMPLES."""
+        return STUDY_SAMPLES if self.samples is None else self.samples
+
+    @property
     def name(self) -> str:
         """The condition's folder and table name, e.g. ``pca_map_2step``,
         ``oracle_1step_2000cand``, ``gaussian_2step_fuse-off``,

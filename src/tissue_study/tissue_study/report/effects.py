@@ -13,7 +13,7 @@ from scipy import optimize
 from scipy import stats as sps
 
 from ..study import (BEST_METHOD, BEST_TESTED_AGAINST, DEFAULT_OBJECTIVE, STEP_COUNTS,
-                     STUDY_SAMPLES, Condition, fault_conditions, fusion_conditions, main_condition,
+                     Condition, fault_conditions, fusion_conditions, main_condition,
                      objective_conditions, search_conditions)
 from . import stats
 from .load import LoadedCondition
@@ -95,8 +95,8 @@ def comparison_plan() -> list[tuple[str, str, Condition, Condition]]:
     plan += [(FAULTS, f"{a.method} {a.steps} step: {_sensor_label(a)} vs {_sensor_label(b)}",
               a, b) for a, b in fault_conditions()]
     plan += [(SEARCH, f"{larger.method} {larger.steps} step: {larger.num_candidates} candidates x "
-              f"{larger.samples} samples (the planner's default) vs {paper.num_candidates} x "
-              f"{STUDY_SAMPLES} (the paper's)", larger, paper)
+              f"{larger.search_samples} samples (the planner's default) vs "
+              f"{paper.num_candidates} x {paper.search_samples} (the paper's)", larger, paper)
              for paper, larger in search_conditions()]
     return plan
 

@@ -3,7 +3,7 @@ condition, accuracy and calibration per observation, missed grasps, and the pair
 (best estimator, fusion, planner objective) with the difference each could detect."""
 from __future__ import annotations
 
-from ..study import DEFAULT_CANDIDATES, STUDY_SAMPLES, condition_named
+from ..study import DEFAULT_CANDIDATES, condition_named
 from . import fmt, stats
 from .effects import FAULTS, FUSION, POWER, POWER_EPISODES, SEARCH
 from .schema import BagStats, RunSummary, ScenarioSummary, TargetResult
@@ -34,7 +34,7 @@ def recovery_section(s: ScenarioSummary) -> list[str]:
         rows.append([f"`{name}`", c.method, str(c.steps),
                      (cond.fuse or "default") if cond else "n/a",
                      (cond.objective or "default") if cond else "n/a", str(c.num_candidates),
-                     str(cond.samples or STUDY_SAMPLES) if cond else "n/a",
+                     str(cond.search_samples) if cond else "n/a",
                      str(c.n), f"{fmt.f(c.mean_improvement)}{fmt.ci(c.ci95)}",
                      fmt.pct(c.recovery_paper_oracle), fmt.pct(c.recovery)])
     return (["### Oracle recovery, every condition", "",

@@ -18,8 +18,8 @@ from tissue_record.metrics import (FULLY_EXPOSED, IMPROVABLE_BELOW, SUCCESS_THRE
                                    EpisodeRecord, summarise)
 
 from ..study import (BEST_METHOD, BUDGETS, DEFAULT_CANDIDATES, METHOD_ORDER, ORACLE_BASELINE,
-                     PAPER_METHOD, PAPER_TESTED_AGAINST, REFERENCE_METHOD, STEP_COUNTS,
-                     STUDY_SAMPLES, Condition, budget_conditions, condition_names, conditions, main_condition,
+                     PAPER_METHOD, PAPER_TESTED_AGAINST, REFERENCE_METHOD, STEP_COUNTS, Condition,
+                     budget_conditions, condition_names, conditions, main_condition,
                      same_budget_oracle)
 from . import stats
 from .accuracy import step_accuracy
@@ -240,33 +240,32 @@ def summarise_folder(run_dir: Path, workers: int | None = None,
         expected = planned.get(scenario) or [c.name for c in conditions()
                                              if is_builtin(c.method)]
         scenarios[scenario] = summarise_scenario(conds, unreadable, expected)
-    bagged = [cond for conds in loaded.values() for cond in conds.values()
-              if cond.log is not None and cond.prefix_of is None]  # each bag's messages once
-    samples = {id(cond): stage_samples(cond.records, cond.log.received)
-               for cond in bagged if cond.log is not None}
-    latency = summarise_stages(merge_samples(samples.values()))
+    # every bag's stage latencies, each bag's messages once
+    bagged = [(cond, stage_samples(cond.records, cond.log.received))
+              for conds in loaded.values() for cond in conds.values()
+              if cond.log is not None and cond.prefix_of is None]
+    latency = summarise_stages(merge_samples(samples for _, samples in bagged))
     return (RunSummary(run_dir.name, settings, definitions(), PAPER, scenarios,
                        evaluate_targets(scenarios, loaded), latency=latency,
-                       planning_latency=_planning_latency(bagged, samples)), loaded)
+                       planning_latency=_planning_latency(bagged)), loaded)
 
 
-def _planning_latency(bagged: list[LoadedCondition],
-                      samples: dict[int, dict[str, list[float]]]) -> list[BudgetLatency]:
+def _planning_latency(bagged: list[tuple[LoadedCondition, dict[str, list[float]]]]
+                      ) -> list[BudgetLatency]:
     """The planner node's estimate -> pull per planning budget, like for like: BEST_METHOD's
     conditions that differ from its main ones in the budget only (its estimates carry the
     posterior modes the samples are drawn from; the built-in planner, the default objective)."""
     by_budget: dict[tuple[int, int], tuple[list[str], list[float]]] = {}
-    for cond in bagged:
+    for cond, samples in bagged:
         c = cond.condition
         if c is None or c.method != BEST_METHOD or (
                 replace(c, num_candidates=DEFAULT_CANDIDATES, samples=None)
                 != main_condition(BEST_METHOD, c.steps)):
             continue
-        names, values = by_budget.setdefault((c.num_candidates, c.samples or STUDY_SAMPLES),
-                                             ([], []))
+        names, values = by_budget.setdefault((c.num_candidates, c.search_samples), ([], []))
         if cond.name not in names:
             names.append(cond.name)
-        values.extend(samples[id(cond)][PLANNING_STAGE])
+        values.extend(samples[PLANNING_STAGE])
     return [BudgetLatency(BEST_METHOD, candidates, count, names,
                           summarise_stage(PLANNING_STAGE, values))
             for (candidates, count), (names, values) in sorted(by_budget.items())]
