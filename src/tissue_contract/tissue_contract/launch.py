@@ -19,6 +19,9 @@ from pathlib import Path
 
 LAUNCHER_ENV = "TISSUE_LAUNCHER_PID"
 """The process id of the launcher that started this node."""
+INTERRUPTED = 130
+"""The exit status (128 + SIGINT) of a run a signal stopped: a runner, a replay, the study, and
+what a study records for a condition its Ctrl-C cut short."""
 IO_ERROR = os.EX_IOERR
 """The exit status (74) of a node whose write failed while it ran (a full disk), after one
 FATAL line naming the path, so a launcher can tell it from other failures."""

@@ -23,7 +23,7 @@ from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 
 from . import kernels
-from .launch import IO_ERROR, bound_orphan_cleanup, end_with_launcher
+from .launch import INTERRUPTED, IO_ERROR, bound_orphan_cleanup, end_with_launcher
 
 N = TypeVar("N", bound=Node)
 
@@ -99,7 +99,7 @@ def run_node(make_node: Callable[[], N], *, name: str | None = None,
 
     Without ``run`` the node is spun until Ctrl-C, SIGTERM or shutdown (0: that is how a
     serving node ends). With ``run``, ``run(node)`` drives it and returns the status; a signal
-    ends it with 130. ``executor``: makes the executor that spins it (default
+    ends it with ``INTERRUPTED`` (130). ``executor``: makes the executor that spins it (default
     ``executor_class()``). A start-up error (``STARTUP_ERRORS`` from ``make_node``) is one FATAL log
     line of logger ``name`` (the node's name; default the factory's) and status 1, never a
     traceback. A failed write while it runs (``OSError``: a full disk) is one FATAL line and
@@ -125,11 +125,11 @@ def run_node(make_node: Callable[[], N], *, name: str | None = None,
             except OSError as err:
                 code = _io_error(node, err)
     except (KeyboardInterrupt, ExternalShutdownException, Interrupted):
-        code = 0 if run is None else 130
+        code = 0 if run is None else INTERRUPTED
     except Exception:
         if rclpy.ok():
             raise
-        code = 0 if run is None else 130  # a signal shut the context down in mid-call
+        code = 0 if run is None else INTERRUPTED  # a signal shut the context down in mid-call
     finally:
         if node is not None:
             bound_orphan_cleanup()

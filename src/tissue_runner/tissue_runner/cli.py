@@ -26,7 +26,7 @@ from typing import TextIO
 import rclpy
 
 from tissue_contract import ros_node
-from tissue_contract.launch import end_with_launcher
+from tissue_contract.launch import INTERRUPTED, end_with_launcher
 
 from .node import NODE_NAME, RunnerNode
 from .serve_protocol import SERVE_FLAG, reply_line
@@ -63,13 +63,13 @@ def serve(argv: list[str], requests: TextIO | None = None) -> int:
                 continue
             code = run_one(line.strip())
             replies.write(reply_line(code))
-            if code == 130:
+            if code == INTERRUPTED:
                 interrupted = True
                 break
     finally:
         rclpy.try_shutdown()
         replies.close()
-    return 130 if interrupted else 0
+    return INTERRUPTED if interrupted else 0
 
 
 def _next_line(stream: TextIO) -> str | None:

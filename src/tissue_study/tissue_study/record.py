@@ -104,10 +104,6 @@ def missing(folder: Path, episodes: int, with_bag: bool) -> str | None:
     return None
 
 
-INTERRUPTED = 130
-"""The status a run stopped by the study's Ctrl-C has (128 + SIGINT)."""
-
-
 def recorded_status(folder: Path) -> int:
     """The exit status the runner of a done run had (``loop.exit_status`` of its metrics): for
     a run that finished after the study last wrote its record (it was killed in between)."""

@@ -11,6 +11,7 @@ from pathlib import Path
 
 from rosbags.highlevel import AnyReader
 
+from tissue_contract.launch import INTERRUPTED
 from tissue_contract.qos import latched
 from tissue_contract.topics import FRAME_ID, MARKERS_TOPIC, TARGET_TOPIC, contract_name
 from tissue_record.bag.steplog import DECODED_TOPICS
@@ -88,7 +89,7 @@ def replay_live(bag: Path, topics: list[str] | None, remaps: dict[str, str], rat
         node.get_logger().info(f"replayed {sent} messages from {bag}")
         return 0
     except KeyboardInterrupt:
-        return 130
+        return INTERRUPTED
     finally:
         node.destroy_node()
         rclpy.try_shutdown()

@@ -13,7 +13,7 @@ tissue_estimator:
 tissue_planner:
   ros__parameters:
     # The paper's search (the study's main conditions); the node's own default is larger
-    # (1000 x 32 x 32, docs/interfaces.md).
+    # (1000 x 32 x 32, docs/planner.md).
     num_candidates: 200
     num_samples: 16
     top_k: 16

@@ -14,6 +14,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import NoReturn
 
+from tissue_contract.launch import INTERRUPTED
 from tissue_estimator.registry import METHODS, broken_methods
 from tissue_record.layout import STOPPED_KEY
 
@@ -111,7 +112,7 @@ def main(argv: list[str] | None = None) -> None:
         except KeyboardInterrupt:
             print(f"interrupted; what ran is in {run_dir}; continue with: "
                   f"tissue-experiment --resume {run_dir}")
-            raise SystemExit(130) from None
+            raise SystemExit(INTERRUPTED) from None
         except ValueError as err:  # a folder that cannot be resumed
             parser.error(str(err))
         if STOPPED_KEY in record:

@@ -33,7 +33,7 @@ from typing import Any
 
 from tqdm import tqdm
 
-from tissue_contract.launch import wait_for_orphans
+from tissue_contract.launch import INTERRUPTED, wait_for_orphans
 from tissue_estimator.registry import broken_methods
 from tissue_record.layout import (ELAPSED_KEY, EXIT_CODES_KEY, EXPERIMENT_FILE, LAUNCHER_KEY,
                                   PREFIX_KEY, RESUMED_KEY, SETTINGS_KEY, SHARD_KEY)
@@ -43,7 +43,7 @@ from ..configure import load_params
 from ..outside import OutsideNodes
 from ..preflight import preflight
 from ..read_off import split_plan
-from ..record import INTERRUPTED, StudySettings, missing, read_record, recorded_status
+from ..record import StudySettings, missing, read_record, recorded_status
 from ..shard import (Run, Shard, expected_cost, parse_shard, run_folder, run_key, shard_plan,
                      shard_record)
 from ..study import STEP_COUNTS, Condition, conditions, main_condition, run_episodes

@@ -12,7 +12,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-from tissue_contract.launch import launched_environment
+from tissue_contract.launch import INTERRUPTED, launched_environment
 from tissue_estimator.registry import METHODS
 from tissue_model.scenarios import SCENARIOS
 from tissue_record.bag.reindex import recover_bag
@@ -70,7 +70,7 @@ def run_graph(params: dict[str, Any], output: Path, quiet: bool = False,
         return wait_for_exit([procs["runner"]] if "runner" in procs else list(procs.values()),
                              stop)
     except KeyboardInterrupt:
-        return 130
+        return INTERRUPTED
     finally:
         # A second Ctrl-C must not cut the clean-up short and leave children running.
         in_main = threading.current_thread() is threading.main_thread()

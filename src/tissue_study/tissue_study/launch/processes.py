@@ -11,6 +11,7 @@ import threading
 import time
 from pathlib import Path
 
+from tissue_contract.launch import INTERRUPTED
 from tissue_runner.serve_protocol import SERVE_FLAG
 
 
@@ -47,7 +48,7 @@ def wait_for_exit(watched: list[subprocess.Popen], stop: threading.Event | None 
     is set (the processes are left running: the caller stops them)."""
     while all(proc.poll() is None for proc in watched):
         if stop is not None and stop.is_set():
-            return 130
+            return INTERRUPTED
         try:
             watched[0].wait(timeout=0.5)
         except subprocess.TimeoutExpired:

@@ -27,7 +27,7 @@ from typing import Any
 
 import yaml
 
-from tissue_contract.launch import launched_environment
+from tissue_contract.launch import INTERRUPTED, launched_environment
 from tissue_estimator.fusion import DEFAULT_FUSE_PULLS
 from tissue_estimator.registry import DEFAULT_ROBUST
 from tissue_record.bag.reindex import recover_bag
@@ -173,7 +173,7 @@ class Session:
         if code is None:  # it exited without answering
             runner.wait()
             code = runner.returncode or 1
-        elif code == 130:  # stopped in mid-run: interrupt it
+        elif code == INTERRUPTED:  # stopped in mid-run: interrupt it
             stop_process(runner)
         if code != 0:  # killed, interrupted or failed: the next condition gets a fresh runner
             self._stop_runner()
@@ -206,7 +206,7 @@ class Session:
         without answering."""
         while True:
             if stop is not None and stop.is_set():
-                return 130
+                return INTERRUPTED
             died = self._died()
             if died is not None:
                 self.failure = died
