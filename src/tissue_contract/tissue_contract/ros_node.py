@@ -109,7 +109,7 @@ def run_node(make_node: Callable[[], N], *, name: str | None = None,
     code = 0
     try:
         try:
-            spinner = executor or executor_class()
+            make_executor_of_node = executor or executor_class()  # a bad TISSUE_EXECUTOR: FATAL
             node = make_node()
         except STARTUP_ERRORS as err:
             logger = name or getattr(make_node, "__name__", "node")
@@ -119,7 +119,7 @@ def run_node(make_node: Callable[[], N], *, name: str | None = None,
             _log_kernels(node)
             try:
                 if run is None:
-                    _spin(node, spinner)
+                    _spin(node, make_executor_of_node)
                 else:
                     code = run(node)
             except OSError as err:
