@@ -17,6 +17,7 @@ from test_report import (CALIBRATION, EPISODES, MISSED_EPISODE, write_bag_condit
 from tissue_record.bag.steplog import StepLog
 from tissue_record.metrics import EpisodeRecord
 from tissue_study import report
+from tissue_study.report import stats as report_stats
 from tissue_study.report.checks import NODE_SETTINGS
 from tissue_study.report.effects import POWER, POWER_EPISODES, detectable_standardised
 
@@ -67,7 +68,10 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> dict:
     _gains(beyond / "residual_mlp_1step", "residual_mlp", start,
            learned + 0.05 + rng.uniform(0, 0.01, BEYOND))
     _gains(beyond / "oracle_1step", "oracle", start, learned + 0.06)
-    summary = report.to_dict(report.build_report(run_dir))
+    with pytest.MonkeyPatch.context() as patch:
+        # judged here on this run's 6 and 30 episodes (the report's line is 50: see below)
+        patch.setattr(report_stats, "JUDGED_FROM_EPISODES", 6)
+        summary = report.to_dict(report.build_report(run_dir))
     return {"dir": run_dir, "summary": summary, "bags": bags}
 
 
@@ -142,15 +146,23 @@ def test_targets_met_or_missed_with_their_figures(run: dict):
     targets = run["summary"]["targets"]
     by = {(t["scenario"], t["target"]): t for t in targets}
     paper = run["summary"]["scenarios"]["paper"]["conditions"]
-    # paper, 2 steps: the best non-oracle recovery among the 200-candidate 2-step conditions.
+    # paper, 2 steps: the best non-oracle recovery among the built-ins' main 2-step conditions;
+    # their variants (fusion off) in a row of their own that judges nothing.
     oracle_2 = np.mean(list(_improvements(run["dir"] / "paper" / "oracle_2step").values()))
     recoveries = {n: np.mean(list(_improvements(run["dir"] / "paper" / n).values())) / oracle_2
                   for n, c in paper.items() if c["steps"] == 2 and c["method"] != "oracle"
                   and "sensor-" not in n}  # the faulty sensor's conditions have a target of their own
+    main = {n: r for n, r in recoveries.items() if n.endswith("_2step")}
+    assert set(recoveries) - set(main) == {"gaussian_2step_fuse-off"}
     t = next(t for k, t in by.items() if k[0] == "paper" and "98.5%" in k[1])  # none failed
-    best = max(recoveries, key=recoveries.get)
-    assert t["figure"] == pytest.approx(recoveries[best]) and f"`{best}`" in t["detail"]
-    assert t["met"] is bool(recoveries[best] >= 0.985)
+    best = max(main, key=main.get)
+    assert t["figure"] == pytest.approx(main[best]) and f"`{best}`" in t["detail"]
+    assert t["met"] is bool(main[best] >= 0.985) and t["judged"] and not t["variant"]
+    assert t["n"] == EPISODES
+    variant = targets[targets.index(t) + 1]
+    assert variant["variant"] and variant["met"] is None and variant["scenario"] == "paper"
+    assert variant["figure"] == pytest.approx(recoveries["gaussian_2step_fuse-off"])
+    assert "`gaussian_2step_fuse-off`" in variant["detail"]
     for c in paper.values():  # recovery for every 200-candidate condition
         assert (c["recovery"] is None) == (c["num_candidates"] != 200)
     # Missed grasps of the best estimator: 1 of its 6 + 12 pulls in paper; no bag in beyond_edge.
@@ -180,6 +192,24 @@ def test_targets_met_or_missed_with_their_figures(run: dict):
         _improvements(run["dir"] / "beyond_edge" / "oracle_1step").values())))
 
 
+def test_too_few_episodes_leave_the_targets_not_judged(tmp_path: Path):
+    """Below stats.JUDGED_FROM_EPISODES a target reads "not judged: n = ..." (met None), not
+    met or missed, whatever its figure."""
+    scen = tmp_path / "run" / "beyond_edge"
+    rng = np.random.default_rng(7)
+    start = list(rng.uniform(0.2, 0.8, 10))
+    gains = rng.uniform(0.05, 0.1, 10)
+    _gains(scen / "oracle_1step", "oracle", start, gains)
+    _gains(scen / "residual_mlp_1step", "residual_mlp", start, gains)  # 100%: would be met
+    _gains(scen / "learned_1step", "learned", start, gains - 0.04)  # p < 0.01: would be met
+    summary = report.build_report(tmp_path / "run")
+    judged = [t for t in summary.targets if t.figure is not None]
+    assert len(judged) == 2
+    assert all(t.met is None and not t.judged and t.n == 10 for t in judged)
+    text = (tmp_path / "run" / "report.md").read_text()
+    assert text.count("| not judged: n = 10 |") == 2 and "| met |" not in text
+
+
 def test_report_text_has_the_new_sections(run: dict):
     text = (run["dir"] / "report.md").read_text()
     for heading in ("## Targets", "### Oracle recovery, every condition",
@@ -193,7 +223,8 @@ def test_report_text_has_the_new_sections(run: dict):
     assert "`residual_mlp_1step_objective-mean` | residual_mlp | 1 | default | mean" in text
 
 
-def test_the_recovery_target_pairs_episodes_so_a_failed_one_does_not_bias_it(tmp_path: Path):
+def test_the_recovery_target_pairs_episodes_so_a_failed_one_does_not_bias_it(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
     from tissue_study.report.load import load_condition
     from tissue_study.report.targets import paired_recovery
 
@@ -208,10 +239,11 @@ def test_the_recovery_target_pairs_episodes_so_a_failed_one_does_not_bias_it(tmp
     recovery, n = paired_recovery(load_condition(scen / "gaussian_2step"),
                                   load_condition(scen / "oracle_2step"))
     assert (recovery, n) == (pytest.approx(1.0), 3)
+    monkeypatch.setattr(report_stats, "JUDGED_FROM_EPISODES", 3)  # judged on these 3 episodes
     summary = report.summarise_run(tmp_path / "run")
     assert summary.scenarios["paper"].conditions["gaussian_2step"].recovery == pytest.approx(0.2 / 0.25)
     target = next(t for t in summary.targets if t.scenario == "paper" and "98.5%" in t.target)
-    assert target.figure == pytest.approx(1.0) and target.met is True
+    assert target.figure == pytest.approx(1.0) and target.met is True and target.n == 3
 
 
 def test_a_condition_whose_params_lack_its_setting_fails_its_check(tmp_path: Path):

@@ -14,7 +14,8 @@ import numpy as np
 
 from tissue_record.layout import FRAMES_KEY
 
-from ..study import FRAME_COUNTS, Condition, frame_conditions, same_budget_oracle
+from ..study import (DEFAULT_CANDIDATES, FRAME_COUNTS, STUDY_SAMPLES, Condition, frame_conditions,
+                     same_budget_oracle)
 from . import fmt, stats
 from .accuracy import pooled_calibration
 from .effects import t_test_of
@@ -101,7 +102,9 @@ def frames_section(s: ScenarioSummary) -> list[str]:
                                        f"(p {fmt.p(r.test.pvalue)})",
              fmt.pct(r.one_frame_recovery) if r.one_frame_recovery is not None else ""]
             for r in s.frames]
-    return lines + fmt.table(["condition", "steps", "K", "n", "recovery", "RMSE (planned on)",
+    search = fmt.search(DEFAULT_CANDIDATES, STUDY_SAMPLES)
+    return lines + fmt.table(["condition", "steps", "K", "n", f"recovery at {search}",
+                              "RMSE (planned on)",
                               "RMSE (first frame)", "calibration", "vs one frame",
                               "one frame, same episodes"], rows)
 

@@ -13,21 +13,20 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
-from scipy import stats as scipy_stats
 
 from tissue_estimator.registry import METHODS, is_builtin
 
-from ..study import REFERENCE_METHOD, Condition, main_condition
+from ..study import (DEFAULT_CANDIDATES, REFERENCE_METHOD, STUDY_SAMPLES, Condition,
+                     main_condition)
 from . import fmt, stats
 from .accuracy import pooled_calibration
 from .effects import t_test_of
 from .latency import stage_samples
 from .load import LoadedCondition
-from .schema import BagStats, ConditionSummary, LeaderRow, ScenarioSummary, StepAccuracy
+from .schema import OMITTED, BagStats, ConditionSummary, LeaderRow, ScenarioSummary, StepAccuracy
 
-BOOTSTRAP_RESAMPLES = 2000
-BOOTSTRAP_SEED = 0
-"""The recovery CI's resampling: fixed, so a run's report is the same every time."""
+PAPER_SEARCH = fmt.search(DEFAULT_CANDIDATES, STUDY_SAMPLES)
+"""The search of every row (the paper's), in words."""
 ESTIMATE_STAGE = "observation -> estimate"
 TIMING_FIELDS = ("estimate_ms",)
 """A row's fields measured by the clock (receive times): the same folder gives the same, a
@@ -63,23 +62,10 @@ def _is_row(condition: Condition | None) -> bool:
     return replace(condition, planner=None) == main_condition(condition.method, condition.steps)
 
 
-def recovery_ci(cond: LoadedCondition, oracle: LoadedCondition) -> list[float] | None:
+def recovery_ci(cond: LoadedCondition, oracle: LoadedCondition) -> stats.RatioInterval:
     """Percentile bootstrap CI of mean improvement / the oracle's, resampling the episodes
-    completed in both (paired)."""
-    x, y = stats.paired_arrays(cond.improvement, oracle.improvement)
-    if x.size < 3 or not y.any():
-        return None
-
-    def ratio(a: np.ndarray, b: np.ndarray, axis: int = -1) -> np.ndarray:
-        with np.errstate(divide="ignore", invalid="ignore"):  # a resample of zeros: inf, dropped
-            return a.mean(axis=axis) / b.mean(axis=axis)
-
-    result = scipy_stats.bootstrap((x, y), ratio, paired=True, vectorized=True,
-                                   n_resamples=BOOTSTRAP_RESAMPLES, method="percentile",
-                                   confidence_level=stats.CONFIDENCE,
-                                   random_state=np.random.default_rng(BOOTSTRAP_SEED))
-    low, high = (float(v) for v in result.confidence_interval)
-    return [low, high] if np.isfinite([low, high]).all() else None
+    completed in both (paired); undefined where a resample has no oracle improvement."""
+    return stats.ratio_ci(*stats.paired_arrays(cond.improvement, oracle.improvement))
 
 
 def _estimate_ms(cond: LoadedCondition) -> float | None:
@@ -110,23 +96,26 @@ def leaderboard(conds: dict[str, LoadedCondition], per: dict[str, ConditionSumma
                         if other is not None and other.name != name]
             tests = [t_test_of(f"{name} vs {other.name}", stats.PAIRED, cond, other)
                      for other in partners]
+            ci = (recovery_ci(cond, oracle) if oracle is not None and name != oracle.name
+                  else stats.RatioInterval(None, 0))
             rows.append(LeaderRow(
                 name, condition.method, condition.planner, kind_of(condition), steps, summary.n,
-                summary.recovery,
-                recovery_ci(cond, oracle) if oracle is not None and name != oracle.name
-                else None,
+                summary.recovery, ci.interval,
                 summary.rmse, pooled_calibration(accuracy.get(name, [])), _estimate_ms(cond),
-                bag.missed_grasps if bag else None, bag.pulls if bag else None, best, tests))
+                bag.missed_grasps if bag else None, bag.pulls if bag else None, best, tests,
+                ci.undefined or OMITTED))
     return rows
 
 
 def leaderboard_section(s: ScenarioSummary) -> list[str]:
     lines = ["### Leaderboard", "",
              "Every estimator of this run (built-in, plugin, outside node) and every outside "
-             "planner, in the paper's setting (200 candidates), best oracle recovery first. "
+             f"planner, in the paper's setting (its search, {PAPER_SEARCH}: candidates x "
+             "posterior samples), best oracle recovery first. "
              "Recovery: mean improvement / the oracle's on the episodes completed in both, "
              f"with a paired percentile bootstrap {fmt.pct(stats.CONFIDENCE)} CI "
-             f"({BOOTSTRAP_RESAMPLES} resamples). RMSE over every estimate of the bag; "
+             f"({stats.BOOTSTRAP_RESAMPLES} resamples; 'degenerate': some resamples had no oracle "
+             "improvement, so no interval). RMSE over every estimate of the bag; "
              "calibration: share of true vertices inside the published 95% ellipse ('n/a': "
              "no covariance); estimate: the observation -> estimate stage's median, from the "
              "bag's receive times (includes a DDS hop). Paired t-tests (a − b, p) against the "
@@ -143,14 +132,13 @@ def leaderboard_section(s: ScenarioSummary) -> list[str]:
         oracle = main_condition(REFERENCE_METHOD, r.steps).name
         rows.append([f"`{r.method}`" + (f" + planner `{r.planner}`" if r.planner else ""),
                      r.kind, str(r.steps), str(r.n),
-                     fmt.pct(r.recovery) + (f" [{fmt.pct(r.recovery_ci[0])}, "
-                                            f"{fmt.pct(r.recovery_ci[1])}]" if r.recovery_ci
-                                            else ""),
+                     fmt.pct(r.recovery) + fmt.pct_ci(r.recovery_ci, r.recovery_ci_undefined),
                      fmt.f(r.rmse), fmt.pct(r.calibration),
                      "n/a" if r.estimate_ms is None else f"{r.estimate_ms:.1f} ms",
                      "n/a" if r.pulls is None else f"{r.missed_grasps} / {r.pulls}",
                      test(oracle), test(r.best_builtin) and f"{test(r.best_builtin)} vs "
                                                           f"`{r.best_builtin}`"])
-    return lines + fmt.table(["estimator", "kind", "steps", "n", "recovery [95% CI]", "RMSE",
+    return lines + fmt.table(["estimator", "kind", "steps", "n",
+                              f"recovery at {PAPER_SEARCH} [95% CI]", "RMSE",
                               "calibration", "estimate", "missed grasps", "vs oracle",
                               "vs best built-in"], rows)

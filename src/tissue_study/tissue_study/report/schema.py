@@ -241,6 +241,12 @@ class TargetResult:
     threshold: float
     met: bool | None
     detail: str
+    n: int | None = None
+    """Episodes the figure stands on (for missed grasps: the fewest of its conditions')."""
+    judged: bool = True
+    """False: too few episodes to judge (``stats.JUDGED_FROM_EPISODES``), met None."""
+    variant: bool = False
+    """A non-default condition's figure beside the target it is not judged by."""
 
 
 @dataclass(frozen=True)
@@ -266,6 +272,9 @@ class LeaderRow:
     """The best built-in estimator's condition at this step count, which ``tests`` compares."""
     tests: list[TestResult]
     """Paired t-tests of this row against the oracle and the best built-in."""
+    recovery_ci_undefined: int | _Omitted = OMITTED
+    """Bootstrap resamples without a ratio (``stats.ratio_ci``), where there were any: the
+    interval is then degenerate (recovery_ci None)."""
 
 
 @dataclass(frozen=True)
@@ -288,6 +297,61 @@ class FramesRow:
 
 
 @dataclass(frozen=True)
+class SearchGain:
+    """What the planner's default search adds to the estimator the study runs it with
+    (``verdict``): its condition against the same estimator's main one (the paper's search)."""
+
+    condition: str
+    method: str
+    candidates: int
+    samples: int
+    recovery: float | None
+    """Of the paper's-search oracle (DEFAULT_CANDIDATES candidates), as the main conditions'."""
+    recovery_ci: list[float] | None
+    recovery_ci_undefined: int
+    same_budget_recovery: float | None
+    """Of the oracle with the same candidates."""
+    paper_search_recovery: float | None
+    """The same estimator's main condition's recovery (the paper's search)."""
+    test: TestResult | None
+    """Paired t-test of the improvement, this search minus the paper's."""
+
+
+@dataclass(frozen=True)
+class VerdictRow:
+    """Which estimator to use at one step count, and how sure that is (``verdict``): the best
+    of the built-in estimators' main conditions (the defaults a user runs) by oracle recovery,
+    against the runner-up."""
+
+    steps: int
+    candidates: int
+    samples: int
+    """The search the main conditions plan with (the paper's)."""
+    n: int
+    judged: bool
+    """False: fewer than ``stats.JUDGED_FROM_EPISODES`` episodes, a provisional verdict."""
+    condition: str | None
+    method: str | None
+    recovery: float | None
+    recovery_ci: list[float] | None
+    recovery_ci_undefined: int
+    runner_up: str | None
+    runner_up_method: str | None
+    runner_up_recovery: float | None
+    test: TestResult | None
+    """Paired t-test of the improvement, the choice minus the runner-up (the leaderboard's)."""
+    sd_difference: float | None
+    detectable: float | None
+    """Smallest true mean difference in improvement that test detects (two-sided alpha, power
+    ``effects.POWER``) with its n pairs, from the observed SD of the differences."""
+    detectable_recovery: float | None
+    """The same as a share of the oracle's mean improvement (points of recovery)."""
+    distinguishable: bool | None
+    """The test's p below ``stats.SIGNIFICANCE`` (None: no test)."""
+    search: SearchGain | None
+
+
+@dataclass(frozen=True)
 class ScenarioSummary:
     conditions: dict[str, ConditionSummary]
     missing_conditions: list[str]
@@ -303,6 +367,8 @@ class ScenarioSummary:
     frames: list[FramesRow]
     plots: dict[str, str] | _Omitted = OMITTED
     """Title -> path relative to the run folder of each plot drawn (build_report only)."""
+    verdict: list[VerdictRow] = field(default_factory=list)
+    """Per step count: which estimator to use, and how sure (``verdict``)."""
 
     def find_test(self, a: str, b: str, kind: str = "paired") -> TestResult | None:
         return next((t for t in self.tests if t.a == a and t.b == b and t.kind == kind), None)

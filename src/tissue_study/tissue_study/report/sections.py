@@ -16,14 +16,25 @@ def _figure(t: TargetResult) -> str:
     return fmt.p(t.figure) if "p <" in t.target else fmt.pct(t.figure)
 
 
+def _result(t: TargetResult) -> str:
+    if t.variant:
+        return "variant: not judged"
+    if not t.judged:
+        return f"not judged: n = {t.n}"
+    return _MARK[t.met]
+
+
 def targets_section(summary: RunSummary) -> list[str]:
-    rows = [[f"`{t.scenario}`", t.target, _figure(t), _MARK[t.met], t.detail]
+    rows = [[f"`{t.scenario}`", t.target, _figure(t), _result(t), t.detail]
             for t in summary.targets]
     return (["## Targets", "",
-             "Each target of the study with its figure; 'n/a': the run lacks what it needs. "
-             "The best non-oracle estimator is the one with the highest recovery among this "
-             "run's non-oracle conditions at that step count (a maximum over several "
-             "conditions, so it leans optimistic).", ""]
+             "Each target of the study with its figure; 'n/a': the run lacks what it needs; "
+             f"'not judged: n = ...': fewer than {stats.JUDGED_FROM_EPISODES} episodes, too few "
+             "to judge it. The best non-oracle estimator is the one with the highest recovery "
+             "among the built-in estimators' main conditions (the defaults a user runs) at that "
+             "step count (a maximum over several conditions, so it leans optimistic); the best "
+             "of their variants (fusion off, another planner objective) follows in a row of its "
+             "own, named as such, which judges nothing.", ""]
             + fmt.table(["scenario", "target", "figure", "result", "numbers"], rows))
 
 

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -13,6 +14,14 @@ from tissue_record.bag.steplog import StepLog
 
 CONFIDENCE = 0.95
 SIGNIFICANCE = 0.05
+JUDGED_FROM_EPISODES = 50
+"""Fewest episodes on which the report judges a target or names an estimator to use: below
+it a target reads "not judged: n = 10" and the verdict is provisional. At 10 episodes (a
+``--quick`` study) a recovery's 95% interval spans tens of points and a paired test detects
+only differences of several times the effects the study compares; 50 is the issue's line."""
+BOOTSTRAP_RESAMPLES = 2000
+BOOTSTRAP_SEED = 0
+"""The percentile bootstrap's resampling: fixed, so a run's report is the same every time."""
 
 PAIRED, INDEPENDENT = "paired", "independent"
 TEST_NAMES = {
@@ -57,6 +66,46 @@ def t_test(kind: str, x: np.ndarray, y: np.ndarray) -> tuple[float | None, float
         warnings.simplefilter("ignore", RuntimeWarning)
         result = stats.ttest_rel(x, y) if kind == PAIRED else stats.ttest_ind(x, y)
     return finite(result.statistic), finite(result.pvalue)
+
+
+@dataclass(frozen=True)
+class RatioInterval:
+    """A percentile bootstrap interval of a ratio of means (``ratio_ci``)."""
+
+    interval: list[float] | None
+    """None: undefined (see ``undefined``), or too few pairs to resample."""
+    undefined: int
+    """Resamples whose ratio is undefined (a resample of the denominator's zeros only): with any,
+    the percentile interval is undefined too, and shown as such (degenerate)."""
+
+
+def ratio_ci(x: np.ndarray, y: np.ndarray) -> RatioInterval:
+    """Percentile bootstrap CI (scipy.stats.bootstrap, method='percentile', paired) of
+    mean(x) / mean(y), resampling the pairs; needs three pairs and a positive mean(y).
+
+    A resample whose mean(y) is zero has no ratio (a short run with many episodes the oracle
+    cannot improve): the interval is then reported undefined with the count of such resamples,
+    instead of scipy's NaN and its DegenerateDataWarning (whose text names BCa, whatever the
+    method)."""
+    if x.size < 3 or not y.mean() > 0:
+        return RatioInterval(None, 0)
+
+    def statistic(a: np.ndarray, b: np.ndarray, axis: int = -1) -> np.ndarray:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return a.mean(axis=axis) / b.mean(axis=axis)
+
+    with warnings.catch_warnings():
+        # The NaN interval of undefined resamples warns; counted and reported below instead.
+        warnings.simplefilter("ignore", stats.DegenerateDataWarning)
+        result = stats.bootstrap((x, y), statistic, paired=True, vectorized=True,
+                                 n_resamples=BOOTSTRAP_RESAMPLES, method="percentile",
+                                 confidence_level=CONFIDENCE,
+                                 random_state=np.random.default_rng(BOOTSTRAP_SEED))
+    undefined = int((~np.isfinite(result.bootstrap_distribution)).sum())
+    if undefined:
+        return RatioInterval(None, undefined)
+    low, high = (float(v) for v in result.confidence_interval)
+    return RatioInterval([low, high], 0)
 
 
 def ratio(a: float | None, b: float | None) -> float | None:

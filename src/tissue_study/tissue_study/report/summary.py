@@ -36,6 +36,7 @@ from .schema import (OMITTED, BagStats, ConditionSummary, Definitions, Distribut
                      InitialExposures, OracleAnalysis, OraclePoint, RunSummary, ScenarioSummary,
                      Settings, TestResult, UnreadableBag)
 from .targets import evaluate_targets
+from .verdict import verdict
 
 
 NEAR_FULLY_EXPOSED = 0.99
@@ -202,10 +203,12 @@ def summarise_scenario(loaded: Loaded, unreadable: dict[str, str],
     per = {name: _condition_summary(cond, conds) for name, cond in conds.items()}
     tests = _tests(conds)
     accuracy = {name: step_accuracy(cond) for name, cond in conds.items() if cond.log is not None}
+    compared, board = comparisons(conds), leaderboard(conds, per, accuracy)
     return ScenarioSummary(per, [n for n in expected if n not in conds], unreadable, tests,
                            _oracle_analysis(conds, per), _distribution(conds, per),
-                           consistency(conds, per, tests), accuracy, comparisons(conds),
-                           leaderboard(conds, per, accuracy), frame_rows(loaded, per, accuracy))
+                           consistency(conds, per, tests), accuracy, compared, board,
+                           frame_rows(loaded, per, accuracy),
+                           verdict=verdict(conds, per, board, compared, STEP_COUNTS))
 
 
 def definitions() -> Definitions:

@@ -2,10 +2,12 @@
 summaries."""
 from __future__ import annotations
 
+from dataclasses import replace
+
 from tissue_estimator.registry import is_builtin
 
 from ..study import (BEST_METHOD, DEFAULT_CANDIDATES, PAPER_METHOD, REFERENCE_METHOD, STEP_COUNTS,
-                     fault_conditions, main_condition)
+                     STUDY_SAMPLES, fault_conditions, main_condition)
 from . import fmt, stats
 from .load import LoadedCondition
 from .schema import BagStats, ScenarioSummary, TargetResult
@@ -36,26 +38,49 @@ def paired_recovery(cond: LoadedCondition, oracle: LoadedCondition) -> tuple[flo
     return stats.ratio(float(x.mean()), float(y.mean())), int(x.size)
 
 
-def _recovery(scenario: str, conds: Loaded, steps: int, least: float) -> TargetResult:
-    target = (f"best non-oracle built-in estimator keeps >= {fmt.pct(least)} of the oracle's mean "
-              f"improvement, {steps} step")
+def _judged(result: TargetResult, n: int) -> TargetResult:
+    """The result with its episodes; not judged (met None) below stats.JUDGED_FROM_EPISODES."""
+    if n >= stats.JUDGED_FROM_EPISODES:
+        return replace(result, n=n)
+    return replace(result, n=n, met=None, judged=False)
+
+
+def _recovery(scenario: str, conds: Loaded, steps: int, least: float) -> list[TargetResult]:
+    """The target, judged on the built-in estimators' main conditions (the defaults a user
+    runs), and beside it the best variant of theirs (fusion off, another objective), in a row
+    of its own that judges nothing."""
+    target = (f"best non-oracle built-in estimator (main conditions, the paper's search "
+              f"{fmt.search(DEFAULT_CANDIDATES, STUDY_SAMPLES)}) keeps >= {fmt.pct(least)} of the "
+              f"oracle's mean improvement, {steps} step")
     oracle = conds.get(main_condition(REFERENCE_METHOD, steps).name)
-    found = []
+    main: list[tuple[float, str, int]] = []
+    variants: list[tuple[float, str, int]] = []
     for name, cond in conds.items():
         c = cond.condition
         if (oracle is None or c is None or c.method == REFERENCE_METHOD or c.steps != steps
                 or c.num_candidates != DEFAULT_CANDIDATES or c.sensor is not None
-                or not is_builtin(c.method) or c.planner is not None or c.frames is not None):
+                or not is_builtin(c.method) or c.planner is not None or c.frames is not None
+                or c.samples is not None):
             continue  # the targets judge the built-in estimators, not plugins or outside nodes
         recovery, n = paired_recovery(cond, oracle)
         if recovery is not None:
-            found.append((recovery, name, n))
-    if not found:
-        return TargetResult(scenario, target, None, least, None, "no such condition in this run")
-    recovery, name, n = max(found)
+            (main if c == main_condition(c.method, steps) else variants).append(
+                (recovery, name, n))
+    if not main:
+        return [TargetResult(scenario, target, None, least, None, "no such condition in this run")]
+    recovery, name, n = max(main)
     detail = (f"`{name}` {fmt.pct(recovery)} on the {n} episodes completed in both it and the "
-              f"oracle's; best of {len(found)} non-oracle conditions")
-    return TargetResult(scenario, target, recovery, least, recovery >= least, detail)
+              f"oracle's; best of {len(main)} main conditions")
+    out = [_judged(TargetResult(scenario, target, recovery, least, recovery >= least, detail), n)]
+    if variants:
+        v_recovery, v_name, v_n = max(variants)
+        plural = "s" if len(variants) > 1 else ""
+        out.append(TargetResult(
+            scenario, f"variant (not a default setting), {steps} step: best of "
+            f"{len(variants)} variant{plural}, beside the target above", v_recovery, least, None,
+            f"`{v_name}` {fmt.pct(v_recovery)} on the {v_n} episodes completed in both it and "
+            "the oracle's", v_n, v_n >= stats.JUDGED_FROM_EPISODES, variant=True))
+    return out
 
 
 def _missed(scenario: str, s: ScenarioSummary | None) -> TargetResult:
@@ -74,8 +99,9 @@ def _missed(scenario: str, s: ScenarioSummary | None) -> TargetResult:
     share = missed / pulls
     detail = f"{missed} of {pulls} pulls (" + ", ".join(
         f"`{name}` {bag.missed_grasps}/{bag.pulls}" for name, bag in bags) + ")"
-    return TargetResult(scenario, target, share, MISSED_GRASPS_AT_MOST,
-                        share <= MISSED_GRASPS_AT_MOST, detail)
+    n = min(s.conditions[name].n for name, _ in bags) if s is not None else 0
+    return _judged(TargetResult(scenario, target, share, MISSED_GRASPS_AT_MOST,
+                                share <= MISSED_GRASPS_AT_MOST, detail), n)
 
 
 def _beats(scenario: str, s: ScenarioSummary | None, steps: int, alpha: float) -> TargetResult:
@@ -88,7 +114,7 @@ def _beats(scenario: str, s: ScenarioSummary | None, steps: int, alpha: float) -
         return TargetResult(scenario, target, None, alpha, None, "no test possible in this run")
     met = t.mean_difference > 0 and t.pvalue < alpha
     detail = (f"difference {t.mean_difference:+.4f}, p = {fmt.p(t.pvalue)}, n = {t.n}")
-    return TargetResult(scenario, target, t.pvalue, alpha, met, detail)
+    return _judged(TargetResult(scenario, target, t.pvalue, alpha, met, detail), t.n)
 
 
 def _keeps_under_faults(scenario: str, conds: Loaded) -> TargetResult:
@@ -104,16 +130,16 @@ def _keeps_under_faults(scenario: str, conds: Loaded) -> TargetResult:
         return TargetResult(scenario, target, None, FAULTS_KEEP_AT_LEAST, None,
                             "no episode completed in both")
     detail = f"`{faulty.name}` over `{clean.name}` on the {n} episodes completed in both"
-    return TargetResult(scenario, target, kept, FAULTS_KEEP_AT_LEAST,
-                        kept >= FAULTS_KEEP_AT_LEAST, detail)
+    return _judged(TargetResult(scenario, target, kept, FAULTS_KEEP_AT_LEAST,
+                                kept >= FAULTS_KEEP_AT_LEAST, detail), n)
 
 
 def evaluate_targets(scenarios: dict[str, ScenarioSummary],
                      loaded: dict[str, Loaded]) -> list[TargetResult]:
     """Every target, in the order of the constants above, from the scenarios' summaries and
     loaded conditions (recovery is paired by episode, so failed episodes do not bias it)."""
-    out = [_recovery(name, loaded.get(name, {}), steps, least)
-           for name, steps, least in RECOVERY_TARGETS]
+    out = [row for name, steps, least in RECOVERY_TARGETS
+           for row in _recovery(name, loaded.get(name, {}), steps, least)]
     out += [_missed(name, scenarios.get(name)) for name in MISSED_GRASP_SCENARIOS]
     name, alpha = BEATS_PAPER
     out += [_beats(name, scenarios.get(name), steps, alpha) for steps in STEP_COUNTS]

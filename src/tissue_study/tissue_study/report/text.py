@@ -5,7 +5,7 @@ from tissue_contract.kernels import KernelState
 from tissue_record.metrics import IMPROVABLE_BELOW, SUCCESS_THRESHOLD
 
 from ..study import (BUDGETS, DEFAULT_CANDIDATES, reported_methods, REFERENCE_METHOD, STEP_COUNTS,
-                     condition_named, main_condition)
+                     STUDY_SAMPLES, condition_named, main_condition)
 from . import fmt, stats
 from .checks import SUCCESS_BOUND
 from .findings import observations, paper_comparison, paper_inconsistencies
@@ -16,6 +16,7 @@ from .sections import (accuracy_section, comparisons_section, missed_section, re
 from .frames import frames_section
 from .leaderboard import leaderboard_section
 from .summary import NEAR_FULLY_EXPOSED
+from .verdict import verdict_section
 
 
 def _paper_recovery(name: str) -> tuple[float | None, bool]:
@@ -32,7 +33,8 @@ def _paper_recovery(name: str) -> tuple[float | None, bool]:
 
 def _results_section(scenario: str, s: ScenarioSummary) -> list[str]:
     paper = scenario == PAPER["scenario"]
-    header = ["estimator", "steps", "mean improvement [95% CI]", "success", "oracle recovery",
+    header = ["estimator", "steps", "mean improvement [95% CI]", "success",
+              f"oracle recovery at {fmt.search(DEFAULT_CANDIDATES, STUDY_SAMPLES)}",
               "completed / failed"]
     if paper:
         header += ["paper: mean", "paper: success", "paper: recovery"]
@@ -294,6 +296,7 @@ def report_text(summary: RunSummary) -> str:
              f"Success = improvement > {SUCCESS_THRESHOLD}; improvable = initial exposure < "
              f"{IMPROVABLE_BELOW}. Numbers come from the conditions' metrics.json episode records; "
              "RMSE and missed grasps from their bags. All numbers are in summary.json.", ""]
+    lines += verdict_section(summary)
     lines += _settings_section(summary) + targets_section(summary)
     for scenario, s in summary.scenarios.items():
         lines += _scenario_text(scenario, s, {} if s.plots is OMITTED else s.plots)
