@@ -103,7 +103,8 @@ def test_the_verdict_is_on_the_first_screen(run: dict):
     assert "## Verdict" in head
     v = run["summary"].scenarios["beyond_edge"].verdict[0]
     words = next(line for line in head if line.startswith("- `beyond_edge`, 1 step:"))
-    assert f"use `{v.method}`, {100 * v.recovery:.1f}% [" in words
+    assert words.startswith(f"- `beyond_edge`, 1 step: use `{v.method}`")
+    assert f"`{v.method}` keeps {100 * v.recovery:.1f}% [" in words
     assert "(200 x 16)" in words and "(1,000 x 32)" in words
     assert f"`{v.runner_up_method}`" in words
     assert f"paired p {v.test.pvalue:.3g}" in words
@@ -132,5 +133,5 @@ def test_a_short_run_gives_a_provisional_verdict_and_a_degenerate_interval(tmp_p
                if r.condition == "gaussian_1step")
     assert row.recovery_ci is None and row.recovery_ci_undefined == v.recovery_ci_undefined
     text = (tmp_path / "run" / "report.md").read_text()
-    assert "- `beyond_edge`, 1 step: provisional, n = 10 < 50 episodes: `gaussian` leads" in text
+    assert "- `beyond_edge`, 1 step: provisional (n = 10 < 50 episodes), `gaussian`" in text
     assert f"[degenerate: {v.recovery_ci_undefined} resamples without oracle improvement]" in text

@@ -97,36 +97,41 @@ def _points(x: float | None) -> str:
     return "n/a" if x is None else f"{100 * x:.1f} points"
 
 
+def _tied(v: VerdictRow) -> bool:
+    """No evidence that the choice beats the runner-up: either will do."""
+    return v.runner_up_method is not None and (v.sd_difference == 0
+                                               or v.distinguishable is False)
+
+
+def _use(v: VerdictRow) -> str:
+    return f"`{v.method}`" + (f" or `{v.runner_up_method}`" if _tied(v) else "")
+
+
 def _words(scenario: str, v: VerdictRow) -> str:
     at = f"`{scenario}`, {v.steps} step{'s' if v.steps > 1 else ''}"
     if v.method is None:
         return f"{at}: no verdict, this run lacks the oracle or every built-in estimator."
     paper = fmt.search(v.candidates, v.samples)
     recovery = fmt.pct(v.recovery) + fmt.pct_ci(v.recovery_ci, v.recovery_ci_undefined)
-    text = (f"{at}: use `{v.method}`, {recovery} of the oracle's improvement at the paper's "
-            f"search ({paper}), n = {v.n}")
-    if not v.judged:
-        text = (f"{at}: provisional, n = {v.n} < {stats.JUDGED_FROM_EPISODES} episodes: "
-                f"`{v.method}` leads with {recovery} at {paper}")
+    lead = (f"use {_use(v)}" if v.judged else
+            f"provisional (n = {v.n} < {stats.JUDGED_FROM_EPISODES} episodes), {_use(v)}")
+    text = (f"{at}: {lead}. `{v.method}` keeps {recovery} of the oracle's improvement at the "
+            f"paper's search ({paper}), n = {v.n}")
     if v.runner_up_method is not None and v.sd_difference == 0:
-        text += (f"; the same improvement as `{v.runner_up_method}` on every episode, so either "
-                 "will do")
+        text += f"; `{v.runner_up_method}` the same on every episode"
     elif v.runner_up_method is not None and v.test is not None:
-        seen = ("distinguishable from" if v.distinguishable else "not distinguishable from")
+        seen = "above" if v.distinguishable else "not distinguishable from"
         text += (f"; {seen} `{v.runner_up_method}` ({fmt.pct(v.runner_up_recovery)}; paired "
-                 f"p {fmt.p(v.test.pvalue)}; at this n a difference of "
-                 f"{_points(v.detectable_recovery)} of recovery is detected with power "
-                 f"{POWER:.0%})")
-        if v.distinguishable is False:
-            text += ", so either will do"
+                 f"p {fmt.p(v.test.pvalue)}; at this n the test detects a difference of "
+                 f"{_points(v.detectable_recovery)} of recovery with power {POWER:.0%})")
     g = v.search
     if g is not None:
         text += (f". The planner's default search ({fmt.search(g.candidates, g.samples)}) takes "
                  f"`{g.method}` from {fmt.pct(g.paper_search_recovery)} to "
                  f"{fmt.pct(g.recovery)}{fmt.pct_ci(g.recovery_ci, g.recovery_ci_undefined)} "
-                 f"of the same oracle (paired p {fmt.p(g.test.pvalue if g.test else None)}; "
-                 f"{fmt.pct(g.same_budget_recovery)} of an oracle with its "
-                 f"{g.candidates:,} candidates)")
+                 f"of the same oracle ({v.candidates} candidates; paired p "
+                 f"{fmt.p(g.test.pvalue if g.test else None)}); {fmt.pct(g.same_budget_recovery)} "
+                 f"of an oracle with its {g.candidates:,} candidates")
     return text + "."
 
 
@@ -145,8 +150,8 @@ def verdict_section(summary: RunSummary) -> list[str]:
             if v.method is None:
                 continue
             g = v.search
-            rows.append([f"`{scenario}`", str(v.steps), str(v.n), f"`{v.method}`"
-                         + ("" if v.judged else " (provisional)"),
+            rows.append([f"`{scenario}`", str(v.steps), str(v.n),
+                         _use(v) + ("" if v.judged else " (provisional)"),
                          fmt.pct(v.recovery) + fmt.pct_ci(v.recovery_ci, v.recovery_ci_undefined),
                          f"`{v.runner_up_method}` {fmt.pct(v.runner_up_recovery)}"
                          if v.runner_up_method else "n/a",
