@@ -32,6 +32,7 @@ import dataclasses
 import struct
 import time
 from functools import partial
+from typing import Any
 
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PolygonStamped
@@ -48,7 +49,8 @@ from tissue_contract.codecs import (MessageError, ResetReply, decode_pull, encod
                                     encode_observation, encode_reset_reply, encode_target,
                                     ns_to_stamp, stamp_to_ns)
 from tissue_model.grasp import GRASP_TOLERANCE
-from tissue_model.observation import NOISE_STD, NUM_OBSERVED
+from tissue_model.observation import (ARM_BASE, FIELD_OF_VIEW, INSTRUMENT_WIDTH, NOISE_STD,
+                                      NUM_OBSERVED, CameraView)
 from tissue_model.physics import MAX_PULL_DISPLACEMENT
 from tissue_model.scenarios import SCENARIOS, get_scenario
 from .faults import SensorFaults
@@ -100,7 +102,8 @@ class SimNode(Node):
                              read_only=False),
                 blind_probability=p("blind_probability", 0.0,
                                     "probability that a step's observation has no points "
-                                    "(from the next reset)", read_only=False)))
+                                    "(from the next reset)", read_only=False)),
+            camera=_camera(p))
         frames = p(FRAMES_PER_STEP, 1, "frames published after each reset and pull, a plan "
                    "requested on the last; the runner sets it to its `frames_per_step`; a new "
                    "value takes effect at the next reset", read_only=False)
@@ -341,6 +344,22 @@ class FrameClock:
 
     def holds(self, stamp: int) -> bool:
         return stamp in self.stamps
+
+
+def _camera(p: partial[Any]) -> CameraView | None:
+    """The camera-like sensor's parameters (tissue_model.observation.CameraView), None when
+    ``camera`` is false (the nominal sensor, the paper's)."""
+    on = p("camera", False, "camera-like sensor: only vertices in the field of view, not under "
+           "the instrument and not where the sheet covers itself, then up to num_observed of "
+           "them (false: num_observed drawn from all vertices, the paper's sensor)")
+    view = CameraView(
+        field_of_view=tuple(p("camera_view", list(FIELD_OF_VIEW), "camera sensor: the field of "
+                              "view [x_min, x_max, y_min, y_max] in the sheet's frame")),
+        instrument_width=p("instrument_width", INSTRUMENT_WIDTH, "camera sensor: width of the "
+                           "instrument's band, from the last pull's release point to arm_base"),
+        arm_base=tuple(p("arm_base", list(ARM_BASE), "camera sensor: [x, y] where the "
+                         "instrument's shaft leaves the view toward the arm")))
+    return view if on else None
 
 
 def _check_pulls_per_episode(value: object) -> None:

@@ -11,7 +11,7 @@ import numpy as np
 
 from tissue_contract.observation import Observation
 from tissue_model.grasp import GRASP_TOLERANCE, PullOutcome, pull_outcome
-from tissue_model.observation import NOISE_STD, NUM_OBSERVED, observe
+from tissue_model.observation import NOISE_STD, NUM_OBSERVED, CameraView, observe, observe_camera
 from tissue_model.physics import MAX_PULL_DISPLACEMENT, nearest_vertex, pull
 from tissue_model.scenarios import Episode, Scenario, make_episode, observation_rng
 
@@ -48,7 +48,7 @@ class SheetWorld:
                  noise_std: float = NOISE_STD, pulls_per_episode: int = 0,
                  first_episode: int = 0, grasp_tolerance: float = GRASP_TOLERANCE,
                  max_displacement: float = MAX_PULL_DISPLACEMENT,
-                 faults: SensorFaults = NO_FAULTS) -> None:
+                 faults: SensorFaults = NO_FAULTS, camera: CameraView | None = None) -> None:
         self.scenario = scenario
         self.seed = int(seed)
         self.num_observed = int(num_observed)
@@ -58,6 +58,10 @@ class SheetWorld:
         self.max_displacement = float(max_displacement)
         self.faults = faults
         """Sensor faults (``faults``), drawn from their own stream: none leaves every draw as is."""
+        self.camera = camera
+        """The camera-like sensor (``tissue_model.observation.observe_camera``); None: the
+        nominal sensor, vertices drawn from all 900 (the paper's)."""
+        self._instrument_tip: np.ndarray | None = None
         self._next_episode = int(first_episode)
         self._episode: Episode | None = None
         self._state: np.ndarray | None = None
@@ -67,6 +71,12 @@ class SheetWorld:
     def started(self) -> bool:
         """Whether an episode has started (``reset`` was called)."""
         return self._episode is not None
+
+    @property
+    def instrument_tip(self) -> np.ndarray | None:
+        """Where the instrument holds the sheet (the last pull's release point, no no-op), None
+        before the episode's first pull: the camera sensor's instrument band starts there."""
+        return None if self._instrument_tip is None else self._instrument_tip.copy()
 
     @property
     def next_episode(self) -> int:
@@ -85,13 +95,18 @@ class SheetWorld:
         self._next_episode += 1
         self._state = self._episode.state.copy()
         self._step = 0
+        self._instrument_tip = None  # the arm is out of view until the first pull
         return self._current()
 
     def _current(self, missed_grasp: str | None = None, frame: int = 0) -> Step:
         assert self._episode is not None and self._state is not None
         index = self._episode.index
         rng = observation_rng(self.seed, index, self._step, frame)
-        obs = observe(self._state, rng, self.num_observed, self.noise_std)
+        if self.camera is None:
+            obs = observe(self._state, rng, self.num_observed, self.noise_std)
+        else:
+            obs = observe_camera(self._state, rng, self.camera, self._instrument_tip,
+                                 self.num_observed, self.noise_std)
         if not self.faults.clean:
             obs = corrupt(obs, self.faults, fault_rng(self.seed, index, self._step, frame))
         return Step(index, self._step, self._state.copy(), obs, missed_grasp, frame)
@@ -138,7 +153,8 @@ class SheetWorld:
         A grasp point off the sheet (farther than ``grasp_tolerance`` from every vertex) is a
         missed grasp, as a real gripper closing on nothing: the sheet stays as it is but the step
         counts, so an estimator that misplaces the sheet loses the step instead of stalling the
-        episode. ``Step.missed_grasp`` says so.
+        episode. ``Step.missed_grasp`` says so. After a pull that is no no-op, the instrument
+        stays at ``release_point`` (what the camera sensor's instrument band starts from).
         """
         vertex, distance, displacement = self.check_pull(grasp_point, release_point)
         assert self._episode is not None and self._state is not None
@@ -149,5 +165,9 @@ class SheetWorld:
                       f"{distance:.3f} from the nearest vertex")
         elif outcome is PullOutcome.MOVED:
             self._state = pull(self._state, vertex, displacement, self._episode.relaxation)
+        if outcome is not PullOutcome.NOOP:
+            # The gripper stays where the pull took it (holding the grasped tissue, or nothing
+            # after a missed grasp): the camera sensor's instrument band starts there.
+            self._instrument_tip = np.asarray(release_point, dtype=np.float64).copy()
         self._step += 1
         return self._current(missed)

@@ -12,8 +12,8 @@ from pathlib import Path
 from tissue_record.params_file import (ESTIMATOR, NODE_NAMES, PLANNER, RUNNER, SIM, Params,
                                        node_params, read_params)
 
-from .study import (FUSE_OFF, FUSE_ON, ROBUST_OFF, ROBUST_ON, SENSOR_FAULTS, Condition,
-                    run_episodes)
+from .study import (CAMERA_ON, FUSE_OFF, FUSE_ON, ROBUST_OFF, ROBUST_ON, SENSOR_FAULTS,
+                    Condition, run_episodes)
 
 
 DEFAULT_PARAMS = Path(__file__).resolve().parent / "config" / "graph.yaml"
@@ -65,7 +65,9 @@ def condition_params(base: Params, scenario: str, seed: int, episodes: int,
     planner's blocks, its ``sensor``'s faults into the simulator's, its ``samples``
     (``study.STUDY_SAMPLES`` where it sets none) into the planner's ``num_samples`` and
     ``top_k``, its ``frames`` into the runner's
-    ``frames_per_step``."""
+    ``frames_per_step``, its ``observed``, ``noise`` and ``camera`` into the simulator's
+    ``num_observed``, ``noise_std`` and ``camera`` (each a session of its own: the simulator
+    reads them at start-up)."""
     params = with_overrides(base, episodes=run_episodes(condition, episodes),
                             steps=condition.steps, seed=seed,
                             scenario=scenario, method=condition.method,
@@ -91,6 +93,15 @@ def condition_params(base: Params, scenario: str, seed: int, episodes: int,
                                                       condition.search_samples))
     if condition.frames is not None:
         node_params(params, RUNNER)[FRAMES_PARAMETER] = condition.frames
+    sim = node_params(params, SIM)
+    if condition.observed is not None:
+        sim["num_observed"] = condition.observed
+    if condition.noise is not None:  # ``consistent`` gives the estimator the same noise_std
+        sim["noise_std"] = condition.noise
+    if condition.camera is not None:
+        if condition.camera != CAMERA_ON:
+            raise ValueError(f"camera must be {CAMERA_ON!r}, got {condition.camera!r}")
+        sim["camera"] = True
     return params
 
 

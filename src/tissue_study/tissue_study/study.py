@@ -59,6 +59,8 @@ FAULTY = "faulty"
 SENSOR_FAULTS: dict[str, dict[str, float]] = {
     FAULTY: {"outlier_share": 0.1, "swap_share": 0.1, "blind_probability": 0.1}}
 """Sensor name -> the simulator's fault parameters it sets (issue 10's study setting)."""
+CAMERA_ON = "on"
+"""``Condition.camera`` of the camera-sensor conditions (the simulator's ``camera`` true)."""
 ROBUST_ON, ROBUST_OFF = "on", "off"
 """``Condition.robust`` values: the estimator node's ``robust`` true / false."""
 FAULT_STEPS = 2
@@ -127,6 +129,15 @@ class Condition:
     frames: int | None = None
     """Frames the simulator publishes per observation (the runner's ``frames_per_step``),
     where the condition sets it (None: one, the paper's setting)."""
+    observed: int | None = None
+    """Vertices the simulator observes per step (its ``num_observed``), where the condition
+    sets other than the paper's 40 (the sensing sweep, ``tissue_study.sweep``)."""
+    noise: float | None = None
+    """The observation noise std (the simulator's ``noise_std``, which the estimator assumes
+    too), where the condition sets other than the paper's 0.02 (the sensing sweep)."""
+    camera: str | None = None
+    """``CAMERA_ON``: the simulator's camera-like sensor (its ``camera``; None: the paper's
+    sensor, vertices drawn from all 900)."""
 
     @property
     def search_samples(self) -> int:
@@ -139,11 +150,13 @@ class Condition:
         """The condition's folder and table name, e.g. ``pca_map_2step``,
         ``oracle_1step_2000cand``, ``gaussian_2step_fuse-off``,
         ``residual_mlp_1step_objective-mean``, ``residual_mlp_2step_sensor-faulty_robust-off``,
-        ``residual_mlp_2step_1000cand_samples-32``."""
+        ``residual_mlp_2step_1000cand_samples-32``,
+        ``gaussian_1step_observed-10_noise-0.05_camera-on``."""
         name = f"{self.method}_{self.steps}step"
         if self.num_candidates != DEFAULT_CANDIDATES:
             name += f"_{self.num_candidates}cand"
-        for key in ("fuse", "objective", "sensor", "robust", "samples", "planner", "frames"):
+        for key in ("fuse", "objective", "sensor", "robust", "samples", "planner", "frames",
+                    "observed", "noise", "camera"):
             if getattr(self, key) is not None:
                 name += f"_{key}-{getattr(self, key)}"
         return name

@@ -26,7 +26,7 @@ import os
 import shutil
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Hashable
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -85,7 +85,8 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
                    prefixes: bool = True, params: Params | None = None,
                    previous: dict[str, Any] | None = None,
                    estimators: list[str] | None = None,
-                   outside: OutsideNodes | None = None) -> dict:
+                   outside: OutsideNodes | None = None,
+                   group_of: Callable[[Run], Hashable] | None = None) -> dict:
     """Run every condition (or those named in ``only``) of every scenario; returns the
     experiment record, also written to experiment.json when the study starts and after every
     run (``resume.write_record``). ``chosen``: these conditions instead of the study's (a
@@ -105,6 +106,8 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
     None: every registered one). ``outside``: estimators and planners of the user's own,
     started by their commands, with their conditions (``outside``). A plugin estimator that
     fails its pre-flight (``preflight``) fails its conditions with one line; the rest run.
+    ``group_of``: runs of one group share a session, and each worker keeps to one group
+    (``workers.StudyState``; the sensing sweep's sensor settings).
 
     A write that fails (a full disk, any I/O error) stops the study; the record's
     ``STOPPED_KEY`` then says which path and what was being written."""
@@ -171,7 +174,8 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
     read_off = {run: [r for r, source in sources.items() if source == run] for run in graph_runs}
     state = StudyState(run_dir, record, base, seed, episodes,
                        longest_first([run for run in graph_runs if run not in done], scenarios,
-                                     episodes), read_off, done, stop, on_finished, outside)
+                                     episodes), read_off, done, stop, on_finished, outside,
+                       group_of)
 
     start = time.monotonic()
     try:

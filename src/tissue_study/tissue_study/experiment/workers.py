@@ -9,7 +9,7 @@ from __future__ import annotations
 import os
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Hashable
 from pathlib import Path
 from typing import Any
 
@@ -35,8 +35,13 @@ class StudyState:
                  episodes: int, queue: list[Run], read_off: dict[Run, list[Run]],
                  done: set[Run], stop: threading.Event,
                  on_finished: Callable[[Path], None] | None,
-                 outside: OutsideNodes | None = None) -> None:
+                 outside: OutsideNodes | None = None,
+                 group_of: Callable[[Run], Hashable] | None = None) -> None:
         self.run_dir, self.record, self.base = run_dir, record, base
+        self.group_of = group_of
+        """Runs of one group share a session (the sensing sweep's sensor settings): a worker
+        keeps to its group and starts on one no other worker holds (None: queue order)."""
+        self._held: dict[int, Hashable] = {}
         self.outside = outside or OutsideNodes()
         self.seed, self.episodes = seed, episodes
         self.queue, self.read_off, self.done = queue, read_off, done
@@ -59,16 +64,28 @@ class StudyState:
         except OSError as err:
             self.io_failure(io_line(err, self.run_dir / EXPERIMENT_FILE, "the study's record"))
 
-    def next_run(self) -> tuple[Run, str, Path] | None:
-        """The next graph run to start (marked active), or None once the queue is empty or
-        the study is stopping."""
+    def next_run(self, slot: int = 0) -> tuple[Run, str, Path] | None:
+        """The next graph run to start for worker ``slot`` (marked active), or None once the
+        queue is empty or the study is stopping. With ``group_of``: the first run of the
+        worker's group, else of a group no other worker holds, else the first."""
         with self.lock:
             if not self.queue or self.stop.is_set():
                 return None
-            run = self.queue.pop(0)
+            run = self.queue.pop(self._next_index(slot))
             key, folder = run_key(*run), self.folder_of(run)
             self.active[key] = folder
             return run, key, folder
+
+    def _next_index(self, slot: int) -> int:
+        if self.group_of is None:
+            return 0
+        groups = [self.group_of(r) for r in self.queue]
+        others = {g for s, g in self._held.items() if s != slot}
+        mine = self._held.get(slot)
+        index = next((i for i, g in enumerate(groups) if g == mine),
+                     next((i for i, g in enumerate(groups) if g not in others), 0))
+        self._held[slot] = groups[index]
+        return index
 
     def ended(self, run: Run, key: str, folder: Path, code: int, start: float) -> None:
         """A graph run ended with ``code``: recorded, reported, and its read-off runs written."""
@@ -151,7 +168,7 @@ class Worker:
     def run(self) -> None:
         """Take runs off the queue until it is empty or the study stops."""
         try:
-            while (taken := self.state.next_run()) is not None:
+            while (taken := self.state.next_run(self.slot)) is not None:
                 self._run_one(*taken)
         finally:
             if self.session is not None:
