@@ -22,6 +22,7 @@ setup(
             'tissue-graph = tissue_study.launch.graph:main',
             'tissue-experiment = tissue_study.experiment.cli:main',
             'tissue-report = tissue_study.report:main',
+            'tissue-sweep = tissue_study.experiment.sweep_cli:main',
         ],
     },
 )

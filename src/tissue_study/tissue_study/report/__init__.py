@@ -44,6 +44,7 @@ from .plots import draw_plots
 from .preload import BackgroundLoader
 from .schema import RunSummary, to_dict
 from .summary import summarise_folder
+from .sweep import SETTINGS_FILE as SWEEP_SETTINGS, build_sweep_report
 from .text import report_text
 
 
@@ -141,6 +142,10 @@ def main(argv: list[str] | None = None) -> None:
         run_dir = args.run_dir
     if not run_dir.is_dir():
         parser.error(f"{run_dir} is not a folder")
+    if (run_dir / SWEEP_SETTINGS).exists():  # a tissue-sweep folder: the sweep's report
+        build_sweep_report(run_dir)
+        print(f"wrote {run_dir / 'report.md'}, sweep.json and plots/ (sensing sweep)")
+        return
     summary = build_report(run_dir)
     failed = [c.check for s in summary.scenarios.values() for c in s.consistency
               if c.passed is False]
