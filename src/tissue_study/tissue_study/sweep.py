@@ -33,7 +33,7 @@ SENSORS = (UNIFORM, CAMERA)
 (``tissue_model.observation.observe_camera``, the simulator's default view)."""
 SWEEP_STEPS = 1
 """Steps per episode: the sweep asks how estimation under each sensor decides one pull."""
-SWEEP_EPISODES = 100
+SWEEP_EPISODES = 75
 """Episodes per condition by default (``tissue-sweep --episodes``): chosen so the default
 sweep fits its 15 minutes on the 2-core machine (BENCHMARKS.md, "Sensing sweep")."""
 NEAR_ORACLE = 0.95
