@@ -343,9 +343,12 @@ def draw_sweep(run_dir: Path, summary: dict[str, Any], scenario: str) -> str | N
                 axes[1, col].plot(xs, [np.nan if c.rmse is None else c.rmse for c in mine],
                                   color=colours[method], linestyle=style, marker="o",
                                   markersize=3)
+        ticks = sorted({value(c) for c in cells if on_axis(c)})
         for row, ylabel in ((0, "oracle recovery (1 step)"), (1, "RMSE per vertex")):
             ax = axes[row, col]
             ax.set_xscale("log")
+            ax.set_xticks(ticks, [f"{t:g}" for t in ticks])
+            ax.minorticks_off()
             ax.set_xlabel(label)
             ax.set_ylabel(ylabel)
             ax.grid(alpha=0.3)
