@@ -19,7 +19,7 @@ planner does gets the study's in-process exposures, episode for episode
   pulls). The world grasps the true vertex nearest the grasp point; off the sheet (farther than
   the grasp tolerance) the grasp misses and the step is spent, as in the graph.
 - **reward**: the exposure the pull gained (the return is the episode's improvement).
-- ``info``: ``exposure``, ``initial_exposure``, ``episode``, ``seed``, ``step``,
+- ``info``: ``exposure``, ``initial_exposure``, ``episode_index``, ``world_seed``, ``step``,
   ``missed_grasp`` (this pull), ``missed_grasps`` (this episode), ``observed`` (points seen
   in the last frame) and, in ``belief`` mode, ``belief_rmse`` (the mean's RMSE against the true
   mesh, sheet units).
@@ -65,8 +65,9 @@ RENDER_SIZE = 256
 """``render()``'s side in px."""
 EPISODE_SPACE = 2**31 - 1
 """A reset without an ``episode`` option draws the episode index uniform below this."""
-_SHORTEN = 1.0 - 1e-12
-"""A displacement longer than the maximum is scaled to just under it (the world's test is >)."""
+_SHORTEN = 1.0 - 1e-9
+"""A displacement longer than this share of the maximum is scaled to it: the world measures
+release minus grasp, which rounding can make a few ulp longer than the action's."""
 
 
 class SheetEnv(gym.Env):
@@ -81,7 +82,7 @@ class SheetEnv(gym.Env):
                  blind_probability: float = 0.0, frames_per_step: int = 1, fuse: bool = True,
                  posterior_modes: int = DEFAULT_POSTERIOR_MODES, image_size: int = IMAGE_SIZE,
                  max_displacement: float = MAX_PULL_DISPLACEMENT,
-                 render_mode: str | None = None) -> None:
+                 estimate_final: bool = True, render_mode: str | None = None) -> None:
         if observation not in OBSERVATIONS:
             raise ValueError(f"observation must be one of {', '.join(OBSERVATIONS)}, "
                              f"got {observation!r}")
@@ -94,6 +95,10 @@ class SheetEnv(gym.Env):
                              f"got {max_displacement}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if not 1 <= num_observed <= NUM_VERTICES:
+            raise ValueError(f"num_observed must be in 1..{NUM_VERTICES}, got {num_observed}")
+        if not noise_std >= 0.0:
+            raise ValueError(f"noise_std must be >= 0, got {noise_std}")
         if image_size < 8:
             raise ValueError(f"image_size must be >= 8 px, got {image_size}")
         self.scenario = get_scenario(scenario)
@@ -103,6 +108,10 @@ class SheetEnv(gym.Env):
         self.frames_per_step = int(frames_per_step)
         self.image_size = int(image_size)
         self.render_mode = render_mode
+        self.estimate_final = bool(estimate_final)
+        """False: in ``belief`` mode the terminal observation is the belief the last pull was
+        planned on, not a new estimate (half the estimates of one-pull episodes, for training
+        where the terminal observation is never used; the study does not estimate it either)."""
         self.max_displacement = float(max_displacement)
         faults = SensorFaults(outlier_share, swap_share, blind_probability)
         self._world_args = dict(num_observed=num_observed, noise_std=noise_std,
@@ -191,7 +200,10 @@ class SheetEnv(gym.Env):
         self._exposures.append(exposure(step.state, self.target))
         terminated = step.step >= self.steps
         self._done = terminated
-        self._look()
+        if terminated and self.tracker is not None and not self.estimate_final:
+            self._seen = step.observation
+        else:
+            self._look()
         reward = self._exposures[-1] - self._exposures[-2]
         return self._observation(), float(reward), terminated, False, self._info()
 
@@ -207,8 +219,8 @@ class SheetEnv(gym.Env):
                                 "(grasp x, grasp y, dx, dy; finite, within the bounds)")
         grasp, displacement = values[:2].copy(), values[2:].copy()
         length = float(np.hypot(*displacement))
-        if length > self.max_displacement:
-            displacement *= self.max_displacement / length * _SHORTEN
+        if length > self.max_displacement * _SHORTEN:
+            displacement *= self.max_displacement * _SHORTEN / length
         return grasp, displacement
 
     def _look(self) -> None:
@@ -249,7 +261,7 @@ class SheetEnv(gym.Env):
         assert self._step is not None
         info: dict[str, Any] = {
             "exposure": self._exposures[-1], "initial_exposure": self._exposures[0],
-            "episode": self._step.episode, "seed": self.world.seed, "step": self._step.step,
+            "episode_index": self._step.episode, "world_seed": self.world.seed, "step": self._step.step,
             "missed_grasp": self._step.missed_grasp is not None, "missed_grasps": self._missed,
             "observed": int(self._seen.indices.size)}
         if self._estimate is not None:
