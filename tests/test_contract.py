@@ -15,7 +15,7 @@ from conftest import REPO
 
 
 PACKAGES = ("tissue_contract", "tissue_model", "tissue_sim", "tissue_estimator", "tissue_planner",
-            "tissue_record", "tissue_runner", "tissue_study", "tissue_foxglove")
+            "tissue_record", "tissue_runner", "tissue_study", "tissue_foxglove", "tissue_gym")
 ROS_MODULE = "tissue_contract.ros_node"
 """The one module of the contract that imports rclpy (the nodes' entry helper)."""
 
@@ -33,6 +33,9 @@ ALLOWED = {
                      "tissue_planner", "tissue_record", "tissue_runner"},
     # The Foxglove bridge installs alone next to any graph: the contract, nothing else.
     "tissue_foxglove": {"tissue_contract"},
+    # The Gymnasium environments sit on the graph's modules; the study does not import them.
+    "tissue_gym": {"tissue_contract", "tissue_model", "tissue_sim", "tissue_estimator",
+                   "tissue_planner"},
 }
 """The project packages each package may import (tissue_estimator's rollouts use the planner)."""
 

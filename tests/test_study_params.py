@@ -167,7 +167,7 @@ def _imports(path: Path, package: str) -> set[str]:
 def test_project_imports_have_no_cycles():
     modules: dict[str, set[str]] = {}
     for package in ("tissue_contract", "tissue_model", "tissue_sim", "tissue_estimator",
-                    "tissue_planner", "tissue_record", "tissue_runner", "tissue_study"):
+                    "tissue_planner", "tissue_record", "tissue_runner", "tissue_study", "tissue_gym"):
         for path in (REPO / "src" / package / package).rglob("*.py"):
             name = ".".join(path.relative_to(REPO / "src" / package).with_suffix("").parts)
             modules[name.removesuffix(".__init__")] = _imports(path, package)

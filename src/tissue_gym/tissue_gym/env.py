@@ -50,7 +50,7 @@ from tissue_model.exposure import exposure
 from tissue_model.observation import NOISE_STD, NUM_OBSERVED
 from tissue_model.physics import MAX_PULL_DISPLACEMENT
 from tissue_model.scenarios import get_scenario
-from tissue_sim.faults import NO_FAULTS, WORKSPACE, SensorFaults
+from tissue_sim.faults import WORKSPACE, SensorFaults
 from tissue_sim.world import SheetWorld, Step
 
 from .render import render_sheet

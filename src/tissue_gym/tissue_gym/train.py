@@ -1,4 +1,5 @@
-"""``tissue-gym-train``: train the learned policy (``learned``) with Stable-Baselines3's SAC.
+"""``tissue-gym-train``: train the learned policy (``learned``) with Stable-Baselines3 (TD3, or
+SAC).
 
 One network for both scenarios: a ``DummyVecEnv`` of one ``ResidualPullEnv`` per scenario,
 one-pull episodes (a contextual bandit: the return is the pull's gain), the ``belief`` of the
@@ -28,6 +29,9 @@ TRAIN_SEED = 1
 CHECK_SEED = 2
 SCENARIOS = ("paper", "beyond_edge")
 ESTIMATOR = "residual_mlp"
+ALGORITHMS = ("td3", "sac")
+EXPLORATION_NOISE = 0.15
+"""TD3's action noise (std, in the [-1, 1] action units): a local search around the policy."""
 CURVE_WINDOW = 250
 """Training episodes per point of the learning curve."""
 
@@ -68,20 +72,31 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--curve", type=Path, default=Path("bench/results/gym_training.json"))
     parser.add_argument("--check", type=int, default=100, help="check episodes per scenario")
     parser.add_argument("--seed", type=int, default=0, help="SB3's seed")
+    parser.add_argument("--algorithm", choices=ALGORITHMS, default=ALGORITHMS[0],
+                        help="td3: a deterministic policy explored by Gaussian noise around "
+                             "the heuristic's pull (the default); sac")
     args = parser.parse_args(argv)
     if args.minutes <= 0 or args.steps < 1 or args.check < 2:
         print("FATAL: --minutes > 0, --steps >= 1 and --check >= 2 are needed", file=sys.stderr)
         return 1
     import torch
-    from stable_baselines3 import SAC
+    from stable_baselines3 import SAC, TD3
+    from stable_baselines3.common.noise import NormalActionNoise
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     torch.set_num_threads(1)
     vec = DummyVecEnv([lambda s=s: make_env(s) for s in SCENARIOS])  # type: ignore[misc]
-    model = SAC("MlpPolicy", vec, learning_rate=1e-3, buffer_size=100_000, learning_starts=500,
-                batch_size=256, gamma=0.0, train_freq=1, gradient_steps=1,
-                policy_kwargs={"net_arch": [64, 64]}, seed=args.seed, device="cpu", verbose=0)
+    common: dict[str, Any] = dict(learning_rate=1e-3, buffer_size=100_000, batch_size=256,
+                                  gamma=0.0, train_freq=1, gradient_steps=1,
+                                  policy_kwargs={"net_arch": [64, 64]}, seed=args.seed,
+                                  device="cpu", verbose=0)
+    model: Any
+    if args.algorithm == "td3":
+        noise = NormalActionNoise(np.zeros(4), EXPLORATION_NOISE * np.ones(4))
+        model = TD3("MlpPolicy", vec, learning_starts=300, action_noise=noise, **common)
+    else:
+        model = SAC("MlpPolicy", vec, learning_starts=500, **common)
     started = time.monotonic()
     gains: dict[str, list[float]] = {s: [] for s in SCENARIOS}
 
@@ -95,14 +110,17 @@ def main(argv: list[str] | None = None) -> int:
     model.learn(total_timesteps=args.steps, callback=Budget())
     seconds = time.monotonic() - started
     actor = model.actor
-    linears = [m for m in actor.latent_pi if isinstance(m, torch.nn.Linear)] + [actor.mu]
+    if args.algorithm == "td3":  # mu: Linear, ReLU, ..., Linear, Tanh
+        linears = [m for m in actor.mu if isinstance(m, torch.nn.Linear)]
+    else:  # latent_pi then the mean head; tanh of the mean is the deterministic action
+        linears = [m for m in actor.latent_pi if isinstance(m, torch.nn.Linear)] + [actor.mu]
     layers = [(m.weight.detach().numpy(), m.bias.detach().numpy()) for m in linears]
-    save_policy(args.out, layers, {"algorithm": "SAC (stable-baselines3)",
+    save_policy(args.out, layers, {"algorithm": f"{args.algorithm} (stable-baselines3)",
                                    "estimator": ESTIMATOR, "steps": str(model.num_timesteps),
                                    "seconds": f"{seconds:.0f}"})
     curve = {s: [float(np.mean(g[i:i + CURVE_WINDOW])) for i in range(0, len(g), CURVE_WINDOW)]
              for s, g in gains.items()}
-    result = {"algorithm": "SAC", "estimator": ESTIMATOR, "env_steps": int(model.num_timesteps),
+    result = {"algorithm": args.algorithm, "estimator": ESTIMATOR, "env_steps": int(model.num_timesteps),
               "train_seconds": round(seconds, 1), "curve_window_episodes": CURVE_WINDOW,
               "curve_mean_gain": curve, "check_seed": CHECK_SEED, "check_episodes": args.check,
               "check": check(args.out, args.check)}

@@ -1,0 +1,82 @@
+"""Pulls per second of the Gymnasium environments (tissue_gym), one process, per observation mode.
+
+Writes bench/results/gym.json. Usage:
+    .venv/bin/python bench/bench_gym.py [--pulls 300] [--scenario paper]
+
+Each mode runs ``--pulls`` pulls of episodes of 1 pull (a reset per pull: the bandit setting the
+learned policy trains in) and of 10 pulls (a reset per 10), after a warm-up episode, with
+pulls that grasp the sheet (the observed or true vertex nearest a random point of the sheet's
+top half, a random displacement up to 0.3), so every pull moves the sheet and relaxes it. The
+time is everything ``reset`` and ``step`` do (the world, the sensor, the estimator in ``belief``
+mode, exposure, the render in ``image`` mode); choosing the action is not counted. The load
+average is recorded beside the figures: the machine is shared.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from tissue_gym.env import SheetEnv
+from tissue_study.experiment.host import machine
+
+MODES = (("state", {}), ("points", {}), ("image", {}), ("belief", {"estimator": "gaussian"}),
+         ("belief", {"estimator": "residual_mlp"}))
+TARGETS = {"state": 2000, "belief_gaussian": 150, "image": 1000}
+"""Pulls/s the issue asks for (issue 33)."""
+
+
+def run(env: SheetEnv, pulls: int, rng: np.random.Generator) -> float:
+    """Pulls per second over ``pulls`` pulls (episodes of ``env.steps``)."""
+    seconds, done = 0.0, 0
+    truth = None
+    while done < pulls:
+        t = time.perf_counter()
+        env.reset(seed=int(rng.integers(1 << 30)))
+        seconds += time.perf_counter() - t
+        terminated = False
+        while not terminated and done < pulls:
+            truth = env.world._state.reshape(-1, 2)  # only to aim pulls that grasp the sheet
+            grasp = truth[rng.integers(450, 900)].astype(np.float64)
+            angle = rng.uniform(0, 2 * np.pi)
+            action = np.array([*grasp, *(rng.uniform(0.05, 0.3) * np.array([np.cos(angle),
+                                                                              np.sin(angle)]))])
+            t = time.perf_counter()
+            _, _, terminated, _, _ = env.step(action)
+            seconds += time.perf_counter() - t
+            done += 1
+    return done / seconds
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--pulls", type=int, default=300)
+    parser.add_argument("--scenario", default="paper")
+    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "gym.json")
+    args = parser.parse_args()
+    rng = np.random.default_rng(0)
+    load_before = os.getloadavg()[0]
+    rows = {}
+    for mode, extra in MODES:
+        name = mode + (f"_{extra['estimator']}" if extra else "")
+        for steps in (1, 10):
+            env = SheetEnv(args.scenario, observation=mode, steps=steps, **extra)
+            run(env, steps, rng)  # warm-up: caches, the estimator's first call
+            rate = run(env, args.pulls, rng)
+            rows[f"{name}_{steps}step"] = round(rate, 1)
+            print(f"{name:22s} {steps:2d}-pull episodes: {rate:8.1f} pulls/s", flush=True)
+    result = {"machine": machine(), "load_average_before": round(load_before, 2),
+              "load_average_after": round(os.getloadavg()[0], 2), "scenario": args.scenario,
+              "pulls_per_mode": args.pulls, "pulls_per_second": rows,
+              "targets_pulls_per_second": TARGETS}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    print(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()
