@@ -269,7 +269,7 @@ class SheetEnv(gym.Env):
             info["belief_rmse"] = float(np.sqrt((error ** 2).sum(-1).mean()))
         return info
 
-    def render(self) -> np.ndarray | None:  # type: ignore[override]
+    def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array" or self._step is None:
             return None
         return render_sheet(self._step.state, self.target, RENDER_SIZE)

@@ -94,9 +94,10 @@ class ResidualPullEnv(gym.Wrapper):
         assert self._mean is not None
         pull = pull_of(action, self._mean, self.sheet.target)
         # The grasp may leave the workspace only by a shift near its edge: keep it inside.
-        low, high = self.sheet.action_space.low, self.sheet.action_space.high
-        obs, reward, terminated, truncated, info = self.env.step(np.clip(pull, low, high))
-        return self._features(obs), reward * self.reward_scale, terminated, truncated, info
+        box = self.sheet.action_space
+        assert isinstance(box, spaces.Box)
+        obs, reward, terminated, truncated, info = self.env.step(np.clip(pull, box.low, box.high))
+        return self._features(obs), float(reward) * self.reward_scale, terminated, truncated, info
 
 
 class LearnedPolicy:

@@ -1,5 +1,5 @@
-"""``tissue-gym-train``: train the learned policy (``learned``) with Stable-Baselines3 (TD3, or
-SAC).
+"""``tissue-gym-train``: train the learned policy (``learned``) with Stable-Baselines3's SAC (or
+TD3).
 
 One network for both scenarios: a ``DummyVecEnv`` of one ``ResidualPullEnv`` per scenario,
 one-pull episodes (a contextual bandit: the return is the pull's gain), the ``belief`` of the
@@ -29,7 +29,7 @@ TRAIN_SEED = 1
 CHECK_SEED = 2
 SCENARIOS = ("paper", "beyond_edge")
 ESTIMATOR = "residual_mlp"
-ALGORITHMS = ("td3", "sac")
+ALGORITHMS = ("sac", "td3")
 EXPLORATION_NOISE = 0.15
 """TD3's action noise (std, in the [-1, 1] action units): a local search around the policy."""
 CURVE_WINDOW = 250
@@ -73,8 +73,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--check", type=int, default=100, help="check episodes per scenario")
     parser.add_argument("--seed", type=int, default=0, help="SB3's seed")
     parser.add_argument("--algorithm", choices=ALGORITHMS, default=ALGORITHMS[0],
-                        help="td3: a deterministic policy explored by Gaussian noise around "
-                             "the heuristic's pull (the default); sac")
+                        help="sac (the default, the shipped policy's) or td3 (a deterministic "
+                             "policy explored by Gaussian noise: measured worse, BENCHMARKS.md)")
     args = parser.parse_args(argv)
     if args.minutes <= 0 or args.steps < 1 or args.check < 2:
         print("FATAL: --minutes > 0, --steps >= 1 and --check >= 2 are needed", file=sys.stderr)
@@ -109,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
 
     model.learn(total_timesteps=args.steps, callback=Budget())
     seconds = time.monotonic() - started
-    actor = model.actor
+    actor: Any = model.actor
     if args.algorithm == "td3":  # mu: Linear, ReLU, ..., Linear, Tanh
         linears = [m for m in actor.mu if isinstance(m, torch.nn.Linear)]
     else:  # latent_pi then the mean head; tanh of the mean is the deterministic action
