@@ -148,7 +148,12 @@ def test_the_saved_layout_shows_the_contract_topics_in_frame_tissue():
     layout = json.loads((REPO / "docs" / "foxglove_layout.json").read_text())
     panels = layout["configById"]
     three_d = panels["3D!tissue"]
-    assert three_d["followTfFrame"] == "tissue"
+    # The keys Studio 1.48's 3D panel reads (panels/ThreeDeeRender/Renderer.js): in follow-pose
+    # the camera looks at targetOffset in the followed frame, here the sheet's centre.
+    assert (three_d["followTf"], three_d["followMode"]) == ("tissue", "follow-pose")
+    assert three_d["cameraState"]["targetOffset"][:2] == [0.5, 0.55]
+    assert three_d["scene"]["transforms"]["showLabel"] is False  # no frame name over the sheet
+    assert "transforms" not in three_d and "followTfFrame" not in three_d  # keys Studio ignores
     channels = {f"/{spec.name}": spec.msgtype for spec in CONTRACT_CHANNELS}
     shown = {t for t, cfg in three_d["topics"].items() if cfg["visible"]}
     assert set(three_d["topics"]) <= set(channels)
@@ -179,6 +184,6 @@ def test_the_pure_modules_import_without_rclpy():
     from test_contract import _loaded_after_importing
 
     loaded = _loaded_after_importing(["tissue_foxglove.channels", "tissue_foxglove.demand",
-                                      "tissue_foxglove.wsclient"])
+                                      "tissue_foxglove.relay", "tissue_foxglove.wsclient"])
     assert not [m for m in loaded if m == "rclpy" or m.startswith("rclpy.")]
     assert not [m for m in loaded if m.split(".")[0] in ("tissue_runner", "tissue_sim")]

@@ -43,10 +43,13 @@ from tissue_contract.throttle import ThrottledWarnings
 from .channels import (CONTRACT_CHANNELS, LATCHED, MESSAGE_ENCODING, RELIABLE, SCHEMA_ENCODING,
                        SENSOR_DATA, ChannelSpec)
 from .demand import Demand, SdkNotices, Traffic
+from .relay import Relay
 
 NODE_NAME = "tissue_foxglove"
 DEFAULT_PORT = 8765
 DEFAULT_ADDRESS = "127.0.0.1"
+SDK_HOST = "127.0.0.1"
+"""Where the SDK's own server listens (a free port): only the relay, on this machine, reaches it."""
 DEFAULT_BACKLOG = 128
 """Messages queued per client (the SDK's ``message_backlog_size``, its default is 1024): with the
 largest message, a step's markers (168 kB), at most 22 MB per client; 16 steps of every topic."""
@@ -147,18 +150,24 @@ class FoxgloveBridge(Node):
         self.create_timer(RECONCILE_PERIOD, self._reconcile_if_changed)
         self.notices = SdkNotices.install(log.info, log.warn)
         foxglove.set_log_level("INFO")
+        # The SDK on a free loopback port, behind the relay on the public one (relay.py: the SDK
+        # accepts only the subprotocol name foxglove.sdk.v1, older viewers offer only
+        # foxglove.websocket.v1).
+        self.server = foxglove.start_server(
+            name=f"{NODE_NAME} {self.get_namespace()}", host=SDK_HOST, port=0,
+            capabilities=[Capability.ClientPublish] if self.client_publish else [],
+            supported_encodings=[MESSAGE_ENCODING] if self.client_publish else None,
+            server_listener=Listener(self), context=self._fg, message_backlog_size=backlog)
         try:
-            self.server = foxglove.start_server(
-                name=f"{NODE_NAME} {self.get_namespace()}", host=address, port=port,
-                capabilities=[Capability.ClientPublish] if self.client_publish else [],
-                supported_encodings=[MESSAGE_ENCODING] if self.client_publish else None,
-                server_listener=Listener(self), context=self._fg, message_backlog_size=backlog)
-        except Exception as err:  # the SDK's error for a taken port or a bad address
+            self.relay = Relay(address, port, (SDK_HOST, self.server.port), log.info,
+                               self._warnings.warn)
+        except OSError as err:  # a taken port, a bad address
+            self.server.stop()
             self.notices.uninstall()
             raise ValueError(f"cannot serve on {address}:{port}: {err}") from None
         self.create_timer(REPORT_PERIOD, self._report)
         log.info(f"serving the graph of namespace {self.get_namespace()} on "
-                 f"ws://{address}:{self.server.port} ({len(self.served)} channels, cdr/ros2msg; "
+                 f"ws://{address}:{self.relay.port} ({len(self.served)} channels, cdr/ros2msg; "
                  f"client publishing {'on' if self.client_publish else 'off'}; backlog {backlog})")
 
     # --- SDK threads: record, wake the executor -------------------------------------------------
@@ -260,6 +269,9 @@ class FoxgloveBridge(Node):
                                    f"{self.notices.counts}")
 
     def destroy_node(self) -> None:
+        relay = getattr(self, "relay", None)
+        if relay is not None:
+            relay.stop()
         server = getattr(self, "server", None)
         if server is not None:
             server.stop()  # no more listener calls after this

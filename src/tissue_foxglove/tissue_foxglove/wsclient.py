@@ -1,8 +1,8 @@
 """A minimal client of the Foxglove WebSocket protocol (``websockets``, no rclpy), as Foxglove's
 app speaks it: for tests, benches and a headless look at a running bridge.
 
-It offers both subprotocols, ``foxglove.sdk.v1`` (what the SDK's server selects) and
-``foxglove.websocket.v1`` (the original one), reads the server's ``serverInfo`` and
+It offers both subprotocols by default, ``foxglove.sdk.v1`` (what the SDK's server selects) and
+``foxglove.websocket.v1`` (the original one; the bridge's relay accepts it too), reads the server's ``serverInfo`` and
 ``advertise`` messages, subscribes, and splits binary Message Data frames (opcode 1, u32
 subscription id, u64 log time in ns, payload; little-endian). ``Decoder`` turns a payload into a
 message with the channel's own advertised schema (rosbags parses the ``ros2msg`` text), so what
@@ -63,8 +63,8 @@ class FoxgloveClient:
     recording advertisements in ``channels`` and statuses in ``statuses``), or None on timeout."""
 
     def __init__(self, url: str, timeout: float = 10.0, sock: socket.socket | None = None,
-                 max_queue: int | None = 16) -> None:
-        self.ws: ClientConnection = connect(url, subprotocols=[Subprotocol(p) for p in SUBPROTOCOLS],
+                 max_queue: int | None = 16, subprotocols: Iterable[str] = SUBPROTOCOLS) -> None:
+        self.ws: ClientConnection = connect(url, subprotocols=[Subprotocol(p) for p in subprotocols],
                                             max_size=None, compression=None, ping_interval=None,
                                             open_timeout=timeout, sock=sock, max_queue=max_queue,
                                             legacy=True)  # a connection, not a context manager
