@@ -2,6 +2,8 @@
 // connected to a Foxglove WebSocket server with a layout, as a user opens it:
 //   node tests/browser/view.mjs --ws ws://127.0.0.1:8765 --layout docs/foxglove_layout.json \
 //        --out /tmp/view [--estimates 5] [--timeout 75]
+// Once --estimates mesh estimates (and a marker set) have reached the app, the app is held at
+// what it has (further messages are not passed to it; see tapWorkers) and photographed.
 // Writes OUT/page.png (the whole window) and OUT/panel3d.png (the 3D panel's canvas, the HTML
 // controls over it hidden), prints one JSON line: what the app's WebSocket offered and got, the
 // topics the server advertised to it, the frames it received per topic, the topics its
@@ -18,6 +20,8 @@ import { fileURLToPath } from "node:url";
 import { parseArgs } from "node:util";
 import puppeteer from "puppeteer-core";
 
+const started = Date.now();
+const progress = (what) => console.error(`view.mjs ${((Date.now() - started) / 1000).toFixed(1)} s: ${what}`);
 const here = fileURLToPath(new URL(".", import.meta.url));
 const { values: args } = parseArgs({
   options: {
@@ -27,8 +31,8 @@ const { values: args } = parseArgs({
     estimates: { type: "string", default: "5" },
     timeout: { type: "string", default: "75" },
     chromium: { type: "string", default: process.env.CHROMIUM ?? "/usr/bin/chromium" },
-    width: { type: "string", default: "1400" },
-    height: { type: "string", default: "800" },
+    width: { type: "string", default: "1280" },
+    height: { type: "string", default: "720" },
   },
 });
 for (const name of ["ws", "layout", "out"]) {
@@ -49,11 +53,17 @@ const routes = {
   "/react-dom.js": join(modules, "react-dom", "umd", "react-dom.production.min.js"),
   "/layout.json": args.layout,
 };
+const NO_CONTENT = new Set(["/favicon.ico"]);
 const assets = join(modules, "@foxglove", "studio-base", "assets");
 const types = { ".html": "text/html", ".js": "text/javascript", ".json": "application/json",
   ".wasm": "application/wasm", ".png": "image/png", ".ttf": "font/ttf" };
 const server = createServer((req, res) => {
   const path = new URL(req.url, "http://x").pathname;
+  if (NO_CONTENT.has(path)) {
+    res.writeHead(204);
+    res.end();
+    return;
+  }
   const file = routes[path] ?? (path.startsWith("/assets/")
     ? join(assets, normalize(path.slice("/assets/".length)).replace(/^(\.\.[/\\])+/, "")) : undefined);
   try {
@@ -69,9 +79,12 @@ await new Promise((resolve) => server.listen(0, "127.0.0.1", resolve));
 const origin = `http://127.0.0.1:${server.address().port}`;
 
 // In the page, before any of its scripts: tap the app's socket worker.
-function tapWorkers() {
-  const tap = { offered: null, protocol: null, opened: false, closed: false, error: null,
-    topics: {}, subscriptions: {}, frames: {} };
+// Once `hold` mesh estimates and a marker set have reached the app, the socket worker's further
+// messages are held back from it (counted in `held`): the app stays connected and keeps what it
+// has drawn, and a machine too busy to draw and decode 16 MB/s at once answers the screenshot.
+function tapWorkers(estimateTopic, hold) {
+  const tap = { offered: null, protocol: null, opened: false, opens: 0, closes: 0, error: null,
+    topics: {}, subscriptions: {}, frames: {}, held: 0 };
   window.__tap = tap;
   const Native = window.Worker;
   window.Worker = class extends Native {
@@ -80,11 +93,18 @@ function tapWorkers() {
       this.addEventListener("message", (event) => {
         const msg = event.data;
         if (!msg || typeof msg !== "object") return;
+        if (msg.type === "message" && (tap.frames[estimateTopic] ?? 0) >= hold
+            && (tap.frames["/tissue/markers"] ?? 0) >= 1) {
+          tap.held += 1;
+          event.stopImmediatePropagation(); // registered first: the app's listener never sees it
+          return;
+        }
         if (msg.type === "open" && "protocol" in msg) {
           tap.opened = true;
+          tap.opens += 1;
           tap.protocol = msg.protocol;
         } else if (msg.type === "close") {
-          tap.closed = true;
+          tap.closes += 1;
         } else if (msg.type === "error") {
           tap.error = String(msg.error ?? "error");
         } else if (msg.type === "message" && typeof msg.data === "string") {
@@ -128,18 +148,22 @@ try {
   page.on("console", (msg) => {
     if (msg.type() === "error") pageErrors.push(`console: ${msg.text().slice(0, 300)}`);
   });
-  await page.evaluateOnNewDocument(tapWorkers);
+  await page.evaluateOnNewDocument(tapWorkers, ESTIMATE_TOPIC, wantEstimates);
   const query = new URLSearchParams({ ds: "foxglove-websocket", "ds.url": args.ws, layoutId: "tissue" });
   // Loading the bundle (56 MB of script) takes a minute on a loaded machine; --timeout counts
   // from when the page has loaded.
+  progress("browser up, loading the app");
   await page.goto(`${origin}/?${query}`, { waitUntil: "load", timeout: 300000 });
+  progress("the app's page has loaded");
   const deadline = Date.now() + 1000 * Number(args.timeout);
   const tap = () => page.evaluate(() => ({ ...window.__tap, mountError: window.__mountError ?? null }));
   let state = await tap();
-  while (Date.now() < deadline && !state.mountError && !state.closed
+  // (The app gives a connection 10 s to open, then tries again: a close is no end here.)
+  while (Date.now() < deadline && !state.mountError
          && (state.frames[ESTIMATE_TOPIC] ?? 0) < wantEstimates) {
     await new Promise((r) => setTimeout(r, 500));
     state = await tap();
+    progress(`connected ${state.opened}, mesh estimates received ${state.frames[ESTIMATE_TOPIC] ?? 0}`);
   }
   // Let the 3D panel draw what has come (a loaded machine renders slowly in SwiftShader).
   await new Promise((r) => setTimeout(r, 4000));
@@ -152,6 +176,7 @@ try {
   result.listed = await page.evaluate(
     () => [...new Set(document.body.innerText.match(/\/tissue\/[a-z_]+/g) ?? [])].sort());
   result.connectionFailed = await page.evaluate(() => document.body.innerText.includes("Connection failed"));
+  progress("taking the screenshots");
   await page.screenshot({ path: join(args.out, "page.png") });
   result.timing = { loaded_to_shot_s: (Date.now() - deadline) / 1000 + Number(args.timeout) };
   // The 3D panel: the largest WebGL canvas. Its HTML controls are hidden for the canvas shot.
@@ -183,5 +208,5 @@ try {
   await browser.close();
   server.close();
 }
-console.log(JSON.stringify(result));
-process.exit(status);
+// Exit once the line is written: on a pipe, console.log is asynchronous.
+process.stdout.write(`${JSON.stringify(result)}\n`, () => process.exit(status));

@@ -12,9 +12,9 @@ const [url, topic, timeout = "60"] = process.argv.slice(2);
 const ws = new WebSocket(url, [FoxgloveClient.SUPPORTED_SUBPROTOCOL]);
 const client = new FoxgloveClient({ ws });
 const done = (result, status) => {
-  console.log(JSON.stringify(result));
   client.close();
-  process.exit(status);
+  // Exit once the line is written: on a pipe, console.log is asynchronous.
+  process.stdout.write(`${JSON.stringify(result)}\n`, () => process.exit(status));
 };
 const timer = setTimeout(() => done({ error: `no message on ${topic} in ${timeout} s` }, 1),
   1000 * Number(timeout));

@@ -123,7 +123,8 @@ class Relay:
         self.upstream, self._info, self._warn = upstream, info, warn
         self._open: set[socket.socket] = set()
         self._lock = threading.Lock()
-        family, _, _, _, address = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)[0]
+        family, _, _, _, found = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)[0]
+        address = (str(found[0]), int(found[1]))  # IPv4 or IPv6: host and port
         relay = self
 
         class Handler(socketserver.BaseRequestHandler):

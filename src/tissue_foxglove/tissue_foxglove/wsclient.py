@@ -1,12 +1,12 @@
 """A minimal client of the Foxglove WebSocket protocol (``websockets``, no rclpy), as Foxglove's
 app speaks it: for tests, benches and a headless look at a running bridge.
 
-It offers both subprotocols by default, ``foxglove.sdk.v1`` (what the SDK's server selects) and
-``foxglove.websocket.v1`` (the original one; the bridge's relay accepts it too), reads the server's ``serverInfo`` and
-``advertise`` messages, subscribes, and splits binary Message Data frames (opcode 1, u32
-subscription id, u64 log time in ns, payload; little-endian). ``Decoder`` turns a payload into a
-message with the channel's own advertised schema (rosbags parses the ``ros2msg`` text), so what
-it decodes is what Foxglove would.
+It offers both subprotocols by default, ``foxglove.sdk.v1`` (what the SDK's server selects)
+and ``foxglove.websocket.v1`` (the original one; the bridge's relay accepts it too), reads the
+server's ``serverInfo`` and ``advertise`` messages, subscribes, and splits binary Message Data
+frames (opcode 1, u32 subscription id, u64 log time in ns, payload; little-endian).
+``Decoder`` turns a payload into a message with the channel's own advertised schema (rosbags
+parses the ``ros2msg`` text), so what it decodes is what Foxglove would.
 """
 from __future__ import annotations
 
