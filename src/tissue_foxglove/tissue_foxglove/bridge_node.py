@@ -16,6 +16,9 @@ client on every channel, BENCHMARKS.md "Watching in Foxglove"), which takes no g
 conditions, hence the flag and the timer. A client never waits on the graph and the graph never
 waits on a client: the SDK queues at most ``backlog`` messages per client and drops the oldest
 beyond that (docs/foxglove.md).
+The SDK's server listens on a free loopback port behind ``relay.Relay`` on the bridge's
+``address:port``: the SDK accepts only the subprotocol name ``foxglove.sdk.v1``, the relay also
+``foxglove.websocket.v1`` (Foxglove Studio 1.x, ws-protocol 0.8), then copies bytes unchanged.
 The bridge publishes nothing into the graph unless ``client_publish`` is true, and then only on
 the contract's topics of its namespace, as CDR of their own type.
 """
