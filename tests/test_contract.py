@@ -16,8 +16,9 @@ from conftest import REPO
 
 PACKAGES = ("tissue_contract", "tissue_model", "tissue_sim", "tissue_estimator", "tissue_planner",
             "tissue_record", "tissue_runner", "tissue_study", "tissue_foxglove")
-ROS_MODULE = "tissue_contract.ros_node"
-"""The one module of the contract that imports rclpy (the nodes' entry helper)."""
+ROS_MODULES = ("tissue_contract.ros_node", "tissue_contract.discovery")
+"""The modules of the contract that import rclpy (the nodes' entry helper; discovery: the
+matched publisher and the graph's roles)."""
 
 ALLOWED = {
     "tissue_contract": set(),
@@ -61,7 +62,7 @@ def _loaded_after_importing(modules: list[str]) -> list[str]:
 
 
 def test_the_contract_imports_without_rclpy_or_other_project_packages():
-    modules = [m for m in _modules("tissue_contract") if m != ROS_MODULE]
+    modules = [m for m in _modules("tissue_contract") if m not in ROS_MODULES]
     assert {"tissue_contract.codecs", "tissue_contract.qos", "tissue_contract.grid",
             "tissue_contract.topics", "tissue_contract.target",
             "tissue_contract.throttle"} <= set(modules)

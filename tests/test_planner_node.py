@@ -55,9 +55,12 @@ def test_planner_node_answers_estimates_and_the_sim_applies_its_pulls(start_node
     client.spin_for(0.5)
     assert not pulls  # an estimate alone is no request
     request(flat.header.stamp)
-    client.spin_for(1.0)
+    # The request waits request_timeout (1 s) for the latched target, then is answered with a
+    # warning naming the topic and who publishes it.
+    client.spin_for(2.0)
     assert planner.alive() and not pulls
-    assert "no target yet" in planner.log()
+    assert ("no target; waiting for /tissue/target (latched), which the tracker or the "
+            "simulator publishes; no pull") in planner.log()
 
     # The simulator's own plan requests go elsewhere: this test asks for every plan itself.
     sim = start_node("tissue-sim", "--ros-args", "-p", "seed:=3", "-p", "scenario:=paper",

@@ -11,7 +11,11 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
     ],
-    install_requires=["setuptools"],
+    # What a tracker's own environment needs for every module of the contract (versions are
+    # pinned in the repository's requirements.txt): numpy for the codecs, rclpy for the QoS
+    # profiles, ros_node and tissue-doctor, the common_interfaces messages for the codecs.
+    install_requires=["numpy>=1.26", "ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces"],
+    entry_points={"console_scripts": ["tissue-doctor = tissue_contract.doctor:main"]},
     zip_safe=True,
     description="The wire contract: grid, topic names, QoS, message codecs, target, throttle",
     license="Apache-2.0",

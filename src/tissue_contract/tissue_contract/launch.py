@@ -99,3 +99,17 @@ def wait_for_orphans(launcher: int, timeout: float = ORPHAN_CLEANUP_S + 5.0) -> 
     while (left := launched_by(launcher)) and time.monotonic() < deadline:
         time.sleep(0.2)
     return left
+
+
+def process_started() -> float:
+    """When this process started, on the ``time.monotonic`` clock (Linux: from
+    ``/proc/self/stat``; elsewhere, now): a node's start-up deadline counts from it, so the
+    interpreter's imports on a loaded machine count too."""
+    try:
+        fields = Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()
+        started = int(fields[19]) / os.sysconf("SC_CLK_TCK")  # seconds after boot
+        age = time.clock_gettime(time.CLOCK_BOOTTIME) - started
+    except (OSError, ValueError, IndexError, AttributeError):
+        return time.monotonic()
+    return time.monotonic() - max(0.0, age)
+

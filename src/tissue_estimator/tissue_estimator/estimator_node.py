@@ -48,6 +48,7 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Header
 
 from tissue_contract import qos, ros_node, topics
+from tissue_contract.discovery import MatchedPublisher, announce_missing_inputs
 from tissue_contract.codecs import (EstimateReport, MessageError, decode_mesh,
                                     decode_observation, decode_pull, encode_estimate_report,
                                     encode_mesh, stamp_to_ns)
@@ -103,18 +104,21 @@ class EstimatorNode(Node):
         self._model_label = model_path or "shipped"
         self._scenario = scenario
         self._warnings = RateLimiter(WARN_PERIOD)
-        self._pub = self.create_publisher(PointCloud2, topics.MESH_ESTIMATE_TOPIC, qos.reliable())
-        self._diagnostics = self.create_publisher(
-            DiagnosticArray, topics.ESTIMATE_DIAGNOSTICS_TOPIC, qos.reliable())
+        # Each waits for the readers the graph shows to match it (discovery.MatchedPublisher).
+        self._pub = MatchedPublisher(self, PointCloud2, topics.MESH_ESTIMATE_TOPIC, qos.reliable())
+        self._diagnostics = MatchedPublisher(
+            self, DiagnosticArray, topics.ESTIMATE_DIAGNOSTICS_TOPIC, qos.reliable())
         # Created before the observation subscription, so when a pull and the observation it
         # led to are both waiting, the executor takes the pull first. Always there: fusion can
         # be switched on at run time (an unfused tracker ignores the pulls).
-        self.create_subscription(Path, topics.PULL_EXECUTED_TOPIC, self._on_pull, qos.reliable())
+        self._pull_sub = self.create_subscription(Path, topics.PULL_EXECUTED_TOPIC, self._on_pull,
+                                                  qos.reliable())
         # Likewise a reset and the episode's first frame: the reset first.
         self.create_subscription(Header, topics.RESET_BELIEF_TOPIC, self._on_reset_belief,
                                  qos.reliable())
-        self.create_subscription(PointCloud2, topics.OBSERVATION_TOPIC, self._on_observation,
-                                 qos.sensor_data())
+        self._obs_sub = self.create_subscription(PointCloud2, topics.OBSERVATION_TOPIC,
+                                                 self._on_observation, qos.sensor_data())
+        announce_missing_inputs(self, [(self._obs_sub, topics.OBSERVATION_TOPIC)])
         self._waiting_obs: OrderedDict[int, PointCloud2] = OrderedDict()
         self._waiting_mesh: OrderedDict[int, np.ndarray] = OrderedDict()
         self._true_mesh_sub = None
@@ -141,11 +145,11 @@ class EstimatorNode(Node):
             self._true_mesh_sub = self.create_subscription(PointCloud2, topics.MESH_TRUE_TOPIC,
                                                            self._on_true_mesh, qos.reliable())
         source = "" if registration(method).model_suffix is None else f", model {self._model_label}"
-        fusing = f", fusing {topics.PULL_EXECUTED_TOPIC}" if self.tracker.fuse else ""
+        fusing = f", fusing {self._pull_sub.topic_name}" if self.tracker.fuse else ""
         screen = "" if getattr(estimator, "robustness", None) is None else ", robust"
         self.get_logger().info(f"method {method}, scenario {self._scenario}{source}{fusing}"
                                f"{screen}; "
-                               f"answering {topics.OBSERVATION_TOPIC}")
+                               f"answering {self._obs_sub.topic_name}")
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         # Read-only parameters never get here; the types are checked by rclpy.

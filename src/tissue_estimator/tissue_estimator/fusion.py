@@ -140,11 +140,14 @@ class BeliefFilter:
         return None
 
     def reset(self, stamp: int | None = None) -> None:
-        """A new tissue: the scenario prior; frames stamped at or before ``stamp`` are dropped."""
+        """A new tissue: the scenario prior; frames stamped at or before ``stamp`` are dropped,
+        later ones taken. A reset older than what came before (a replayed bag's, into a
+        running estimator) starts the stamps over from it, so the replay's frames are taken."""
         self._to_prior()
         self._pulled.clear()
         if stamp:
-            self._floor = max(stamp, self._floor or 0)
+            self._floor = stamp
+            self._newest = None
 
     def _to_prior(self) -> None:
         self._current = self._current_time = None

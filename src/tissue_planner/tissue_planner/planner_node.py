@@ -10,8 +10,12 @@ already, none within ``request_timeout``) gets one rate-limited warning and no p
 for a robot that is always ready. The estimate's
 covariance and posterior modes, when present, go to the planner (``Planner.plan``); without
 them it plans on the mean (a plan's ``note``, e.g. ``expected`` asked on an estimate without
-modes, is logged at info level, one line per ``NOTE_PERIOD`` seconds). Until the target has
-arrived, estimates are dropped with a rate-limited warning; so are malformed meshes. Its
+modes, is logged at info level, one line per ``NOTE_PERIOD`` seconds). The target (latched)
+is required: a request that comes before it waits for it up to ``request_timeout`` (the
+latched target may be on its way), then gets a warning naming the topic and who publishes it
+and no pull; with ``every_estimate``, estimates are dropped with that warning until it comes.
+A few seconds after start-up the node says once which of its inputs has no publisher
+(``discovery.announce_missing_inputs``). Malformed meshes are dropped with a warning. Its
 parameters are read-only (read once at start-up, so a change at run time is refused, not
 ignored), except ``num_candidates``, ``objective``, ``num_samples`` and ``top_k``, which the
 next plan uses.
@@ -31,6 +35,8 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Header
 
 from tissue_contract import qos, ros_node, topics
+from tissue_contract.discovery import MatchedPublisher, announce_missing_inputs
+from tissue_contract.roles import waiting_line
 from tissue_contract.codecs import (MessageError, decode_mesh, decode_mesh_covariance,
                                     decode_mesh_modes, decode_target, encode_pull, stamp_to_ns)
 from tissue_contract.target import Target
@@ -119,15 +125,22 @@ class PlannerNode(Node):
         warm = warm_up_kernels(self.config)
         if warm:
             self.get_logger().info(f"fast scoring kernels ready in {warm:.1f} s")
-        self._pull_pub = self.create_publisher(Path, topics.PULL_COMMAND_TOPIC, qos.reliable())
+        self._pull_pub = MatchedPublisher(self, Path, topics.PULL_COMMAND_TOPIC, qos.reliable())
         self._target_sub = self.create_subscription(PolygonStamped, topics.TARGET_TOPIC,
                                                     self._on_target, qos.latched())
-        self.create_subscription(PointCloud2, topics.MESH_ESTIMATE_TOPIC, self._on_estimate,
-                                 qos.reliable())
+        inputs = [(self._target_sub, topics.TARGET_TOPIC), (self.create_subscription(
+            PointCloud2, topics.MESH_ESTIMATE_TOPIC, self._on_estimate, qos.reliable()),
+            topics.MESH_ESTIMATE_TOPIC)]
+        self._no_target = waiting_line(self._target_sub.topic_name, topics.TARGET_TOPIC, True)
+        self._awaiting_target: list[tuple[PointCloud2, float]] = []
+        """Estimates due for a plan before the target came: planned when it comes, dropped
+        with a warning after ``request_timeout``."""
         if self.plan_on == "request":
-            self.create_subscription(Header, topics.PLAN_REQUEST_TOPIC, self._on_request,
-                                     qos.reliable())
+            inputs.append((self.create_subscription(Header, topics.PLAN_REQUEST_TOPIC,
+                                                    self._on_request, qos.reliable()),
+                           topics.PLAN_REQUEST_TOPIC))
             self.create_timer(0.1, self._expire_requests)
+        announce_missing_inputs(self, inputs)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         fields = ", ".join(f"{f.name}={getattr(self.config, f.name)}"
                            for f in dataclasses.fields(self.config)
@@ -161,6 +174,9 @@ class PlannerNode(Node):
         if self.planner is None or self.planner.target != target:
             self.planner = Planner(target, self.config)
             self.get_logger().info(f"target {_describe(target)}")
+        waiting, self._awaiting_target = self._awaiting_target, []
+        for estimate, _ in waiting:
+            self._plan(estimate)
 
     def _on_estimate(self, msg: PointCloud2) -> None:
         if self.plan_on == "every_estimate":
@@ -177,14 +193,24 @@ class PlannerNode(Node):
             self._plan(item.estimate)
 
     def _expire_requests(self) -> None:
-        for warning in self._requests.expire(time.monotonic()):
+        now = time.monotonic()
+        for warning in self._requests.expire(now):
             self._warnings.warn(warning)
+        late = [msg for msg, since in self._awaiting_target
+                if now - since > self._requests.timeout]
+        if late:
+            self._awaiting_target = [(m, t) for m, t in self._awaiting_target if m not in late]
+            for msg in late:
+                self._warnings.warn(f"plan request for stamp {stamp_to_ns(msg.header.stamp)}: "
+                                    f"no target; {self._no_target}; no pull")
 
     def _plan(self, msg: PointCloud2) -> None:
         """Plan on one estimate and publish the pull, stamped with the estimate's stamp."""
         if self.planner is None:
-            self._warnings.warn(f"no target yet on {self._target_sub.topic_name}: "
-                                "dropping estimate")
+            if self.plan_on == "request":  # the latched target may be on its way
+                self._awaiting_target.append((msg, time.monotonic()))
+            else:
+                self._warnings.warn(f"dropping estimate: no target; {self._no_target}")
             return
         try:
             mesh = decode_mesh(msg)

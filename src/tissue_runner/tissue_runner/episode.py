@@ -41,16 +41,24 @@ class Expected:
 
     def check(self, reply: ResetReply) -> None:
         """``GraphConflict`` naming every setting the reply disagrees on."""
-        want = {"seed": self.seed, "scenario": self.scenario,
-                "pulls_per_episode": self.pulls_per_episode,
-                "frames_per_step": self.frames_per_step}
-        wrong = {key: (getattr(reply, key), value) for key, value in want.items()
-                 if getattr(reply, key) != value}
+        self._compare({key: getattr(reply, key) for key in
+                       ("seed", "scenario", "pulls_per_episode", "frames_per_step")},
+                      "the simulator that answered the reset")
+
+    def check_parameters(self, seed: object, scenario: object) -> None:
+        """``GraphConflict`` if the simulator's ``seed`` or ``scenario`` parameter (None: not
+        read) is not this runner's, before any reset."""
+        self._compare({key: value for key, value in (("seed", seed), ("scenario", scenario))
+                       if value is not None}, "the simulator")
+
+    def _compare(self, got: dict[str, object], who: str) -> None:
+        wrong = {key: (value, getattr(self, key)) for key, value in got.items()
+                 if value != getattr(self, key)}
         if wrong:
             raise GraphConflict(
-                "the simulator that answered the reset runs with other settings than this "
-                "runner: " + ", ".join(f"{key}={got} (runner expects {value})"
-                                       for key, (got, value) in wrong.items())
+                f"{who} runs with other settings than this "
+                "runner: " + ", ".join(f"{key}={value} (runner expects {want})"
+                                       for key, (value, want) in wrong.items())
                 + "; is another graph in this namespace and domain? Give each graph its own "
                   "namespace (-r __ns:=/name) or ROS_DOMAIN_ID")
 

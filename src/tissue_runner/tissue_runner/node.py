@@ -34,13 +34,15 @@ from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
-from tissue_contract import qos, ros_node, topics
+from tissue_contract import discovery, qos, ros_node, topics
 from tissue_contract.codecs import ns_to_stamp
+from tissue_contract.launch import process_started
+from tissue_contract.roles import ESTIMATOR, PLANNER, missing_line
 from tissue_contract.throttle import ThrottledWarnings
 from tissue_record.bag.steplog import StepLog
 from tissue_record.bag.writer import BagRecorder
 from tissue_record.layout import BAG_FOLDER, BAG_KEY, FRAMES_KEY, METRICS_FILE
-from tissue_record.metrics import RunInfo
+from tissue_record.metrics import RunInfo, summarise
 
 from .config import RunnerConfig
 from .episode import EpisodeMachine, Expected, GraphConflict
@@ -52,8 +54,8 @@ from .silence import Silence
 
 
 NODE_NAME = "tissue_runner"
-PROCESS_START = time.monotonic()
-"""When this module was imported (the imports before it take a moment of their own)."""
+PROCESS_START = process_started()
+"""When this process started (``startup_timeout`` and the start-up phases count from it)."""
 
 SUBSCRIBED = {
     topics.OBSERVATION_TOPIC: (PointCloud2, qos.reliable()),
@@ -79,6 +81,10 @@ SIM_FRAMES_PARAMETER = "frames_per_step"
 """The simulator parameter the runner sets to its ``steps``."""
 SIM_REWIND_PARAMETER = "next_episode"
 """The simulator parameter that makes its next reset start a given episode."""
+NEEDED_ROLES = (ESTIMATOR, PLANNER)
+"""The roles the runner waits for once the simulator (and so the target) is there."""
+SIMULATOR_DISCOVERY = 5.0
+"""Seconds the runner looks for a simulator at least, whatever is left of ``startup_timeout``."""
 WARM_UP_STEP_TIMEOUT = 1.0
 """Seconds a warm-up step may take before the warm-up episode is tried again."""
 
@@ -104,7 +110,7 @@ class RunnerNode(Node):
                  started_at: float | None = None) -> None:
         """``cli_args``: this node's own ROS arguments (``tissue-runner --serve`` gives each run
         its params file so); ``started_at``: the monotonic time start-up phases count from
-        (default: when this module was imported)."""
+        (default: when this process started)."""
         super().__init__(NODE_NAME, cli_args=cli_args)
         self._origin = PROCESS_START if started_at is None else started_at
         self.config = RunnerConfig.declared(partial(ros_node.declare, self))
@@ -167,24 +173,30 @@ class RunnerNode(Node):
             if self._intake.received == before:
                 return
 
-    def _wait_for_graph(self, timeout: float) -> None:
-        """Wait until every node's publisher has matched this runner, so the first reset's
-        messages are not published before anyone listens (DDS discovery takes a moment)."""
+    def _wait_for_graph(self, deadline: float) -> list[str]:
+        """Wait until the estimator and the planner are in the graph and every node's
+        publisher has matched this runner, so the first reset's messages are not published
+        before anyone listens (DDS discovery takes a moment); what is still missing at
+        ``deadline`` (monotonic): the missing roles in plain words, else the unmatched
+        endpoints."""
         needed = (topics.OBSERVATION_TOPIC, topics.MESH_TRUE_TOPIC, topics.MESH_ESTIMATE_TOPIC,
                   topics.PULL_COMMAND_TOPIC)
-
         # Readers besides this runner's: the estimator's observations, the planner's estimates,
         # the simulator's pulls. Seeing them in the graph means discovery reached them too.
         readers = (topics.OBSERVATION_TOPIC, topics.MESH_ESTIMATE_TOPIC, topics.PULL_COMMAND_TOPIC)
+        namespace = self.get_namespace()
 
         def missing() -> list[str]:
+            roles = discovery.missing(self, namespace, NEEDED_ROLES)
+            if roles:
+                return [missing_line(role, namespace) for role in roles]
             return ([f"a publisher on {self._resolved[t]}" for t in needed
                      if self._subs[t].get_publisher_count() == 0]
                     + [f"a reader of {self._resolved[t]}" for t in readers
                        if self.count_subscribers(self._resolved[t]) < 2])
 
-        if not self._spin_until(lambda: not missing(), timeout):
-            self.get_logger().warning(f"starting without {', '.join(missing())}")
+        self._spin_until(lambda: not missing(), max(0.0, deadline - time.monotonic()))
+        return missing()
 
     def _check_alone(self) -> None:
         """``GraphConflict`` if a second simulator or runner shares this namespace and domain:
@@ -241,11 +253,12 @@ class RunnerNode(Node):
                 if machine.record.failed is None:
                     return tries
                 if time.monotonic() >= deadline:
-                    self.get_logger().warning(f"warm-up failed {tries} time(s), last: "
-                                              f"{machine.record.failed}; starting anyway")
+                    self.get_logger().warning(f"warm-up did not complete in {tries} tries, "
+                                              f"last: {machine.record.failed}; starting anyway")
                     return tries
-                self.get_logger().info(f"warm-up episode failed ({machine.record.failed}); "
-                                       "trying again")
+                # Said once, in the start-up line (the tries): a first message lost to
+                # discovery is what the warm-up is for.
+                self.get_logger().debug(f"warm-up try {tries}: {machine.record.failed}")
         finally:
             self._intake.recording = True
 
@@ -309,18 +322,30 @@ class RunnerNode(Node):
         def phase(name: str) -> None:
             phases[name] = round(time.monotonic() - self._origin, 2)
 
+        # One deadline for the whole start-up; a simulator already up gets time to be
+        # discovered (a new participant's discovery takes up to 3 s now and then).
+        deadline = self._origin + self.config.startup_timeout
         if not self._spin_until(lambda: self.steplog.target is not None
                                 and self._reset.service_is_ready(),
-                                max(self.config.step_timeout, 10.0)):
+                                max(deadline - time.monotonic(), SIMULATOR_DISCOVERY)):
             now = time.monotonic()
-            log.error(f"no simulator: {self._silence.describe(topics.TARGET_TOPIC, now)}, "
+            log.fatal(f"cannot start: no simulator within {self.config.startup_timeout:g} s: "
+                      f"{self._silence.describe(topics.TARGET_TOPIC, now)}, "
                       f"{self._reset.srv_name} ready: {self._reset.service_is_ready()}")
-            return 2
+            return 1
         phase("simulator")
-        self._wait_for_graph(self.config.startup_timeout)
-        phase("graph")
         try:
             self._check_alone()
+            Expected(self.config.seed, self.config.scenario, self.config.steps).check_parameters(
+                self.remote.get(self.config.simulator_node, "seed"),
+                self.remote.get(self.config.simulator_node, "scenario"))
+            lacking = self._wait_for_graph(deadline)
+            if lacking and lacking[0].startswith("no "):  # a role nothing plays
+                log.fatal(f"cannot start: {'; '.join(lacking)}")
+                return 1
+            if lacking:
+                log.warning(f"starting without {', '.join(lacking)}")
+            phase("graph")
             self._configure_simulator()
             self._configure_nodes()
             # An empty node name: a node of its own (another package's) that is not asked.
@@ -333,7 +358,8 @@ class RunnerNode(Node):
             phase("configured")
             tries = self._warm_up(self.config.startup_timeout) if self.config.warm_up else 0
             phase("warm_up")
-            log.info("start-up, seconds since the runner module was imported: "
+            log.info(f"started: warm-up episode {tries} tr{'y' if tries == 1 else 'ies'}; seconds "
+                     "since the runner started: "
                      + ", ".join(f"{k} {v}" for k, v in phases.items()))
             info = RunInfo(scenario=self.config.scenario, method=str(method),
                            num_candidates=int(candidates), steps=self.config.steps, seed=self.config.seed,
@@ -350,8 +376,12 @@ class RunnerNode(Node):
             return 1
         self._drain()
         failed = sum(r.failed is not None for r in records)
+        summary = summarise(records)
+        scores = ("" if summary["mean_improvement"] is None else
+                  f"; mean improvement {summary['mean_improvement']:.4f}, success rate "
+                  f"{summary['success_rate']:.3f}")
         log.info(f"{len(records)} episodes, {failed} failed; bag {self.recorder.path}, "
-                 f"metrics {self.metrics_path}")
+                 f"metrics {self.metrics_path}{scores}")
         return exit_status(info, records)
 
     def destroy_node(self) -> None:

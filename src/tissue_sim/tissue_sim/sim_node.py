@@ -44,6 +44,7 @@ from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 
 from tissue_contract import qos, ros_node, topics
+from tissue_contract.discovery import MatchedPublisher
 from tissue_contract.codecs import (MessageError, ResetReply, decode_pull, encode_mesh,
                                     encode_observation, encode_reset_reply, encode_target,
                                     ns_to_stamp, stamp_to_ns)
@@ -121,13 +122,13 @@ class SimNode(Node):
         self._next_faults = self.world.faults
         self._rewind_to: int | None = None
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        self._obs_pub = self.create_publisher(PointCloud2, topics.OBSERVATION_TOPIC, qos.reliable())
-        self._mesh_pub = self.create_publisher(PointCloud2, topics.MESH_TRUE_TOPIC, qos.reliable())
-        self._executed_pub = self.create_publisher(Path, topics.PULL_EXECUTED_TOPIC, qos.reliable())
-        self._reset_belief_pub = self.create_publisher(Header, topics.RESET_BELIEF_TOPIC,
-                                                       qos.reliable())
-        self._request_pub = self.create_publisher(Header, topics.PLAN_REQUEST_TOPIC,
-                                                  qos.reliable())
+        # Each waits for the readers the graph shows to match it (discovery.MatchedPublisher).
+        pub = partial(MatchedPublisher, self)
+        self._obs_pub = pub(PointCloud2, topics.OBSERVATION_TOPIC, qos.reliable())
+        self._mesh_pub = pub(PointCloud2, topics.MESH_TRUE_TOPIC, qos.reliable())
+        self._executed_pub = pub(Path, topics.PULL_EXECUTED_TOPIC, qos.reliable())
+        self._reset_belief_pub = pub(Header, topics.RESET_BELIEF_TOPIC, qos.reliable())
+        self._request_pub = pub(Header, topics.PLAN_REQUEST_TOPIC, qos.reliable())
         self._frames = FrameClock()
         self._estimates_sub = None  # lockstep with K > 1: paced by the estimates
         if self.frame_rate > 0:

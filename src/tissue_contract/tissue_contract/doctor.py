@@ -1,0 +1,54 @@
+"""``tissue-doctor``: what a graph has and what it lacks, for one namespace, in plain words.
+
+There is no ``ros2 node list`` / ``ros2 topic info`` here (no ros2cli wheels), so this says it:
+each contract topic with its publishers and subscribers (node names, QoS), the publisher and
+subscriber pairs whose QoS never match, and the roles nothing plays (``roles``: "no planner:
+nothing publishes /tissue/pull_command (it answers /tissue/plan_request)"), else "nothing is
+missing". It listens ``--wait`` seconds first (discovery of a running graph takes up to 3 s).
+Exit status 0 when no role is missing (the runner is optional), 1 otherwise.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+from . import topics
+from .roles import ROLES, missing_roles, report
+
+DEFAULT_WAIT = 3.0
+"""Seconds to listen before reporting: a new participant is discovered within about 3 s."""
+
+
+def main(argv: list[str] | None = None) -> None:
+    import rclpy
+    from rclpy.utilities import remove_ros_args
+
+    from . import discovery  # rclpy: not at module level, like the rest of the contract
+
+    argv = list(sys.argv if argv is None else argv)
+    parser = argparse.ArgumentParser(prog="tissue-doctor", description=__doc__.split("\n")[0])
+    parser.add_argument("--namespace", default="/",
+                        help="the graph's namespace, e.g. /left_arm (default: /)")
+    parser.add_argument("--wait", type=float, default=DEFAULT_WAIT,
+                        help=f"seconds to listen before reporting (default {DEFAULT_WAIT:g})")
+    args = parser.parse_args(remove_ros_args(argv)[1:])
+    namespace = topics.resolve(args.namespace.strip("/"), "/") if args.namespace != "/" else "/"
+    rclpy.init(args=argv)
+    node = rclpy.create_node("tissue_doctor", start_parameter_services=False)
+    try:
+        time.sleep(max(0.0, args.wait))  # discovery runs in DDS's own threads
+        graph = discovery.graph_endpoints(node, namespace)
+        print("\n".join(report(graph, namespace)), flush=True)
+        required = [r for r in ROLES if not r.optional]
+        missing = missing_roles(graph, namespace, required)
+    except KeyboardInterrupt:
+        sys.exit(130)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    sys.exit(1 if missing else 0)
+
+
+if __name__ == "__main__":
+    main()
