@@ -38,7 +38,7 @@ from std_msgs.msg import Header
 from tissue_contract import grid, qos, topics
 from tissue_contract.codecs import (decode_mesh, decode_pull, encode_observation,
                                     encode_target, ns_to_stamp, stamp_to_ns)
-from tissue_contract.discovery import MatchedPublisher, endpoints_matched, missing
+from tissue_contract.discovery import MatchedPublisher, Steady, endpoints_matched, missing
 from tissue_contract.observation import Observation
 from tissue_contract.roles import ESTIMATOR, PLANNER, missing_line
 from tissue_contract.target import Target
@@ -164,7 +164,8 @@ def main(argv: list[str] | None = None) -> int:
     client = TrackerClient(node, args.frames, args.rate, args.requests, args.seed)
     try:
         client.target_pub.publish(encode_target(TARGET, client.stamp(), FRAME))  # 1. required
-        if not spin_for(executor, args.startup_timeout, lambda: not client.ready()):  # 2.
+        ready = Steady(lambda: not client.ready())  # held a moment: the others' side too
+        if not spin_for(executor, args.startup_timeout, ready):  # 2.
             node.get_logger().fatal(f"cannot start: {'; '.join(client.ready())}")
             return 1
         client.reset_pub.publish(Header(stamp=client.stamp(), frame_id=FRAME))  # 3.

@@ -64,6 +64,17 @@ RUNNER = Role("runner", topics.MARKERS_TOPIC, optional=True)
 ROLES = (SIMULATOR, ESTIMATOR, PLANNER, TARGET, RUNNER)
 """Every role, in the order of the loop."""
 
+READERS = {
+    topics.OBSERVATION_TOPIC: ESTIMATOR,
+    topics.RESET_BELIEF_TOPIC: ESTIMATOR,
+    topics.PULL_EXECUTED_TOPIC: ESTIMATOR,
+    topics.MESH_ESTIMATE_TOPIC: PLANNER,
+    topics.PLAN_REQUEST_TOPIC: PLANNER,
+    topics.PULL_COMMAND_TOPIC: SIMULATOR,
+}
+"""Contract topic -> the role that must read it: a publisher on it waits for that role's node
+to read it and match (``discovery.MatchedPublisher``), once the node is in the graph."""
+
 INPUT_SOURCES = {
     topics.OBSERVATION_TOPIC: "the tracker or the simulator publishes",
     topics.TARGET_TOPIC: "the tracker or the simulator publishes",

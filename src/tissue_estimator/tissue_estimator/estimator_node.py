@@ -104,10 +104,6 @@ class EstimatorNode(Node):
         self._model_label = model_path or "shipped"
         self._scenario = scenario
         self._warnings = RateLimiter(WARN_PERIOD)
-        # Each waits for the readers the graph shows to match it (discovery.MatchedPublisher).
-        self._pub = MatchedPublisher(self, PointCloud2, topics.MESH_ESTIMATE_TOPIC, qos.reliable())
-        self._diagnostics = MatchedPublisher(
-            self, DiagnosticArray, topics.ESTIMATE_DIAGNOSTICS_TOPIC, qos.reliable())
         # Created before the observation subscription, so when a pull and the observation it
         # led to are both waiting, the executor takes the pull first. Always there: fusion can
         # be switched on at run time (an unfused tracker ignores the pulls).
@@ -119,6 +115,12 @@ class EstimatorNode(Node):
         self._obs_sub = self.create_subscription(PointCloud2, topics.OBSERVATION_TOPIC,
                                                  self._on_observation, qos.sensor_data())
         announce_missing_inputs(self, [(self._obs_sub, topics.OBSERVATION_TOPIC)])
+        # After the subscriptions: a client knows the estimator by its estimates' publisher
+        # (roles.ESTIMATOR). Each waits for the readers the graph shows to match it
+        # (discovery.MatchedPublisher).
+        self._diagnostics = MatchedPublisher(
+            self, DiagnosticArray, topics.ESTIMATE_DIAGNOSTICS_TOPIC, qos.reliable())
+        self._pub = MatchedPublisher(self, PointCloud2, topics.MESH_ESTIMATE_TOPIC, qos.reliable())
         self._waiting_obs: OrderedDict[int, PointCloud2] = OrderedDict()
         self._waiting_mesh: OrderedDict[int, np.ndarray] = OrderedDict()
         self._true_mesh_sub = None

@@ -125,7 +125,6 @@ class PlannerNode(Node):
         warm = warm_up_kernels(self.config)
         if warm:
             self.get_logger().info(f"fast scoring kernels ready in {warm:.1f} s")
-        self._pull_pub = MatchedPublisher(self, Path, topics.PULL_COMMAND_TOPIC, qos.reliable())
         self._target_sub = self.create_subscription(PolygonStamped, topics.TARGET_TOPIC,
                                                     self._on_target, qos.latched())
         inputs = [(self._target_sub, topics.TARGET_TOPIC), (self.create_subscription(
@@ -141,6 +140,9 @@ class PlannerNode(Node):
                            topics.PLAN_REQUEST_TOPIC))
             self.create_timer(0.1, self._expire_requests)
         announce_missing_inputs(self, inputs)
+        # Last: a client knows the planner by this publisher (roles.PLANNER), so when the graph
+        # shows it, the planner's readers exist too.
+        self._pull_pub = MatchedPublisher(self, Path, topics.PULL_COMMAND_TOPIC, qos.reliable())
         self.add_on_set_parameters_callback(self._on_set_parameters)
         fields = ", ".join(f"{f.name}={getattr(self.config, f.name)}"
                            for f in dataclasses.fields(self.config)

@@ -195,7 +195,11 @@ class RunnerNode(Node):
                     + [f"a reader of {self._resolved[t]}" for t in readers
                        if self.count_subscribers(self._resolved[t]) < 2])
 
-        self._spin_until(lambda: not missing(), max(0.0, deadline - time.monotonic()))
+        # Without the warm-up the first reset must not come before the others' side of each
+        # match (discovery.READY_HOLD); with it, a first message lost is run again unrecorded.
+        ready = discovery.Steady(lambda: not missing(),
+                                 0.0 if self.config.warm_up else discovery.READY_HOLD)
+        self._spin_until(ready, max(0.0, deadline - time.monotonic()))
         return missing()
 
     def _check_alone(self) -> None:
