@@ -115,3 +115,32 @@ def test_replay_at_rate_10_keeps_the_order_and_loses_nothing(recorded, start_nod
     assert [stamp_to_ns(m.markers[0].header.stamp) for m in markers] == \
         expected["/tissue/pull_command"]
     assert {m.ns for m in markers[0].markers} == {"target", "mesh_true", "mesh_estimate", "pull"}
+
+
+def test_a_replay_into_an_estimator_that_has_run_gets_an_estimate_per_frame(
+        start_node, client, tmp_path):
+    """Issue 30: the estimator has run (its belief reset is newer than every recorded frame);
+    the replay of a 5-episode bag's observations brings the bag's belief resets along, and the
+    estimator answers every replayed frame instead of dropping them as older than its reset."""
+    out = tmp_path / "five"
+    proc = subprocess.run([executable("tissue-graph"), "--episodes", "5", "--steps", "2",
+                           "--method", "naive", "--output", str(out), "--quiet"],
+                          capture_output=True, text=True, timeout=180)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    estimates: list[PointCloud2] = []
+    sub = client.node.create_subscription(PointCloud2, "/tissue/mesh_estimate", estimates.append,
+                                          qos.reliable())
+    estimator = start_node("tissue-estimator", "--ros-args", "-p", "method:=gaussian")
+    client.spin_until(lambda: sub.get_publisher_count() > 0, 30, "the estimator")
+    bag = out / "bag"
+    frames = [stamp_to_ns(m.header.stamp) for m in read_bag(bag)["/tissue/observation"]]
+    for _ in range(2):  # the first run makes it an estimator that has run
+        estimates.clear()
+        replay = start_node("tissue-replay", str(bag), "--topics", "/tissue/observation",
+                            "--rate", "4")
+        replay.proc.wait(timeout=60)
+        assert replay.proc.returncode == 0, replay.log()
+        client.spin_for(1.0)
+    answered = {stamp_to_ns(m.header.stamp) for m in estimates} & set(frames)
+    assert len(frames) == 15 and len(answered) >= 0.95 * len(frames), (len(answered), frames)
+    assert "dropped frame" not in estimator.log(), estimator.log()

@@ -110,3 +110,41 @@ def test_the_first_episode_after_a_cold_start_gets_its_estimate_and_pull(start_n
             proc.stop()
     print(f"{len(got)} cold starts in {time.monotonic() - started:.0f} s")
     assert len(got) == ROUNDS * GRAPHS
+
+
+def test_a_normal_graph_start_warns_of_nothing_and_ctrl_c_says_what_it_kept(tmp_path):
+    """`tissue-graph` as a user starts it: no WARN and no "failed" line at start-up (a missed
+    grasp is the simulator's report of a pull, not start-up), the runner's last line gives the
+    mean improvement and success rate; a second graph stopped by Ctrl-C says what it kept."""
+    import signal
+
+    from tissue_record.metrics import load_metrics
+
+    cmd = [executable("tissue-graph"), "--episodes", "3", "--steps", "1", "--method", "gaussian"]
+    run = subprocess.run([*cmd, "--output", str(tmp_path / "run")], capture_output=True,
+                         text=True, timeout=180)
+    out = run.stdout + run.stderr
+    assert run.returncode == 0, out[-3000:]
+    lines = out.splitlines()
+    assert not [line for line in lines if ("WARN" in line and "missed grasp" not in line)
+                or "failed" in line.replace("0 failed", "")], out
+    last = [line for line in lines if "[tissue_runner]" in line][-1]
+    assert "3 episodes, 0 failed" in last and "mean improvement" in last and "success rate" in last
+
+    proc = subprocess.Popen([*cmd[:2], "1000", *cmd[3:], "--output", str(tmp_path / "long")],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    metrics = tmp_path / "long" / "metrics.json"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        try:
+            if len(load_metrics(metrics)[1]) >= 2:
+                break
+        except (OSError, ValueError):
+            pass
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    output, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 130, output[-3000:]
+    kept = len(load_metrics(metrics)[1])
+    assert (f"stopped: kept {kept} episode(s) ({kept} completed) in {metrics} and "
+            f"{tmp_path / 'long' / 'bag'}") in output, output[-3000:]

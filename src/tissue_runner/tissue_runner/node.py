@@ -7,6 +7,8 @@ under the resolved topic names, checkpointed after every episode; estimates roun
 unless ``record_modes``), ``steplog.StepLog`` (the messages by stamp), ``episode.EpisodeMachine``
 (one episode), ``loop.run_episodes`` (failure policy, ``<output>/metrics.json`` after every
 episode, progress bar) and ``remote_params.RemoteParameters`` (the other nodes' parameters).
+It waits for the simulator, the estimator and the planner (``tissue_contract.roles``) within
+``startup_timeout`` of its process's start, or ends with one FATAL line naming the role missing.
 Before the first reset it sets the simulator's ``pulls_per_episode`` to its own ``steps``, then
 runs one unrecorded warm-up episode, repeated until the whole loop answers (a first observation
 published while DDS discovery is still under way can be lost to a reader), and rewinds the

@@ -69,6 +69,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--scenario", default="paper", choices=list(SCENARIOS),
                         help="scenario for --offline-estimate")
     parser.add_argument("--model-path", help="model file for --offline-estimate")
+    parser.add_argument("--no-resets", action="store_true",
+                        help="with --topics naming observations, do not also replay the bag's "
+                        "tissue/reset_belief (by default they go too, so an estimator that has "
+                        "already run takes the replayed frames)")
     parser.add_argument("--markers", action="store_true",
                         help="also publish the runner's markers, regenerated from the replay")
     parser.add_argument("--reindex", action="store_true",
@@ -96,7 +100,7 @@ def main(argv: list[str] | None = None) -> None:
         print(f"wrote {args.offline_estimate}: {counts}")
         sys.exit(0)
     sys.exit(replay_live(args.bag, args.topics, _parse_remaps(args.remap), args.rate,
-                         [parser.prog, *ros], args.wait, args.markers))
+                         [parser.prog, *ros], args.wait, args.markers, not args.no_resets))
 
 
 if __name__ == "__main__":

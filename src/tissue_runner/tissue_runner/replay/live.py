@@ -13,7 +13,8 @@ from rosbags.highlevel import AnyReader
 
 from tissue_contract.launch import INTERRUPTED
 from tissue_contract.qos import latched
-from tissue_contract.topics import FRAME_ID, MARKERS_TOPIC, TARGET_TOPIC, contract_name
+from tissue_contract.topics import (FRAME_ID, MARKERS_TOPIC, OBSERVATION_TOPIC,
+                                    RESET_BELIEF_TOPIC, TARGET_TOPIC, contract_name)
 from tissue_record.bag.steplog import DECODED_TOPICS
 from tissue_record.bag.typestore import TYPESTORE
 
@@ -28,12 +29,13 @@ def message_class(type_name: str) -> type:
 
 def replay_live(bag: Path, topics: list[str] | None, remaps: dict[str, str], rate: float,
                 ros_args: list[str] | None = None, wait: float = 5.0,
-                markers: bool = False) -> int:
+                markers: bool = False, resets: bool = True) -> int:
     """Republish the bag's messages; ``ros_args`` is the command line rclpy reads (program
     name first), e.g. ``[prog, "--ros-args", "-r", "__ns:=/left_arm"]``. Publishing starts once
     every topic has a subscriber, or after ``wait`` seconds (DDS discovery takes a moment, and
     messages sent before it are lost). ``markers``: also publish the markers the runner drew,
-    regenerated after each replayed pull command."""
+    regenerated after each replayed pull command. ``resets``: with observations, also replay
+    the bag's ``tissue/reset_belief`` (``_belief_resets``)."""
     import rclpy
     from rclpy.duration import Duration
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -48,6 +50,8 @@ def replay_live(bag: Path, topics: list[str] | None, remaps: dict[str, str], rat
     try:
         with AnyReader([bag], default_typestore=TYPESTORE) as reader:
             conns = [c for c in reader.connections if topics is None or c.topic in topics]
+            if resets:
+                conns += _belief_resets(reader.connections, conns)
             if not conns:
                 node.get_logger().error(f"no matching topics in {bag}: has "
                                         f"{sorted({c.topic for c in reader.connections})}")
@@ -93,3 +97,16 @@ def replay_live(bag: Path, topics: list[str] | None, remaps: dict[str, str], rat
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
+
+
+def _belief_resets(connections: list, chosen: list) -> list:
+    """The bag's belief resets of the namespaces whose observations ``chosen`` replays, unless
+    chosen already: an estimator that has run took frames newer than the bag's, and would drop
+    every replayed frame as older than its last reset; the bag's own resets, older than what it
+    took, start its stamps over (``fusion.BeliefFilter.reset``), episode by episode as
+    recorded."""
+    observed = {c.topic[: -len(OBSERVATION_TOPIC)] for c in chosen
+                if contract_name(c.topic) == OBSERVATION_TOPIC}
+    return [c for c in connections if c not in chosen
+            and contract_name(c.topic) == RESET_BELIEF_TOPIC
+            and c.topic[: -len(RESET_BELIEF_TOPIC)] in observed]

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -49,7 +50,7 @@ from ..shard import (Run, Shard, expected_cost, parse_shard, run_folder, run_key
 from ..study import STEP_COUNTS, Condition, conditions, main_condition, run_episodes
 from .host import cpu_probe, kernel_record, machine
 from .io_lines import io_line
-from .workers import StudyState, Worker
+from .workers import StudyState, Worker, domains_line
 
 
 def plan_runs(scenarios: list[str], chosen: list[Condition], prefixes: bool = True
@@ -188,6 +189,7 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
         if run not in done and source in done:
             state.read_prefix(run, run_folder(run_dir, source),
                               previous[EXIT_CODES_KEY].get(run_key(*source), 0) if previous else 0)
+    print(f"experiment: {domains_line(jobs)}", file=sys.stderr, flush=True)
     threads = [threading.Thread(target=Worker(state, slot, fresh_graphs).run)
                for slot in range(jobs)]
     for t in threads:

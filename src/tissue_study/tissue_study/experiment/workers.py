@@ -134,14 +134,25 @@ class StudyState:
                     ", ".join(self.active))
 
 
+def worker_domain(slot: int) -> int:
+    """The DDS domain of worker ``slot``: each concurrent graph gets its own so their topics
+    never mix, counted from this process's ``ROS_DOMAIN_ID``."""
+    return (int(os.environ.get("ROS_DOMAIN_ID", "0")) + slot) % 101
+
+
+def domains_line(jobs: int) -> str:
+    """What the study says at start: the DDS domains it takes (localhost only)."""
+    taken = ", ".join(str(worker_domain(slot)) for slot in range(jobs))
+    return (f"DDS domain{'s' if jobs > 1 else ''} {taken} (ROS_DOMAIN_ID "
+            f"{worker_domain(0)} and up, one per --jobs worker), localhost only")
+
+
 class Worker:
     """One of the study's concurrent workers: its own DDS domain, its session of nodes."""
 
     def __init__(self, state: StudyState, slot: int, fresh_graphs: bool) -> None:
         self.state, self.slot, self.fresh_graphs = state, slot, fresh_graphs
-        # Each concurrent graph gets its own DDS domain so their topics never mix.
-        base_domain = int(os.environ.get("ROS_DOMAIN_ID", "0"))
-        self.env = {"ROS_DOMAIN_ID": str((base_domain + slot) % 101),
+        self.env = {"ROS_DOMAIN_ID": str(worker_domain(slot)),
                     "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
         self.session: Session | None = None
         self.sessions = 0

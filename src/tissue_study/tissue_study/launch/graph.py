@@ -16,7 +16,8 @@ from tissue_contract.launch import INTERRUPTED, launched_environment
 from tissue_estimator.registry import METHODS
 from tissue_model.scenarios import SCENARIOS
 from tissue_record.bag.reindex import recover_bag
-from tissue_record.layout import BAG_FOLDER, PARAMS_FILE
+from tissue_record.layout import BAG_FOLDER, METRICS_FILE, PARAMS_FILE
+from tissue_record.metrics import load_metrics
 from tissue_record.params_file import NODE_NAMES, write_params
 
 from ..configure import DEFAULT_PARAMS, consistent, load_params, with_overrides
@@ -118,8 +119,22 @@ def main(argv: list[str] | None = None) -> None:
                             frames_per_step=args.frames_per_step)
     output = args.output or Path("bags") / f"graph-{datetime.now():%Y%m%d-%H%M%S}"
     signal.signal(signal.SIGTERM, interrupt_on_signal)
-    sys.exit(run_graph(params, output, quiet=args.quiet, namespace=args.namespace,
-                       roles=args.roles))
+    code = run_graph(params, output, quiet=args.quiet, namespace=args.namespace,
+                     roles=args.roles)
+    if code == INTERRUPTED:
+        print(kept_line(output), flush=True)
+    sys.exit(code)
+
+
+def kept_line(output: Path) -> str:
+    """What a graph stopped by Ctrl-C kept: its episodes in metrics.json and the bag."""
+    try:
+        _, records = load_metrics(output / METRICS_FILE)
+    except (OSError, ValueError, KeyError):
+        return f"stopped: no episode kept in {output}"
+    done = sum(r.failed is None for r in records)
+    return (f"stopped: kept {len(records)} episode(s) ({done} completed) in "
+            f"{output / METRICS_FILE} and {output / BAG_FOLDER}")
 
 
 if __name__ == "__main__":
