@@ -1,5 +1,11 @@
-"""Shared fixtures: an isolated DDS domain per test run, node processes that always end, and an
-in-test rclpy client node."""
+"""Shared fixtures: an isolated DDS domain per test run, node processes that always end, an
+in-test rclpy client node, and the suite's two tiers.
+
+Tiers: a test that starts a process of the project (a node, a study, an interpreter, a build)
+or talks DDS is a *graph* test, marked ``graph`` (by its module's ``pytestmark``, or by using the
+``start_node`` or ``client`` fixture); ``pytest -m "not graph"`` is the fast, in-process loop.
+An unmarked test that starts such a process fails and says so, so the tier cannot drift.
+"""
 from __future__ import annotations
 
 import os
@@ -14,17 +20,55 @@ import pytest
 
 
 REPO = Path(__file__).resolve().parents[1]
-for pkg in ("tissue_contract", "tissue_model", "tissue_sim", "tissue_estimator", "tissue_planner",
-            "tissue_record", "tissue_runner", "tissue_study", "tissue_foxglove"):
-    sys.path.insert(0, str(REPO / "src" / pkg))
 # Before any test module imports numpy: the project's packages pin the numerical kernels
 # (tissue_contract.kernels), so tests compute with the kernels the nodes use.
-import tissue_contract  # noqa: E402,F401
+import tissue_contract  # noqa: F401
 
 # Isolate this run's DDS traffic before rclpy is imported anywhere: a domain of its own and
 # localhost-only discovery, so parallel test runs on one machine never talk to each other.
 os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+
+
+GRAPH = "graph"
+"""The marker of the tests that start processes or talk DDS (see the module's docstring)."""
+GRAPH_FIXTURES = frozenset({"start_node", "client"})
+"""Fixtures that make a test a graph test by using them."""
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line(
+        "markers", f"{GRAPH}: starts processes of the project or talks DDS (leave out with -m 'not {GRAPH}')")
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        if GRAPH_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(GRAPH)
+
+
+def _starts_a_project_process(args) -> bool:
+    """Whether a command line runs one of the project's executables, an interpreter or colcon."""
+    argv = [args] if isinstance(args, (str, os.PathLike)) else list(args)
+    program = Path(str(argv[0]).split()[0]).name if argv else ""
+    return (program.startswith("tissue-") or program.startswith("python") or program == "colcon"
+            or str(argv[0]) == sys.executable)
+
+
+@pytest.fixture(autouse=True)
+def _in_process_tier(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> None:
+    """An unmarked test may not start a process of the project: it fails, naming the marker."""
+    if request.node.get_closest_marker(GRAPH) is not None:
+        return
+
+    class InProcessOnly(subprocess.Popen):
+        def __init__(self, args, *rest, **kwargs) -> None:
+            if _starts_a_project_process(args):
+                pytest.fail(f"{request.node.nodeid} starts {args!r}: mark it "
+                            f"pytest.mark.{GRAPH} (tests/conftest.py, tiers)", pytrace=False)
+            super().__init__(args, *rest, **kwargs)
+
+    monkeypatch.setattr(subprocess, "Popen", InProcessOnly)
 
 
 def executable(name: str) -> str:

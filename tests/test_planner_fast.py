@@ -13,11 +13,6 @@ import hashlib
 import sys
 from pathlib import Path
 
-if __name__ == "__main__":  # script mode (--write): the project's packages as conftest puts them
-    _REPO = Path(__file__).resolve().parents[1]
-    for _pkg in ("tissue_contract", "tissue_model", "tissue_sim", "tissue_estimator",
-                 "tissue_planner"):
-        sys.path.insert(0, str(_REPO / "src" / _pkg))
 # The kernels pinned before numpy loads (tissue_contract.kernels), in script mode too.
 import tissue_contract  # noqa: F401
 

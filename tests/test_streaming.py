@@ -6,12 +6,24 @@ stamp while frames kept coming, a reset back to a fresh estimator, and bad input
 without a crash."""
 from __future__ import annotations
 
-import sys
+import importlib.util
+
+import pytest
 
 from conftest import REPO
 
-sys.path.insert(0, str(REPO / "bench"))
-from bench_streaming import run  # noqa: E402
+pytestmark = pytest.mark.graph
+
+
+def _bench(name: str):
+    """A bench script as a module (bench/ is scripts, not a package)."""
+    spec = importlib.util.spec_from_file_location(name, REPO / "bench" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+run = _bench("bench_streaming").run
 
 
 def test_a_streaming_tracker_gets_a_filtered_estimate_per_frame_and_one_plan_when_it_asks(
