@@ -16,10 +16,13 @@ Where the numbers come from, so anyone can recompute them:
 - the study's comparisons (best estimator against the paper's MLP, ``gaussian`` and the
   oracle; fusion on/off; planner objective on/off) as paired t-tests with the difference each
   could detect at 200 and 1,000 episodes (``effects``), and its targets, met or missed
-  (``targets``).
+  (``targets``; "not judged" below ``stats.JUDGED_FROM_EPISODES`` episodes);
+- the verdict on report.md's first screen (``verdict``): per scenario and step count the
+  built-in estimator to use, its recovery and interval, the runner-up's paired p and the
+  difference detectable at that n, and what the planner's default search adds.
 
 The package runs downward: load (files) -> stats -> accuracy, effects -> summary (typed,
-schema), targets -> text (sections), plots.
+schema), targets, verdict -> text (sections), plots.
 
 ``python -m tissue_study.report RUN_DIR``; ``tissue-report --merge SHARD_DIR... --output RUN_DIR``
 merges the folders of ``tissue-experiment --shard i/n`` into one run folder first (``merge``).

@@ -59,7 +59,8 @@ def _row(conds: Loaded, per: dict[str, ConditionSummary], board: list[LeaderRow]
     if best is None or oracle is None:
         return VerdictRow(steps, DEFAULT_CANDIDATES, STUDY_SAMPLES, 0, False, None, None, None,
                           None, 0, None, None, None, None, None, None, None, None, search)
-    ci = recovery_ci(conds[best.condition], oracle)
+    # the leaderboard's interval (its count of undefined resamples omitted where there are none)
+    undefined = best.recovery_ci_undefined if isinstance(best.recovery_ci_undefined, int) else 0
     test: TestResult | None = None
     sd = detectable = detectable_share = None
     if second is not None:
@@ -80,7 +81,7 @@ def _row(conds: Loaded, per: dict[str, ConditionSummary], board: list[LeaderRow]
     n = int(stats.paired_arrays(conds[best.condition].improvement, oracle.improvement)[0].size)
     return VerdictRow(
         steps, DEFAULT_CANDIDATES, STUDY_SAMPLES, n, n >= stats.JUDGED_FROM_EPISODES,
-        best.condition, best.method, best.recovery, ci.interval, ci.undefined,
+        best.condition, best.method, best.recovery, best.recovery_ci, undefined,
         second.condition if second else None, second.method if second else None,
         second.recovery if second else None, test, sd, detectable, detectable_share,
         None if test is None or test.pvalue is None else test.pvalue < stats.SIGNIFICANCE,
@@ -156,7 +157,8 @@ def verdict_section(summary: RunSummary) -> list[str]:
                          f"`{v.runner_up_method}` {fmt.pct(v.runner_up_recovery)}"
                          if v.runner_up_method else "n/a",
                          fmt.p(v.test.pvalue) if v.test else "n/a",
-                         _points(v.detectable_recovery),
+                         "n/a (identical)" if v.sd_difference == 0
+                         else _points(v.detectable_recovery),
                          f"`{g.method}` {fmt.pct(g.recovery)}" if g else "n/a"])
     if not rows:
         return lines + ["", "No scenario with the oracle and a built-in estimator.", ""]
