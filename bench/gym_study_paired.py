@@ -2,7 +2,7 @@
 policy against the heuristic baseline (tissue-gym-planner; docs/gym.md gives the command).
 
 Usage:
-    .venv/bin/python bench/gym_study_paired.py RUN [--a learned] [--b heuristic] [--out JSON]
+    .venv/bin/python bench/gym_study_paired.py RUN [--a sac] [--b heuristic] [--out JSON]
 
 The report's Leaderboard tests every row against the oracle and the best built-in estimator;
 this reads the same metrics.json files (``tissue_record.metrics.load_metrics``) for the test of
@@ -29,7 +29,7 @@ def improvements(folder: Path) -> dict[int, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("run", type=Path)
-    parser.add_argument("--a", default="learned")
+    parser.add_argument("--a", default="sac")
     parser.add_argument("--b", default="heuristic")
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
