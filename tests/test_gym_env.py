@@ -154,7 +154,8 @@ def test_a_long_displacement_inside_the_box_is_shortened_to_the_maximum():
 @pytest.mark.parametrize("kwargs, words", [
     ({"observation": "pixels"}, "observation must be one of"),
     ({"steps": 0}, "steps"), ({"frames_per_step": 0}, "frames_per_step"),
-    ({"scenario": "lung"}, "unknown scenario"), ({"num_observed": 0}, "num_observed"), ({"noise_std": -1.0}, "noise_std"),
+    ({"scenario": "lung"}, "unknown scenario"), ({"num_observed": 0}, "num_observed"),
+    ({"noise_std": -1.0}, "noise_std"),
     ({"outlier_share": 2.0}, "outlier_share"), ({"render_mode": "human"}, "render_mode"),
     ({"max_displacement": 0.5}, "max_displacement"), ({"image_size": 4}, "image_size"),
 ])
