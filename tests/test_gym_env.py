@@ -170,3 +170,51 @@ def test_bad_reset_options_say_what_is_wrong():
         env.reset(options={"epsiode": 1})
     with pytest.raises(ValueError, match="episode index"):
         env.reset(options={"episode": -1})
+
+
+def test_the_shipped_policy_runs_without_the_training_libraries(tmp_path):
+    """numpy and safetensors only: neither stable_baselines3 nor torch is imported."""
+    import json
+    import subprocess
+    import sys
+    code = ("import json, sys\n"
+            "from tissue_gym.env import SheetEnv\n"
+            "from tissue_gym.learned import LearnedPolicy\n"
+            "env = SheetEnv('paper', observation='belief', estimator='naive')\n"
+            "obs, _ = env.reset(options={'episode': 0})\n"
+            "action = LearnedPolicy(env.target)(obs)\n"
+            "print(json.dumps([action.tolist(), sorted(m for m in sys.modules "
+            "if m.split('.')[0] in ('torch', 'stable_baselines3'))]))\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    action, loaded = json.loads(proc.stdout.splitlines()[-1])
+    assert loaded == [] and len(action) == 4 and np.hypot(*action[2:]) <= 0.3 + 1e-12
+
+
+def test_the_learned_action_map_is_centred_on_the_heuristic():
+    from tissue_gym.learned import pull_of
+    from tissue_gym.policies import heuristic_pull
+    mean = make_episode(get_scenario("beyond_edge"), 0, 1).state
+    target = get_scenario("beyond_edge").target
+    grasp, displacement = heuristic_pull(mean.reshape(-1, 2), target)
+    assert np.allclose(pull_of(np.zeros(4), mean, target), [*grasp, *displacement])
+    shorter = pull_of(np.array([0.0, 0.0, 0.0, -1.0]), mean, target)
+    assert np.hypot(*shorter[2:]) == pytest.approx(0.15)
+
+
+def test_a_corrupt_or_foreign_policy_file_says_so(tmp_path):
+    from safetensors.numpy import save_file
+
+    from tissue_gym.learned import LearnedPolicy
+    target = get_scenario("paper").target
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(b"not a safetensors file")
+    with pytest.raises(ValueError, match="does not load"):
+        LearnedPolicy(target, bad)
+    foreign = tmp_path / "foreign.safetensors"
+    save_file({"weight0": np.zeros((4, 7), np.float32), "bias0": np.zeros(4, np.float32)},
+              str(foreign))
+    with pytest.raises(ValueError, match="not an MLP"):
+        LearnedPolicy(target, foreign)
+    with pytest.raises(FileNotFoundError, match="tissue-gym-train"):
+        LearnedPolicy(target, tmp_path / "none.safetensors")
