@@ -18,7 +18,8 @@ ENTRY_POINTS = {"tissue_contract": [], "tissue_model": [], "tissue_sim": ["tissu
                 "tissue_record": [],
                 "tissue_runner": ["tissue-runner", "tissue-replay"],
                 "tissue_study": ["tissue-graph", "tissue-experiment", "tissue-report"],
-                "tissue_foxglove": ["tissue-foxglove"]}
+                "tissue_foxglove": ["tissue-foxglove"],
+                "tissue_gym": ["tissue-gym-planner", "tissue-gym-train"]}
 
 
 def test_colcon_build_installs_every_package(tmp_path: Path):
@@ -44,4 +45,5 @@ def test_colcon_build_installs_every_package(tmp_path: Path):
                          ("tissue_runner", "replay")):
         assert list((tmp_path / "install" / package).rglob(f"{package}/{sub}/__init__.py")), sub
     assert list((tmp_path / "install" / "tissue_study").rglob("tissue_study/config/graph.yaml"))
+    assert list((tmp_path / "install" / "tissue_gym").rglob("tissue_gym/models/sheet_policy.safetensors"))
     shutil.rmtree(tmp_path / "build", ignore_errors=True)
