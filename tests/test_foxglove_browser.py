@@ -135,7 +135,7 @@ def test_a_client_offering_only_foxglove_sdk_v1_decodes_a_mesh_estimate(live):  
 
 def test_the_ws_protocol_npm_client_decodes_a_mesh_estimate(live):  # noqa: F811
     status, result = run_node("wsprotocol.mjs", live.url, ESTIMATE, "90", timeout=150)
-    assert status == 0, result
+    assert status == 0, json.dumps(result)
     assert result["offered"] == [LEGACY_SUBPROTOCOL]
     assert result["protocol"] == LEGACY_SUBPROTOCOL
     assert_a_mesh_estimate(result["channel"], base64.b64decode(result["payload"]))
@@ -146,12 +146,13 @@ def test_foxglove_studio_in_a_browser_connects_and_shows_the_whole_sheet(live, t
     status, result = run_node(
         "view.mjs", "--ws", live.url, "--layout", str(REPO / "docs" / "foxglove_layout.json"),
         "--out", str(out), "--estimates", "5", "--timeout", "180", timeout=540)
-    assert status == 0, result
+    assert status == 0, json.dumps(result)
     # Studio offers the protocol's original name only, and the bridge takes it.
     assert result["offered"] == [LEGACY_SUBPROTOCOL]
     assert result["protocol"] == LEGACY_SUBPROTOCOL
-    # Connected at the end (Studio gives a connection 10 s to open and then tries anew).
-    assert result["opens"] == result["closes"] + 1 and not result["connectionFailed"], result
+    # Connected at the end (Studio gives a connection attempt 10 s, then tries anew: on a loaded
+    # machine the first may time out).
+    assert result["connected"] and not result["connectionFailed"], result
     assert TOPICS <= set(result["topics"])  # advertised to the app
     assert TOPICS <= set(result["listed"])  # and listed in its sidebar
     assert result["frames"].get(ESTIMATE, 0) >= 5, result["frames"]

@@ -83,7 +83,8 @@ const origin = `http://127.0.0.1:${server.address().port}`;
 // messages are held back from it (counted in `held`): the app stays connected and keeps what it
 // has drawn, and a machine too busy to draw and decode 16 MB/s at once answers the screenshot.
 function tapWorkers(estimateTopic, hold) {
-  const tap = { offered: null, protocol: null, opened: false, opens: 0, closes: 0, error: null,
+  const tap = { offered: null, attempts: 0, protocol: null, opened: false, connected: false,
+    opens: 0, closes: 0, error: null,
     topics: {}, subscriptions: {}, frames: {}, held: 0 };
   window.__tap = tap;
   const Native = window.Worker;
@@ -101,9 +102,11 @@ function tapWorkers(estimateTopic, hold) {
         }
         if (msg.type === "open" && "protocol" in msg) {
           tap.opened = true;
+          tap.connected = true;
           tap.opens += 1;
           tap.protocol = msg.protocol;
         } else if (msg.type === "close") {
+          tap.connected = false;
           tap.closes += 1;
         } else if (msg.type === "error") {
           tap.error = String(msg.error ?? "error");
@@ -122,6 +125,7 @@ function tapWorkers(estimateTopic, hold) {
     postMessage(msg, ...rest) {
       if (msg && msg.type === "open" && msg.data && msg.data.wsUrl) {
         tap.offered = msg.data.protocols;
+        tap.attempts += 1;
       } else if (msg && msg.type === "data" && typeof msg.data === "string") {
         const m = JSON.parse(msg.data);
         if (m.op === "subscribe") for (const s of m.subscriptions) tap.subscriptions[s.id] = s.channelId;
@@ -169,9 +173,13 @@ try {
   await new Promise((r) => setTimeout(r, 4000));
   state = await tap();
   Object.assign(result, state, { topics: Object.values(state.topics).sort() });
-  // The topics the app's sidebar lists (its "Topics" tab, if it is not the open one).
-  const topicsTab = await page.$("[data-testid='topics-left']") ?? await page.$("button[value='topics']");
-  if (topicsTab) await topicsTab.click().catch(() => {});
+  // The topics the app's sidebar lists: its "Topics" tab (the app switches to "Problems" when
+  // a connection attempt fails, and back is a click).
+  await page.evaluate(() => {
+    const tab = [...document.querySelectorAll("button, [role='tab']")]
+      .find((el) => el.innerText && el.innerText.trim() === "Topics");
+    if (tab) tab.click();
+  });
   await new Promise((r) => setTimeout(r, 1000));
   result.listed = await page.evaluate(
     () => [...new Set(document.body.innerText.match(/\/tissue\/[a-z_]+/g) ?? [])].sort());
