@@ -130,17 +130,20 @@ def test_a_replay_into_an_estimator_that_has_run_gets_an_estimate_per_frame(
     estimates: list[PointCloud2] = []
     sub = client.node.create_subscription(PointCloud2, "/tissue/mesh_estimate", estimates.append,
                                           qos.reliable())
-    estimator = start_node("tissue-estimator", "--ros-args", "-p", "method:=gaussian")
+    # A fusing estimator (its belief has resets to take); pca-free and quick, so it keeps up
+    # with the recorded pace.
+    estimator = start_node("tissue-estimator", "--ros-args", "-p", "method:=gaussian",
+                           "-p", "robust:=false", "-p", "posterior_modes:=0")
     client.spin_until(lambda: sub.get_publisher_count() > 0, 30, "the estimator")
     bag = out / "bag"
     frames = [stamp_to_ns(m.header.stamp) for m in read_bag(bag)["/tissue/observation"]]
     for _ in range(2):  # the first run makes it an estimator that has run
         estimates.clear()
-        replay = start_node("tissue-replay", str(bag), "--topics", "/tissue/observation",
-                            "--rate", "4")
+        replay = start_node("tissue-replay", str(bag), "--topics", "/tissue/observation")
         replay.proc.wait(timeout=60)
         assert replay.proc.returncode == 0, replay.log()
         client.spin_for(1.0)
     answered = {stamp_to_ns(m.header.stamp) for m in estimates} & set(frames)
-    assert len(frames) == 15 and len(answered) >= 0.95 * len(frames), (len(answered), frames)
+    assert len(frames) == 15 and len(answered) >= 0.95 * len(frames), (
+        len(answered), estimator.log()[-3000:])
     assert "dropped frame" not in estimator.log(), estimator.log()
