@@ -143,8 +143,9 @@ def worker_domain(slot: int) -> int:
 def domains_line(jobs: int) -> str:
     """What the study says at start: the DDS domains it takes (localhost only)."""
     taken = ", ".join(str(worker_domain(slot)) for slot in range(jobs))
-    return (f"DDS domain{'s' if jobs > 1 else ''} {taken} (ROS_DOMAIN_ID "
-            f"{worker_domain(0)} and up, one per --jobs worker), localhost only")
+    base = os.environ.get("ROS_DOMAIN_ID", "0")
+    return (f"DDS domain{'s' if jobs > 1 else ''} {taken} (ROS_DOMAIN_ID={base} plus one per "
+            "--jobs worker, modulo 101), localhost only")
 
 
 class Worker:
