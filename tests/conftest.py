@@ -22,7 +22,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 # Before any test module imports numpy: the project's packages pin the numerical kernels
 # (tissue_contract.kernels), so tests compute with the kernels the nodes use.
-import tissue_contract  # noqa: F401
+import tissue_contract  # noqa: E402,F401
 
 # Isolate this run's DDS traffic before rclpy is imported anywhere: a domain of its own and
 # localhost-only discovery, so parallel test runs on one machine never talk to each other.
@@ -55,20 +55,32 @@ def _starts_a_project_process(args) -> bool:
             or str(argv[0]) == sys.executable)
 
 
-@pytest.fixture(autouse=True)
-def _in_process_tier(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> None:
-    """An unmarked test may not start a process of the project: it fails, naming the marker."""
-    if request.node.get_closest_marker(GRAPH) is not None:
-        return
+_RUNNING: list[pytest.Item] = []
+"""The test being set up, run or torn down (its module fixtures included), if any."""
 
-    class InProcessOnly(subprocess.Popen):
-        def __init__(self, args, *rest, **kwargs) -> None:
-            if _starts_a_project_process(args):
-                pytest.fail(f"{request.node.nodeid} starts {args!r}: mark it "
-                            f"pytest.mark.{GRAPH} (tests/conftest.py, tiers)", pytrace=False)
-            super().__init__(args, *rest, **kwargs)
 
-    monkeypatch.setattr(subprocess, "Popen", InProcessOnly)
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None):
+    _RUNNING[:] = [item]
+    try:
+        return (yield)
+    finally:
+        _RUNNING.clear()
+
+
+class _InProcessOnly(subprocess.Popen):
+    """subprocess.Popen for the suite: an unmarked test (or a fixture it sets up) that starts a
+    process of the project fails, naming the marker."""
+
+    def __init__(self, args, *rest, **kwargs) -> None:
+        if (_RUNNING and _RUNNING[0].get_closest_marker(GRAPH) is None
+                and _starts_a_project_process(args)):
+            pytest.fail(f"{_RUNNING[0].nodeid} starts {args!r}: mark it pytest.mark.{GRAPH} "
+                        "(tests/conftest.py, tiers)", pytrace=False)
+        super().__init__(args, *rest, **kwargs)
+
+
+subprocess.Popen = _InProcessOnly  # type: ignore[misc]
 
 
 def executable(name: str) -> str:

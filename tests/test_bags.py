@@ -152,6 +152,7 @@ def _true_meshes(bag: Path) -> list:
         return [reader.deserialize(d, c.msgtype) for c, _, d in reader.messages(connections=conns)]
 
 
+@pytest.mark.graph
 def test_reindex_on_the_command_line_refuses_a_closed_bag(tmp_path: Path):
     rec = BagRecorder(tmp_path / "bag", TOPICS)
     _write(rec, 0, 10)

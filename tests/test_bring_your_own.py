@@ -18,6 +18,10 @@ from conftest import REPO
 from tissue_record import params_file
 from tissue_study import configure
 
+pytestmark = pytest.mark.graph
+"""Starts node processes or studies: the graph tier (tests/conftest.py)."""
+
+
 EPISODES = 4
 SCENARIO = "paper"
 

@@ -187,6 +187,7 @@ def test_the_node_publishes_a_blind_frame_as_an_empty_cloud(start_node, client):
     assert got[1].width == 0
 
 
+@pytest.mark.graph
 def test_a_bad_camera_parameter_is_one_fatal_line(tmp_path):
     proc = subprocess.run([executable("tissue-sim"), "--ros-args", "-p", "camera:=true",
                            "-p", "camera_view:=[0.9, 0.1, 0.0, 1.0]"], capture_output=True,

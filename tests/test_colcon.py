@@ -12,6 +12,10 @@ import pytest
 from conftest import REPO
 
 
+pytestmark = pytest.mark.graph
+"""Starts node processes or studies: the graph tier (tests/conftest.py)."""
+
+
 ENTRY_POINTS = {"tissue_contract": [], "tissue_model": [], "tissue_sim": ["tissue-sim"],
                 "tissue_estimator": ["tissue-estimator", "tissue-train"],
                 "tissue_planner": ["tissue-planner"],

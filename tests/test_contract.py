@@ -3,6 +3,8 @@ estimator and planner never load the simulator, and package imports run downward
 (contract <- model <- sim, planner <- estimator; model <- record <- runner <- study)."""
 from __future__ import annotations
 
+import pytest
+
 import ast
 import json
 import os
@@ -64,6 +66,7 @@ def _loaded_after_importing(modules: list[str]) -> list[str]:
     return json.loads(proc.stdout.splitlines()[-1])
 
 
+@pytest.mark.graph
 def test_the_contract_imports_without_rclpy_or_other_project_packages():
     modules = [m for m in _modules("tissue_contract") if m not in ROS_MODULES]
     assert {"tissue_contract.codecs", "tissue_contract.qos", "tissue_contract.grid",
@@ -75,6 +78,7 @@ def test_the_contract_imports_without_rclpy_or_other_project_packages():
     assert set(modules) <= set(loaded)
 
 
+@pytest.mark.graph
 def test_the_estimator_and_planner_never_load_the_simulator():
     modules = _modules("tissue_estimator") + _modules("tissue_planner")
     assert "tissue_estimator.estimator_node" in modules and "tissue_planner.planner_node" in modules
@@ -111,6 +115,7 @@ def test_package_imports_run_downward():
     assert users == ["replay/cli.py", "replay/offline.py"]
 
 
+@pytest.mark.graph
 def test_the_runner_command_loads_no_study_method_or_simulator():
     # tissue-runner's module in a fresh interpreter: the node, its recording and the contract.
     code = ("import json, sys, tissue_runner.cli; print(json.dumps(sorted({m.split('.')[0] "

@@ -9,7 +9,12 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
+
 from conftest import REPO
+
+pytestmark = pytest.mark.graph
+"""Starts pip and interpreters: the graph tier (tests/conftest.py)."""
 
 ROUND_TRIP = r"""
 import numpy as np

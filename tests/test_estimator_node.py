@@ -25,6 +25,10 @@ from tissue_estimator.registry import METHODS, default_model_path, make_estimato
 from tissue_estimator.fusion import BeliefFilter
 
 
+pytestmark = pytest.mark.graph
+"""Starts node processes or studies: the graph tier (tests/conftest.py)."""
+
+
 def _good(n: int = 8, stamp_ns: int = 1) -> PointCloud2:
     idx = (np.arange(n, dtype=np.uint32) * 37) % 900
     obs = Observation(indices=idx, points=REFERENCE.reshape(-1, 2)[idx] + np.float32(0.01))

@@ -292,6 +292,7 @@ def test_a_bare_factory_is_a_plugin_and_a_broken_one_says_what_is_wrong(plugin_r
     with pytest.raises(KeyError):  # the node logs it and drops the frame (test_estimator_node)
         make_estimator("raises", "paper").estimate(observation)
 
+@pytest.mark.graph
 def test_the_node_import_path_loads_no_training_code():
     code = textwrap.dedent("""
         import json, sys

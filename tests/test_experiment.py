@@ -20,6 +20,10 @@ from tissue_record.metrics import SUCCESS_THRESHOLD, load_metrics
 from tissue_study.report import recompute_metrics_from_bag
 
 
+pytestmark = pytest.mark.graph
+"""Starts node processes or studies: the graph tier (tests/conftest.py)."""
+
+
 CONDITIONS = ["oracle_1step", "learned_1step", "naive_2step", "oracle_1step_2000cand"]
 EPISODES = 3
 

@@ -18,6 +18,10 @@ from tissue_study.report.checks import NODE_SETTINGS
 from tissue_study.study import Condition
 
 
+pytestmark = pytest.mark.graph
+"""Starts node processes or studies: the graph tier (tests/conftest.py)."""
+
+
 EPISODES = 3
 SCENARIO = "beyond_edge"
 FUSED, UNFUSED = Condition("gaussian", 2), Condition("gaussian", 2, fuse="off")

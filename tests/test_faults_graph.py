@@ -29,6 +29,10 @@ from conftest import executable
 from test_runner_graph import read_bag
 
 EPISODES, STEPS, SEED = 3, 2, 5
+pytestmark = pytest.mark.graph
+"""Starts node processes or studies: the graph tier (tests/conftest.py)."""
+
+
 FAULTS = SensorFaults(outlier_share=0.1, swap_share=0.1, blind_probability=0.4)
 EMPTY = Observation(indices=np.zeros(0, np.uint32), points=np.zeros((0, 2), np.float32))
 

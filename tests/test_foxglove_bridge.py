@@ -25,6 +25,10 @@ from tissue_foxglove.channels import CONTRACT_CHANNELS, message_definition
 from tissue_foxglove.wsclient import Decoder, FoxgloveClient, MessageData
 
 
+pytestmark = pytest.mark.graph
+"""Starts node processes or studies: the graph tier (tests/conftest.py)."""
+
+
 TOPICS = {f"/{spec.name}" for spec in CONTRACT_CHANNELS}
 
 

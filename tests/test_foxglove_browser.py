@@ -9,6 +9,8 @@ skip. The app's screenshot goes to the test's tmp dir, and with TISSUE_FOXGLOVE_
 PATH (docs/foxglove.md: `TISSUE_FOXGLOVE_VIEW=docs/foxglove_view.png`)."""
 from __future__ import annotations
 
+import pytest
+
 import base64
 import json
 import os
@@ -28,6 +30,10 @@ from tissue_contract.codecs import decode_mesh
 from tissue_contract.grid import COLS, ROWS
 from tissue_foxglove.relay import LEGACY_SUBPROTOCOL, SDK_SUBPROTOCOL
 from tissue_foxglove.wsclient import Decoder, MessageData
+
+pytestmark = pytest.mark.graph
+"""Starts node processes or studies: the graph tier (tests/conftest.py)."""
+
 
 BROWSER = REPO / "tests" / "browser"
 CHROMIUM = os.environ.get("CHROMIUM", "/usr/bin/chromium")

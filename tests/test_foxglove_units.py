@@ -3,6 +3,8 @@ ros2msg definitions, the client demand and SDK notice bookkeeping, the protocol 
 parsing and decoding."""
 from __future__ import annotations
 
+import pytest
+
 import json
 import logging
 import re
@@ -180,6 +182,7 @@ def test_the_saved_layout_shows_the_contract_topics_in_frame_tissue():
     assert sorted(placed) == sorted(panels)
 
 
+@pytest.mark.graph
 def test_the_pure_modules_import_without_rclpy():
     from test_contract import _loaded_after_importing
 

@@ -19,6 +19,10 @@ from tissue_study.study import Condition
 from conftest import REPO
 from test_runner_graph import read_bag
 
+pytestmark = pytest.mark.graph
+"""Starts node processes or studies: the graph tier (tests/conftest.py)."""
+
+
 FRAMES = 4
 
 

@@ -172,6 +172,7 @@ def test_bad_reset_options_say_what_is_wrong():
         env.reset(options={"episode": -1})
 
 
+@pytest.mark.graph
 def test_the_shipped_policy_runs_without_the_training_libraries(tmp_path):
     """numpy and safetensors only: neither stable_baselines3 nor torch is imported."""
     import json

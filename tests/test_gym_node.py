@@ -19,6 +19,10 @@ from tissue_model.observation import observe
 from tissue_model.scenarios import get_scenario, make_episode
 
 
+pytestmark = pytest.mark.graph
+"""Starts node processes or studies: the graph tier (tests/conftest.py)."""
+
+
 @pytest.mark.parametrize("policy", ["heuristic", "learned"])
 def test_the_policy_node_answers_plan_requests(start_node, client, policy):
     node = client.node

@@ -45,6 +45,7 @@ def pinned() -> dict:
     return result
 
 
+@pytest.mark.graph
 def test_every_output_is_the_same_bits_under_other_kernels_and_thread_counts(pinned):
     # A user's AVX-512 settings and 4 threads: the pin overrides the kernels, the estimators
     # and planner their threads.
@@ -61,6 +62,7 @@ def _has_avx512() -> bool:
     return "avx512f" in kernels._cpu_flags()
 
 
+@pytest.mark.graph
 @pytest.mark.skipif(not _has_avx512(), reason="needs an AVX-512 CPU to run OpenBLAS's SkylakeX kernels")
 def test_the_probe_sees_an_avx512_machines_own_kernels(pinned):
     """Without the pin, OpenBLAS's AVX-512 kernels change the bits: the probe can fail."""
@@ -102,6 +104,7 @@ def test_estimators_and_planner_compute_on_one_blas_thread(monkeypatch):
     assert after == {2}  # the caller's thread count is back
 
 
+@pytest.mark.graph
 def test_a_process_that_imported_numpy_first_says_it_is_not_pinned():
     code = ("import numpy, json; from tissue_contract import kernels; "
             "print(json.dumps(kernels.state().as_dict()))")

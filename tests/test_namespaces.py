@@ -2,6 +2,8 @@
 runner that meets a simulator it cannot tell from its own stops with one error line."""
 from __future__ import annotations
 
+import pytest
+
 import json
 import time
 from pathlib import Path
@@ -13,6 +15,10 @@ from tissue_record.metrics import load_metrics
 from tissue_record.bag.typestore import TYPESTORE
 
 STEPS, EPISODES, CANDIDATES = 2, 2, 50
+
+
+pytestmark = pytest.mark.graph
+"""Starts node processes or studies: the graph tier (tests/conftest.py)."""
 
 
 def _wait(procs, timeout: float) -> None:

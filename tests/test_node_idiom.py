@@ -11,6 +11,10 @@ from rcl_interfaces.msg import ParameterType
 from conftest import executable
 
 
+pytestmark = pytest.mark.graph
+"""Starts node processes or studies: the graph tier (tests/conftest.py)."""
+
+
 @pytest.mark.parametrize("exe, params, reason", [
     ("tissue-sim", ["scenario:=bogus"], "unknown scenario 'bogus'"),
     ("tissue-sim", ["seed:=abc"], "parameter 'seed'"),

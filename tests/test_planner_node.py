@@ -2,6 +2,8 @@
 out, pull applied; no pull unasked, one per request, bad requests warned about."""
 from __future__ import annotations
 
+import pytest
+
 import numpy as np
 from geometry_msgs.msg import PolygonStamped
 from nav_msgs.msg import Path
@@ -14,6 +16,10 @@ from tissue_contract.codecs import decode_mesh, decode_pull, encode_mesh, ns_to_
 from tissue_model.scenarios import get_scenario
 from tissue_planner.objectives import EXPECTED_WITHOUT_MODES
 from tissue_planner.planner import Planner, PlannerConfig
+
+
+pytestmark = pytest.mark.graph
+"""Starts node processes or studies: the graph tier (tests/conftest.py)."""
 
 
 def malformed_meshes(good: PointCloud2) -> list[PointCloud2]:

@@ -85,6 +85,7 @@ def runs(tmp_path_factory):
     return root, read, ran
 
 
+@pytest.mark.graph
 def test_the_one_step_condition_is_written_from_its_twin_with_no_graph_or_bag(runs):
     root, read, _ = runs
     key, source = f"{SCENARIO}/{ONE.name}", f"{SCENARIO}/{TWO.name}"
@@ -99,6 +100,7 @@ def test_the_one_step_condition_is_written_from_its_twin_with_no_graph_or_bag(ru
     assert recompute_metrics_from_bag(folder) == [r["exposures"] for r in stored["episode_records"]]
 
 
+@pytest.mark.graph
 def test_read_off_equals_run_episode_for_episode_and_in_every_report_number(runs):
     root, _, ran = runs
     assert PREFIX_KEY not in ran and ran["exit_codes"] == {f"{SCENARIO}/{ONE.name}": 0}
@@ -122,6 +124,7 @@ def test_read_off_equals_run_episode_for_episode_and_in_every_report_number(runs
     assert "| read off a longer twin | 1 conditions:" in report_text(summarise_run(root / "read"))
 
 
+@pytest.mark.graph
 def test_a_read_off_condition_without_its_twin_says_so_as_an_unreadable_bag(runs, tmp_path):
     root = runs[0]
     shutil.copytree(root / "read" / SCENARIO / ONE.name, tmp_path / "alone" / SCENARIO / ONE.name)

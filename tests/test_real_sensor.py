@@ -4,11 +4,17 @@ simulator and no runner. 300 frames at 30 Hz: an estimate for at least 99% of th
 pull for each of 3 plan requests within 0.5 s of the request."""
 from __future__ import annotations
 
+import pytest
+
 import json
 import subprocess
 import sys
 
 from conftest import REPO
+
+pytestmark = pytest.mark.graph
+"""Starts node processes or studies: the graph tier (tests/conftest.py)."""
+
 
 EXAMPLE = REPO / "examples" / "real_sensor" / "tracker_client.py"
 

@@ -18,6 +18,10 @@ from tissue_runner.replay.cli import split_ros_args
 from tissue_runner.replay.offline import estimate_offline
 
 
+pytestmark = pytest.mark.graph
+"""Starts node processes or studies: the graph tier (tests/conftest.py)."""
+
+
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
     out = tmp_path_factory.mktemp("replay") / "run"

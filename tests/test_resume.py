@@ -21,6 +21,10 @@ from tissue_study.record import missing
 from tissue_study.report.leaderboard import untimed
 
 
+pytestmark = pytest.mark.graph
+"""Starts node processes or studies: the graph tier (tests/conftest.py)."""
+
+
 STUDY = ["--quick", "--scenarios", "paper", "--jobs", "1",
          "--conditions", "oracle_2step", "oracle_1step", "naive_2step"]
 FIRST = "paper/oracle_2step"  # the first graph run of the plan

@@ -24,6 +24,10 @@ from conftest import executable
 EPISODES, STEPS = 3, 2
 
 
+pytestmark = pytest.mark.graph
+"""Starts node processes or studies: the graph tier (tests/conftest.py)."""
+
+
 def read_bag(bag: Path) -> dict[str, list]:
     """Deserialised messages per topic, in recorded order."""
     out: dict[str, list] = {}

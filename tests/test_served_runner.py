@@ -2,6 +2,8 @@
 process, each answered with its exit status, a bad one answered without ending the others."""
 from __future__ import annotations
 
+import pytest
+
 import os
 import subprocess
 from pathlib import Path
@@ -12,6 +14,10 @@ from conftest import executable
 
 from tissue_record.metrics import load_metrics
 from tissue_runner.serve_protocol import parse_reply, reply_line
+
+
+pytestmark = pytest.mark.graph
+"""Starts node processes or studies: the graph tier (tests/conftest.py)."""
 
 
 def _params_file(folder: Path, **runner: object) -> Path:

@@ -2,6 +2,8 @@
 time (tissue_study.launch.session), against a whole graph per condition."""
 from __future__ import annotations
 
+import pytest
+
 import dataclasses
 import json
 from pathlib import Path
@@ -73,6 +75,7 @@ def _steps(folder: Path) -> tuple[list[list[float]], list[np.ndarray]]:
     return [r.exposures for r in records], estimates
 
 
+@pytest.mark.graph
 def test_conditions_in_one_session_equal_a_graph_each(tmp_path: Path):
     """Same exposures and bit-identical estimates at every step, condition by condition."""
     # prefixes=False: every condition runs (gaussian_1step is not read off gaussian_2step).

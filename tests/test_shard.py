@@ -242,6 +242,7 @@ def _outcomes(metrics: dict) -> dict:
     return {**metrics, "episode_records": records, "extra": extra}
 
 
+@pytest.mark.graph
 def test_each_shard_ran_its_part_and_recorded_the_full_plan(runs):
     runs, summaries = runs
     parts = []
@@ -259,6 +260,7 @@ def test_each_shard_ran_its_part_and_recorded_the_full_plan(runs):
     assert sorted(parts[0] + parts[1]) == sorted(run_key(*r) for r in RUN_PLAN)
 
 
+@pytest.mark.graph
 def test_the_merged_shards_equal_the_unsharded_run(runs):
     runs, summaries = runs
     whole, merged = (to_dict(summaries[f]) for f in ("whole", "merged"))

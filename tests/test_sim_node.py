@@ -1,6 +1,8 @@
 """tissue-sim as a process over DDS: reset, observation, true mesh, pulls good and bad."""
 from __future__ import annotations
 
+import pytest
+
 import numpy as np
 from geometry_msgs.msg import PolygonStamped
 from nav_msgs.msg import Path
@@ -14,6 +16,10 @@ from tissue_contract.codecs import (decode_mesh, decode_observation, decode_targ
                                     stamp_to_ns)
 from tissue_contract.grid import vertex_index
 from tissue_model.scenarios import get_scenario
+
+
+pytestmark = pytest.mark.graph
+"""Starts node processes or studies: the graph tier (tests/conftest.py)."""
 
 
 def test_sim_node_over_dds(start_node, client):

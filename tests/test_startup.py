@@ -3,12 +3,18 @@ runner's one FATAL line within startup_timeout), and the first episode after a c
 every node, with no warm-up, gets its estimate and its pull (discovery.MatchedPublisher)."""
 from __future__ import annotations
 
+import pytest
+
 import subprocess
 import time
 
 from conftest import executable
 
 from tissue_contract import roles, topics
+
+
+pytestmark = pytest.mark.graph
+"""Starts node processes or studies: the graph tier (tests/conftest.py)."""
 
 
 def _doctor(*args: str) -> subprocess.CompletedProcess:

@@ -91,6 +91,7 @@ def _reduced(name, method, setting, values):
     return Reduced(name, method, setting, dict(enumerate(values)), 0.05, [40] * len(values))
 
 
+@pytest.mark.graph
 def test_the_report_measures_recovery_and_tests_it_against_the_oracle():
     rng = np.random.default_rng(1)
     oracle = np.where(rng.random(60) < 0.5, 0.0, rng.uniform(0.05, 0.3, 60))
@@ -113,6 +114,7 @@ def test_the_report_measures_recovery_and_tests_it_against_the_oracle():
     assert by["learned"]["p_below"] < 0.01 and by["learned"]["p_vs_best"] < 0.01
 
 
+@pytest.mark.graph
 def test_a_short_sweep_through_the_graph(tmp_path):
     """One estimator under the camera sensor with 10 points, and the oracle's check there:
     the report's section, its numbers and its plot; the oracle plans the same episodes."""

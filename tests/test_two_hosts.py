@@ -22,6 +22,10 @@ from tissue_study.configure import load_params, with_overrides
 EPISODES, STEPS, SEED = 3, 2, 5
 
 
+pytestmark = pytest.mark.graph
+"""Starts node processes or studies: the graph tier (tests/conftest.py)."""
+
+
 @pytest.fixture
 def hosts():
     try:
