@@ -238,20 +238,26 @@ class RunnerNode(Node):
 
     def _warm_up(self, timeout: float) -> int:
         """Run unrecorded episodes until one completes (or ``timeout`` passes), rewinding the
-        simulator to the episode each one ran; returns the number of tries. A first
+        simulator after each to the recorded run's first episode; returns the number of tries. A first
         observation published while discovery is still settling between the other nodes can
         be lost to a reader although every node already sees every other."""
         deadline = time.monotonic() + timeout
         tries = 0
+        # The episode the recorded run starts: first_episode, or else the first one the
+        # simulator answered. Not the last try's: a reset answered after its try gave up has
+        # moved the simulator on unseen.
+        first = self.config.first_episode if self.config.first_episode >= 0 else None
         self._intake.recording = False
         try:
             while True:
                 tries += 1
                 machine = self._run_episode(-1, min(self.config.step_timeout, WARM_UP_STEP_TIMEOUT),
                                             checkpoint=False)
-                if machine.record.index >= 0:  # the reset was answered: run that episode again
+                if first is None and machine.record.index >= 0:
+                    first = machine.record.index
+                if first is not None:  # run that episode again
                     refused = self.remote.set(self.config.simulator_node, SIM_REWIND_PARAMETER,
-                                              machine.record.index)
+                                              first)
                     if refused:
                         self.get_logger().warning(
                             f"could not rewind {self.config.simulator_node} after the warm-up episode "
