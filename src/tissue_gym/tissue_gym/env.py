@@ -46,13 +46,13 @@ from tissue_contract.observation import Observation
 from tissue_estimator.fusion import BeliefFilter
 from tissue_estimator.interface import DEFAULT_POSTERIOR_MODES, Estimate
 from tissue_estimator.registry import make_estimator
-from tissue_model.exposure import exposure
 from tissue_model.observation import NOISE_STD, NUM_OBSERVED
 from tissue_model.physics import MAX_PULL_DISPLACEMENT
 from tissue_model.scenarios import get_scenario
 from tissue_sim.faults import WORKSPACE, SensorFaults
 from tissue_sim.world import SheetWorld, Step
 
+from .batch import exposures
 from .render import render_sheet
 
 OBSERVATIONS = ("points", "belief", "state", "image")
@@ -181,7 +181,7 @@ class SheetEnv(gym.Env):
         if self.tracker is not None:
             self.tracker.reset(self._stamp)
         self._step = self.world.reset()
-        self._exposures = [exposure(self._step.state, self.target)]
+        self._exposures = [self._exposure_of(self._step.state)]
         self._missed = 0
         self._done = False
         self._look()
@@ -197,7 +197,7 @@ class SheetEnv(gym.Env):
             self.tracker.on_pull(self._stamp, grasp, grasp + displacement)
         self._step = step
         self._missed += step.missed_grasp is not None
-        self._exposures.append(exposure(step.state, self.target))
+        self._exposures.append(self._exposure_of(step.state))
         terminated = step.step >= self.steps
         self._done = terminated
         if terminated and self.tracker is not None and not self.estimate_final:
@@ -206,6 +206,12 @@ class SheetEnv(gym.Env):
             self._look()
         reward = self._exposures[-1] - self._exposures[-2]
         return self._observation(), float(reward), terminated, False, self._info()
+
+    def _exposure_of(self, state: np.ndarray) -> float:
+        """``exposure.exposure`` of one state, through the planner's compiled raster (the same
+        numbers, bit for bit; ``batch.exposures``): the numpy fast path's per-call overhead was
+        2/3 of a ``state`` step."""
+        return float(exposures(state[None], self.target)[0])
 
     def _pull_of(self, action: Any) -> tuple[np.ndarray, np.ndarray]:
         """(grasp point, displacement) of a valid action, else ``InvalidAction``."""

@@ -12,11 +12,15 @@ NAMESPACE = "tissue_gym"
 ENV_IDS = {"paper": f"{NAMESPACE}/SheetPaper-v0", "beyond_edge": f"{NAMESPACE}/SheetBeyondEdge-v0"}
 """Scenario -> environment id (``tissue_model.scenarios.SCENARIOS``)."""
 ENTRY_POINT = "tissue_gym.env:SheetEnv"
+VECTOR_ENTRY_POINT = "tissue_gym.vector:SheetVectorEnv"
+"""``gymnasium.make_vec(id, num_envs=N)`` (its default mode, ``vector_entry_point``): N episodes
+batched in one ``SheetVectorEnv``."""
 
 
 def register_envs() -> None:
     """Register every scenario's environment (again: a no-op)."""
     for scenario, env_id in ENV_IDS.items():
         if env_id not in gym.registry:
-            gym.register(env_id, entry_point=ENTRY_POINT, kwargs={"scenario": scenario},
+            gym.register(env_id, entry_point=ENTRY_POINT,
+                         vector_entry_point=VECTOR_ENTRY_POINT, kwargs={"scenario": scenario},
                          disable_env_checker=False)

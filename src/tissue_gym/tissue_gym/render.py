@@ -63,30 +63,44 @@ def _pixel_centres(size: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 @single_blas_thread
+def sheet_masks(states: np.ndarray, size: int) -> np.ndarray:
+    """(N, size, size) bool: the pixels each sheet of ``states`` (N, ROWS, COLS, 2) covers, in one
+    batch (one product per state and coordinate, one scatter for all)."""
+    left, right = _upsampling(size)
+    states = np.asarray(states, dtype=np.float32)
+    n = states.shape[0]
+    x = left @ states[..., 0] @ right  # (N, rows', cols'): the same product per state
+    y = left @ states[..., 1] @ right
+    (x0, x1), (y0, y1) = WORKSPACE
+    col = np.floor((x - x0) * (size / (x1 - x0))).astype(np.intp).reshape(n, -1)
+    row = np.floor((y1 - y) * (size / (y1 - y0))).astype(np.intp).reshape(n, -1)
+    keep = (col >= 0) & (col < size) & (row >= 0) & (row < size)
+    which = np.broadcast_to(np.arange(n)[:, None], keep.shape)
+    mask = np.zeros(n * size * size, dtype=bool)
+    mask[(which[keep] * size + row[keep]) * size + col[keep]] = True
+    return mask.reshape(n, size, size)
+
+
 def sheet_mask(state: np.ndarray, size: int) -> np.ndarray:
     """(size, size) bool: the pixels the sheet ``state`` (ROWS, COLS, 2) covers."""
-    left, right = _upsampling(size)
-    state = np.asarray(state, dtype=np.float32)
-    x = left @ state[..., 0] @ right
-    y = left @ state[..., 1] @ right
-    (x0, x1), (y0, y1) = WORKSPACE
-    col = np.floor((x - x0) * (size / (x1 - x0))).astype(np.intp).ravel()
-    row = np.floor((y1 - y) * (size / (y1 - y0))).astype(np.intp).ravel()
-    keep = (col >= 0) & (col < size) & (row >= 0) & (row < size)
-    mask = np.zeros(size * size, dtype=bool)
-    mask[row[keep] * size + col[keep]] = True
-    return mask.reshape(size, size)
+    return sheet_masks(np.asarray(state)[None], size)[0]
+
+
+def render_sheets(states: np.ndarray, target: Target, size: int = 84) -> np.ndarray:
+    """(N, size, size, 3) uint8: each sheet of ``states`` (N, ROWS, COLS, 2) over the target."""
+    if size < 8:
+        raise ValueError(f"an image is at least 8 px wide, got {size}")
+    sheet = sheet_masks(states, size)
+    on_target = _target_mask(target, size)
+    # Colour by a 2-bit code per pixel (sheet, target) through a palette: one gather.
+    code = sheet.view(np.uint8) + 2 * on_target.view(np.uint8)
+    return _PALETTE[code]
+
+
+_PALETTE = np.stack([BACKGROUND, TISSUE, TARGET_EXPOSED, TARGET_COVERED])
+"""Pixel colour by code: 0 background, 1 sheet, 2 target exposed, 3 target covered."""
 
 
 def render_sheet(state: np.ndarray, target: Target, size: int = 84) -> np.ndarray:
     """(size, size, 3) uint8: the sheet over the target, seen from above."""
-    if size < 8:
-        raise ValueError(f"an image is at least 8 px wide, got {size}")
-    sheet = sheet_mask(state, size)
-    on_target = _target_mask(target, size)
-    image = np.empty((size, size, 3), dtype=np.uint8)
-    image[:] = BACKGROUND
-    image[sheet] = TISSUE
-    image[on_target & ~sheet] = TARGET_EXPOSED
-    image[on_target & sheet] = TARGET_COVERED
-    return image
+    return render_sheets(np.asarray(state)[None], target, size)[0]
