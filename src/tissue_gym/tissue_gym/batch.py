@@ -50,7 +50,7 @@ def initial_states(scenario: Scenario, seeds: np.ndarray, episodes: np.ndarray) 
              for s, e in zip(seeds, episodes)]
     joined = InitialDraws(**{field: np.concatenate([getattr(d, field) for d in draws])
                              for field in InitialDraws.__dataclass_fields__})
-    return Episodes(states_from_draws(scenario, joined), joined.alpha, joined.steps)
+    return Episodes(states_from_draws(scenario, joined, relax_fields), joined.alpha, joined.steps)
 
 
 def nearest_vertices(states: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -69,8 +69,10 @@ def sheet_masks(states: np.ndarray, size: int) -> np.ndarray:
     left, right = _upsampling(size)
     states = np.asarray(states, dtype=np.float32)
     n = states.shape[0]
-    x = left @ states[..., 0] @ right  # (N, rows', cols'): the same product per state
-    y = left @ states[..., 1] @ right
+    # Planar copies so every product is a BLAS one (strided coordinates are not): (N, rows', cols').
+    planar = np.ascontiguousarray(np.moveaxis(states, -1, 0))
+    x, y = (((left @ planar[c]).reshape(-1, COLS) @ right).reshape(n, left.shape[0], -1)
+            for c in range(2))
     (x0, x1), (y0, y1) = WORKSPACE
     col = np.floor((x - x0) * (size / (x1 - x0))).astype(np.intp).reshape(n, -1)
     row = np.floor((y1 - y) * (size / (y1 - y0))).astype(np.intp).reshape(n, -1)

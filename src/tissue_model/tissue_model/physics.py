@@ -122,20 +122,27 @@ def _relax_fields(fields: np.ndarray, free: np.ndarray, alpha: np.ndarray, steps
         fields[chunk] = padded[:, :, 1:-1, 1:-1]
 
 
+RelaxFields = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
+"""A relaxation kernel with ``_relax_fields``' contract (fields, free, alpha, steps), in place:
+``_relax_fields`` itself, or one proven bit-identical to it (the planner's compiled one,
+``tissue_planner.fast_pulls.relax_fields``)."""
+
+
 def relax(displacement: np.ndarray, held: np.ndarray, alpha: np.ndarray | float,
-          steps: np.ndarray | int) -> np.ndarray:
+          steps: np.ndarray | int, kernel: RelaxFields | None = None) -> np.ndarray:
     """Relax a batch of displacement fields in place and return it.
 
     displacement: (B, ROWS, COLS, 2) float32, modified in place.
     held: (B, ROWS, COLS) bool, vertices that keep their displacement (pinned row included by
         the caller).
     alpha, steps: scalars or one value per batch element; element b takes ``steps[b]`` steps.
+    kernel: the relaxation kernel (default ``_relax_fields``; see ``RelaxFields``).
     """
     batch = displacement.shape[0]
     alpha = np.broadcast_to(np.asarray(alpha, dtype=DTYPE), (batch,))
     steps = np.broadcast_to(np.asarray(steps, dtype=np.intp), (batch,))
     free = (~held).astype(DTYPE)
-    _relax_fields(np.moveaxis(displacement, -1, 1), free, alpha, steps)
+    (kernel or _relax_fields)(np.moveaxis(displacement, -1, 1), free, alpha, steps)
     return displacement
 
 
@@ -188,12 +195,6 @@ def patch_responses(relaxation: Relaxation, radius: float = PULL_RADIUS) -> np.n
     response = fields[:, 0]
     response.setflags(write=False)
     return response
-
-
-RelaxFields = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
-"""A relaxation kernel with ``_relax_fields``' contract (fields, free, alpha, steps), in place:
-``_relax_fields`` itself, or one proven bit-identical to it (the planner's compiled one,
-``tissue_planner.fast_pulls.relax_fields``)."""
 
 
 def relaxed_offsets(state: np.ndarray, grasp_vertices: np.ndarray, relaxation: Relaxation,

@@ -16,7 +16,7 @@ import numpy as np
 
 from tissue_contract.target import Target
 from tissue_contract.grid import COLS, DTYPE, NUM_VERTICES, REFERENCE, ROWS
-from .physics import Relaxation, held_mask, pull_weights, relax
+from .physics import Relaxation, RelaxFields, held_mask, pull_weights, relax
 
 
 @dataclass(frozen=True)
@@ -109,16 +109,18 @@ def draw_initial(scenario: Scenario, rng: np.random.Generator, count: int) -> In
                         grasps=np.stack(grasps, 1), displacements=np.stack(displacements, 1))
 
 
-def states_from_draws(scenario: Scenario, draws: InitialDraws) -> np.ndarray:
+def states_from_draws(scenario: Scenario, draws: InitialDraws,
+                      kernel: RelaxFields | None = None) -> np.ndarray:
     """The initial states (N, ROWS, COLS, 2) float32 the draws describe: a rigid shift, then each
-    active pull's patch moved and the sheet relaxed with the episode's alpha and steps."""
+    active pull's patch moved and the sheet relaxed with the episode's alpha and steps
+    (``kernel``: the relaxation kernel, ``physics.relax``'s)."""
     n = draws.alpha.shape[0]
     u = np.broadcast_to(draws.shift.astype(DTYPE)[:, None, None, :], (n, ROWS, COLS, 2)).copy()
     for p in range(draws.grasps.shape[1]):
         weights = pull_weights(draws.grasps[:, p], scenario.init_patch_radius)
         u += weights[..., None] * draws.displacements[:, p, None, None, :]
         active = p < draws.num_pulls
-        relax(u, held_mask(weights), draws.alpha, np.where(active, draws.steps, 0))
+        relax(u, held_mask(weights), draws.alpha, np.where(active, draws.steps, 0), kernel)
     return (u + REFERENCE).astype(DTYPE)
 
 
