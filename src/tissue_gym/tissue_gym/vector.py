@@ -152,7 +152,7 @@ class SheetVectorEnv(VectorEnv):
         if terminated.any():
             final = np.full(self.num_envs, None, dtype=object)
             for i in np.flatnonzero(terminated):
-                final[i] = _one(obs, i)
+                final[i] = _one(obs, int(i))
             final_info: dict[str, Any] = {}
             for key, value in infos.items():
                 if key[0] != "_":
