@@ -14,7 +14,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 import tissue_gym
 from tissue_gym import batch
 from tissue_gym.env import SheetEnv
-from tissue_gym.render import render_sheet, render_sheets
+from tissue_gym.render import render_sheet, render_sheets, sheet_masks, sheet_masks_reference
 from tissue_gym.vector import SheetVectorEnv
 from tissue_model.exposure import exposure_batch_pixelwise
 from tissue_model.physics import pull
@@ -116,6 +116,13 @@ def test_the_batched_parts_equal_their_single_state_references():
     for k in range(0, 80, 13):
         np.testing.assert_array_equal(images[k], render_sheet(both[k], scenario.target, 84))
     assert (images == np.array([40, 200, 80], dtype=np.uint8)).all(-1).any()  # some exposed
+    # The compiled splat is its numpy reference, bit for bit, also on stretched, folded and
+    # off-view sheets.
+    odd = both[:8] * rng.uniform(0.5, 2.5, (8, 1, 1, 1)).astype(np.float32) - 0.3
+    for size in (84, 48, 128):
+        for states in (both, odd):
+            np.testing.assert_array_equal(sheet_masks(states, size),
+                                          sheet_masks_reference(states, size))
 
 
 def test_make_vec_reaches_the_native_vector_env():

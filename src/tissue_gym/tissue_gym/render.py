@@ -1,4 +1,4 @@
-"""A top-down picture of the sheet over its target, uint8 RGB, in plain numpy (no GL).
+"""A top-down picture of the sheet over its target, uint8 RGB, on the CPU (numpy and a numba kernel; no GL).
 
 The sheet is drawn as its mesh upsampled bilinearly in the material coordinates (each cell
 split into ``k x k`` sub-cells, ``k`` chosen so neighbouring samples lie well under a pixel
@@ -13,8 +13,8 @@ from functools import lru_cache
 import numpy as np
 
 from tissue_contract.grid import COLS, ROWS
-from tissue_contract.kernels import single_blas_thread
 from tissue_contract.target import Target
+from tissue_planner.fast import AVAILABLE, jit
 from tissue_sim.faults import WORKSPACE
 
 BACKGROUND = np.array([24, 24, 32], dtype=np.uint8)
@@ -26,22 +26,21 @@ MAX_STRETCH = 2.0
 
 
 @lru_cache(maxsize=8)
-def _upsampling(size: int) -> tuple[np.ndarray, np.ndarray]:
-    """Bilinear interpolation matrices (rows', ROWS) and (COLS, cols') for a ``size`` px view."""
+def _upsampling(size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                    np.ndarray, np.ndarray]:
+    """Bilinear taps for a ``size`` px view: per upsampled row its lower mesh row and the two
+    weights (float32), then the same per upsampled column."""
     extent = min(WORKSPACE[0][1] - WORKSPACE[0][0], WORKSPACE[1][1] - WORKSPACE[1][0])
     spacing_px = size / extent / (COLS - 1)
     k = max(1, int(np.ceil(MAX_STRETCH * spacing_px / 0.7)))
 
-    def matrix(n: int) -> np.ndarray:
+    def taps(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         t = np.linspace(0.0, n - 1.0, (n - 1) * k + 1)
-        low = np.minimum(np.floor(t).astype(int), n - 2)
+        low = np.minimum(np.floor(t).astype(np.int64), n - 2)
         frac = t - low
-        out = np.zeros((t.size, n))
-        out[np.arange(t.size), low] = 1.0 - frac
-        out[np.arange(t.size), low + 1] = frac
-        return out.astype(np.float32)
+        return low, (1.0 - frac).astype(np.float32), frac.astype(np.float32)
 
-    return matrix(ROWS), matrix(COLS).T.copy()
+    return (*taps(ROWS), *taps(COLS))
 
 
 @lru_cache(maxsize=16)
@@ -62,25 +61,62 @@ def _pixel_centres(size: int) -> tuple[np.ndarray, np.ndarray]:
     return xs, ys
 
 
-@single_blas_thread
-def sheet_masks(states: np.ndarray, size: int) -> np.ndarray:
-    """(N, size, size) bool: the pixels each sheet of ``states`` (N, ROWS, COLS, 2) covers, in one
-    batch (one product per state and coordinate, one scatter for all)."""
-    left, right = _upsampling(size)
+def sheet_masks_reference(states: np.ndarray, size: int) -> np.ndarray:
+    """(N, size, size) bool: the pixels each sheet of ``states`` (N, ROWS, COLS, 2) covers: the
+    mesh upsampled bilinearly (rows, then columns: two taps each, float32) and every sample's
+    pixel marked. The numpy reference of ``sheet_masks``' compiled kernel."""
+    low_r, w0_r, w1_r, low_c, w0_c, w1_c = _upsampling(size)
     states = np.asarray(states, dtype=np.float32)
     n = states.shape[0]
-    # Planar copies so every product is a BLAS one (strided coordinates are not): (N, rows', cols').
-    planar = np.ascontiguousarray(np.moveaxis(states, -1, 0))
-    x, y = (((left @ planar[c]).reshape(-1, COLS) @ right).reshape(n, left.shape[0], -1)
-            for c in range(2))
     (x0, x1), (y0, y1) = WORKSPACE
-    col = np.floor((x - x0) * (size / (x1 - x0))).astype(np.intp).reshape(n, -1)
-    row = np.floor((y1 - y) * (size / (y1 - y0))).astype(np.intp).reshape(n, -1)
+    coords = []
+    for c in range(2):
+        field = states[..., c]
+        along = field[:, low_r] * w0_r[:, None] + field[:, low_r + 1] * w1_r[:, None]
+        coords.append(along[:, :, low_c] * w0_c + along[:, :, low_c + 1] * w1_c)
+    col = np.floor((coords[0] - np.float32(x0)) * np.float32(size / (x1 - x0))).astype(np.intp)
+    row = np.floor((np.float32(y1) - coords[1]) * np.float32(size / (y1 - y0))).astype(np.intp)
+    col, row = col.reshape(n, -1), row.reshape(n, -1)
     keep = (col >= 0) & (col < size) & (row >= 0) & (row < size)
     which = np.broadcast_to(np.arange(n)[:, None], keep.shape)
     mask = np.zeros(n * size * size, dtype=bool)
     mask[(which[keep] * size + row[keep]) * size + col[keep]] = True
     return mask.reshape(n, size, size)
+
+
+@jit
+def _splat_kernel(states, low_r, w0_r, w1_r, low_c, w0_c, w1_c, x0, y1, sx, sy, size, mask):
+    """``sheet_masks_reference`` per state, sample by sample: the same float32 operations."""
+    along = np.empty((2, low_r.size, states.shape[2]), np.float32)
+    for s in range(states.shape[0]):
+        for c in range(2):
+            for m in range(low_r.size):
+                lo = low_r[m]
+                for j in range(states.shape[2]):
+                    along[c, m, j] = states[s, lo, j, c] * w0_r[m] + states[s, lo + 1, j, c] * w1_r[m]
+        for m in range(low_r.size):
+            for q in range(low_c.size):
+                lo = low_c[q]
+                x = along[0, m, lo] * w0_c[q] + along[0, m, lo + 1] * w1_c[q]
+                y = along[1, m, lo] * w0_c[q] + along[1, m, lo + 1] * w1_c[q]
+                col = np.floor((x - x0) * sx)
+                row = np.floor((y1 - y) * sy)
+                if col >= 0 and col < size and row >= 0 and row < size:
+                    mask[s, int(row), int(col)] = True
+    return mask
+
+
+def sheet_masks(states: np.ndarray, size: int) -> np.ndarray:
+    """(N, size, size) bool: ``sheet_masks_reference``, bit for bit, by a compiled kernel (no
+    intermediate arrays: about 4x the pixels in samples per state); non-finite states and a
+    machine without numba take the reference."""
+    states = np.ascontiguousarray(states, dtype=np.float32)
+    if not AVAILABLE or not np.isfinite(states).all():
+        return sheet_masks_reference(states, size)
+    (x0, x1), (y0, y1) = WORKSPACE
+    mask = np.zeros((states.shape[0], size, size), dtype=np.bool_)
+    return _splat_kernel(states, *_upsampling(size), np.float32(x0), np.float32(y1),
+                         np.float32(size / (x1 - x0)), np.float32(size / (y1 - y0)), size, mask)
 
 
 def sheet_mask(state: np.ndarray, size: int) -> np.ndarray:
@@ -96,7 +132,10 @@ def render_sheets(states: np.ndarray, target: Target, size: int = 84) -> np.ndar
     on_target = _target_mask(target, size)
     # Colour by a 2-bit code per pixel (sheet, target) through a palette: one gather.
     code = sheet.view(np.uint8) + 2 * on_target.view(np.uint8)
-    return _PALETTE[code]
+    image = np.empty((*code.shape, 3), dtype=np.uint8)
+    for channel in range(3):  # a gather per channel: a third of one (N, size, size, 3) gather
+        image[..., channel] = _PALETTE[:, channel][code]
+    return image
 
 
 _PALETTE = np.stack([BACKGROUND, TISSUE, TARGET_EXPOSED, TARGET_COVERED])
