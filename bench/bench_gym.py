@@ -52,7 +52,8 @@ def run(env: SheetEnv, pulls: int, rng: np.random.Generator) -> float:
             angle = rng.uniform(0, 2 * np.pi)
             action = np.array([*grasp, *(rng.uniform(0.05, 0.3) * np.array([np.cos(angle),
                                                                               np.sin(angle)]))])
-            t = time.perf_counter()
+            action = np.clip(action, env.action_space.low, env.action_space.high)  # a vertex
+            t = time.perf_counter()                                              # may lie outside
             _, _, terminated, _, _ = env.step(action)
             seconds += time.perf_counter() - t
             done += 1
@@ -79,8 +80,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--pulls", type=int, default=300)
     parser.add_argument("--scenario", default="paper")
-    parser.add_argument("--num-envs", type=int, nargs="+", default=[64, 256],
-                        help="the vector environment's sizes")
+    parser.add_argument("--num-envs", type=int, nargs="*", default=[64, 256],
+                        help="the vector environment's sizes (none: single env only)")
     parser.add_argument("--vector-pulls", type=int, default=4096,
                         help="pulls per vector run (rounded up to whole batched steps)")
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "gym.json")
