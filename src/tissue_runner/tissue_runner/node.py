@@ -37,7 +37,7 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from tissue_contract import discovery, qos, ros_node, topics
-from tissue_contract.codecs import ns_to_stamp
+from tissue_contract.codecs import MessageError, decode_reset_reply, ns_to_stamp
 from tissue_contract.launch import process_started
 from tissue_contract.roles import ESTIMATOR, PLANNER, missing_line
 from tissue_contract.throttle import ThrottledWarnings
@@ -89,6 +89,9 @@ SIMULATOR_DISCOVERY = 5.0
 """Seconds the runner looks for a simulator at least, whatever is left of ``startup_timeout``."""
 WARM_UP_STEP_TIMEOUT = 1.0
 """Seconds a warm-up step may take before the warm-up episode is tried again."""
+LATE_RESET_WAIT = discovery.MATCH_TIMEOUT + 2.0
+"""Seconds the warm-up waits for the answer to a reset its episode gave up on, to learn which
+episode the simulator ran (and rewind to it)."""
 
 
 @dataclass
@@ -119,6 +122,8 @@ class RunnerNode(Node):
         self.steplog = StepLog()
         self._next: _Started | None = None
         """The episode whose reset was asked for ahead (see _run_episode)."""
+        self._unanswered_reset: Future | None = None
+        """The reset of the last episode run, when its answer had not come by its end."""
         self._started = time.monotonic()
         self._warnings = ThrottledWarnings(self.get_logger().warning)
         subscribed = {**SUBSCRIBED, **({topics.MARKERS_TOPIC: (MarkerArray, qos.reliable())}
@@ -253,8 +258,9 @@ class RunnerNode(Node):
                 tries += 1
                 machine = self._run_episode(-1, min(self.config.step_timeout, WARM_UP_STEP_TIMEOUT),
                                             checkpoint=False)
-                if first is None and machine.record.index >= 0:
-                    first = machine.record.index
+                if first is None:
+                    first = (machine.record.index if machine.record.index >= 0
+                             else self._late_reset_episode())
                 if first is not None:  # run that episode again
                     refused = self.remote.set(self.config.simulator_node, SIM_REWIND_PARAMETER,
                                               first)
@@ -273,6 +279,25 @@ class RunnerNode(Node):
                 self.get_logger().debug(f"warm-up try {tries}: {machine.record.failed}")
         finally:
             self._intake.recording = True
+
+    def _late_reset_episode(self) -> int | None:
+        """The episode of the last reset, whose answer came after its episode had given up
+        (waited for, at most LATE_RESET_WAIT s: the simulator's reset may wait for its readers
+        to match, discovery.MATCH_TIMEOUT); None if it never came."""
+        reply = self._unanswered_reset
+        self._unanswered_reset = None
+        if reply is None:
+            return None
+        deadline = time.monotonic() + LATE_RESET_WAIT
+        while not reply.done() and time.monotonic() < deadline and rclpy.ok(context=self.context):
+            self._executor.spin_once(timeout_sec=SPIN_TIMEOUT)
+        response = reply.result() if reply.done() else None
+        if response is None or not response.success:
+            return None
+        try:
+            return decode_reset_reply(response.message).episode
+        except MessageError:
+            return None
 
     def _start_episode(self, index: int, step_timeout: float | None) -> _Started:
         """Ask for the reset of episode ``index`` and make its state machine."""
@@ -308,6 +333,7 @@ class RunnerNode(Node):
                     machine.reset_answered(response.success, response.message, now)
             for stamp in machine.poll(now):
                 self._publish_markers(stamp)
+        self._unanswered_reset = reply  # None: answered (or no reply to wait for)
         if then is not None:
             self._next = self._start_episode(then, step_timeout)
         if checkpoint:

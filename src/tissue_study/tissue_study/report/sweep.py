@@ -26,7 +26,6 @@ from tissue_record.params_file import SIM, node_value
 from ..study import REFERENCE_METHOD, study_order
 from ..sweep import BROKEN, CAMERA, NEAR_ORACLE, PAPER_SETTING, UNIFORM, Setting
 from . import fmt, stats
-from .leaderboard import recovery_ci
 from .load import LoadedCondition, load_condition, parallel_mapper
 
 SETTINGS_FILE = "sweep_settings.json"
@@ -50,7 +49,7 @@ class CellSummary:
     recovery: float | None
     """Mean improvement / the oracle's on the same episodes."""
     recovery_ci: list[float] | None
-    """Paired percentile bootstrap (``leaderboard.recovery_ci``)."""
+    """Paired percentile bootstrap (``stats.ratio_ci``, as the Leaderboard's); None where undefined."""
     rmse: float | None
     """Mean per-vertex RMSE over the episodes' observations (both, before and after the pull)."""
     best: bool
@@ -118,13 +117,6 @@ def _one_sided(diff: np.ndarray, alternative: str) -> float | None:
         return stats.finite(scipy_stats.ttest_1samp(diff, 0.0, alternative=alternative).pvalue)
 
 
-class _Improvements:
-    """A stand-in LoadedCondition for ``recovery_ci`` (it reads ``improvement`` only)."""
-
-    def __init__(self, improvement: dict[int, float]) -> None:
-        self.improvement = improvement
-
-
 def summarise_scenario(reduced: list[Reduced]) -> dict[str, Any]:
     """One scenario's reference, check and cells (study order within each setting)."""
     ok = [r for r in reduced if r.error is None or r.improvement]
@@ -173,8 +165,7 @@ def _cell(r: Reduced, reference: Reduced, setting: Setting, recovery: float | No
     return CellSummary(
         method=r.method, sensor=setting.sensor, observed=setting.observed, noise=setting.noise,
         n=len(r.improvement), mean_improvement=mean, ci95=ci, recovery=recovery,
-        recovery_ci=recovery_ci(_Improvements(r.improvement),  # type: ignore[arg-type]
-                                _Improvements(reference.improvement)),  # type: ignore[arg-type]
+        recovery_ci=stats.ratio_ci(x, y).interval,
         rmse=r.rmse, best=r.method == best, p_vs_best=p_best,
         p_within=_one_sided(x - NEAR_ORACLE * y, "greater"),
         p_below=_one_sided(x - BROKEN * y, "less"),
