@@ -102,18 +102,12 @@ def recorded(tmp_path_factory):
     return out / "bag"
 
 
-REPLAY_SPAN = 2.0
-"""Seconds the replay is slowed (or sped) to last: long enough to time on any machine."""
-
-
 def test_a_replay_with_markers_is_seen_live_at_its_rate(recorded, tmp_path):
+    rate = 0.05
     with AnyReader([recorded], default_typestore=TYPESTORE) as reader:
         times = {}
         for conn, t, _ in reader.messages():
             times.setdefault(conn.topic, []).append(t)
-    # The rate from the recording's own span: a fast machine records a short one.
-    observed = times["/tissue/observation"]
-    rate = min(1.0, (observed[-1] - observed[0]) / 1e9 / REPLAY_SPAN)
     bridge, url = start_bridge(tmp_path)
     viewer = connect(url)
     replay = None
@@ -143,6 +137,7 @@ def test_a_replay_with_markers_is_seen_live_at_its_rate(recorded, tmp_path):
     assert {m.ns for m in markers[-1].markers} == {"target", "mesh_true", "mesh_estimate", "pull"}
     # At the replay's rate: the viewer's receive times span the recorded span / rate.
     seen = [d.log_time for d in got["/tissue/observation"]]
-    recorded_span = (observed[-1] - observed[0]) / rate
+    recorded_span = (times["/tissue/observation"][-1] - times["/tissue/observation"][0]) / rate
+    assert recorded_span > 0.5e9  # long enough to time
     # (a replay can only fall behind its schedule: on a loaded machine it may stretch a little)
     assert 0.8 < (seen[-1] - seen[0]) / recorded_span < 1.5, (seen[-1] - seen[0], recorded_span)
