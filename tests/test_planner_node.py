@@ -53,7 +53,8 @@ def test_planner_node_answers_estimates_and_the_sim_applies_its_pulls(start_node
 
     # Before any target exists the planner drops what it is asked to plan on (with a warning)
     # and stays up.
-    planner = start_node("tissue-planner", "--ros-args", "-p", "seed:=5", "-p", "num_candidates:=300")
+    planner = start_node("tissue-planner", "--ros-args", "-p", "seed:=5", "-p", "num_candidates:=300",
+                         "-p", "request_timeout:=1.0")
     client.spin_until(lambda: estimates.get_subscription_count() > 0
                       and requests.get_subscription_count() > 0, 30, "planner subscriptions")
     flat = encode_mesh(np.zeros((30, 30, 2), np.float32), ns_to_stamp(1), "tissue")

@@ -80,6 +80,18 @@ def test_sim_node_over_dds(start_node, client):
     np.testing.assert_array_equal(decode_mesh(meshes[-1]), moved)
     assert "missed grasp" in sim.log()
 
+    # A pull for the episode before a reset (a step the runner gave up on, then reset) is
+    # dropped and said at info level: the runner has already reported that step.
+    warnings = sim.log().count("[WARN]")
+    assert client.call(Trigger, topics.RESET_SERVICE).success
+    client.spin_until(lambda: len(meshes) >= 4, 20, "the mesh of the reset")
+    pulls.publish(encode_pull(grasp, grasp + [0.0, 0.12], stamp, "tissue"))
+    client.spin_for(1.0)
+    assert len(meshes) == 4 and sim.alive()
+    log = sim.log()
+    assert "[INFO]" in next(line for line in log.splitlines() if "before the last reset" in line)
+    assert log.count("[WARN]") == warnings
+
 
 def test_next_episode_rewinds_the_next_reset_once(start_node, client):
     """How the runner repeats its warm-up episode: the reset after ``next_episode`` = K starts

@@ -77,7 +77,7 @@ def test_the_first_episode_after_a_cold_start_gets_its_estimate_and_pull(start_n
         names = [f"/cold{round_}_{g}" for g in range(GRAPHS)]
         received: dict[str, dict[str, set[int]]] = {ns: {"estimate": set(), "pull": set()}
                                                     for ns in names}
-        subs, resets, procs = [], {}, []
+        subs, resets, graphs = [], {}, {ns: [] for ns in names}
         for ns in names:
             subs.append(node.create_subscription(
                 PointCloud2, topics.resolve(topics.MESH_ESTIMATE_TOPIC, ns),
@@ -92,7 +92,7 @@ def test_the_first_episode_after_a_cold_start_gets_its_estimate_and_pull(start_n
                                ("tissue-estimator", "-p", "method:=naive"),
                                ("tissue-planner", "-p", "num_candidates:=50", "-p",
                                 "fast_scoring:=false")):
-                procs.append(start_node(exe, "--ros-args", "-r", f"__ns:={ns}", *args))
+                graphs[ns].append(start_node(exe, "--ros-args", "-r", f"__ns:={ns}", *args))
         pending = {}
         for ns in names:  # as the runner: reset once every role is there and matched us
             reset = resets[ns]
@@ -106,13 +106,18 @@ def test_the_first_episode_after_a_cold_start_gets_its_estimate_and_pull(start_n
         for ns, future in pending.items():
             client.spin_until(future.done, 30, f"the reset reply in {ns}")
             first = decode_reset_reply(future.result().message).stamp
-            client.spin_until(lambda got=received[ns], first=first: first in got["estimate"]
-                              and first in got["pull"], 10,
-                              f"the first estimate and pull in {ns} (got {received[ns]})")
+            try:
+                client.spin_until(lambda got=received[ns], first=first: first in got["estimate"]
+                                  and first in got["pull"], 10,
+                                  f"the first estimate and pull in {ns} (got {received[ns]})")
+            except AssertionError as err:  # what each of that graph's nodes said
+                said = "\n".join(f"{p.name}: {line}" for p in graphs[ns] for line in
+                                 p.log().splitlines() if "WARN" in line or "ERROR" in line)
+                raise AssertionError(f"{err}; their warnings:\n{said or 'none'}") from None
             got.append(ns)
         for sub in subs:
             node.destroy_subscription(sub)
-        for proc in procs:
+        for proc in (p for graph in graphs.values() for p in graph):
             proc.stop()
     print(f"{len(got)} cold starts in {time.monotonic() - started:.0f} s")
     assert len(got) == ROUNDS * GRAPHS

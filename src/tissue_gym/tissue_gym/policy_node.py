@@ -65,7 +65,7 @@ class PolicyPlannerNode(Node):
         self.frame_id = p("frame_id", topics.FRAME_ID, "frame of the published pull commands")
         if self.policy_name == "learned":  # the file is checked at start-up: FATAL if bad
             LearnedPolicy(Target(0.0, 1.0, 0.0, 1.0), self.policy_file)
-        self._requests: PlanRequests[PointCloud2] = PlanRequests(64, 1.0)
+        self._requests: PlanRequests[PointCloud2] = PlanRequests()
         self._observations: OrderedDict[int, Observation] = OrderedDict()
         self.target: Target | None = None
         self.learned: LearnedPolicy | None = None

@@ -44,7 +44,7 @@ from tissue_contract.throttle import RateLimiter, ThrottledWarnings
 
 from .objectives import objective_names
 from .planner import PROPOSALS, Planner, PlannerConfig, warm_up_kernels
-from .requests import PlanRequests
+from .requests import REQUEST_TIMEOUT, PlanRequests
 
 NODE_NAME = "tissue_planner"
 RUNTIME_PARAMETERS = ("num_candidates", "objective", "num_samples", "top_k")
@@ -116,7 +116,8 @@ class PlannerNode(Node):
             raise ValueError(f"plan_on must be one of {', '.join(PLAN_ON)}, got {self.plan_on!r}")
         self._requests: PlanRequests[PointCloud2] = PlanRequests(
             p("estimate_history", 64, "estimates kept for plan requests to name"),
-            p("request_timeout", 1.0, "seconds a request waits for the estimate it names"))
+            p("request_timeout", REQUEST_TIMEOUT,
+              "seconds a request waits for the estimate it names"))
         self.planner: Planner | None = None
         self._warnings = ThrottledWarnings(self.get_logger().warning)
         # Not a ThrottledWarnings on info: rclpy refuses two severities from one call site.

@@ -25,6 +25,12 @@ Payload = TypeVar("Payload")
 
 LATEST = 0
 """The request stamp that means the latest estimate."""
+REQUEST_TIMEOUT = 5.0
+"""Seconds a request waits for the estimate it names (the ``request_timeout`` default). More
+than an estimator's publish may wait for its readers at a cold start
+(``tissue_contract.discovery.MATCH_TIMEOUT``, 4 s): the simulator asks for the plan as it
+publishes the frame, so at 1 s a first estimate that waited, or was slow on a loaded machine,
+came after its request had expired and the episode got no pull."""
 
 
 @dataclass(frozen=True)
@@ -38,7 +44,7 @@ class Due(Generic[Payload]):
 class PlanRequests(Generic[Payload]):
     """Estimates by stamp, and the requests waiting for theirs."""
 
-    def __init__(self, history: int = 64, timeout: float = 1.0) -> None:
+    def __init__(self, history: int = 64, timeout: float = REQUEST_TIMEOUT) -> None:
         if history < 1 or not timeout > 0:
             raise ValueError(f"history must be >= 1 and timeout > 0, got {history}, {timeout}")
         self.history, self.timeout = int(history), float(timeout)

@@ -378,6 +378,9 @@ class RunnerNode(Node):
                 self.remote.get(self.config.simulator_node, "seed"),
                 self.remote.get(self.config.simulator_node, "scenario"))
             lacking = self._wait_for_graph(deadline)
+            # Again after the wait: a second simulator discovered meanwhile is the graph's
+            # first problem (its nodes are another graph's, not missing ones).
+            self._check_alone()
             if lacking and lacking[0].startswith("no "):  # a role nothing plays
                 log.fatal(f"cannot start: {'; '.join(lacking)}")
                 return 1

@@ -142,6 +142,8 @@ class SimNode(Node):
         self.create_subscription(Path, topics.PULL_COMMAND_TOPIC, self._on_pull, qos.reliable())
         reset = self.create_service(Trigger, topics.RESET_SERVICE, self._on_reset)
         self._latest_ns: int | None = None
+        self._episode_first: int | None = None
+        """The stamp of the current episode's first frame."""
         target_pub.publish(encode_target(scenario.target, self.get_clock().now().to_msg(),
                                          self.frame_id))
         faults = self.world.faults
@@ -268,6 +270,7 @@ class SimNode(Node):
         self._start_state(step)
         first = self._frames.first
         assert first is not None
+        self._episode_first = first
         response.success = True
         response.message = encode_reset_reply(ResetReply(
             episode=step.episode, stamp=first, seed=self.world.seed,
@@ -278,6 +281,12 @@ class SimNode(Node):
     def _on_pull(self, msg: Path) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
         if not self._frames.holds(stamp):
+            if self._episode_first is not None and stamp < self._episode_first:
+                # A reset came while it was on its way: the runner gave up on that step (as
+                # its warm-up does on a first message lost to discovery) and said so.
+                self.get_logger().info(f"dropping a pull for frame {stamp} of an episode before "
+                                       f"the last reset (which started at {self._episode_first})")
+                return
             self.get_logger().warning(f"dropping stale pull: stamp {stamp} is no frame of the "
                                       f"current state (latest {self._latest_ns})")
             return
