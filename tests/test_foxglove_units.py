@@ -28,7 +28,7 @@ SEPARATOR = "=" * 80
 
 
 def test_every_contract_topic_is_a_channel_of_the_type_the_nodes_use():
-    from tissue_runner.node import SUBSCRIBED
+    from tissue_runner.intake import SUBSCRIBED
 
     names = [spec.name for spec in CONTRACT_CHANNELS]
     assert sorted(names) == sorted(n for n in topics.CONTRACT_NAMES if n != topics.RESET_SERVICE)

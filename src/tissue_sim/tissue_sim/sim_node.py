@@ -18,7 +18,7 @@ frames of the same true state (observation and true mesh, each with its own stam
 vertex draw and noise per frame, seeded by seed, episode, step and frame, frame 0 drawing what a
 single frame always drew), then ``tissue/plan_request`` for the K-th, unless the episode has had
 its pulls (its final observation: no plan is asked for). In this lockstep, frames go out at most
-``FRAMES_IN_FLIGHT`` ahead of their estimates (``tissue/mesh_estimate``; at most
+``pacing.FRAMES_IN_FLIGHT`` ahead of their estimates (``tissue/mesh_estimate``; at most
 ``frame_timeout`` s without one), so no frame overflows the estimator's queue and every frame
 is estimated; it executes only a pull for the frame it asked a plan on. With ``frame_rate`` > 0
 it is free-running instead: it publishes the current state at that rate whatever the loop does,
@@ -29,7 +29,6 @@ deterministic).
 from __future__ import annotations
 
 import dataclasses
-import struct
 import time
 from functools import partial
 from typing import Any
@@ -55,15 +54,12 @@ from tissue_model.observation import (ARM_BASE, FIELD_OF_VIEW, INSTRUMENT_WIDTH,
 from tissue_model.physics import MAX_PULL_DISPLACEMENT
 from tissue_model.scenarios import SCENARIOS, get_scenario
 from .faults import SensorFaults
+from .pacing import FrameClock, header_stamp
 from .world import PullRejected, SheetWorld, Step
 
 NODE_NAME = "tissue_sim"
 PULLS_PER_EPISODE = "pulls_per_episode"
 FRAMES_PER_STEP = "frames_per_step"
-FRAMES_IN_FLIGHT = 3
-"""Lockstep: frames published ahead of the estimates, so the estimator always has the next one
-(the pipeline never idles) and never more than its observation queue holds (sensor-data QoS,
-keep last 5): every frame is estimated, in order."""
 NEXT_EPISODE = "next_episode"
 FAULT_PARAMETERS = tuple(f.name for f in dataclasses.fields(SensorFaults))
 """The parameters that may change at run time (the runner sets them), with ``PULLS_PER_EPISODE``."""
@@ -229,26 +225,20 @@ class SimNode(Node):
         self._publish(self.world.frame(self._frames.count))
 
     def _on_estimate(self, data: bytes) -> None:
-        # Lockstep pacing reads only the estimate's stamp, from its CDR bytes (after the
-        # 4-byte encapsulation: the header's stamp, sec int32 and nanosec uint32, little-endian).
-        if self.frame_rate or len(data) < 12:
-            return
-        sec, nanosec = struct.unpack_from("<iI", data, 4)
-        if self._frames.estimated(sec * 1_000_000_000 + nanosec):
+        # Lockstep pacing reads only the estimate's stamp, from its CDR bytes.
+        stamp = None if self.frame_rate else header_stamp(data)
+        if stamp is not None and self._frames.estimated(stamp):
             self._publish_due_frames()
 
     def _publish_due_frames(self) -> None:
-        """Frames up to ``FRAMES_IN_FLIGHT`` ahead of the estimates, until the state has K."""
-        while (self._frames.count < self.frames_per_step
-               and self._frames.in_flight < FRAMES_IN_FLIGHT):
+        while self._frames.due(self.frames_per_step):
             self._next_frame()
 
     def _check_frame_timeout(self) -> None:
-        if (self._frames.count and self._frames.count < self.frames_per_step
-                and time.monotonic() - self._frames.last_time > self.frame_timeout):
+        if self._frames.stalled(self.frames_per_step, self.frame_timeout, time.monotonic()):
             self.get_logger().warning(f"no estimate of frame {self._frames.count - 1} within "
                                       f"{self.frame_timeout:g} s; publishing the next anyway")
-            self._frames.answered = self._frames.count  # those are given up on
+            self._frames.give_up()
             self._publish_due_frames()
 
     def _free_running_frame(self) -> None:
@@ -314,46 +304,6 @@ class SimNode(Node):
         # with the frame it answered, before the frames it leads to.
         self._executed_pub.publish(msg)
         self._start_state(step)
-
-
-class FrameClock:
-    """The frames of the current state: how many, their stamps, the one a plan was asked on."""
-
-    def __init__(self) -> None:
-        self.new_state()
-
-    def new_state(self) -> None:
-        self.count = 0
-        self.first: int | None = None
-        self.stamps: set[int] = set()
-        self.requested: int | None = None
-        self.last_time = 0.0
-        self.answered = 0
-        """Frames counted as estimated (or given up on after ``frame_timeout``)."""
-        self._estimated: set[int] = set()
-
-    def published(self, stamp: int, now: float) -> None:
-        self.count += 1
-        self.first = stamp if self.first is None else self.first
-        self.stamps.add(stamp)
-        self.last_time = now
-
-    @property
-    def in_flight(self) -> int:
-        """Frames published and not yet estimated."""
-        return self.count - self.answered
-
-    def estimated(self, stamp: int) -> bool:
-        """An estimate of ``stamp`` came; whether it is one of this state's frames."""
-        if stamp not in self.stamps or stamp in self._estimated:
-            return False
-        self._estimated.add(stamp)
-        self.answered = max(self.answered, len(self._estimated))
-        self.last_time = time.monotonic()
-        return True
-
-    def holds(self, stamp: int) -> bool:
-        return stamp in self.stamps
 
 
 def _camera(p: partial[Any]) -> CameraView | None:
