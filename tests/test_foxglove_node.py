@@ -135,9 +135,12 @@ def test_a_replay_with_markers_is_seen_live_at_its_rate(recorded, tmp_path):
                for d in got["/tissue/markers"]]
     assert len(markers) == len(times["/tissue/pull_command"])  # one set per replayed pull
     assert {m.ns for m in markers[-1].markers} == {"target", "mesh_true", "mesh_estimate", "pull"}
-    # At the replay's rate: the viewer's receive times span the recorded span / rate.
+    # At the replay's rate: the viewer's receive times span the recorded span / rate. That
+    # span is as short as the machine that recorded it was fast (0.48 s measured), so the
+    # bounds have an absolute part too: a replay can only fall behind its schedule (on a loaded
+    # machine it stretches), and one that ignored --rate would span 1/20 of it.
     seen = [d.log_time for d in got["/tissue/observation"]]
-    recorded_span = (times["/tissue/observation"][-1] - times["/tissue/observation"][0]) / rate
-    assert recorded_span > 0.5e9  # long enough to time
-    # (a replay can only fall behind its schedule: on a loaded machine it may stretch a little)
-    assert 0.8 < (seen[-1] - seen[0]) / recorded_span < 1.5, (seen[-1] - seen[0], recorded_span)
+    scheduled = (times["/tissue/observation"][-1] - times["/tissue/observation"][0]) / rate
+    span = seen[-1] - seen[0]
+    assert 0.8 * scheduled - 0.05e9 < span < 1.5 * scheduled + 0.25e9, (span, scheduled)
+    assert span > 5 * scheduled * rate, (span, scheduled)  # slowed down, however short
