@@ -22,7 +22,7 @@ from pathlib import Path
 
 from mcap.reader import make_reader
 
-from tissue_record.params_file import RUNNER, node_params, write_params
+from tissue_record.params_file import RUNNER_NODE, node_params, write_params
 from tissue_study.configure import load_params, with_overrides
 from tissue_study.experiment.host import machine
 from tissue_study.launch.netns import HostPair, graph_on_two_hosts
@@ -66,9 +66,9 @@ def _completed(metrics: Path) -> int:
 def measure(method: str, episodes: int, steps: int, transports: str | None,
             domain: str, runner_on_robot: bool = True) -> dict:
     params = with_overrides(load_params(), episodes=episodes, steps=steps, seed=0, method=method)
-    node_params(params, RUNNER)["progress"] = False
+    node_params(params, RUNNER_NODE)["progress"] = False
     # The estimates as they crossed the wire, posterior modes included, for the byte counts.
-    node_params(params, RUNNER)["record_modes"] = True
+    node_params(params, RUNNER_NODE)["record_modes"] = True
     with tempfile.TemporaryDirectory() as tmp, HostPair.create() as pair:
         write_params(params, Path(tmp) / "params.yaml")
         out = Path(tmp) / "run"

@@ -79,7 +79,7 @@ def study(tmp_path_factory):
     site = root / "site"
     _install_plugin(site)
     base = configure.load_params()  # a silent node fails fast: short timeouts
-    run = params_file.node_params(base, params_file.RUNNER)
+    run = params_file.node_params(base, params_file.RUNNER_NODE)
     run.update(startup_timeout=6.0, step_timeout=3.0, max_consecutive_failures=1)
     params_file.write_params(base, root / "graph.yaml")
     python = sys.executable

@@ -98,17 +98,24 @@ def _project_imports(path: Path) -> set[str]:
     return {name for name in out if name in PACKAGES}
 
 
+def _sim_modules(path: Path) -> set[str]:
+    return {node.module for node in ast.walk(ast.parse(path.read_text()))
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("tissue_sim")}
+
+
 def test_package_imports_run_downward():
     for package in PACKAGES:
         for path in (REPO / "src" / package / package).rglob("*.py"):
             wrong = _project_imports(path) - ALLOWED[package] - {package}
             assert not wrong, f"{path.relative_to(REPO)} imports {sorted(wrong)}"
     # Only the in-process loop runs the simulator inside the study (the graph starts it as a
-    # process); only the offline replay runs an estimator inside the runner.
+    # process; a session reads only the names of its faults); only the offline replay runs an
+    # estimator inside the runner.
     study = REPO / "src" / "tissue_study" / "tissue_study"
-    users = sorted(str(p.relative_to(study)) for p in study.rglob("*.py")
-                   if "tissue_sim" in _project_imports(p))
-    assert users == ["launch/inprocess.py"]
+    users = {str(p.relative_to(study)): _sim_modules(p) for p in study.rglob("*.py")
+             if "tissue_sim" in _project_imports(p)}
+    assert users.pop("launch/session.py") == {"tissue_sim.faults"}
+    assert list(users) == ["launch/inprocess.py"]
     runner = REPO / "src" / "tissue_runner" / "tissue_runner"
     users = sorted(str(p.relative_to(runner)) for p in runner.rglob("*.py")
                    if "tissue_estimator" in _project_imports(p))

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import yaml
 
+from tissue_record.params_file import ESTIMATOR_NODE, PLANNER_NODE, RUNNER_NODE, node_params, node_value
 from tissue_record import layout, params_file
 from tissue_record.bag.steplog import StepLog
 from tissue_study import configure
@@ -35,7 +36,7 @@ def short_run(tmp_path_factory):
     root = tmp_path_factory.mktemp("study")
     base = configure.load_params()
     for node in params_file.NODE_NAMES.values():
-        params_file.node_params(base, node)[UNDECLARED] = 1
+        node_params(base, node)[UNDECLARED] = 1
     graph_yaml = root / "graph.yaml"
     params_file.write_params(base, graph_yaml)
     run_dir = root / "run"
@@ -50,11 +51,11 @@ def test_every_condition_runs_with_its_parameters_in_its_nodes_block(short_run):
     assert record["exit_codes"] == {f"{SCENARIO}/{c.name}": 0 for c in (FUSED, UNFUSED, OBJECTIVE)}
     merged = {c: yaml.safe_load((run_dir / SCENARIO / c.name / layout.PARAMS_FILE).read_text())
               for c in (FUSED, UNFUSED, OBJECTIVE)}
-    assert params_file.node_value(merged[UNFUSED], params_file.ESTIMATOR, configure.FUSE_PARAMETER) is False
-    assert params_file.node_value(merged[FUSED], params_file.ESTIMATOR, configure.FUSE_PARAMETER) is None
-    assert params_file.node_value(merged[OBJECTIVE], params_file.PLANNER,
+    assert node_value(merged[UNFUSED], ESTIMATOR_NODE, configure.FUSE_PARAMETER) is False
+    assert node_value(merged[FUSED], ESTIMATOR_NODE, configure.FUSE_PARAMETER) is None
+    assert node_value(merged[OBJECTIVE], PLANNER_NODE,
                                   configure.OBJECTIVE_PARAMETER) == "mean"
-    assert params_file.node_value(merged[OBJECTIVE], params_file.RUNNER, UNDECLARED) == 1
+    assert node_value(merged[OBJECTIVE], RUNNER_NODE, UNDECLARED) == 1
 
 
 def test_fusion_off_changes_only_the_estimates_after_a_pull(short_run):

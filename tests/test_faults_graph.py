@@ -16,7 +16,7 @@ from tissue_estimator.fusion import BeliefFilter
 from tissue_planner.planner import Planner, paper_budget
 from tissue_study.launch.inprocess import run_inprocess
 from tissue_record.metrics import load_metrics
-from tissue_record.params_file import SIM, node_params, write_params
+from tissue_record.params_file import SIM_NODE, node_params, write_params
 from tissue_study.configure import load_params
 from tissue_runner.precision import DEFAULT_POSITION_BITS, round_mantissa
 from tissue_contract.codecs import (decode_estimate_report, decode_mesh, decode_observation,
@@ -41,7 +41,7 @@ EMPTY = Observation(indices=np.zeros(0, np.uint32), points=np.zeros((0, 2), np.f
 def faulty_run(tmp_path_factory) -> Path:
     folder = tmp_path_factory.mktemp("faulty")
     params = load_params()
-    node_params(params, SIM).update(outlier_share=FAULTS.outlier_share,
+    node_params(params, SIM_NODE).update(outlier_share=FAULTS.outlier_share,
                                     swap_share=FAULTS.swap_share,
                                     blind_probability=FAULTS.blind_probability)
     write_params(params, folder / "params.yaml")
@@ -55,7 +55,7 @@ def faulty_run(tmp_path_factory) -> Path:
 
 
 def test_the_faults_are_recorded_and_blind_steps_answered(faulty_run):
-    recorded = yaml.safe_load((faulty_run / "params.yaml").read_text())[SIM]["ros__parameters"]
+    recorded = yaml.safe_load((faulty_run / "params.yaml").read_text())[SIM_NODE]["ros__parameters"]
     assert (recorded["outlier_share"], recorded["swap_share"], recorded["blind_probability"]) == \
         (0.1, 0.1, 0.4)
     blind = {(e, s) for e in range(EPISODES) for s in range(STEPS + 1)

@@ -110,7 +110,7 @@ def test_the_batched_parts_equal_their_single_state_references():
     np.testing.assert_array_equal(pulled, np.stack([
         pull(e.state, int(v), d, e.relaxation) for e, v, d in zip(episodes, vertices, disp)]))
     both = np.concatenate([drawn.states, pulled])
-    np.testing.assert_array_equal(batch.exposures(both, scenario.target),
+    np.testing.assert_array_equal(batch.state_exposures(both, scenario.target),
                                   exposure_batch_pixelwise(both, scenario.target))
     images = render_sheets(both, scenario.target, 84)
     for k in range(0, 80, 13):

@@ -106,7 +106,7 @@ def test_pulls_are_judged_with_the_runs_own_grasp_tolerance(run: dict, tmp_path:
     folder = tmp_path / "wide" / "paper" / "learned_1step"
     shutil.copytree(run["dir"] / "paper" / "learned_1step", folder)
     merged = configure.load_params()
-    merged[params_file.SIM]["ros__parameters"]["grasp_tolerance"] = 5.0  # the off-sheet grasp lands
+    merged[params_file.SIM_NODE]["ros__parameters"]["grasp_tolerance"] = 5.0  # the off-sheet grasp lands
     params_file.write_params(merged, folder / layout.PARAMS_FILE)
     bag = report.to_dict(report.summarise_run(tmp_path / "wide"))[
         "scenarios"]["paper"]["conditions"]["learned_1step"]["bag"]

@@ -14,6 +14,7 @@ from scipy import stats
 from test_report import (CALIBRATION, EPISODES, MISSED_EPISODE, write_bag_condition,
                          write_records, write_synthetic_condition)
 
+from tissue_record.params_file import ESTIMATOR_NODE, PLANNER_NODE, SIM_NODE, node_params
 from tissue_record.bag.steplog import StepLog
 from tissue_record.metrics import EpisodeRecord
 from tissue_study import report
@@ -257,9 +258,9 @@ def test_a_condition_whose_params_lack_its_setting_fails_its_check(tmp_path: Pat
                                   2 if fuse else 1, [0.5, 0.6], 0.1, 0)
         merged = configure.load_params()
         if fuse is not None:
-            params_file.node_params(merged, params_file.ESTIMATOR)[configure.FUSE_PARAMETER] = fuse  # wrong
+            node_params(merged, ESTIMATOR_NODE)[configure.FUSE_PARAMETER] = fuse  # wrong
         else:
-            params_file.node_params(merged, params_file.PLANNER)[configure.OBJECTIVE_PARAMETER] = "mean"
+            node_params(merged, PLANNER_NODE)[configure.OBJECTIVE_PARAMETER] = "mean"
         params_file.write_params(merged, scen / name / layout.PARAMS_FILE)
     checks = {c.check: c.passed for c in report.summarise_run(tmp_path / "run")
               .scenarios["paper"].consistency}
@@ -281,9 +282,9 @@ def test_a_faulty_conditions_params_must_carry_its_faults_and_screen(tmp_path: P
         faults = dict(study.SENSOR_FAULTS[study.FAULTY])
         if not complete:
             faults.pop("swap_share")  # a run that forgot one fault
-        params_file.node_params(merged, params_file.SIM).update(faults)
+        node_params(merged, SIM_NODE).update(faults)
         if "robust-off" in name:
-            params_file.node_params(merged, params_file.ESTIMATOR)[configure.ROBUST_PARAMETER] = False
+            node_params(merged, ESTIMATOR_NODE)[configure.ROBUST_PARAMETER] = False
         params_file.write_params(merged, scen / name / layout.PARAMS_FILE)
     checks = {c.check: c.passed for c in report.summarise_run(tmp_path / "run")
               .scenarios["paper"].consistency}

@@ -17,7 +17,7 @@ from conftest import executable
 
 from tissue_contract.launch import wait_for_orphans
 from tissue_record.layout import RESUMED_KEY, SETTINGS_KEY
-from tissue_study.record import missing
+from tissue_study.record import why_not_done
 from tissue_study.report.leaderboard import untimed
 
 
@@ -65,7 +65,7 @@ def uninterrupted(whole_run) -> dict:
 
 def _wait_until_first_run_is_done(run: Path, proc: subprocess.Popen) -> None:
     deadline = time.monotonic() + 120
-    while missing(run / FIRST, EPISODES, with_bag=False) is not None:
+    while why_not_done(run / FIRST, EPISODES, with_bag=False) is not None:
         assert proc.poll() is None, _finish(proc)[1][-3000:]
         assert time.monotonic() < deadline, "the first run did not finish in 120 s"
         time.sleep(0.2)
@@ -95,7 +95,7 @@ def test_a_stopped_study_resumed_equals_an_uninterrupted_one(tmp_path, uninterru
         assert not left, [Path(f"/proc/{pid}/status").read_text().splitlines()[:3] +
                           [Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()]
                           for pid in left]
-    assert missing(run / FIRST, EPISODES, with_bag=True) is None  # kept, and its bag reads back
+    assert why_not_done(run / FIRST, EPISODES, with_bag=True) is None  # kept, and its bag reads back
     assert not (run / "summary.json").exists()
     assert _resume(run) == uninterrupted
     record = json.loads((run / "experiment.json").read_text())
@@ -163,6 +163,6 @@ def test_a_full_file_system_stops_the_study_with_one_line_and_it_resumes(small_f
     record = json.loads((run / "experiment.json").read_text())  # kept and readable
     for key, code in record["exit_codes"].items():  # what finished is complete
         if code == 0 and key != "paper/oracle_1step":
-            assert missing(run / key, EPISODES, with_bag=True) is None, key
+            assert why_not_done(run / key, EPISODES, with_bag=True) is None, key
     grow()
     assert _resume(run) == uninterrupted

@@ -12,7 +12,7 @@ import numpy as np
 
 from tissue_record.bag.steplog import StepLog
 from tissue_record.metrics import load_metrics
-from tissue_record.params_file import ESTIMATOR, PLANNER, node_params
+from tissue_record.params_file import ESTIMATOR_NODE, PLANNER_NODE, node_params
 from tissue_sim.faults import SensorFaults
 from tissue_study.configure import condition_params, load_params
 from tissue_study.experiment.run import run_experiment
@@ -40,7 +40,7 @@ def test_a_scenarios_conditions_share_a_session_and_other_settings_do_not():
     assert session_key(_params(CONDITIONS[0], scenario="paper")) not in keys
     assert session_key(_params(CONDITIONS[0], seed=2)) not in keys
     other = _params(CONDITIONS[0])
-    node_params(other, ESTIMATOR)["posterior_modes"] = 4  # read at start-up only
+    node_params(other, ESTIMATOR_NODE)["posterior_modes"] = 4  # read at start-up only
     assert session_key(other) not in keys
 
 
@@ -62,7 +62,7 @@ def test_every_runtime_value_is_set_defaults_included():
     unfused_then_default = runner_settings(_params(Condition("naive", 1, objective="mean")))
     assert "tissue_estimator.fuse_pulls=true" in unfused_then_default
     assert "tissue_planner.objective=mean" in unfused_then_default
-    assert PLANNER in json.dumps(unfused_then_default)
+    assert PLANNER_NODE in json.dumps(unfused_then_default)
     larger = runner_settings(_params(Condition("residual_mlp", 2, 1000, samples=32)))
     assert {"tissue_planner.num_candidates=1000", "tissue_planner.num_samples=32",
             "tissue_planner.top_k=32"} <= set(larger)

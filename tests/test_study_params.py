@@ -9,6 +9,7 @@ import pytest
 
 from conftest import REPO
 
+from tissue_record.params_file import ESTIMATOR_NODE, PLANNER_NODE, RUNNER_NODE, SIM_NODE, node_value
 from tissue_estimator.registry import METHODS
 from tissue_model.scenarios import SCENARIOS
 from tissue_planner.planner import PlannerConfig
@@ -21,7 +22,7 @@ def test_conditions_are_typed_values_whose_names_read_back():
     names = study.condition_names()
     assert len(names) == len(set(names)) == (
         len(METHODS) * len(study.STEP_COUNTS) + len(study.FUSING_METHODS)
-        + (len(study.OBJECTIVES) - 1) * len(study.OBJECTIVE_STEPS) + len(study.fault_conditions())
+        + (len(study.STUDY_OBJECTIVES) - 1) * len(study.OBJECTIVE_STEPS) + len(study.fault_conditions())
         + len(study.search_conditions()) + 1 + len(study.BUDGETS)  # + the search's 2-step oracle
         + len(study.frame_conditions()))
     # More frames per observation: BEST_METHOD at every step count and K, on the first episodes.
@@ -32,9 +33,9 @@ def test_conditions_are_typed_values_whose_names_read_back():
         "residual_mlp", 1, frames=16)
     assert study.longer_twin(Condition("residual_mlp", 1, frames=4), study.conditions()) == \
         Condition("residual_mlp", 2, frames=4)
-    assert study.run_episodes(Condition("residual_mlp", 2, frames=4), 200) == study.FRAME_EPISODES
-    assert study.run_episodes(Condition("residual_mlp", 2), 200) == 200
-    assert study.run_episodes(Condition("residual_mlp", 2, frames=4), 10) == 10
+    assert study.condition_episodes(Condition("residual_mlp", 2, frames=4), 200) == study.FRAME_EPISODES
+    assert study.condition_episodes(Condition("residual_mlp", 2), 200) == 200
+    assert study.condition_episodes(Condition("residual_mlp", 2, frames=4), 10) == 10
     assert study.condition_named("gaussian_2step_fuse-off") == Condition("gaussian", 2, fuse="off")
     assert study.condition_named("residual_mlp_1step_objective-mean") == Condition(
         "residual_mlp", 1, objective="mean")
@@ -78,9 +79,9 @@ def test_conditions_are_typed_values_whose_names_read_back():
 def test_condition_params_set_each_node_and_leave_the_base_alone():
     base = configure.load_params()
     merged = configure.condition_params(base, "beyond_edge", 7, 3, Condition("pca_map", 2, 500))
-    assert params_file.node_value(merged, params_file.ESTIMATOR, "method") == "pca_map"
-    assert params_file.node_value(merged, params_file.PLANNER, "num_candidates") == 500
-    run = merged[params_file.RUNNER]["ros__parameters"]
+    assert node_value(merged, ESTIMATOR_NODE, "method") == "pca_map"
+    assert node_value(merged, PLANNER_NODE, "num_candidates") == 500
+    run = merged[RUNNER_NODE]["ros__parameters"]
     assert (run["episodes"], run["steps"], run["seed"], run["scenario"], run["progress"]) == \
         (3, 2, 7, "beyond_edge", False)
     assert base == configure.load_params()  # the input is untouched
@@ -91,31 +92,31 @@ def test_condition_params_set_each_node_and_leave_the_base_alone():
 def test_a_conditions_fuse_and_objective_go_into_the_estimator_and_planner_blocks():
     base = configure.load_params()
     fused = configure.condition_params(base, "paper", 0, 3, Condition("gaussian", 2))
-    assert params_file.node_value(fused, params_file.ESTIMATOR, configure.FUSE_PARAMETER) is None  # node's
-    assert params_file.node_value(fused, params_file.PLANNER, configure.OBJECTIVE_PARAMETER) is None
+    assert node_value(fused, ESTIMATOR_NODE, configure.FUSE_PARAMETER) is None  # node's
+    assert node_value(fused, PLANNER_NODE, configure.OBJECTIVE_PARAMETER) is None
     off = configure.condition_params(base, "paper", 0, 3, Condition("gaussian", 2, fuse="off"))
-    assert params_file.node_value(off, params_file.ESTIMATOR, configure.FUSE_PARAMETER) is False
+    assert node_value(off, ESTIMATOR_NODE, configure.FUSE_PARAMETER) is False
     on = configure.condition_params(base, "paper", 0, 3, Condition("gaussian", 2, fuse="on"))
-    assert params_file.node_value(on, params_file.ESTIMATOR, configure.FUSE_PARAMETER) is True
+    assert node_value(on, ESTIMATOR_NODE, configure.FUSE_PARAMETER) is True
     mean = configure.condition_params(base, "paper", 0, 3, Condition("naive", 1, objective="mean"))
-    assert params_file.node_value(mean, params_file.PLANNER, configure.OBJECTIVE_PARAMETER) == "mean"
+    assert node_value(mean, PLANNER_NODE, configure.OBJECTIVE_PARAMETER) == "mean"
     # The paper's search, set explicitly: the planner node's own default is the larger one.
-    assert [params_file.node_value(mean, params_file.PLANNER, n) for n in ("num_candidates", "num_samples",
+    assert [node_value(mean, PLANNER_NODE, n) for n in ("num_candidates", "num_samples",
                                                                 "top_k")] == [200, 16, 16]
     assert PlannerConfig().num_samples != study.STUDY_SAMPLES
     assert Condition("naive", 1).search_samples == study.STUDY_SAMPLES
     assert Condition("gaussian", 2, 1000, samples=32).search_samples == 32
     larger = configure.condition_params(base, "paper", 0, 3, Condition("gaussian", 2, 1000, samples=32))
-    assert [params_file.node_value(larger, params_file.PLANNER, n) for n in ("num_candidates", "num_samples",
+    assert [node_value(larger, PLANNER_NODE, n) for n in ("num_candidates", "num_samples",
                                                                   "top_k")] == [1000, 32, 32]
     with pytest.raises(ValueError, match="fuse must be"):
         configure.condition_params(base, "paper", 0, 3, Condition("gaussian", 2, fuse="kalman"))
     faulty = configure.condition_params(base, "paper", 0, 3, Condition(
         "gaussian", 2, sensor=study.FAULTY, robust=study.ROBUST_OFF))
     for name, value in study.SENSOR_FAULTS[study.FAULTY].items():
-        assert params_file.node_value(faulty, params_file.SIM, name) == value
-    assert params_file.node_value(faulty, params_file.ESTIMATOR, configure.ROBUST_PARAMETER) is False
-    assert params_file.node_value(fused, params_file.SIM, "outlier_share") is None  # clean: the node's 0
+        assert node_value(faulty, SIM_NODE, name) == value
+    assert node_value(faulty, ESTIMATOR_NODE, configure.ROBUST_PARAMETER) is False
+    assert node_value(fused, SIM_NODE, "outlier_share") is None  # clean: the node's 0
     with pytest.raises(ValueError, match="sensor must be"):
         configure.condition_params(base, "paper", 0, 3, Condition("gaussian", 2, sensor="foggy"))
 
@@ -132,12 +133,12 @@ def test_the_studys_fusing_methods_are_the_estimators_that_fuse(method: str):
 
 def test_run_params_read_what_the_graph_wrote(tmp_path: Path):
     base = configure.with_overrides(configure.load_params(), steps=2, seed=3)
-    base[params_file.SIM]["ros__parameters"]["grasp_tolerance"] = 0.08
+    base[SIM_NODE]["ros__parameters"]["grasp_tolerance"] = 0.08
     params_file.write_params(configure.consistent(base, tmp_path), tmp_path / layout.PARAMS_FILE)
     read = params_file.run_params(tmp_path)
-    assert params_file.node_value(read, params_file.SIM, "grasp_tolerance") == 0.08
-    assert params_file.node_value(read, params_file.SIM, "pulls_per_episode") == 2
-    assert params_file.node_value(read, params_file.SIM, "missing", "default") == "default"
+    assert node_value(read, SIM_NODE, "grasp_tolerance") == 0.08
+    assert node_value(read, SIM_NODE, "pulls_per_episode") == 2
+    assert node_value(read, SIM_NODE, "missing", "default") == "default"
     assert params_file.run_params(tmp_path / "nowhere") == {}
     (tmp_path / "bad.yaml").write_text("- a list\n- of nodes\n")
     with pytest.raises(ValueError, match="one block per node"):

@@ -14,12 +14,12 @@ import pytest
 
 from conftest import executable
 
-from tissue_record.params_file import ESTIMATOR, SIM, node_params
+from tissue_record.params_file import ESTIMATOR_NODE, SIM_NODE, node_params
 from tissue_study.configure import condition_params, consistent, load_params
 from tissue_study.experiment.sweep_cli import session_group
 from tissue_study.experiment.workers import StudyState
 from tissue_study.launch.session import session_key
-from tissue_study.report.sweep import Reduced, summarise_scenario
+from tissue_study.report.sweep import Reduced, summarise_sweep_scenario
 from tissue_study.study import METHOD_ORDER, REFERENCE_METHOD, main_condition
 from tissue_study.sweep import (CAMERA, PAPER_SETTING, UNIFORM, Setting, axis_settings,
                                 check_setting, grid_settings, setting_of, sweep_conditions)
@@ -32,12 +32,12 @@ def test_the_paper_setting_is_the_main_condition_and_others_set_the_simulator():
     assert harsh.name == "gaussian_1step_observed-10_noise-0.05_camera-on"
     assert setting_of(harsh) == Setting(CAMERA, 10, 0.05)
     params = consistent(condition_params(base, "paper", 0, 5, harsh), Path("out"))
-    sim = node_params(params, SIM)
+    sim = node_params(params, SIM_NODE)
     assert (sim["num_observed"], sim["noise_std"], sim["camera"]) == (10, 0.05, True)
-    assert node_params(params, ESTIMATOR)["noise_std"] == 0.05  # the estimator assumes it
+    assert node_params(params, ESTIMATOR_NODE)["noise_std"] == 0.05  # the estimator assumes it
     plain = consistent(condition_params(base, "paper", 0, 5, main_condition("gaussian", 1)),
                        Path("out"))
-    assert "camera" not in node_params(plain, SIM)  # the main job's params are as they were
+    assert "camera" not in node_params(plain, SIM_NODE)  # the main job's params are as they were
 
 
 def test_a_setting_is_a_session_and_its_estimators_share_it():
@@ -96,7 +96,7 @@ def test_the_report_measures_recovery_and_tests_it_against_the_oracle():
     rng = np.random.default_rng(1)
     oracle = np.where(rng.random(60) < 0.5, 0.0, rng.uniform(0.05, 0.3, 60))
     setting = Setting(UNIFORM, 10, 0.02)
-    cells = summarise_scenario([
+    cells = summarise_sweep_scenario([
         _reduced("oracle_1step", REFERENCE_METHOD, PAPER_SETTING, oracle),
         _reduced("oracle_check", REFERENCE_METHOD, setting, oracle),
         _reduced("a", "gaussian", setting, oracle * (1 + rng.normal(0, 0.01, 60))),

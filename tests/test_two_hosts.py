@@ -16,7 +16,7 @@ from mcap.reader import make_reader
 from tissue_study.launch.graph import run_graph
 from tissue_record.metrics import load_metrics
 from tissue_study.launch.netns import HostPair, NetnsUnavailable, graph_on_two_hosts
-from tissue_record.params_file import RUNNER, node_params, write_params
+from tissue_record.params_file import RUNNER_NODE, node_params, write_params
 from tissue_study.configure import load_params, with_overrides
 
 EPISODES, STEPS, SEED = 3, 2, 5
@@ -52,9 +52,9 @@ def _log(folder: Path) -> str:
 def test_graph_over_two_hosts_equals_one_host(hosts, tmp_path):
     params = with_overrides(load_params(), episodes=EPISODES, steps=STEPS, seed=SEED,
                             method="gaussian", num_candidates=200)
-    node_params(params, RUNNER)["progress"] = False
+    node_params(params, RUNNER_NODE)["progress"] = False
     # The estimates as they crossed the wire, posterior modes included, for the byte counts.
-    node_params(params, RUNNER)["record_modes"] = True
+    node_params(params, RUNNER_NODE)["record_modes"] = True
     params_file = tmp_path / "params.yaml"
     write_params(params, params_file)
 

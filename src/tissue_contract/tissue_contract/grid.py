@@ -12,6 +12,8 @@ import numpy as np
 ROWS = 30
 COLS = 30
 NUM_VERTICES = ROWS * COLS
+STATE_DIM = 2 * NUM_VERTICES
+"""Coordinates of a flat state (x0, y0, x1, y1, ...)."""
 SPACING = 1.0 / (COLS - 1)
 PINNED_ROW = 0
 

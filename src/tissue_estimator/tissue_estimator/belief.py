@@ -32,11 +32,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.linalg import cho_solve, cholesky, solve_triangular
 
-from tissue_contract.grid import COLS, NUM_VERTICES, REFERENCE, ROWS
+from tissue_contract.grid import COLS, NUM_VERTICES, REFERENCE, ROWS, STATE_DIM
 from tissue_contract.kernels import single_blas_thread
 from tissue_model.physics import NOMINAL_RELAXATION, Relaxation, patch_responses, relax_held_by
 
-STATE_DIM = 2 * NUM_VERTICES
 VARIANCE_FLOOR = 1e-10
 """Pinned vertices have zero prior variance; a floor keeps every 2x2 covariance invertible."""
 _REF_FLAT = REFERENCE.reshape(STATE_DIM).astype(np.float64)

@@ -11,9 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tissue_contract.grid import COLS, NUM_VERTICES, ROWS
-
-STATE_DIM = NUM_VERTICES * 2
+from tissue_contract.grid import COLS, NUM_VERTICES, ROWS, STATE_DIM
 
 
 @dataclass(frozen=True)

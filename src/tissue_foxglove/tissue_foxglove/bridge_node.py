@@ -24,7 +24,6 @@ the contract's topics of its namespace, as CDR of their own type.
 """
 from __future__ import annotations
 
-import importlib
 import threading
 from dataclasses import dataclass
 from functools import partial
@@ -41,6 +40,7 @@ from rclpy.qos import QoSProfile
 from rclpy.subscription import Subscription
 
 from tissue_contract import qos, ros_node
+from tissue_contract.message_types import message_class
 from tissue_contract.throttle import ThrottledWarnings
 
 from .channels import (CONTRACT_CHANNELS, LATCHED, MESSAGE_ENCODING, RELIABLE, SCHEMA_ENCODING,
@@ -60,12 +60,6 @@ RECONCILE_PERIOD = 0.05
 """Seconds between two looks at what the clients asked for: how soon a subscription follows."""
 REPORT_PERIOD = 30.0
 """Seconds between two traffic summaries in the log (only while something was forwarded)."""
-
-
-def message_class(msgtype: str) -> type:
-    """'sensor_msgs/msg/PointCloud2' -> the rclpy message class."""
-    package, kind, name = msgtype.split("/")
-    return getattr(importlib.import_module(f"{package}.{kind}"), name)
 
 
 def profile(kind: str) -> QoSProfile:

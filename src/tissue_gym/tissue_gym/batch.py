@@ -92,16 +92,16 @@ def pull_states(states: np.ndarray, vertices: np.ndarray, displacements: np.ndar
     return out
 
 
-def exposures(states: np.ndarray, target: Target) -> np.ndarray:
+def state_exposures(states: np.ndarray, target: Target) -> np.ndarray:
     """``exposure.exposure`` of each state (N, ROWS, COLS, 2) -> (N,) float64."""
     states = np.asarray(states, dtype=DTYPE)
-    if not fast.finite(states):
+    if not fast.all_finite(states):
         return exposure_batch(states, target)
     planar = np.ascontiguousarray(np.moveaxis(states, -1, 1))
     return fast.exposures(planar, target, DEFAULT_RASTER)
 
 
-def observations(states: np.ndarray, seeds: np.ndarray, episodes: np.ndarray, step: np.ndarray,
+def observe_states(states: np.ndarray, seeds: np.ndarray, episodes: np.ndarray, step: np.ndarray,
                  frame: int, num_observed: int, noise_std: float,
                  faults: SensorFaults) -> list[Observation]:
     """``SheetWorld``'s frame ``frame`` of each state: the sensor's draw from its own stream

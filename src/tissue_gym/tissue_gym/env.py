@@ -52,7 +52,7 @@ from tissue_model.scenarios import get_scenario
 from tissue_sim.faults import WORKSPACE, SensorFaults
 from tissue_sim.world import SheetWorld, Step
 
-from .batch import exposures
+from .batch import state_exposures
 from .render import render_sheet
 
 OBSERVATIONS = ("points", "belief", "state", "image")
@@ -209,9 +209,9 @@ class SheetEnv(gym.Env):
 
     def _exposure_of(self, state: np.ndarray) -> float:
         """``exposure.exposure`` of one state, through the planner's compiled raster (the same
-        numbers, bit for bit; ``batch.exposures``): the numpy fast path's per-call overhead was
+        numbers, bit for bit; ``batch.state_exposures``): the numpy fast path's per-call overhead was
         2/3 of a ``state`` step."""
-        return float(exposures(state[None], self.target)[0])
+        return float(state_exposures(state[None], self.target)[0])
 
     def _pull_of(self, action: Any) -> tuple[np.ndarray, np.ndarray]:
         """(grasp point, displacement) of a valid action, else ``InvalidAction``."""

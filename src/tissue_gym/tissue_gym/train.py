@@ -27,8 +27,8 @@ from .env import SheetEnv
 
 TRAIN_SEED = 1
 CHECK_SEED = 2
-SCENARIOS = ("paper", "beyond_edge")
-ESTIMATOR = "residual_mlp"
+TRAINING_SCENARIOS = ("paper", "beyond_edge")
+TRAINING_ESTIMATOR = "residual_mlp"
 ALGORITHMS = ("sac", "td3")
 EXPLORATION_NOISE = 0.15
 """TD3's action noise (std, in the [-1, 1] action units): a local search around the policy."""
@@ -38,15 +38,15 @@ CURVE_WINDOW = 250
 
 def make_env(scenario: str, seed: int = TRAIN_SEED) -> ResidualPullEnv:
     return ResidualPullEnv(SheetEnv(scenario, observation="belief", steps=1, world_seed=seed,
-                                    estimator=ESTIMATOR, estimate_final=False))
+                                    estimator=TRAINING_ESTIMATOR, estimate_final=False))
 
 
 def check(policy_file: Path, episodes: int) -> dict[str, Any]:
     """Mean gain of the policy and of the heuristic's pull on the mean, paired, per scenario."""
     out = {}
-    for scenario in SCENARIOS:
+    for scenario in TRAINING_SCENARIOS:
         env = SheetEnv(scenario, observation="belief", steps=1, world_seed=CHECK_SEED,
-                       estimator=ESTIMATOR, estimate_final=False)
+                       estimator=TRAINING_ESTIMATOR, estimate_final=False)
         learned = LearnedPolicy(env.target, policy_file)
         rows: dict[str, list[float]] = {"learned": [], "heuristic_on_mean": []}
         for e in range(episodes):
@@ -86,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     torch.set_num_threads(1)
-    vec = DummyVecEnv([lambda s=s: make_env(s) for s in SCENARIOS])  # type: ignore[misc]
+    vec = DummyVecEnv([lambda s=s: make_env(s) for s in TRAINING_SCENARIOS])  # type: ignore[misc]
     common: dict[str, Any] = dict(learning_rate=1e-3, buffer_size=100_000, batch_size=256,
                                   gamma=0.0, train_freq=1, gradient_steps=1,
                                   policy_kwargs={"net_arch": [64, 64]}, seed=args.seed,
@@ -98,13 +98,13 @@ def main(argv: list[str] | None = None) -> int:
     else:
         model = SAC("MlpPolicy", vec, learning_starts=500, **common)
     started = time.monotonic()
-    gains: dict[str, list[float]] = {s: [] for s in SCENARIOS}
+    gains: dict[str, list[float]] = {s: [] for s in TRAINING_SCENARIOS}
 
     class Budget(BaseCallback):
         def _on_step(self) -> bool:
             for k, done in enumerate(self.locals["dones"]):
                 if done:
-                    gains[SCENARIOS[k]].append(float(self.locals["rewards"][k]) / REWARD_SCALE)
+                    gains[TRAINING_SCENARIOS[k]].append(float(self.locals["rewards"][k]) / REWARD_SCALE)
             return time.monotonic() - started < args.minutes * 60
 
     model.learn(total_timesteps=args.steps, callback=Budget())
@@ -116,11 +116,12 @@ def main(argv: list[str] | None = None) -> int:
         linears = [m for m in actor.latent_pi if isinstance(m, torch.nn.Linear)] + [actor.mu]
     layers = [(m.weight.detach().numpy(), m.bias.detach().numpy()) for m in linears]
     save_policy(args.out, layers, {"algorithm": f"{args.algorithm} (stable-baselines3)",
-                                   "estimator": ESTIMATOR, "steps": str(model.num_timesteps),
+                                   "estimator": TRAINING_ESTIMATOR, "steps": str(model.num_timesteps),
                                    "seconds": f"{seconds:.0f}"})
     curve = {s: [float(np.mean(g[i:i + CURVE_WINDOW])) for i in range(0, len(g), CURVE_WINDOW)]
              for s, g in gains.items()}
-    result = {"algorithm": args.algorithm, "estimator": ESTIMATOR, "env_steps": int(model.num_timesteps),
+    result = {"algorithm": args.algorithm, "estimator": TRAINING_ESTIMATOR,
+              "env_steps": int(model.num_timesteps),
               "train_seconds": round(seconds, 1), "curve_window_episodes": CURVE_WINDOW,
               "curve_mean_gain": curve, "check_seed": CHECK_SEED, "check_episodes": args.check,
               "check": check(args.out, args.check)}

@@ -124,7 +124,7 @@ class SheetVectorEnv(VectorEnv):
         self._step[index] = 0
         self._missed[index] = 0
         self._missed_now[index] = False
-        self._initial[index] = self._exposure[index] = batch.exposures(drawn.states, self._target)
+        self._initial[index] = self._exposure[index] = batch.state_exposures(drawn.states, self._target)
         self._look(index)
 
     @single_blas_thread
@@ -142,7 +142,7 @@ class SheetVectorEnv(VectorEnv):
         self._missed_now[:] = missed
         self._missed += missed
         before = self._exposure.copy()
-        self._exposure = batch.exposures(self._states, self._target)
+        self._exposure = batch.state_exposures(self._states, self._target)
         rewards = self._exposure - before
         terminated = self._step >= self.template.steps
         everyone = np.ones(self.num_envs, dtype=bool)
@@ -190,7 +190,7 @@ class SheetVectorEnv(VectorEnv):
         """The sensor's last frame of each state ``index`` (``SheetEnv._look`` without a belief)."""
         assert self._states is not None
         world = self.template.world
-        frames = batch.observations(self._states[index], self._seeds[index], self._episodes[index],
+        frames = batch.observe_states(self._states[index], self._seeds[index], self._episodes[index],
                                     self._step[index], self.template.frames_per_step - 1,
                                     world.num_observed, world.noise_std, world.faults)
         for i, seen in zip(index, frames):

@@ -315,6 +315,6 @@ def exposures(bases: np.ndarray, target: Target, raster: Raster,
                              _SPAN, out)
 
 
-def finite(*arrays: np.ndarray | None) -> bool:
+def all_finite(*arrays: np.ndarray | None) -> bool:
     """Whether every given array is finite (the kernels' domain)."""
     return all(a is None or bool(np.isfinite(a).all()) for a in arrays)

@@ -38,7 +38,7 @@ from . import fast
 from .uncertainty import SampledPulls, Samples, draw_samples, miss_flags
 
 __all__ = ["EXPECTED_WITHOUT_MODES", "NOOP", "PLUGIN_GROUP", "REGISTRY", "Choice",
-           "MeanPrediction", "Objective", "Scoring", "Settings", "broken_objectives",
+           "MeanPrediction", "Objective", "Scoring", "ObjectiveSettings", "broken_objectives",
            "get_objective", "objective_names", "register_objective", "score_expected",
            "score_mean"]
 
@@ -46,7 +46,7 @@ EXPECTED_WITHOUT_MODES = "expected objective asked but the estimate has no modes
 """``Plan.note`` of a plan under ``expected`` on an estimate without modes (``mean`` scored it)."""
 
 
-class Settings(Protocol):
+class ObjectiveSettings(Protocol):
     """The ``PlannerConfig`` fields the built-in objectives read (the planner hands its config)."""
 
     @property
@@ -105,7 +105,7 @@ class Scoring:
     """One plan's candidates and what scoring them takes (made on demand, at most once where
     it is drawn: the samples)."""
 
-    def __init__(self, config: Settings, target: Target, mesh: np.ndarray,
+    def __init__(self, config: ObjectiveSettings, target: Target, mesh: np.ndarray,
                  covariance: np.ndarray | None, modes: np.ndarray | None, grasp: np.ndarray,
                  disp: np.ndarray, rng: np.random.Generator, predict: Predict,
                  sample_meshes: SampleMeshes) -> None:
@@ -158,7 +158,7 @@ class Scoring:
 
     def fast(self, *arrays: np.ndarray | None) -> bool:
         """Whether to score with the compiled kernels: configured, and finite inputs."""
-        return self.config.fast_scoring and fast.finite(*arrays)
+        return self.config.fast_scoring and fast.all_finite(*arrays)
 
     def sampled_pulls(self, eps: np.ndarray, mean: MeanPrediction) -> SampledPulls:
         """Pulls on the coherent samples of ``eps``, whose exposures are ``mean.extra``."""
@@ -342,7 +342,7 @@ def score_expected(scoring: Scoring) -> Choice:
                   miss_probability=float(top_p[k]), expected_gain=float(score[k]))
 
 
-def refinements(disp: np.ndarray, cfg: Settings) -> np.ndarray:
+def refinements(disp: np.ndarray, cfg: ObjectiveSettings) -> np.ndarray:
     """Displacements around ``disp``: turned by +-10 and +-20 degrees, and 0.8 / 1.2 times as
     long (within the proposal's length range), float32-exact."""
     length = float(np.hypot(*disp))

@@ -189,7 +189,7 @@ class Planner:
     def _fast(self, *arrays: np.ndarray | None) -> bool:
         """Whether to score with the compiled kernels: configured, and finite inputs (their
         domain; anything else takes the numpy path)."""
-        return self.config.fast_scoring and fast.finite(*arrays)
+        return self.config.fast_scoring and fast.all_finite(*arrays)
 
     def _fast_predict(self, mesh: np.ndarray, pulls: LinearPulls, disp: np.ndarray,
                       extra: np.ndarray | None) -> np.ndarray:

@@ -14,8 +14,9 @@ import yaml
 
 from .layout import PARAMS_FILE
 
-SIM, ESTIMATOR, PLANNER, RUNNER = "tissue_sim", "tissue_estimator", "tissue_planner", "tissue_runner"
-NODE_NAMES = {"sim": SIM, "estimator": ESTIMATOR, "planner": PLANNER, "runner": RUNNER}
+SIM_NODE, ESTIMATOR_NODE = "tissue_sim", "tissue_estimator"
+PLANNER_NODE, RUNNER_NODE = "tissue_planner", "tissue_runner"
+NODE_NAMES = {"sim": SIM_NODE, "estimator": ESTIMATOR_NODE, "planner": PLANNER_NODE, "runner": RUNNER_NODE}
 """Role -> node name: the name of the node's block in a params file."""
 
 Params = dict[str, Any]

@@ -33,6 +33,7 @@ from visualization_msgs.msg import MarkerArray
 from tissue_contract import discovery, qos, ros_node, topics
 from tissue_contract.codecs import MessageError, decode_reset_reply, ns_to_stamp
 from tissue_contract.launch import process_started
+from tissue_contract.message_types import type_name
 from tissue_contract.roles import ESTIMATOR, PLANNER, missing_line
 from tissue_contract.throttle import ThrottledWarnings
 from tissue_record.bag.steplog import StepLog
@@ -42,7 +43,7 @@ from tissue_record.metrics import RunInfo, summarise
 
 from .config import RunnerConfig
 from .episode import EpisodeMachine, Expected, GraphConflict
-from .intake import SUBSCRIBED, EstimateRecording, Intake, type_name
+from .intake import SUBSCRIBED, EstimateRecording, Intake
 from .loop import exit_status, run_episodes
 from .markers import MarkerEncoder
 from .remote_params import RemoteParameters

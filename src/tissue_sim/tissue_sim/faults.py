@@ -17,7 +17,7 @@ the same function (``corrupt_batch``).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -108,3 +108,7 @@ def corrupt(observation: Observation, faults: SensorFaults,
                            points=np.zeros((0, 2), dtype=DTYPE))
     idx, pts, _ = corrupt_batch(observation.indices[None], observation.points[None], faults, rng)
     return Observation(indices=idx[0].astype(np.uint32), points=pts[0])
+
+
+FAULT_PARAMETERS = tuple(f.name for f in fields(SensorFaults))
+"""The faults' names: the simulator's parameters, which change at run time (from the next reset)."""

@@ -53,7 +53,7 @@ from tissue_model.observation import (ARM_BASE, FIELD_OF_VIEW, INSTRUMENT_WIDTH,
                                       NUM_OBSERVED, CameraView)
 from tissue_model.physics import MAX_PULL_DISPLACEMENT
 from tissue_model.scenarios import SCENARIOS, get_scenario
-from .faults import SensorFaults
+from .faults import FAULT_PARAMETERS, SensorFaults
 from .pacing import FrameClock, header_stamp
 from .world import PullRejected, SheetWorld, Step
 
@@ -61,8 +61,6 @@ NODE_NAME = "tissue_sim"
 PULLS_PER_EPISODE = "pulls_per_episode"
 FRAMES_PER_STEP = "frames_per_step"
 NEXT_EPISODE = "next_episode"
-FAULT_PARAMETERS = tuple(f.name for f in dataclasses.fields(SensorFaults))
-"""The parameters that may change at run time (the runner sets them), with ``PULLS_PER_EPISODE``."""
 
 
 class SimNode(Node):

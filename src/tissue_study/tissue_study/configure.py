@@ -9,11 +9,11 @@ from __future__ import annotations
 import copy
 from pathlib import Path
 
-from tissue_record.params_file import (ESTIMATOR, NODE_NAMES, PLANNER, RUNNER, SIM, Params,
-                                       node_params, read_params)
+from tissue_record.params_file import (ESTIMATOR_NODE, NODE_NAMES, PLANNER_NODE, RUNNER_NODE, SIM_NODE,
+                                       Params, node_params, read_params)
 
 from .study import (CAMERA_ON, FUSE_OFF, FUSE_ON, ROBUST_OFF, ROBUST_ON, SENSOR_FAULTS,
-                    Condition, run_episodes)
+                    Condition, condition_episodes)
 
 
 DEFAULT_PARAMS = Path(__file__).resolve().parent / "config" / "graph.yaml"
@@ -44,22 +44,22 @@ def with_overrides(params: Params, episodes: int | None = None, steps: int | Non
     """Copy of ``params`` with the given values set where they belong (None: left as is). The
     runner holds the shared ones; ``consistent`` passes them on to the other nodes."""
     params = copy.deepcopy(params)
-    run = node_params(params, RUNNER)
+    run = node_params(params, RUNNER_NODE)
     for key, value in (("episodes", episodes), ("steps", steps), ("seed", seed),
                        ("scenario", scenario), ("frames_per_step", frames_per_step)):
         if value is not None:
             run[key] = value
     if method:
-        node_params(params, ESTIMATOR)["method"] = method
+        node_params(params, ESTIMATOR_NODE)["method"] = method
     if num_candidates:
-        node_params(params, PLANNER)["num_candidates"] = num_candidates
+        node_params(params, PLANNER_NODE)["num_candidates"] = num_candidates
     return params
 
 
 
 def condition_params(base: Params, scenario: str, seed: int, episodes: int,
                      condition: Condition) -> Params:
-    """Copy of ``base`` set up for one condition of the study (``study.run_episodes`` of its
+    """Copy of ``base`` set up for one condition of the study (``study.condition_episodes`` of its
     ``episodes``), without a progress bar; its
     ``fuse``, ``robust`` and ``objective`` (where set) go into the estimator's and the
     planner's blocks, its ``sensor``'s faults into the simulator's, its ``samples``
@@ -68,32 +68,32 @@ def condition_params(base: Params, scenario: str, seed: int, episodes: int,
     ``frames_per_step``, its ``observed``, ``noise`` and ``camera`` into the simulator's
     ``num_observed``, ``noise_std`` and ``camera`` (each a session of its own: the simulator
     reads them at start-up)."""
-    params = with_overrides(base, episodes=run_episodes(condition, episodes),
+    params = with_overrides(base, episodes=condition_episodes(condition, episodes),
                             steps=condition.steps, seed=seed,
                             scenario=scenario, method=condition.method,
                             num_candidates=condition.num_candidates)
-    node_params(params, RUNNER)["progress"] = False
+    node_params(params, RUNNER_NODE)["progress"] = False
     if condition.fuse is not None:
         if condition.fuse not in (FUSE_ON, FUSE_OFF):
             raise ValueError(f"fuse must be {FUSE_ON!r} or {FUSE_OFF!r}, got {condition.fuse!r}")
-        node_params(params, ESTIMATOR)[FUSE_PARAMETER] = condition.fuse == FUSE_ON
+        node_params(params, ESTIMATOR_NODE)[FUSE_PARAMETER] = condition.fuse == FUSE_ON
     if condition.objective is not None:
-        node_params(params, PLANNER)[OBJECTIVE_PARAMETER] = condition.objective
+        node_params(params, PLANNER_NODE)[OBJECTIVE_PARAMETER] = condition.objective
     if condition.sensor is not None:
         if condition.sensor not in SENSOR_FAULTS:
             raise ValueError(f"sensor must be one of {sorted(SENSOR_FAULTS)}, got "
                              f"{condition.sensor!r}")
-        node_params(params, SIM).update(SENSOR_FAULTS[condition.sensor])
+        node_params(params, SIM_NODE).update(SENSOR_FAULTS[condition.sensor])
     if condition.robust is not None:
         if condition.robust not in (ROBUST_ON, ROBUST_OFF):
             raise ValueError(f"robust must be {ROBUST_ON!r} or {ROBUST_OFF!r}, got "
                              f"{condition.robust!r}")
-        node_params(params, ESTIMATOR)[ROBUST_PARAMETER] = condition.robust == ROBUST_ON
-    node_params(params, PLANNER).update(dict.fromkeys(SAMPLES_PARAMETERS,
+        node_params(params, ESTIMATOR_NODE)[ROBUST_PARAMETER] = condition.robust == ROBUST_ON
+    node_params(params, PLANNER_NODE).update(dict.fromkeys(SAMPLES_PARAMETERS,
                                                       condition.search_samples))
     if condition.frames is not None:
-        node_params(params, RUNNER)[FRAMES_PARAMETER] = condition.frames
-    sim = node_params(params, SIM)
+        node_params(params, RUNNER_NODE)[FRAMES_PARAMETER] = condition.frames
+    sim = node_params(params, SIM_NODE)
     if condition.observed is not None:
         sim["num_observed"] = condition.observed
     if condition.noise is not None:  # ``consistent`` gives the estimator the same noise_std

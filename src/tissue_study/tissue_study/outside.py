@@ -16,7 +16,7 @@ import shlex
 from dataclasses import dataclass, field
 from typing import Any
 
-from tissue_record.params_file import ESTIMATOR, PLANNER, RUNNER, Params, node_params
+from tissue_record.params_file import ESTIMATOR_NODE, PLANNER_NODE, RUNNER_NODE, Params, node_params
 
 from .study import BEST_METHOD, STEP_COUNTS, Condition, main_condition
 
@@ -83,13 +83,13 @@ def outside_params(params: Params, roles: dict[str, str]) -> Params:
     ``roles``: the runner asks no node of those roles (its ``estimator_node`` / ``planner_node``
     empty) and records the estimator's method (the outside name) and the planner's candidates
     from the condition instead."""
-    run = node_params(params, RUNNER)
+    run = node_params(params, RUNNER_NODE)
     for role in roles:
         run[NODE_PARAMETER[role]] = ""
     if "estimator" in roles:
-        run["method"] = node_params(params, ESTIMATOR)["method"]
+        run["method"] = node_params(params, ESTIMATOR_NODE)["method"]
     if "planner" in roles:
-        run["num_candidates"] = node_params(params, PLANNER)["num_candidates"]
+        run["num_candidates"] = node_params(params, PLANNER_NODE)["num_candidates"]
     return params
 
 

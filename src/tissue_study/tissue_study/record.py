@@ -88,7 +88,7 @@ def read_record(run_dir: Path) -> dict[str, Any]:
     return record
 
 
-def missing(folder: Path, episodes: int, with_bag: bool) -> str | None:
+def why_not_done(folder: Path, episodes: int, with_bag: bool) -> str | None:
     """Why the run in ``folder`` is not done (None: it is): too few episodes in its metrics, or
     (``with_bag``) a bag that does not read back."""
     try:

@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from .study import Condition, run_episodes
+from .study import Condition, condition_episodes
 
 
 Run = tuple[str, Condition]
@@ -79,7 +79,7 @@ def parse_shard(text: str) -> Shard:
 def expected_cost(condition: Condition, episodes: int) -> float:
     """A run's expected cost in seconds of the 2-core machine under load (for balancing)."""
     step = STEP_S + CANDIDATE_S * condition.num_candidates + FRAME_S * ((condition.frames or 1) - 1)
-    return RUN_START_S + run_episodes(condition, episodes) * condition.steps * step
+    return RUN_START_S + condition_episodes(condition, episodes) * condition.steps * step
 
 
 def assign(plan: Sequence[Run], count: int, episodes: int) -> list[list[int]]:

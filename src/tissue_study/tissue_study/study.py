@@ -17,11 +17,11 @@ from tissue_planner.config import (DEFAULT_CANDIDATES as PLANNER_CANDIDATES,
 from tissue_planner.planner import PlannerConfig
 
 
-DEFAULT_CANDIDATES = PAPER_CANDIDATES
+STUDY_CANDIDATES = PAPER_CANDIDATES
 """The paper's planning budget: candidate pulls per step in the main conditions (set
 explicitly: the planner node's own default is the larger search, SEARCH_CANDIDATES)."""
 BUDGETS = (500, 1000, 2000)
-"""The oracle analysis' larger budgets (single step), beside DEFAULT_CANDIDATES."""
+"""The oracle analysis' larger budgets (single step), beside STUDY_CANDIDATES."""
 STEP_COUNTS = (1, 2)
 SCENARIO_ORDER = tuple(SCENARIOS)
 """Scenarios in the order they run and are reported: the paper's first."""
@@ -43,7 +43,7 @@ FUSING_METHODS = fusing_methods()
 (the main condition, the node's ``fuse_pulls`` default) and off (``FUSE_OFF``)."""
 FUSE_ON, FUSE_OFF = "on", "off"
 """``Condition.fuse`` values: the estimator node's ``fuse_pulls`` true / false."""
-OBJECTIVES = ("expected", "mean")
+STUDY_OBJECTIVES = ("expected", "mean")
 """``Condition.objective`` values (the planner node's ``objective`` parameter): the expected
 exposure over posterior samples (on) and the exposure of the posterior mean (off, today's)."""
 OBJECTIVE_STEPS = STEP_COUNTS
@@ -108,12 +108,12 @@ class Condition:
 
     method: str
     steps: int
-    num_candidates: int = DEFAULT_CANDIDATES
+    num_candidates: int = STUDY_CANDIDATES
     fuse: str | None = None
     """Fusion of executed pulls in the estimator (``FUSE_ON`` | ``FUSE_OFF``), where the
     condition sets it (None: the node's default)."""
     objective: str | None = None
-    """Planner objective (one of ``OBJECTIVES``), where the condition sets it (None: the
+    """Planner objective (one of ``STUDY_OBJECTIVES``), where the condition sets it (None: the
     node's default)."""
     sensor: str | None = None
     """A key of ``SENSOR_FAULTS``: the simulator corrupts its observations so (None: clean)."""
@@ -153,7 +153,7 @@ class Condition:
         ``residual_mlp_2step_1000cand_samples-32``,
         ``gaussian_1step_observed-10_noise-0.05_camera-on``."""
         name = f"{self.method}_{self.steps}step"
-        if self.num_candidates != DEFAULT_CANDIDATES:
+        if self.num_candidates != STUDY_CANDIDATES:
             name += f"_{self.num_candidates}cand"
         for key in ("fuse", "objective", "sensor", "robust", "samples", "planner", "frames",
                     "observed", "noise", "camera"):
@@ -162,19 +162,19 @@ class Condition:
         return name
 
 
-def run_episodes(condition: Condition, episodes: int) -> int:
+def condition_episodes(condition: Condition, episodes: int) -> int:
     """How many of the study's ``episodes`` a condition runs: its first FRAME_EPISODES with
     more frames per observation, else all."""
     return min(episodes, FRAME_EPISODES) if condition.frames is not None else episodes
 
 
 def main_condition(method: str, steps: int) -> Condition:
-    """The paper's setting for an estimator and a step count (DEFAULT_CANDIDATES candidates)."""
+    """The paper's setting for an estimator and a step count (STUDY_CANDIDATES candidates)."""
     return Condition(method, steps)
 
 
 ORACLE_BASELINE = main_condition(REFERENCE_METHOD, 1)
-"""The oracle analysis' DEFAULT_CANDIDATES point: the main single-step oracle condition."""
+"""The oracle analysis' STUDY_CANDIDATES point: the main single-step oracle condition."""
 
 
 def budget_conditions() -> list[Condition]:
@@ -192,10 +192,10 @@ def fusion_conditions() -> list[tuple[Condition, Condition]]:
 
 def objective_conditions() -> list[tuple[Condition, Condition]]:
     """(default, other) pairs of BEST_METHOD per step count: its main condition, which plans
-    with DEFAULT_OBJECTIVE, against each other objective of ``OBJECTIVES`` set explicitly (a
+    with DEFAULT_OBJECTIVE, against each other objective of ``STUDY_OBJECTIVES`` set explicitly (a
     condition repeating the default would only rerun the main one)."""
     return [(main_condition(BEST_METHOD, s), Condition(BEST_METHOD, s, objective=o))
-            for s in OBJECTIVE_STEPS for o in OBJECTIVES if o != DEFAULT_OBJECTIVE]
+            for s in OBJECTIVE_STEPS for o in STUDY_OBJECTIVES if o != DEFAULT_OBJECTIVE]
 
 
 def fault_conditions() -> list[tuple[Condition, Condition]]:

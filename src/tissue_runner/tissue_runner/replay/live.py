@@ -5,13 +5,13 @@ every message until it is acknowledged, so none is lost; ``markers`` also publis
 markers, regenerated from the replayed meshes and pulls."""
 from __future__ import annotations
 
-import importlib
 import time
 from pathlib import Path
 
 from rosbags.highlevel import AnyReader
 
 from tissue_contract.launch import INTERRUPTED
+from tissue_contract.message_types import message_class
 from tissue_contract.qos import latched
 from tissue_contract.topics import (FRAME_ID, MARKERS_TOPIC, OBSERVATION_TOPIC,
                                     RESET_BELIEF_TOPIC, TARGET_TOPIC, contract_name)
@@ -19,12 +19,6 @@ from tissue_record.bag.steplog import DECODED_TOPICS
 from tissue_record.bag.typestore import TYPESTORE
 
 from ..markers import MarkerReplay
-
-
-def message_class(type_name: str) -> type:
-    """'sensor_msgs/msg/PointCloud2' -> the rclpy message class."""
-    package, kind, name = type_name.split("/")
-    return getattr(importlib.import_module(f"{package}.{kind}"), name)
 
 
 def replay_live(bag: Path, topics: list[str] | None, remaps: dict[str, str], rate: float,

@@ -44,10 +44,10 @@ from ..configure import load_params
 from ..outside import OutsideNodes
 from ..preflight import preflight
 from ..read_off import split_plan
-from ..record import StudySettings, missing, read_record, recorded_status
+from ..record import StudySettings, read_record, recorded_status, why_not_done
 from ..shard import (Run, Shard, expected_cost, parse_shard, run_folder, run_key, shard_plan,
                      shard_record)
-from ..study import STEP_COUNTS, Condition, conditions, main_condition, run_episodes
+from ..study import STEP_COUNTS, Condition, conditions, main_condition, condition_episodes
 from .host import cpu_probe, kernel_record, machine
 from .io_lines import io_line
 from .workers import StudyState, Worker, domains_line
@@ -151,10 +151,10 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
         if left:
             raise ValueError(f"processes {left} of the interrupted study are still running; "
                              "stop them first")
-        done = {r for r in graph_runs if missing(run_folder(run_dir, r),
-                                                 run_episodes(r[1], episodes), True) is None}
-        done |= {r for r in sources if missing(run_folder(run_dir, r),
-                                               run_episodes(r[1], episodes), False) is None}
+        done = {r for r in graph_runs if why_not_done(run_folder(run_dir, r),
+                                                 condition_episodes(r[1], episodes), True) is None}
+        done |= {r for r in sources if why_not_done(run_folder(run_dir, r),
+                                               condition_episodes(r[1], episodes), False) is None}
         kept = {run_key(*r) for r in done}
         for key in ("started", "machine", "jobs", "cpu_probe_ms"):
             record[key] = previous.get(key, record[key])
@@ -199,7 +199,7 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
     for t in threads:
         t.start()
     try:
-        with tqdm(total=sum(run_episodes(r[1], episodes) for r in (*graph_runs, *sources)),
+        with tqdm(total=sum(condition_episodes(r[1], episodes) for r in (*graph_runs, *sources)),
                   unit="ep",
                   desc="experiment", dynamic_ncols=True) as bar:
             while any(t.is_alive() for t in threads):

@@ -32,10 +32,11 @@ from tissue_estimator.fusion import DEFAULT_FUSE_PULLS
 from tissue_estimator.registry import DEFAULT_ROBUST
 from tissue_record.bag.reindex import recover_bag
 from tissue_record.layout import BAG_FOLDER, PARAMS_FILE
-from tissue_record.params_file import (ESTIMATOR, PLANNER, RUNNER, SIM, Params, node_params,
-                                       node_value, write_params)
+from tissue_record.params_file import (ESTIMATOR_NODE, PLANNER_NODE, RUNNER_NODE, SIM_NODE, Params,
+                                       node_params, node_value, write_params)
 from tissue_runner.config import format_node_parameter
 from tissue_runner.serve_protocol import parse_reply
+from tissue_sim.faults import FAULT_PARAMETERS
 
 from ..configure import consistent
 from ..outside import NODE_PARAMETER, OutsideNodeError, describe, outside_command
@@ -43,14 +44,11 @@ from ..study import DEFAULT_OBJECTIVE
 from .processes import node_command, served_runner_command, stop_process, stop_processes
 
 
-FAULT_PARAMETERS = ("outlier_share", "swap_share", "blind_probability")
-"""The simulator's sensor faults (``tissue_sim.faults``), settable at run time."""
-
-RUNTIME_PARAMETERS: dict[str, dict[str, Any]] = {
-    ESTIMATOR: {"method": None, "fuse_pulls": DEFAULT_FUSE_PULLS, "robust": DEFAULT_ROBUST},
-    PLANNER: {"num_candidates": None, "objective": DEFAULT_OBJECTIVE, "num_samples": None,
+NODE_RUNTIME_DEFAULTS: dict[str, dict[str, Any]] = {
+    ESTIMATOR_NODE: {"method": None, "fuse_pulls": DEFAULT_FUSE_PULLS, "robust": DEFAULT_ROBUST},
+    PLANNER_NODE: {"num_candidates": None, "objective": DEFAULT_OBJECTIVE, "num_samples": None,
               "top_k": None},
-    SIM: dict.fromkeys(FAULT_PARAMETERS, 0.0),
+    SIM_NODE: dict.fromkeys(FAULT_PARAMETERS, 0.0),
 }
 """Node -> the parameters a running node takes -> its default where a condition's params do
 not set it (None: ``params.condition_params`` always sets it)."""
@@ -65,9 +63,9 @@ def session_key(params: Params, commands: dict[str, str] | None = None) -> str:
     the run-time ones (and the runner's, which is started per condition), and the outside
     nodes' ``commands`` (role -> command) that play some of them."""
     fixed = consistent(params, Path("."))  # the runner's shared values into the others' blocks
-    fixed.pop(RUNNER, None)
-    for node, names in {**RUNTIME_PARAMETERS,
-                        SIM: {**RUNTIME_PARAMETERS[SIM], **dict.fromkeys(SIM_RUNTIME)}}.items():
+    fixed.pop(RUNNER_NODE, None)
+    for node, names in {**NODE_RUNTIME_DEFAULTS,
+                        SIM_NODE: {**NODE_RUNTIME_DEFAULTS[SIM_NODE], **dict.fromkeys(SIM_RUNTIME)}}.items():
         block = node_params(fixed, node)
         for name in names:
             block.pop(name, None)
@@ -79,10 +77,10 @@ def runner_settings(params: Params) -> list[str]:
     included, so nothing a previous condition set carries over; none for a node the runner
     does not ask (an outside node's role: ``outside.outside_params``)."""
     entries = []
-    run = node_params(params, RUNNER)
-    asked = {ESTIMATOR: run.get(NODE_PARAMETER["estimator"]) != "",
-             PLANNER: run.get(NODE_PARAMETER["planner"]) != "", SIM: True}
-    for node, names in RUNTIME_PARAMETERS.items():
+    run = node_params(params, RUNNER_NODE)
+    asked = {ESTIMATOR_NODE: run.get(NODE_PARAMETER["estimator"]) != "",
+             PLANNER_NODE: run.get(NODE_PARAMETER["planner"]) != "", SIM_NODE: True}
+    for node, names in NODE_RUNTIME_DEFAULTS.items():
         if not asked[node]:
             continue
         for name, default in names.items():
@@ -97,9 +95,9 @@ def session_params(params: Params, output: Path) -> Params:
     """The params file of one condition run in a session (written to its folder): the
     condition's merged params, with the runner told what to set and where to start."""
     merged = consistent(params, output)
-    run = node_params(merged, RUNNER)
+    run = node_params(merged, RUNNER_NODE)
     run["node_parameters"] = runner_settings(merged)
-    run["first_episode"] = int(node_value(merged, SIM, "first_episode", 0))
+    run["first_episode"] = int(node_value(merged, SIM_NODE, "first_episode", 0))
     return merged
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 from tissue_record.metrics import summarise
-from tissue_record.params_file import ESTIMATOR, PLANNER, SIM, node_value
+from tissue_record.params_file import ESTIMATOR_NODE, PLANNER_NODE, SIM_NODE, node_value
 
 from ..configure import FUSE_PARAMETER, OBJECTIVE_PARAMETER, ROBUST_PARAMETER, condition_params
 from ..study import REFERENCE_METHOD, SENSOR_FAULTS, main_condition
@@ -111,9 +111,9 @@ def _node_settings(cond: LoadedCondition) -> list[Check]:
                      and c.robust is None):
         return []
     want = condition_params({}, cond.info.scenario, cond.info.seed, cond.info.episodes, c)
-    keys = [(ESTIMATOR, FUSE_PARAMETER), (PLANNER, OBJECTIVE_PARAMETER),
-            (ESTIMATOR, ROBUST_PARAMETER)]
-    keys += sorted({(SIM, name) for faults in SENSOR_FAULTS.values() for name in faults})
+    keys = [(ESTIMATOR_NODE, FUSE_PARAMETER), (PLANNER_NODE, OBJECTIVE_PARAMETER),
+            (ESTIMATOR_NODE, ROBUST_PARAMETER)]
+    keys += sorted({(SIM_NODE, name) for faults in SENSOR_FAULTS.values() for name in faults})
     expected = {k: node_value(want, node, k) for node, k in keys}
     got = {k: node_value(cond.params, node, k) for node, k in keys}
     return [_check(NODE_SETTINGS, got == expected,

@@ -16,7 +16,7 @@ from ..study import (BEST_METHOD, BEST_TESTED_AGAINST, DEFAULT_OBJECTIVE, STEP_C
                      Condition, fault_conditions, fusion_conditions, main_condition,
                      objective_conditions, search_conditions)
 from . import stats
-from .load import LoadedCondition
+from .load import Loaded, LoadedCondition
 from .schema import Comparison, DetectableEffect, TestResult
 
 
@@ -25,8 +25,6 @@ POWER_EPISODES = (200, 1000)
 """Episode counts at which the detectable difference is stated (the main job's, --episodes 1000)."""
 BEST, FUSION, OBJECTIVE, FAULTS, SEARCH = ("best estimator", "fusion", "planner objective",
                                            "sensor faults", "planning budget")
-
-Loaded = dict[str, LoadedCondition]
 
 
 def t_test_of(label: str, kind: str, a: LoadedCondition, b: LoadedCondition,

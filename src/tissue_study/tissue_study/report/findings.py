@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from tissue_record.metrics import IMPROVABLE_BELOW, SUCCESS_THRESHOLD
 
-from ..study import (BUDGETS, DEFAULT_CANDIDATES, METHOD_ORDER, PAPER_METHOD, PAPER_TESTED_AGAINST,
+from ..study import (BUDGETS, STUDY_CANDIDATES, METHOD_ORDER, PAPER_METHOD, PAPER_TESTED_AGAINST,
                      REFERENCE_METHOD, STEP_COUNTS, condition_named, main_condition,
                      reported_methods)
 from . import fmt, stats
@@ -133,7 +133,7 @@ def paper_comparison(s: ScenarioSummary) -> list[str]:
     po = PAPER["oracle_analysis"]
     if oa.change_200_to_2000 is not None:
         out.append(f"Oracle budget: {fmt.pct(oa.change_200_to_2000, sign=True)} from "
-                   f"{DEFAULT_CANDIDATES} to {max(BUDGETS)} candidates (paper "
+                   f"{STUDY_CANDIDATES} to {max(BUDGETS)} candidates (paper "
                    f"{fmt.pct(po['change_200_to_2000'], sign=True)})"
                    + (f", independent t-test p = {fmt.p(ind.pvalue)} (paper "
                       f"{po['ttest_ind_pvalue_200_vs_2000']})." if ind else "."))
@@ -175,7 +175,7 @@ def paper_inconsistencies() -> list[str]:
         f"improvement above {SUCCESS_THRESHOLD}, impossible from an initial exposure of "
         f"{IMPROVABLE_BELOW} or more, so no success rate can exceed that share. Its oracle "
         f"analysis also reports {fmt.pct(PAPER['oracle_analysis']['success_rate'])} for the "
-        f"{DEFAULT_CANDIDATES}-candidate single-step oracle, where its results table has "
+        f"{STUDY_CANDIDATES}-candidate single-step oracle, where its results table has "
         f"{fmt.pct(oracle_1['success_rate'])} for what reads as the same setting.",
         f"~{fmt.pct(pd['fully_exposed_share'], 0)} fully exposed episodes ({fully} of {n}) plus "
         f"{pd['improvable_episodes']} improvable ones make {fully + pd['improvable_episodes']}, "

@@ -14,7 +14,7 @@ import numpy as np
 
 from tissue_record.layout import FRAMES_KEY
 
-from ..study import (DEFAULT_CANDIDATES, FRAME_COUNTS, STUDY_SAMPLES, Condition, frame_conditions,
+from ..study import (STUDY_CANDIDATES, FRAME_COUNTS, STUDY_SAMPLES, Condition, frame_conditions,
                      same_budget_oracle)
 from . import fmt, stats
 from .accuracy import pooled_calibration
@@ -102,7 +102,7 @@ def frames_section(s: ScenarioSummary) -> list[str]:
                                        f"(p {fmt.p(r.test.pvalue)})",
              fmt.pct(r.one_frame_recovery) if r.one_frame_recovery is not None else ""]
             for r in s.frames]
-    search = fmt.search(DEFAULT_CANDIDATES, STUDY_SAMPLES)
+    search = fmt.search(STUDY_CANDIDATES, STUDY_SAMPLES)
     return lines + fmt.table(["condition", "steps", "K", "n", f"recovery at {search}",
                               "RMSE (planned on)",
                               "RMSE (first frame)", "calibration", "vs one frame",

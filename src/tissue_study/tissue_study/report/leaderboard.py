@@ -16,7 +16,7 @@ import numpy as np
 
 from tissue_estimator.registry import METHODS, is_builtin
 
-from ..study import (DEFAULT_CANDIDATES, REFERENCE_METHOD, STUDY_SAMPLES, Condition,
+from ..study import (STUDY_CANDIDATES, REFERENCE_METHOD, STUDY_SAMPLES, Condition,
                      main_condition)
 from . import fmt, stats
 from .accuracy import pooled_calibration
@@ -25,7 +25,7 @@ from .latency import stage_samples
 from .load import LoadedCondition
 from .schema import OMITTED, BagStats, ConditionSummary, LeaderRow, ScenarioSummary, StepAccuracy
 
-PAPER_SEARCH = fmt.search(DEFAULT_CANDIDATES, STUDY_SAMPLES)
+PAPER_SEARCH = fmt.search(STUDY_CANDIDATES, STUDY_SAMPLES)
 """The search of every row (the paper's), in words."""
 ESTIMATE_STAGE = "observation -> estimate"
 TIMING_FIELDS = ("estimate_ms",)

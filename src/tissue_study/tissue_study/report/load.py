@@ -22,7 +22,7 @@ from tissue_model.grasp import GRASP_TOLERANCE
 from tissue_record.bag.steplog import StepLog
 from tissue_record.layout import BAG_FOLDER, METRICS_FILE
 from tissue_record.metrics import EpisodeRecord, RunInfo, metrics_from_json
-from tissue_record.params_file import SIM, Params, node_value, run_params
+from tissue_record.params_file import SIM_NODE, Params, node_value, run_params
 
 from ..read_off import bag_folder, prefix_of
 from ..study import SCENARIO_ORDER, Condition, condition_names, condition_of_run
@@ -65,9 +65,13 @@ class LoadedCondition:
         return self.prefix_of is not None or (self.folder / BAG_FOLDER).is_dir()
 
 
+Loaded = dict[str, LoadedCondition]
+"""A scenario's loaded conditions, by name."""
+
+
 def grasp_tolerance(params: Params) -> float:
     """The simulator's grasp_tolerance in the condition's merged params, else its default."""
-    value = node_value(params, SIM, "grasp_tolerance", GRASP_TOLERANCE)
+    value = node_value(params, SIM_NODE, "grasp_tolerance", GRASP_TOLERANCE)
     try:
         return float(value)
     except (TypeError, ValueError):

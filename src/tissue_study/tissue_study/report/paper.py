@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from ..study import DEFAULT_CANDIDATES
+from ..study import STUDY_CANDIDATES
 
 
 PAPER: dict[str, Any] = {
@@ -11,7 +11,7 @@ PAPER: dict[str, Any] = {
               "Tissue Retraction Under Partial Observability",
     "scenario": "paper",
     "episodes": 200,
-    "num_candidates": DEFAULT_CANDIDATES,
+    "num_candidates": STUDY_CANDIDATES,
     "conditions": {
         "learned_1step": {"mean_improvement": 0.1055, "success_rate": 0.500},
         "oracle_1step": {"mean_improvement": 0.0989, "success_rate": 0.470},

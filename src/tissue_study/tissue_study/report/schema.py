@@ -33,7 +33,7 @@ class Definitions:
 
 
 @dataclass(frozen=True)
-class Settings:
+class RecordedSettings:
     """The run's settings as experiment.json has them (None: not recorded)."""
 
     seed: Any = None
@@ -306,7 +306,7 @@ class SearchGain:
     candidates: int
     samples: int
     recovery: float | None
-    """Of the paper's-search oracle (DEFAULT_CANDIDATES candidates), as the main conditions'."""
+    """Of the paper's-search oracle (STUDY_CANDIDATES candidates), as the main conditions'."""
     recovery_ci: list[float] | None
     recovery_ci_undefined: int
     same_budget_recovery: float | None
@@ -377,7 +377,7 @@ class ScenarioSummary:
 @dataclass(frozen=True)
 class RunSummary:
     run: str
-    settings: Settings
+    settings: RecordedSettings
     definitions: Definitions
     paper: dict[str, Any]
     """The paper's figures as printed (report.paper.PAPER)."""

@@ -3,7 +3,7 @@ condition, accuracy and calibration per observation, missed grasps, and the pair
 (best estimator, fusion, planner objective) with the difference each could detect."""
 from __future__ import annotations
 
-from ..study import DEFAULT_CANDIDATES, condition_named
+from ..study import STUDY_CANDIDATES, condition_named
 from . import fmt, stats
 from .effects import FAULTS, FUSION, POWER, POWER_EPISODES, SEARCH
 from .schema import BagStats, RunSummary, ScenarioSummary, TargetResult
@@ -50,14 +50,14 @@ def recovery_section(s: ScenarioSummary) -> list[str]:
                      fmt.pct(c.recovery_paper_oracle), fmt.pct(c.recovery)])
     return (["### Oracle recovery, every condition", "",
              f"Recovery = mean improvement / the oracle's at the same step count: the paper's "
-             f"{DEFAULT_CANDIDATES}-candidate oracle's, and the oracle's with the condition's own "
+             f"{STUDY_CANDIDATES}-candidate oracle's, and the oracle's with the condition's own "
              "candidates (the oracle gains from more candidates too; 'n/a' for the oracle's "
              "larger budgets: see the oracle analysis). fuse / objective: what the condition "
              "sets in the estimator's `fuse_pulls` and the planner's `objective` ('default': the "
              "node's own default). Samples: the planner's `num_samples` and `top_k`.", ""]
             + fmt.table(["condition", "estimator", "steps", "fuse", "objective", "candidates",
                          "samples", "n", "mean improvement [95% CI]",
-                         f"recovery ({DEFAULT_CANDIDATES}-candidate oracle)",
+                         f"recovery ({STUDY_CANDIDATES}-candidate oracle)",
                          "recovery (same-budget oracle)"], rows))
 
 
@@ -127,7 +127,7 @@ def comparisons_section(s: ScenarioSummary) -> list[str]:
                          f"{fmt.f(b.mean_improvement)}, of the oracle's {fmt.pct(a.recovery)} vs "
                          f"{fmt.pct(b.recovery)}; RMSE {fmt.f(a.rmse)} vs {fmt.f(b.rmse)}.")
         if c.group == SEARCH:
-            lines.append(f"- {c.test.name}: of the {DEFAULT_CANDIDATES}-candidate oracle's "
+            lines.append(f"- {c.test.name}: of the {STUDY_CANDIDATES}-candidate oracle's "
                          f"{fmt.pct(a.recovery_paper_oracle)} vs "
                          f"{fmt.pct(b.recovery_paper_oracle)}; of the oracle's with "
                          f"{a.num_candidates} candidates {fmt.pct(a.recovery)}.")

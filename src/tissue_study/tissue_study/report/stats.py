@@ -30,7 +30,7 @@ TEST_NAMES = {
 }
 
 
-def finite(x: Any) -> float | None:
+def finite_or_none(x: Any) -> float | None:
     """A JSON-safe float: NaN and inf (undefined statistics) become None."""
     if x is None:
         return None
@@ -65,7 +65,7 @@ def t_test(kind: str, x: np.ndarray, y: np.ndarray) -> tuple[float | None, float
         # Identical samples (zero variance) give NaN with a warning; reported as undefined.
         warnings.simplefilter("ignore", RuntimeWarning)
         result = stats.ttest_rel(x, y) if kind == PAIRED else stats.ttest_ind(x, y)
-    return finite(result.statistic), finite(result.pvalue)
+    return finite_or_none(result.statistic), finite_or_none(result.pvalue)
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ from tissue_record.layout import EXPERIMENT_FILE, read_json
 from tissue_record.metrics import (FULLY_EXPOSED, IMPROVABLE_BELOW, SUCCESS_THRESHOLD,
                                    EpisodeRecord, summarise)
 
-from ..study import (BEST_METHOD, BUDGETS, DEFAULT_CANDIDATES, METHOD_ORDER, ORACLE_BASELINE,
+from ..study import (BEST_METHOD, BUDGETS, STUDY_CANDIDATES, METHOD_ORDER, ORACLE_BASELINE,
                      PAPER_METHOD, PAPER_TESTED_AGAINST, REFERENCE_METHOD, STEP_COUNTS, Condition,
                      budget_conditions, condition_names, conditions, main_condition,
                      same_budget_oracle)
@@ -29,20 +29,18 @@ from .frames import frame_rows, planned_on_only
 from .leaderboard import leaderboard
 from .latency import (PLANNING_STAGE, BudgetLatency, merge_samples, stage_samples,
                       summarise_stage, summarise_stages)
-from .load import (LoadedCondition, Mapper, exposures_from_log, load_scenario, parallel_mapper,
+from .load import (Loaded, LoadedCondition, Mapper, exposures_from_log, load_scenario, parallel_mapper,
                    scenarios_of)
 from .paper import PAPER
 from .schema import (OMITTED, BagStats, ConditionSummary, Definitions, Distribution, Histogram,
                      InitialExposures, OracleAnalysis, OraclePoint, RunSummary, ScenarioSummary,
-                     Settings, TestResult, UnreadableBag)
+                     RecordedSettings, TestResult, UnreadableBag)
 from .targets import evaluate_targets
 from .verdict import verdict
 
 
 NEAR_FULLY_EXPOSED = 0.99
 """A second, looser reading of the paper's 'exposure_0 ~ 1.0'."""
-
-Loaded = dict[str, LoadedCondition]
 
 
 def _tests(conds: Loaded) -> list[TestResult]:
@@ -57,7 +55,7 @@ def _tests(conds: Loaded) -> list[TestResult]:
                      main_condition(method, 1), None))
     top = budget_conditions()[-1]
     paper_p = PAPER["oracle_analysis"]["ttest_ind_pvalue_200_vs_2000"]
-    label = f"oracle {max(BUDGETS)} vs {DEFAULT_CANDIDATES} candidates"
+    label = f"oracle {max(BUDGETS)} vs {STUDY_CANDIDATES} candidates"
     plan.append((label, stats.INDEPENDENT, top, ORACLE_BASELINE, paper_p))
     # The budget conditions run the same episodes, so the paired test is the sharper one.
     plan.append((f"{label} (paired)", stats.PAIRED, top, ORACLE_BASELINE, None))
@@ -120,11 +118,11 @@ def _bag_stats(cond: LoadedCondition, oracle: LoadedCondition | None) -> BagStat
 def _recovery(name: str, conds: Loaded, paper_oracle: bool = False) -> float | None:
     """A condition's mean improvement over the oracle's at its step count and with its
     candidates (``study.same_budget_oracle``: for the main conditions the main oracle), or with
-    ``paper_oracle`` the paper's DEFAULT_CANDIDATES-candidate oracle's; on the oracle's same
-    episodes where the condition ran only the first ones (``study.run_episodes``)."""
+    ``paper_oracle`` the paper's STUDY_CANDIDATES-candidate oracle's; on the oracle's same
+    episodes where the condition ran only the first ones (``study.condition_episodes``)."""
     condition = conds[name].condition
     if condition is None or (condition.method == REFERENCE_METHOD
-                             and condition.num_candidates != DEFAULT_CANDIDATES):
+                             and condition.num_candidates != STUDY_CANDIDATES):
         return None  # an oracle budget point: its own reference
     reference = (main_condition(REFERENCE_METHOD, condition.steps) if paper_oracle
                  else same_budget_oracle(condition))
@@ -224,8 +222,8 @@ def summarise_folder(run_dir: Path, workers: int | None = None,
     experiment = read_json(run_dir / EXPERIMENT_FILE)
     named = experiment.get("conditions")
     planned = named if isinstance(named, dict) else {}
-    settings = Settings(**{k: experiment.get(k, f.default)
-                           for k, f in Settings.__dataclass_fields__.items()})
+    settings = RecordedSettings(**{k: experiment.get(k, f.default)
+                           for k, f in RecordedSettings.__dataclass_fields__.items()})
     if not settings.errors:  # a resumed study keeps an empty record of errors: none
         settings = replace(settings, errors=OMITTED)
     scenarios, loaded = {}, {}
@@ -262,7 +260,7 @@ def _planning_latency(bagged: list[tuple[LoadedCondition, dict[str, list[float]]
     for cond, samples in bagged:
         c = cond.condition
         if c is None or c.method != BEST_METHOD or (
-                replace(c, num_candidates=DEFAULT_CANDIDATES, samples=None)
+                replace(c, num_candidates=STUDY_CANDIDATES, samples=None)
                 != main_condition(BEST_METHOD, c.steps)):
             continue
         names, values = by_budget.setdefault((c.num_candidates, c.search_samples), ([], []))

@@ -21,7 +21,7 @@ import numpy as np
 from scipy import stats as scipy_stats
 
 from tissue_record.layout import EXPERIMENT_FILE, METRICS_FILE, REPORT_FILE
-from tissue_record.params_file import SIM, node_value
+from tissue_record.params_file import SIM_NODE, node_value
 
 from ..study import REFERENCE_METHOD, study_order
 from ..sweep import BROKEN, CAMERA, NEAR_ORACLE, PAPER_SETTING, UNIFORM, Setting
@@ -104,9 +104,9 @@ def _points(cond: LoadedCondition) -> list[int]:
 def sensor_setting(cond: LoadedCondition) -> Setting:
     """The sensor a condition ran with, from its simulator parameters."""
     params = cond.params
-    return Setting(CAMERA if node_value(params, SIM, "camera", False) else UNIFORM,
-                   int(node_value(params, SIM, "num_observed", PAPER_SETTING.observed)),
-                   float(node_value(params, SIM, "noise_std", PAPER_SETTING.noise)))
+    return Setting(CAMERA if node_value(params, SIM_NODE, "camera", False) else UNIFORM,
+                   int(node_value(params, SIM_NODE, "num_observed", PAPER_SETTING.observed)),
+                   float(node_value(params, SIM_NODE, "noise_std", PAPER_SETTING.noise)))
 
 
 def _one_sided(diff: np.ndarray, alternative: str) -> float | None:
@@ -114,10 +114,10 @@ def _one_sided(diff: np.ndarray, alternative: str) -> float | None:
         return None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        return stats.finite(scipy_stats.ttest_1samp(diff, 0.0, alternative=alternative).pvalue)
+        return stats.finite_or_none(scipy_stats.ttest_1samp(diff, 0.0, alternative=alternative).pvalue)
 
 
-def summarise_scenario(reduced: list[Reduced]) -> dict[str, Any]:
+def summarise_sweep_scenario(reduced: list[Reduced]) -> dict[str, Any]:
     """One scenario's reference, check and cells (study order within each setting)."""
     ok = [r for r in reduced if r.error is None or r.improvement]
     oracles = [r for r in ok if r.method == REFERENCE_METHOD]
@@ -192,7 +192,7 @@ def summarise_sweep(run_dir: Path, workers: int | None = None) -> dict[str, Any]
             "grid": asked.get("grid", False),
             "elapsed_s": experiment.get("total_elapsed_s"),
             "machine": experiment.get("machine"), "cpu_probe_ms": experiment.get("cpu_probe_ms"),
-            "scenarios": {s: summarise_scenario([by_folder[f] for f in folders[s]])
+            "scenarios": {s: summarise_sweep_scenario([by_folder[f] for f in folders[s]])
                           for s in scenarios}}
 
 

@@ -6,14 +6,12 @@ from dataclasses import replace
 
 from tissue_estimator.registry import is_builtin
 
-from ..study import (BEST_METHOD, DEFAULT_CANDIDATES, PAPER_METHOD, REFERENCE_METHOD, STEP_COUNTS,
+from ..study import (BEST_METHOD, STUDY_CANDIDATES, PAPER_METHOD, REFERENCE_METHOD, STEP_COUNTS,
                      STUDY_SAMPLES, fault_conditions, main_condition)
 from . import fmt, stats
-from .load import LoadedCondition
+from .load import Loaded, LoadedCondition
 from .schema import BagStats, ScenarioSummary, TargetResult
 
-
-Loaded = dict[str, LoadedCondition]
 
 RECOVERY_TARGETS = (("beyond_edge", 1, 0.95), ("beyond_edge", 2, 0.95), ("paper", 2, 0.985))
 """(scenario, steps, least share of the oracle's mean improvement) the best non-oracle
@@ -50,7 +48,7 @@ def _recovery(scenario: str, conds: Loaded, steps: int, least: float) -> list[Ta
     runs), and beside it the best variant of theirs (fusion off, another objective), in a row
     of its own that judges nothing."""
     target = (f"best non-oracle built-in estimator (main conditions, the paper's search "
-              f"{fmt.search(DEFAULT_CANDIDATES, STUDY_SAMPLES)}) keeps >= {fmt.pct(least)} of the "
+              f"{fmt.search(STUDY_CANDIDATES, STUDY_SAMPLES)}) keeps >= {fmt.pct(least)} of the "
               f"oracle's mean improvement, {steps} step")
     oracle = conds.get(main_condition(REFERENCE_METHOD, steps).name)
     main: list[tuple[float, str, int]] = []
@@ -58,7 +56,7 @@ def _recovery(scenario: str, conds: Loaded, steps: int, least: float) -> list[Ta
     for name, cond in conds.items():
         c = cond.condition
         if (oracle is None or c is None or c.method == REFERENCE_METHOD or c.steps != steps
-                or c.num_candidates != DEFAULT_CANDIDATES or c.sensor is not None
+                or c.num_candidates != STUDY_CANDIDATES or c.sensor is not None
                 or not is_builtin(c.method) or c.planner is not None or c.frames is not None
                 or c.samples is not None):
             continue  # the targets judge the built-in estimators, not plugins or outside nodes

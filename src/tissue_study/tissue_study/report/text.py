@@ -4,13 +4,13 @@ from __future__ import annotations
 from tissue_contract.kernels import KernelState
 from tissue_record.metrics import IMPROVABLE_BELOW, SUCCESS_THRESHOLD
 
-from ..study import (BUDGETS, DEFAULT_CANDIDATES, reported_methods, REFERENCE_METHOD, STEP_COUNTS,
+from ..study import (BUDGETS, STUDY_CANDIDATES, reported_methods, REFERENCE_METHOD, STEP_COUNTS,
                      STUDY_SAMPLES, condition_named, main_condition)
 from . import fmt, stats
 from .checks import SUCCESS_BOUND
 from .findings import observations, paper_comparison, paper_inconsistencies
 from .paper import PAPER
-from .schema import OMITTED, BagStats, Check, RunSummary, ScenarioSummary, Settings
+from .schema import OMITTED, BagStats, Check, RunSummary, ScenarioSummary, RecordedSettings
 from .sections import (accuracy_section, comparisons_section, missed_section, recovery_section,
                        targets_section)
 from .frames import frames_section
@@ -34,7 +34,7 @@ def _paper_recovery(name: str) -> tuple[float | None, bool]:
 def _results_section(scenario: str, s: ScenarioSummary) -> list[str]:
     paper = scenario == PAPER["scenario"]
     header = ["estimator", "steps", "mean improvement [95% CI]", "success",
-              f"oracle recovery at {fmt.search(DEFAULT_CANDIDATES, STUDY_SAMPLES)}",
+              f"oracle recovery at {fmt.search(STUDY_CANDIDATES, STUDY_SAMPLES)}",
               "completed / failed"]
     if paper:
         header += ["paper: mean", "paper: success", "paper: recovery"]
@@ -91,7 +91,7 @@ def _oracle_section(scenario: str, s: ScenarioSummary) -> list[str]:
         ["candidates", "condition", "n", "mean improvement [95% CI]", "success"], rows)
     constant = {True: "constant", False: "not constant", None: "n/a"}[oa.success_constant]
     text = (f"Mean improvement changes by {fmt.pct(oa.change_200_to_2000, sign=True)} from "
-            f"{DEFAULT_CANDIDATES} to {max(BUDGETS)} candidates; the success rate is {constant} "
+            f"{STUDY_CANDIDATES} to {max(BUDGETS)} candidates; the success rate is {constant} "
             f"across the budgets present.")
     if scenario == PAPER["scenario"]:
         po = PAPER["oracle_analysis"]
@@ -177,7 +177,7 @@ def _consistency_section(s: ScenarioSummary) -> list[str]:
     return lines
 
 
-def _shard_rows(st: Settings) -> list[list[str]]:
+def _shard_rows(st: RecordedSettings) -> list[list[str]]:
     """Where the run is one shard of a study, or was merged from shards."""
     def runs(shard: dict) -> str:
         n = len(shard.get("runs") or [])

@@ -12,17 +12,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..study import (DEFAULT_CANDIDATES, REFERENCE_METHOD, STUDY_SAMPLES, main_condition,
+from ..study import (STUDY_CANDIDATES, REFERENCE_METHOD, STUDY_SAMPLES, main_condition,
                      search_conditions)
 from . import fmt, stats
 from .effects import POWER, SEARCH, detectable_standardised
 from .leaderboard import recovery_ci
-from .load import LoadedCondition
+from .load import Loaded
 from .schema import (Comparison, ConditionSummary, LeaderRow, RunSummary, SearchGain,
                      TestResult, VerdictRow)
 
-
-Loaded = dict[str, LoadedCondition]
 
 
 def _candidates(board: list[LeaderRow], steps: int) -> list[LeaderRow]:
@@ -57,7 +55,7 @@ def _row(conds: Loaded, per: dict[str, ConditionSummary], board: list[LeaderRow]
     oracle = conds.get(main_condition(REFERENCE_METHOD, steps).name)
     search = _search_gain(conds, per, comparisons, steps)
     if best is None or oracle is None:
-        return VerdictRow(steps, DEFAULT_CANDIDATES, STUDY_SAMPLES, 0, False, None, None, None,
+        return VerdictRow(steps, STUDY_CANDIDATES, STUDY_SAMPLES, 0, False, None, None, None,
                           None, 0, None, None, None, None, None, None, None, None, search)
     # the leaderboard's interval (its count of undefined resamples omitted where there are none)
     undefined = best.recovery_ci_undefined if isinstance(best.recovery_ci_undefined, int) else 0
@@ -80,7 +78,7 @@ def _row(conds: Loaded, per: dict[str, ConditionSummary], board: list[LeaderRow]
             detectable_share = stats.ratio(detectable, per[oracle.name].mean_improvement)
     n = int(stats.paired_arrays(conds[best.condition].improvement, oracle.improvement)[0].size)
     return VerdictRow(
-        steps, DEFAULT_CANDIDATES, STUDY_SAMPLES, n, n >= stats.JUDGED_FROM_EPISODES,
+        steps, STUDY_CANDIDATES, STUDY_SAMPLES, n, n >= stats.JUDGED_FROM_EPISODES,
         best.condition, best.method, best.recovery, best.recovery_ci, undefined,
         second.condition if second else None, second.method if second else None,
         second.recovery if second else None, test, sd, detectable, detectable_share,
@@ -162,7 +160,7 @@ def verdict_section(summary: RunSummary) -> list[str]:
                          f"`{g.method}` {fmt.pct(g.recovery)}" if g else "n/a"])
     if not rows:
         return lines + ["", "No scenario with the oracle and a built-in estimator.", ""]
-    paper = fmt.search(DEFAULT_CANDIDATES, STUDY_SAMPLES)
+    paper = fmt.search(STUDY_CANDIDATES, STUDY_SAMPLES)
     search = next((v.search for s in summary.scenarios.values() for v in s.verdict if v.search),
                   None)
     default = fmt.search(search.candidates, search.samples) if search else "default search"
