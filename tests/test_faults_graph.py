@@ -14,9 +14,9 @@ import yaml
 from tissue_estimator.registry import make_estimator
 from tissue_estimator.fusion import BeliefFilter
 from tissue_planner.planner import Planner, paper_budget
-from tissue_study.launch.inprocess import run_inprocess
+from tissue_study.launch.inprocess import run_inprocess, run_from_params
 from tissue_record.metrics import load_metrics
-from tissue_record.params_file import SIM_NODE, node_params, write_params
+from tissue_record.params_file import SIM_NODE, node_params, read_params, write_params
 from tissue_study.configure import load_params
 from tissue_runner.precision import DEFAULT_POSITION_BITS, round_mantissa
 from tissue_contract.codecs import (decode_estimate_report, decode_mesh, decode_observation,
@@ -104,9 +104,12 @@ def test_the_faults_are_recorded_and_blind_steps_answered(faulty_run):
 
 def test_the_faulty_graph_equals_the_faulty_in_process_loop(faulty_run):
     _, records = load_metrics(faulty_run / "metrics.json")
+    planner = Planner(get_scenario("paper").target, paper_budget())
     local = run_inprocess("paper", seed=SEED, episodes=EPISODES, steps=STEPS,
-                          estimator=make_estimator("gaussian", "paper"),
-                          planner=Planner(get_scenario("paper").target,
-                                          paper_budget()),
+                          estimator=make_estimator("gaussian", "paper"), planner=planner,
                           faults=FAULTS)
     assert [r.exposures for r in local] == [r.exposures for r in records]
+    # The same loop set up from the very file the graph's nodes started with.
+    recorded = run_from_params(read_params(faulty_run / "params.yaml"),
+                          make_estimator("gaussian", "paper"), planner)
+    assert [r.exposures for r in recorded] == [r.exposures for r in records]

@@ -55,7 +55,7 @@ from tissue_contract.codecs import (EstimateReport, MessageError, decode_mesh,
 from tissue_contract.observation import Observation
 from tissue_contract.throttle import WARN_PERIOD, RateLimiter, fault_kind
 from tissue_model.observation import NOISE_STD
-from tissue_model.scenarios import SCENARIOS
+from tissue_model.scenarios import DEFAULT_SCENARIO, SCENARIOS
 
 from .registry import (DEFAULT_POSTERIOR_MODES, DEFAULT_ROBUST, METHODS, make_estimator,
                        registration)
@@ -76,7 +76,7 @@ class EstimatorNode(Node):
         p = partial(ros_node.declare, self)
         method = p("method", METHODS[0], "estimator: " + " | ".join(METHODS)
                    + " (settable at run time)", read_only=False)
-        scenario = p("scenario", "paper", "state distribution, picks the shipped model: "
+        scenario = p("scenario", DEFAULT_SCENARIO, "state distribution, picks the shipped model: "
                                           + " | ".join(SCENARIOS))
         model_path = p("model_path", "", "model file for learned / pca_map; empty = the model "
                                          "shipped for the scenario")

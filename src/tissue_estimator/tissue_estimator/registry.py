@@ -45,7 +45,7 @@ from pathlib import Path
 from typing import Any
 
 from tissue_model.observation import NOISE_STD
-from tissue_model.scenarios import get_scenario
+from tissue_model.scenarios import DEFAULT_SCENARIO, get_scenario
 
 # re-exported: where the built-ins' files ship, how many posterior modes by default
 from .interface import DEFAULT_POSTERIOR_MODES as DEFAULT_POSTERIOR_MODES
@@ -210,7 +210,7 @@ def default_model_path(scenario: str, method: str = "learned") -> Path:
     return path
 
 
-def make_estimator(method: str, scenario: str = "paper", model_path: str | Path | None = None,
+def make_estimator(method: str, scenario: str = DEFAULT_SCENARIO, model_path: str | Path | None = None,
                    noise_std: float = NOISE_STD,
                    posterior_modes: int = DEFAULT_POSTERIOR_MODES,
                    robust: bool | Robustness = DEFAULT_ROBUST) -> Estimator:

@@ -48,7 +48,7 @@ from tissue_estimator.interface import DEFAULT_POSTERIOR_MODES, Estimate
 from tissue_estimator.registry import make_estimator
 from tissue_model.observation import NOISE_STD, NUM_OBSERVED
 from tissue_model.physics import MAX_PULL_DISPLACEMENT
-from tissue_model.scenarios import get_scenario
+from tissue_model.scenarios import DEFAULT_SCENARIO, get_scenario
 from tissue_sim.faults import WORKSPACE, SensorFaults
 from tissue_sim.world import SheetWorld, Step
 
@@ -75,7 +75,7 @@ class SheetEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
 
-    def __init__(self, scenario: str = "paper", observation: str = OBSERVATIONS[0],
+    def __init__(self, scenario: str = DEFAULT_SCENARIO, observation: str = OBSERVATIONS[0],
                  steps: int = 1, world_seed: int = 0, estimator: str = DEFAULT_ESTIMATOR,
                  num_observed: int = NUM_OBSERVED, noise_std: float = NOISE_STD,
                  outlier_share: float = 0.0, swap_share: float = 0.0,

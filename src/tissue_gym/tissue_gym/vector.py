@@ -34,6 +34,7 @@ from gymnasium.vector.utils import batch_space
 
 from tissue_contract.grid import DTYPE
 from tissue_contract.kernels import single_blas_thread
+from tissue_model.scenarios import DEFAULT_SCENARIO
 
 from . import batch
 from .env import _SHORTEN, EPISODE_SPACE, SheetEnv, points_observation
@@ -48,7 +49,7 @@ class SheetVectorEnv(VectorEnv):
 
     metadata = {"render_modes": ["rgb_array"], "autoreset_mode": AutoresetMode.SAME_STEP}
 
-    def __init__(self, num_envs: int, scenario: str = "paper", observation: str = "points",
+    def __init__(self, num_envs: int, scenario: str = DEFAULT_SCENARIO, observation: str = "points",
                  **kwargs: Any) -> None:
         if observation not in VECTOR_OBSERVATIONS:
             raise ValueError(f"the native vector environment batches observation "

@@ -55,6 +55,9 @@ SCENARIOS: dict[str, Scenario] = {
         init_patch_radius=0.115, init_max_displacement=0.25),
 }
 
+DEFAULT_SCENARIO = "paper"
+"""The scenario every node, trainer and environment runs unless told otherwise (the paper's)."""
+
 
 def get_scenario(name: str) -> Scenario:
     """Look a scenario up by name, with an error that lists the known ones."""

@@ -44,11 +44,17 @@ def node_params(params: Params, node: str) -> dict[str, Any]:
 
 
 
-def node_value(params: Params, node: str, key: str, default: Any = None) -> Any:
-    """One parameter of one node, or ``default`` where the file does not set it."""
+def node_block(params: Params, node: str) -> dict[str, Any]:
+    """The ``ros__parameters`` of ``node``, empty where the file has none (``params`` is not
+    changed)."""
     block = params.get(node)
     values = block.get("ros__parameters") if isinstance(block, dict) else None
-    return values.get(key, default) if isinstance(values, dict) else default
+    return values if isinstance(values, dict) else {}
+
+
+def node_value(params: Params, node: str, key: str, default: Any = None) -> Any:
+    """One parameter of one node, or ``default`` where the file does not set it."""
+    return node_block(params, node).get(key, default)
 
 
 

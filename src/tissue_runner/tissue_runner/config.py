@@ -12,6 +12,8 @@ from typing import Any
 
 import yaml
 
+from tissue_model.scenarios import DEFAULT_SCENARIO
+
 from .loop import ON_FAILURE, FailurePolicy
 from .precision import DEFAULT_COVARIANCE_BITS, DEFAULT_POSITION_BITS, FLOAT32_MANTISSA_BITS
 
@@ -33,7 +35,7 @@ class RunnerConfig:
     steps: int = 1
     frames_per_step: int = 1
     seed: int = 0
-    scenario: str = "paper"
+    scenario: str = DEFAULT_SCENARIO
     step_timeout: float = 10.0
     policy: FailurePolicy = field(default_factory=FailurePolicy)
     final_grace: float = 1.0
@@ -69,67 +71,69 @@ class RunnerConfig:
         """Every parameter declared through ``p``, in the order the node has always declared
         them, with its description."""
         stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+        d = cls(output=Path())  # the defaults: every field's
         values: dict[str, Any] = dict(
-            episodes=p("episodes", 200, "number of episodes to run"),
-            steps=p("steps", 1, "pulls per episode; the runner sets the simulator's "
+            episodes=p("episodes", d.episodes, "number of episodes to run"),
+            steps=p("steps", d.steps, "pulls per episode; the runner sets the simulator's "
                                 "pulls_per_episode to it"),
-            frames_per_step=p("frames_per_step", 1, "frames the simulator publishes after each "
-                              "reset and pull (the plan is asked on the last); the runner sets "
-                              "the simulator's frames_per_step to it"),
-            seed=p("seed", 0, "seed the simulator runs with (checked against its reset reply)"),
-            scenario=p("scenario", "paper", "scenario the simulator runs (checked)"),
+            frames_per_step=p("frames_per_step", d.frames_per_step,
+                              "frames the simulator publishes after each reset and pull (the plan "
+                              "is asked on the last); the runner sets the simulator's "
+                              "frames_per_step to it"),
+            seed=p("seed", d.seed, "seed the simulator runs with (checked against its reset reply)"),
+            scenario=p("scenario", d.scenario, "scenario the simulator runs (checked)"),
             output=Path(p("output", f"bags/run-{stamp}", "run folder: bag/ and metrics.json")),
-            step_timeout=p("step_timeout", 10.0, "seconds a step may take before it fails"),
+            step_timeout=p("step_timeout", d.step_timeout, "seconds a step may take before it fails"),
             policy=FailurePolicy(
-                on_failure=p("on_failure", "continue",
+                on_failure=p("on_failure", d.policy.on_failure,
                              "after a failed episode: " + " | ".join(ON_FAILURE)),
-                max_consecutive_failures=p("max_consecutive_failures", 3,
+                max_consecutive_failures=p("max_consecutive_failures", d.policy.max_consecutive_failures,
                                            "stop after this many failed episodes in a row, "
                                            "0 = never")),
-            final_grace=p("final_grace", 1.0,
+            final_grace=p("final_grace", d.final_grace,
                           "seconds to wait for the estimate of an episode's last observation, so "
                           "the bag holds it"),
-            simulator_node=p("simulator_node", "tissue_sim",
+            simulator_node=p("simulator_node", d.simulator_node,
                              "node whose pulls_per_episode the runner sets (relative names are in "
                              "the runner's namespace)"),
-            estimator_node=p("estimator_node", "tissue_estimator",
+            estimator_node=p("estimator_node", d.estimator_node,
                              "node whose `method` is recorded (empty: none is asked, `method` "
                              "is recorded)"),
-            planner_node=p("planner_node", "tissue_planner",
+            planner_node=p("planner_node", d.planner_node,
                            "node whose `num_candidates` is recorded (empty: none is asked, "
                            "`num_candidates` is recorded)"),
-            method=p("method", "", "estimator method label, if the estimator node cannot be asked"),
-            num_candidates=p("num_candidates", 0,
+            method=p("method", d.method, "estimator method label, if the estimator node cannot be asked"),
+            num_candidates=p("num_candidates", d.num_candidates,
                              "candidate count label, if the planner cannot be asked"),
-            progress=p("progress", True, "show a progress bar"),
-            sync=p("sync", True, "fsync the bag after every episode (survives a power cut, not "
+            progress=p("progress", d.progress, "show a progress bar"),
+            sync=p("sync", d.sync, "fsync the bag after every episode (survives a power cut, not "
                                  "only a killed runner)"),
-            record_markers=p("record_markers", False,
+            record_markers=p("record_markers", d.record_markers,
                              "record /tissue/markers too (a view of the recorded topics that about "
                              "doubles a bag; tissue-replay --markers regenerates them)"),
-            record_modes=p("record_modes", False,
+            record_modes=p("record_modes", d.record_modes,
                            "record the estimates' posterior modes too (the planner's input, "
                            "nothing the report reads, 72% of a gaussian step's bytes); without, "
                            "estimates are recorded with mean and covariance only"),
             record_position_bits=p(
-                "record_estimate_position_bits", DEFAULT_POSITION_BITS,
+                "record_estimate_position_bits", d.record_position_bits,
                 "float32 mantissa bits the recorded estimates' x, y, z keep (23: exact; the true "
                 "mesh is always recorded exactly, so exposures recompute from the bag)"),
             record_covariance_bits=p(
-                "record_estimate_covariance_bits", DEFAULT_COVARIANCE_BITS,
+                "record_estimate_covariance_bits", d.record_covariance_bits,
                 "float32 mantissa bits the recorded estimates' cov_xx, cov_xy, cov_yy keep "
                 "(23: exact)"),
-            startup_timeout=p("startup_timeout", 30.0,
+            startup_timeout=p("startup_timeout", d.startup_timeout,
                               "seconds to wait for the other nodes before the first episode"),
         )
         values["node_parameters"] = tuple(parse_node_parameter(entry) for entry in p(
             "node_parameters", [""],
             "NODE.PARAM=VALUE entries the runner sets on other nodes before its warm-up (the "
             "experiment switches a running estimator's method this way)") if entry)
-        values["first_episode"] = p("first_episode", -1,
+        values["first_episode"] = p("first_episode", d.first_episode,
                                     "episode the recorded run starts (the simulator is rewound "
                                     "to it); -1: whichever the simulator runs next")
-        values["warm_up"] = p("warm_up", True,
+        values["warm_up"] = p("warm_up", d.warm_up,
                               "run one unrecorded episode until the whole loop answers, then "
                               "rewind the simulator to it (its next_episode) before the recorded "
                               "run")

@@ -31,7 +31,6 @@ from __future__ import annotations
 import dataclasses
 import time
 from functools import partial
-from typing import Any
 
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PolygonStamped
@@ -48,18 +47,13 @@ from tissue_contract.discovery import MatchedPublisher
 from tissue_contract.codecs import (MessageError, ResetReply, decode_pull, encode_mesh,
                                     encode_observation, encode_reset_reply, encode_target,
                                     ns_to_stamp, stamp_to_ns)
-from tissue_model.grasp import GRASP_TOLERANCE
-from tissue_model.observation import (ARM_BASE, FIELD_OF_VIEW, INSTRUMENT_WIDTH, NOISE_STD,
-                                      NUM_OBSERVED, CameraView)
-from tissue_model.physics import MAX_PULL_DISPLACEMENT
-from tissue_model.scenarios import SCENARIOS, get_scenario
-from .faults import FAULT_PARAMETERS, SensorFaults
+from .faults import FAULT_PARAMETERS
 from .pacing import FrameClock, header_stamp
-from .world import PullRejected, SheetWorld, Step
+from .world import PullRejected, Step
+from .world_params import (FRAMES_PER_STEP, PULLS_PER_EPISODE, check_frames_per_step,
+                           check_pulls_per_episode, declare_frames_per_step, declare_world)
 
 NODE_NAME = "tissue_sim"
-PULLS_PER_EPISODE = "pulls_per_episode"
-FRAMES_PER_STEP = "frames_per_step"
 NEXT_EPISODE = "next_episode"
 
 
@@ -70,39 +64,9 @@ class SimNode(Node):
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
         p = partial(ros_node.declare, self)
-        scenario = get_scenario(p("scenario", "paper",
-                                  "target placement: " + " | ".join(SCENARIOS)))
-        pulls = p(PULLS_PER_EPISODE, 0,
-                  "pulls accepted per episode, 0 = unlimited; later ones are ignored. The runner "
-                  "sets it to its `steps`; a new value takes effect at the next reset",
-                  read_only=False)
-        _check_pulls_per_episode(pulls)
-        self.world = SheetWorld(
-            scenario,
-            seed=p("seed", 0, "episode k is the same state for the same seed"),
-            num_observed=p("num_observed", NUM_OBSERVED, "vertices observed per step"),
-            noise_std=p("noise_std", NOISE_STD, "std of the Gaussian noise on observed coordinates"),
-            pulls_per_episode=pulls,
-            first_episode=p("first_episode", 0, "index of the episode the first reset starts"),
-            grasp_tolerance=p("grasp_tolerance", GRASP_TOLERANCE,
-                              "max distance from a grasp point to the nearest true vertex"),
-            max_displacement=p("max_displacement", MAX_PULL_DISPLACEMENT,
-                               "longest pull accepted"),
-            faults=SensorFaults(
-                outlier_share=p("outlier_share", 0.0, "share of points moved to uniform random "
-                                "positions in the workspace (index kept; from the next reset)",
-                                read_only=False),
-                swap_share=p("swap_share", 0.0, "share of points carrying a random unobserved "
-                             "vertex's index (position kept; from the next reset)",
-                             read_only=False),
-                blind_probability=p("blind_probability", 0.0,
-                                    "probability that a step's observation has no points "
-                                    "(from the next reset)", read_only=False)),
-            camera=_camera(p))
-        frames = p(FRAMES_PER_STEP, 1, "frames published after each reset and pull, a plan "
-                   "requested on the last; the runner sets it to its `frames_per_step`; a new "
-                   "value takes effect at the next reset", read_only=False)
-        _check_frames_per_step(frames)
+        self.world = declare_world(p)
+        pulls = self.world.pulls_per_episode
+        frames = declare_frames_per_step(p)
         self.frame_rate = p("frame_rate", 0.0, "Hz: publish the current state at this rate, "
                             "free-running (0: lockstep, paced by the estimates)")
         if not self.frame_rate >= 0.0:
@@ -138,13 +102,13 @@ class SimNode(Node):
         self._latest_ns: int | None = None
         self._episode_first: int | None = None
         """The stamp of the current episode's first frame."""
-        target_pub.publish(encode_target(scenario.target, self.get_clock().now().to_msg(),
+        target_pub.publish(encode_target(self.world.scenario.target, self.get_clock().now().to_msg(),
                                          self.frame_id))
         faults = self.world.faults
         faulty = "" if faults.clean else (
             f", faults: outliers {faults.outlier_share:g}, swaps {faults.swap_share:g}, "
             f"blind {faults.blind_probability:g}")
-        self.get_logger().info(f"scenario {scenario.name}, seed {self.world.seed}{faulty}; "
+        self.get_logger().info(f"scenario {self.world.scenario.name}, seed {self.world.seed}{faulty}; "
                                f"waiting for {reset.srv_name}")
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
@@ -154,9 +118,9 @@ class SimNode(Node):
         try:
             for param in params:
                 if param.name == PULLS_PER_EPISODE:
-                    _check_pulls_per_episode(param.value)
+                    check_pulls_per_episode(param.value)
                 elif param.name == FRAMES_PER_STEP:
-                    _check_frames_per_step(param.value)
+                    check_frames_per_step(param.value)
                 elif param.name == NEXT_EPISODE:
                     _check_next_episode(param.value)
             next_faults = dataclasses.replace(self._next_faults, **faults)
@@ -302,33 +266,6 @@ class SimNode(Node):
         # with the frame it answered, before the frames it leads to.
         self._executed_pub.publish(msg)
         self._start_state(step)
-
-
-def _camera(p: partial[Any]) -> CameraView | None:
-    """The camera-like sensor's parameters (tissue_model.observation.CameraView), None when
-    ``camera`` is false (the nominal sensor, the paper's)."""
-    on = p("camera", False, "camera-like sensor: only vertices in the field of view, not under "
-           "the instrument and not where the sheet covers itself, then up to num_observed of "
-           "them (false: num_observed drawn from all vertices, the paper's sensor)")
-    view = CameraView(
-        field_of_view=tuple(p("camera_view", list(FIELD_OF_VIEW), "camera sensor: the field of "
-                              "view [x_min, x_max, y_min, y_max] in the sheet's frame")),
-        instrument_width=p("instrument_width", INSTRUMENT_WIDTH, "camera sensor: width of the "
-                           "instrument's band, from the last pull's release point to arm_base"),
-        arm_base=tuple(p("arm_base", list(ARM_BASE), "camera sensor: [x, y] where the "
-                         "instrument's shaft leaves the view toward the arm")))
-    return view if on else None
-
-
-def _check_pulls_per_episode(value: object) -> None:
-    if not isinstance(value, int) or value < 0:
-        raise ValueError(f"{PULLS_PER_EPISODE} must be an integer >= 0 (0 = unlimited), "
-                         f"got {value!r}")
-
-
-def _check_frames_per_step(value: object) -> None:
-    if not isinstance(value, int) or value < 1:
-        raise ValueError(f"{FRAMES_PER_STEP} must be an integer >= 1, got {value!r}")
 
 
 def _check_next_episode(value: object) -> None:

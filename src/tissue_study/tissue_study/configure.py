@@ -9,6 +9,8 @@ from __future__ import annotations
 import copy
 from pathlib import Path
 
+from tissue_model.observation import NOISE_STD
+from tissue_runner.config import RunnerConfig
 from tissue_record.params_file import (ESTIMATOR_NODE, NODE_NAMES, PLANNER_NODE, RUNNER_NODE, SIM_NODE,
                                        Params, node_params, read_params)
 
@@ -112,11 +114,13 @@ def consistent(params: Params, output: Path) -> Params:
     node = {role: node_params(params, name) for role, name in NODE_NAMES.items()}
     run = node["runner"]
     run["output"] = str(output)
-    scenario = run.setdefault("scenario", "paper")
-    seed = run.setdefault("seed", 0)
-    node["sim"].update(seed=seed, scenario=scenario, pulls_per_episode=run.setdefault("steps", 1),
-                       frames_per_step=run.setdefault("frames_per_step", 1))
+    default = RunnerConfig(output=Path(output))
+    scenario = run.setdefault("scenario", default.scenario)
+    seed = run.setdefault("seed", default.seed)
+    node["sim"].update(seed=seed, scenario=scenario,
+                       pulls_per_episode=run.setdefault("steps", default.steps),
+                       frames_per_step=run.setdefault("frames_per_step", default.frames_per_step))
     node["estimator"]["scenario"] = scenario
     # pca_map must assume the noise the simulator adds.
-    node["estimator"]["noise_std"] = node["sim"].setdefault("noise_std", 0.02)
+    node["estimator"]["noise_std"] = node["sim"].setdefault("noise_std", NOISE_STD)
     return params

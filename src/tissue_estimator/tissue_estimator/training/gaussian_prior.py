@@ -20,9 +20,9 @@ from typing import Any
 import numpy as np
 
 from tissue_contract.grid import NUM_VERTICES, REFERENCE
-from tissue_model.observation import observe_batch
+from tissue_model.observation import NOISE_STD, NUM_OBSERVED, observe_batch
 from tissue_model.physics import NOMINAL_RELAXATION, LinearPulls
-from tissue_model.scenarios import get_scenario, sample_states
+from tissue_model.scenarios import DEFAULT_SCENARIO, get_scenario, sample_states
 
 from ..belief import ProcessNoise, condition
 from ..calibration import calibration_scale, inside_ellipse
@@ -36,12 +36,12 @@ STREAM_PRIOR, STREAM_NOISE, STREAM_CALIBRATION = 201, 202, 203
 
 @dataclass(frozen=True)
 class GaussianConfig:
-    scenario: str = "paper"
+    scenario: str = DEFAULT_SCENARIO
     seed: int = 0
     prior_states: int = 20000
     rank: int = DEFAULT_RANK
-    noise_std: float = 0.02
-    num_observed: int = 40
+    noise_std: float = NOISE_STD
+    num_observed: int = NUM_OBSERVED
     noise_rollouts: int = 600
     noise_bins: int = 24
     calibration_states: int = 600

@@ -27,8 +27,8 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from tissue_model.observation import observe_batch
-from tissue_model.scenarios import get_scenario, sample_states
+from tissue_model.observation import NOISE_STD, NUM_OBSERVED, observe_batch
+from tissue_model.scenarios import DEFAULT_SCENARIO, get_scenario, sample_states
 
 from ..interface import Trainer
 from ..learned_mlp import LearnedInference, LearnedModel, encode_batch, input_scale, num_inputs
@@ -41,15 +41,15 @@ STREAM_PCA, STREAM_POOL, STREAM_OBSERVATIONS, STREAM_VALIDATION = 101, 102, 103,
 
 @dataclass(frozen=True)
 class TrainConfig:
-    scenario: str = "paper"
+    scenario: str = DEFAULT_SCENARIO
     seed: int = 0
     pca_states: int = 5000
     num_components: int = 12
     hidden: int = 256
     map_feature: bool = True
     map_skip: bool = True
-    num_observed: int = 40
-    noise_std: float = 0.02
+    num_observed: int = NUM_OBSERVED
+    noise_std: float = NOISE_STD
     smoothness_weight: float = 0.1
     stretch_weight: float = 0.1
     epochs: int = 20

@@ -41,8 +41,8 @@ from pathlib import Path
 import numpy as np
 import torch
 from tissue_contract.grid import COLS, NUM_VERTICES, ROWS
-from tissue_model.observation import observe_batch
-from tissue_model.scenarios import get_scenario, sample_states
+from tissue_model.observation import NOISE_STD, NUM_OBSERVED, observe_batch
+from tissue_model.scenarios import DEFAULT_SCENARIO, get_scenario, sample_states
 from torch import nn
 from tqdm import tqdm
 
@@ -74,13 +74,13 @@ LOG_SCALE_LIMIT = 8.0
 
 @dataclass(frozen=True)
 class ResidualConfig:
-    scenario: str = "paper"
+    scenario: str = DEFAULT_SCENARIO
     seed: int = 0
     gaussian_model: str = ""
     """Gaussian model file; empty: the shipped ``models/<scenario>_gaussian.safetensors``."""
     hidden: int = 384
-    num_observed: int = 40
-    noise_std: float = 0.02
+    num_observed: int = NUM_OBSERVED
+    noise_std: float = NOISE_STD
     range_share: float = 0.5
     min_observed: int = 10
     max_observed: int = 160

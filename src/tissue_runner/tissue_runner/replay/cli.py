@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 from tissue_estimator.registry import METHODS
-from tissue_model.scenarios import SCENARIOS
+from tissue_model.scenarios import DEFAULT_SCENARIO, SCENARIOS
 from tissue_record.bag.reindex import reindex
 from tissue_record.layout import METADATA
 
@@ -66,7 +66,7 @@ def main(argv: list[str] | None = None) -> None:
                         help="re-estimate every observation into the new bag OUT, without DDS")
     parser.add_argument("--method", default=METHODS[0], choices=METHODS,
                         help="estimator for --offline-estimate")
-    parser.add_argument("--scenario", default="paper", choices=list(SCENARIOS),
+    parser.add_argument("--scenario", default=DEFAULT_SCENARIO, choices=list(SCENARIOS),
                         help="scenario for --offline-estimate")
     parser.add_argument("--model-path", help="model file for --offline-estimate")
     parser.add_argument("--no-resets", action="store_true",

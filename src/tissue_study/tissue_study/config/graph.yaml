@@ -1,15 +1,12 @@
-# The graph's parameters, one block per node (ROS 2 params-file format). tissue-graph fills in
-# the shared values (seed, scenario, steps) so the nodes always agree; its flags override these.
+# The graph's parameters, one block per node (ROS 2 params-file format): only what differs from
+# the nodes' own defaults, and the run's shape. tissue-graph gives the other nodes the values
+# they must share with the runner (seed, scenario, steps; the estimator the simulator's
+# noise_std), so the nodes always agree; its flags override these.
 tissue_sim:
-  ros__parameters:
-    seed: 0
-    scenario: paper
-    num_observed: 40
-    noise_std: 0.02
+  ros__parameters: {}
 tissue_estimator:
   ros__parameters:
     method: learned
-    scenario: paper
 tissue_planner:
   ros__parameters:
     # The paper's search (the study's main conditions); the node's own default is larger
@@ -17,11 +14,9 @@ tissue_planner:
     num_candidates: 200
     num_samples: 16
     top_k: 16
-    seed: 0
 tissue_runner:
   ros__parameters:
     episodes: 200
     steps: 1
     seed: 0
     scenario: paper
-    step_timeout: 10.0

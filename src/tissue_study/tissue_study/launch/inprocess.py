@@ -7,17 +7,23 @@ is a pure function of the estimate.
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 from tqdm import tqdm
 
-from tissue_estimator.fusion import BeliefFilter
+from tissue_estimator.fusion import DEFAULT_FUSE_PULLS, BeliefFilter
 from tissue_estimator.interface import Estimator
 from tissue_model.exposure import exposure
 from tissue_model.observation import NOISE_STD, NUM_OBSERVED
 from tissue_model.scenarios import get_scenario
 from tissue_planner.planner import Planner
 from tissue_record.metrics import EpisodeRecord
+from tissue_record.params_file import (ESTIMATOR_NODE, RUNNER_NODE, SIM_NODE, Params,
+                                       node_block)
+from tissue_runner.config import RunnerConfig
 from tissue_sim.faults import NO_FAULTS, SensorFaults
 from tissue_sim.world import SheetWorld
+from tissue_sim.world_params import block_reader, declare_frames_per_step, declare_world
 
 
 def run_inprocess(scenario: str, seed: int, episodes: int, steps: int, estimator: Estimator,
@@ -41,8 +47,37 @@ def run_inprocess(scenario: str, seed: int, episodes: int, steps: int, estimator
     """
     world = SheetWorld(get_scenario(scenario), seed, num_observed=num_observed, noise_std=noise_std,
                        pulls_per_episode=steps, first_episode=first_episode, faults=faults)
+    return _run(world, episodes, steps, frames_per_step, BeliefFilter(estimator, fuse), planner,
+                progress, pull_log)
+
+
+def run_from_params(params: Params, estimator: Estimator, planner: Planner, progress: bool = False,
+               pull_log: list | None = None) -> list[EpisodeRecord]:
+    """``run_inprocess`` set up from a graph's parameters, the file its nodes start with
+    (``configure.consistent``'s, which a run records as its ``params.yaml``): the world and its
+    frames as the simulator node declares them (``tissue_sim.world_params``, camera and faults
+    included), the runner's ``episodes`` and ``steps``, the estimator's ``fuse_pulls``.
+    ``estimator`` and ``planner`` are the ones that block describes."""
+    sim = block_reader(node_block(params, SIM_NODE))
+    run = node_block(params, RUNNER_NODE)
+    default = RunnerConfig(output=Path())
+    steps = int(run.get("steps", default.steps))
+    world = declare_world(sim)
+    if world.pulls_per_episode != steps:
+        raise ValueError(f"the simulator's pulls_per_episode ({world.pulls_per_episode}) is not "
+                         f"the runner's steps ({steps}): give the params to "
+                         "configure.consistent first")
+    fuse = bool(node_block(params, ESTIMATOR_NODE).get("fuse_pulls", DEFAULT_FUSE_PULLS))
+    return _run(world, int(run.get("episodes", default.episodes)), steps,
+                declare_frames_per_step(sim), BeliefFilter(estimator, fuse), planner, progress,
+                pull_log)
+
+
+def _run(world: SheetWorld, episodes: int, steps: int, frames_per_step: int,
+         tracker: BeliefFilter, planner: Planner, progress: bool,
+         pull_log: list | None) -> list[EpisodeRecord]:
+    estimator = tracker.estimator
     target = planner.target
-    tracker = BeliefFilter(estimator, fuse)
     stamp = 0
     records = []
     for _ in tqdm(range(episodes), disable=not progress, desc=f"{estimator.method} in-process"):
