@@ -227,7 +227,6 @@ def test_report_text_has_the_new_sections(run: dict):
 def test_the_recovery_target_pairs_episodes_so_a_failed_one_does_not_bias_it(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
     from tissue_study.report.load import load_condition
-    from tissue_study.report.targets import paired_recovery
 
     scen = tmp_path / "run" / "paper"
     initial = [0.5, 0.6, 0.7, 0.8]
@@ -237,12 +236,14 @@ def test_the_recovery_target_pairs_episodes_so_a_failed_one_does_not_bias_it(
     failed = [EpisodeRecord(k, list(r.exposures), list(r.stamps)) for k, r in enumerate(records)]
     failed[3] = EpisodeRecord(3, [0.8], [3], failed="/tissue/mesh_estimate silent for 10.0 s")
     write_records(scen / "gaussian_2step", "gaussian", 2, failed)
-    recovery, n = paired_recovery(load_condition(scen / "gaussian_2step"),
-                                  load_condition(scen / "oracle_2step"))
-    assert (recovery, n) == (pytest.approx(1.0), 3)
+    kept = report_stats.recovery(load_condition(scen / "gaussian_2step").improvement,
+                                 load_condition(scen / "oracle_2step").improvement)
+    assert (kept.value, kept.episodes) == (pytest.approx(1.0), 3)
     monkeypatch.setattr(report_stats, "JUDGED_FROM_EPISODES", 3)  # judged on these 3 episodes
     summary = report.summarise_run(tmp_path / "run")
-    assert summary.scenarios["paper"].conditions["gaussian_2step"].recovery == pytest.approx(0.2 / 0.25)
+    # One definition: the condition's table shows the target's paired recovery, not the ratio
+    # of all-episode means (0.2 / 0.25) it once showed beside it.
+    assert summary.scenarios["paper"].conditions["gaussian_2step"].recovery == pytest.approx(1.0)
     target = next(t for t in summary.targets if t.scenario == "paper" and "98.5%" in t.target)
     assert target.figure == pytest.approx(1.0) and target.met is True and target.n == 3
 

@@ -77,11 +77,8 @@ def _same_episodes(one: LoadedCondition, cond: LoadedCondition,
     oracle = conds.get(same_budget_oracle(condition).name)
     if oracle is None:
         return None
-    ran = set(cond.improvement)
-    base = [v for k, v in one.improvement.items() if k in ran]
-    reference = [v for k, v in oracle.improvement.items() if k in ran]
-    return stats.ratio(float(np.mean(base)) if base else None,
-                       float(np.mean(reference)) if reference else None)
+    ran = {k: v for k, v in one.improvement.items() if k in cond.improvement}
+    return stats.recovery(ran, oracle.improvement).value
 
 
 def frames_section(s: ScenarioSummary) -> list[str]:

@@ -62,12 +62,6 @@ def _is_row(condition: Condition | None) -> bool:
     return replace(condition, planner=None) == main_condition(condition.method, condition.steps)
 
 
-def recovery_ci(cond: LoadedCondition, oracle: LoadedCondition) -> stats.RatioInterval:
-    """Percentile bootstrap CI of mean improvement / the oracle's, resampling the episodes
-    completed in both (paired); undefined where a resample has no oracle improvement."""
-    return stats.ratio_ci(*stats.paired_arrays(cond.improvement, oracle.improvement))
-
-
 def _estimate_ms(cond: LoadedCondition) -> float | None:
     if cond.log is None:
         return None
@@ -96,7 +90,8 @@ def leaderboard(conds: dict[str, LoadedCondition], per: dict[str, ConditionSumma
                         if other is not None and other.name != name]
             tests = [t_test_of(f"{name} vs {other.name}", stats.PAIRED, cond, other)
                      for other in partners]
-            ci = (recovery_ci(cond, oracle) if oracle is not None and name != oracle.name
+            ci = (stats.recovery_interval(cond.improvement, oracle.improvement)
+                  if oracle is not None and name != oracle.name
                   else stats.RatioInterval(None, 0))
             rows.append(LeaderRow(
                 name, condition.method, condition.planner, kind_of(condition), steps, summary.n,

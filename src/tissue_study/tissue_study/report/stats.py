@@ -112,6 +112,31 @@ def ratio(a: float | None, b: float | None) -> float | None:
     return a / b if a is not None and b is not None and b > 0 else None
 
 
+@dataclass(frozen=True)
+class Recovery:
+    """The oracle recovery: a condition's mean improvement over the oracle's, on the episodes
+    completed in both (paired by index, so a failed episode changes neither side)."""
+
+    value: float | None
+    """None: no common episode, or no oracle improvement to divide by."""
+    episodes: int
+    """The episodes completed in both."""
+
+
+def recovery(improvement: dict[int, float], oracle: dict[int, float]) -> Recovery:
+    """The one definition of recovery every table shows (``Recovery``); its interval is
+    ``recovery_interval``. Improvements by episode index (``LoadedCondition.improvement``)."""
+    x, y = paired_arrays(improvement, oracle)
+    if not x.size:
+        return Recovery(None, 0)
+    return Recovery(ratio(float(x.mean()), float(y.mean())), int(x.size))
+
+
+def recovery_interval(improvement: dict[int, float], oracle: dict[int, float]) -> RatioInterval:
+    """``recovery``'s percentile bootstrap interval, resampling the same paired episodes."""
+    return ratio_ci(*paired_arrays(improvement, oracle))
+
+
 def change(new: float | None, old: float | None) -> float | None:
     """Relative change new/old - 1 (None when old is not positive)."""
     r = ratio(new, old)

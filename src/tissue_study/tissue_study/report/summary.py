@@ -129,12 +129,7 @@ def _recovery(name: str, conds: Loaded, paper_oracle: bool = False) -> float | N
     oracle = conds.get(reference.name)
     if oracle is None:
         return None
-    records = oracle.records
-    if conds[name].info.episodes < oracle.info.episodes:  # a run of the first episodes only
-        ran = {r.index for r in conds[name].records}
-        records = [r for r in records if r.index in ran]
-    return stats.ratio(summarise(conds[name].records)["mean_improvement"],
-                       summarise(records)["mean_improvement"])
+    return stats.recovery(conds[name].improvement, oracle.improvement).value
 
 
 def _condition_summary(cond: LoadedCondition, conds: Loaded) -> ConditionSummary:

@@ -142,8 +142,7 @@ def summarise_sweep_scenario(reduced: list[Reduced]) -> dict[str, Any]:
         here = {r.method: r for r in estimators if r.setting == setting}
         recovery = {}
         for method, r in here.items():
-            x, y = stats.paired_arrays(r.improvement, reference.improvement)
-            recovery[method] = stats.ratio(float(x.mean()), float(y.mean())) if x.size else None
+            recovery[method] = stats.recovery(r.improvement, reference.improvement).value
         ranked = [m for m in here if recovery[m] is not None]
         best = max(ranked, key=lambda m: (recovery[m], m), default=None)
         for method in study_order(list(here)):
@@ -165,7 +164,7 @@ def _cell(r: Reduced, reference: Reduced, setting: Setting, recovery: float | No
     return CellSummary(
         method=r.method, sensor=setting.sensor, observed=setting.observed, noise=setting.noise,
         n=len(r.improvement), mean_improvement=mean, ci95=ci, recovery=recovery,
-        recovery_ci=stats.ratio_ci(x, y).interval,
+        recovery_ci=stats.recovery_interval(r.improvement, reference.improvement).interval,
         rmse=r.rmse, best=r.method == best, p_vs_best=p_best,
         p_within=_one_sided(x - NEAR_ORACLE * y, "greater"),
         p_below=_one_sided(x - BROKEN * y, "less"),

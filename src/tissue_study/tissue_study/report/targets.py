@@ -9,7 +9,7 @@ from tissue_estimator.registry import is_builtin
 from ..study import (BEST_METHOD, STUDY_CANDIDATES, PAPER_METHOD, REFERENCE_METHOD, STEP_COUNTS,
                      STUDY_SAMPLES, fault_conditions, main_condition)
 from . import fmt, stats
-from .load import Loaded, LoadedCondition
+from .load import Loaded
 from .schema import BagStats, ScenarioSummary, TargetResult
 
 
@@ -25,15 +25,6 @@ FAULTS_KEEP_AT_LEAST = 0.90
 """Share of its own clean-sensor mean improvement BEST_METHOD keeps on the faulty sensor
 (``study.fault_conditions``' first pair), per scenario."""
 FAULT_SCENARIOS = ("paper", "beyond_edge")
-
-
-def paired_recovery(cond: LoadedCondition, oracle: LoadedCondition) -> tuple[float | None, int]:
-    """Mean improvement over the oracle's on the episodes completed in both (so a failed
-    episode changes neither side), and how many those are."""
-    x, y = stats.paired_arrays(cond.improvement, oracle.improvement)
-    if not x.size:
-        return None, 0
-    return stats.ratio(float(x.mean()), float(y.mean())), int(x.size)
 
 
 def _judged(result: TargetResult, n: int) -> TargetResult:
@@ -60,7 +51,8 @@ def _recovery(scenario: str, conds: Loaded, steps: int, least: float) -> list[Ta
                 or not is_builtin(c.method) or c.planner is not None or c.frames is not None
                 or c.samples is not None):
             continue  # the targets judge the built-in estimators, not plugins or outside nodes
-        recovery, n = paired_recovery(cond, oracle)
+        kept = stats.recovery(cond.improvement, oracle.improvement)
+        recovery, n = kept.value, kept.episodes
         if recovery is not None:
             (main if c == main_condition(c.method, steps) else variants).append(
                 (recovery, name, n))
@@ -123,7 +115,8 @@ def _keeps_under_faults(scenario: str, conds: Loaded) -> TargetResult:
     if a is None or b is None:
         return TargetResult(scenario, target, None, FAULTS_KEEP_AT_LEAST, None,
                             "no such conditions in this run")
-    kept, n = paired_recovery(a, b)
+    paired = stats.recovery(a.improvement, b.improvement)
+    kept, n = paired.value, paired.episodes
     if kept is None:
         return TargetResult(scenario, target, None, FAULTS_KEEP_AT_LEAST, None,
                             "no episode completed in both")

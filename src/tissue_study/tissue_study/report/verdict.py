@@ -16,7 +16,6 @@ from ..study import (STUDY_CANDIDATES, REFERENCE_METHOD, STUDY_SAMPLES, main_con
                      search_conditions)
 from . import fmt, stats
 from .effects import POWER, SEARCH, detectable_standardised
-from .leaderboard import recovery_ci
 from .load import Loaded
 from .schema import (Comparison, ConditionSummary, LeaderRow, RunSummary, SearchGain,
                      TestResult, VerdictRow)
@@ -37,7 +36,7 @@ def _search_gain(conds: Loaded, per: dict[str, ConditionSummary],
     if pair is None or pair[1].name not in conds or oracle is None:
         return None
     paper, larger = pair
-    ci = recovery_ci(conds[larger.name], oracle)
+    ci = stats.recovery_interval(conds[larger.name].improvement, oracle.improvement)
     test = next((c.test for c in comparisons if c.group == SEARCH
                  and c.test.a == larger.name and c.test.b == paper.name), None)
     main = per.get(paper.name)
