@@ -64,7 +64,9 @@ def run(static: int = 300, after: int = 90, rate: float = 30.0, scenario: str = 
         "estimator": subprocess.Popen([str(bin_dir / "tissue-estimator"), "--ros-args", "-p",
                                        f"scenario:={scenario}"], env=env, stdout=logs["estimator"],
                                       stderr=subprocess.STDOUT, start_new_session=True),
-        "planner": subprocess.Popen([str(bin_dir / "tissue-planner")], env=env,
+        # A 1 s request timeout (the default waits 5 s) so the bad-input step sees its warning.
+        "planner": subprocess.Popen([str(bin_dir / "tissue-planner"), "--ros-args", "-p",
+                                     "request_timeout:=1.0"], env=env,
                                     stdout=logs["planner"], stderr=subprocess.STDOUT,
                                     start_new_session=True)}
     world = SheetWorld(get_scenario(scenario), seed=seed, pulls_per_episode=0)

@@ -3,7 +3,7 @@ nothing from the runner, no rclpy.
 
 A *run* is one (scenario, condition) pair of the study's plan: one graph, one folder
 ``<scenario>/<condition>/``. ``tissue-experiment --shard i/n`` runs shard i's runs, and
-``tissue-report --merge`` (``report.merge``) puts the n shard folders back together.
+``tissue-report --merge`` (``tissue_study.merge``) puts the n shard folders back together.
 
 Shards are numbered from 1 (``1/3``, ``2/3``, ``3/3``), as batch schedulers number array tasks
 (Slurm's ``--array=1-3``, GitLab's ``CI_NODE_INDEX``). Every shard computes the same split from

@@ -71,9 +71,9 @@ runs with, at every step count: the recursive filter's gain from more frames of 
 against its main conditions (one frame, the paper's setting)."""
 FRAME_EPISODES = 30
 """Episodes of the frames conditions at most (the study's first ones): each frame is a trip
-through the estimator, the runner and the bag (about 7 ms of CPU), so 16 frames per
-observation cost about 6x a one-frame condition's time per episode (BENCHMARKS.md, "Frames per
-observation"); 30 keep the main job within its 4 minutes on the 2-core machine (50: 250 s)."""
+through the estimator, the runner and the bag, so 16 frames per observation cost several times
+a one-frame condition's time per episode; the main job's time budget sets this (BENCHMARKS.md
+has the figures)."""
 SEARCH_CANDIDATES, SEARCH_SAMPLES = PLANNER_CANDIDATES, PLANNER_SAMPLES
 """The planner node's default search, which BEST_METHOD also runs with: 1,000 candidates, each
 of the 32 best on the mean scored on 32 posterior samples (``Condition.samples``), the knee of

@@ -35,7 +35,7 @@ SWEEP_STEPS = 1
 """Steps per episode: the sweep asks how estimation under each sensor decides one pull."""
 SWEEP_EPISODES = 75
 """Episodes per condition by default (``tissue-sweep --episodes``): chosen so the default
-sweep fits its 15 minutes on the 2-core machine (BENCHMARKS.md, "Sensing sweep")."""
+sweep fits its time budget (BENCHMARKS.md has the figures)."""
 NEAR_ORACLE = 0.95
 """Recovery at or above this is "within 5% of the oracle"."""
 BROKEN = 0.80

@@ -48,7 +48,7 @@ class RecordedSettings:
     shard: Any = None
     """This run is one shard of a study: ``{"index", "count", "runs"}`` (``tissue_study.shard``)."""
     merged_from: Any = None
-    """This run was merged from shards (``report.merge``): per shard its index, count, folder
+    """This run was merged from shards (``tissue_study.merge``): per shard its index, count, folder
     name, machine, start, elapsed time, jobs and runs."""
     kernels: Any = OMITTED
     """The numerical kernels the study computed with (``tissue_contract.kernels.KernelState``
