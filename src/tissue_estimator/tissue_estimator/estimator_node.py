@@ -59,7 +59,7 @@ from tissue_model.scenarios import DEFAULT_SCENARIO, SCENARIOS
 
 from .registry import (DEFAULT_POSTERIOR_MODES, DEFAULT_ROBUST, METHODS, make_estimator,
                        registration)
-from .fusion import DEFAULT_FUSE_PULLS, DEFAULT_HISTORY, BeliefFilter
+from .fusion import DEFAULT_FUSE_PULLS, DEFAULT_HISTORY, DEFAULT_PROCESS_NOISE, BeliefFilter
 
 NODE_NAME = "tissue_estimator"
 RUNTIME = ("method", "fuse_pulls", "robust")
@@ -88,7 +88,7 @@ class EstimatorNode(Node):
         robust = p("robust", DEFAULT_ROBUST,
                    "discount observed points inconsistent with the others (gaussian, "
                    "residual_mlp; settable at run time)", read_only=False)
-        self._process_noise = p("process_noise", 0.0,
+        self._process_noise = p("process_noise", DEFAULT_PROCESS_NOISE,
                                 "variance per coordinate (sheet units^2) the belief widens by per "
                                 "second of wall time between frames (a drifting sheet; 0: static)")
         self._history = p("belief_history", DEFAULT_HISTORY,

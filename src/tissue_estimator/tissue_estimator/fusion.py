@@ -50,12 +50,15 @@ DEFAULT_FUSE_PULLS = True
 """The estimator node's ``fuse_pulls`` default: the filter on for the methods that fuse."""
 DEFAULT_HISTORY = 300
 """Frames whose beliefs the filter keeps for pulls to be matched to (10 s at 30 Hz)."""
+DEFAULT_PROCESS_NOISE = 0.0
+"""Variance per coordinate and second the belief widens by between frames: 0, a static sheet."""
 
 
 class BeliefFilter:
     """The current belief of one estimator, and the beliefs of its recent frames."""
 
-    def __init__(self, estimator: Estimator, fuse: bool = True, process_noise: float = 0.0,
+    def __init__(self, estimator: Estimator, fuse: bool = DEFAULT_FUSE_PULLS,
+                 process_noise: float = DEFAULT_PROCESS_NOISE,
                  history: int = DEFAULT_HISTORY) -> None:
         if not process_noise >= 0.0:
             raise ValueError(f"process_noise must be >= 0, got {process_noise}")

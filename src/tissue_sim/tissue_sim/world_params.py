@@ -7,17 +7,20 @@ bound to a node, or ``block_reader``).
 """
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable, Mapping
 from typing import Any
 
-from tissue_model.grasp import GRASP_TOLERANCE
-from tissue_model.observation import (ARM_BASE, FIELD_OF_VIEW, INSTRUMENT_WIDTH, NOISE_STD,
-                                      NUM_OBSERVED, CameraView)
-from tissue_model.physics import MAX_PULL_DISPLACEMENT
+from tissue_model.observation import ARM_BASE, FIELD_OF_VIEW, INSTRUMENT_WIDTH, CameraView
 from tissue_model.scenarios import DEFAULT_SCENARIO, SCENARIOS, get_scenario
 
-from .faults import SensorFaults
+from .faults import NO_FAULTS, SensorFaults
 from .world import SheetWorld
+
+_WORLD = {name: param.default
+          for name, param in inspect.signature(SheetWorld.__init__).parameters.items()
+          if param.default is not inspect.Parameter.empty}
+"""``SheetWorld``'s defaults: the node's, written once (there)."""
 
 PULLS_PER_EPISODE = "pulls_per_episode"
 FRAMES_PER_STEP = "frames_per_step"
@@ -28,7 +31,7 @@ def declare_world(p: Callable[..., Any]) -> SheetWorld:
     value). Settable at run time, from the next reset: ``pulls_per_episode`` and the faults."""
     scenario = get_scenario(p("scenario", DEFAULT_SCENARIO,
                               "target placement: " + " | ".join(SCENARIOS)))
-    pulls = p(PULLS_PER_EPISODE, 0,
+    pulls = p(PULLS_PER_EPISODE, _WORLD["pulls_per_episode"],
               "pulls accepted per episode, 0 = unlimited; later ones are ignored. The runner "
               "sets it to its `steps`; a new value takes effect at the next reset",
               read_only=False)
@@ -36,21 +39,24 @@ def declare_world(p: Callable[..., Any]) -> SheetWorld:
     return SheetWorld(
         scenario,
         seed=p("seed", 0, "episode k is the same state for the same seed"),
-        num_observed=p("num_observed", NUM_OBSERVED, "vertices observed per step"),
-        noise_std=p("noise_std", NOISE_STD, "std of the Gaussian noise on observed coordinates"),
+        num_observed=p("num_observed", _WORLD["num_observed"], "vertices observed per step"),
+        noise_std=p("noise_std", _WORLD["noise_std"], "std of the Gaussian noise on observed coordinates"),
         pulls_per_episode=pulls,
-        first_episode=p("first_episode", 0, "index of the episode the first reset starts"),
-        grasp_tolerance=p("grasp_tolerance", GRASP_TOLERANCE,
+        first_episode=p("first_episode", _WORLD["first_episode"],
+                        "index of the episode the first reset starts"),
+        grasp_tolerance=p("grasp_tolerance", _WORLD["grasp_tolerance"],
                           "max distance from a grasp point to the nearest true vertex"),
-        max_displacement=p("max_displacement", MAX_PULL_DISPLACEMENT, "longest pull accepted"),
+        max_displacement=p("max_displacement", _WORLD["max_displacement"],
+                           "longest pull accepted"),
         faults=SensorFaults(
-            outlier_share=p("outlier_share", 0.0, "share of points moved to uniform random "
-                            "positions in the workspace (index kept; from the next reset)",
+            outlier_share=p("outlier_share", NO_FAULTS.outlier_share,
+                            "share of points moved to uniform random positions in the "
+                            "workspace (index kept; from the next reset)",
                             read_only=False),
-            swap_share=p("swap_share", 0.0, "share of points carrying a random unobserved "
+            swap_share=p("swap_share", NO_FAULTS.swap_share, "share of points carrying a random unobserved "
                          "vertex's index (position kept; from the next reset)",
                          read_only=False),
-            blind_probability=p("blind_probability", 0.0,
+            blind_probability=p("blind_probability", NO_FAULTS.blind_probability,
                                 "probability that a step's observation has no points "
                                 "(from the next reset)", read_only=False)),
         camera=declare_camera(p))

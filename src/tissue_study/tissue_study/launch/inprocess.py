@@ -29,7 +29,7 @@ from tissue_sim.world_params import block_reader, declare_frames_per_step, decla
 def run_inprocess(scenario: str, seed: int, episodes: int, steps: int, estimator: Estimator,
                   planner: Planner, num_observed: int = NUM_OBSERVED, noise_std: float = NOISE_STD,
                   first_episode: int = 0, progress: bool = False,
-                  fuse: bool = True, pull_log: list | None = None,
+                  fuse: bool = DEFAULT_FUSE_PULLS, pull_log: list | None = None,
                   faults: SensorFaults = NO_FAULTS,
                   frames_per_step: int = 1) -> list[EpisodeRecord]:
     """Run ``episodes`` episodes of ``steps`` pulls; exposures as the graph's runner measures them.
