@@ -61,7 +61,7 @@ def recovery_section(s: ScenarioSummary) -> list[str]:
                          "recovery (same-budget oracle)"], rows))
 
 
-def accuracy_section(s: ScenarioSummary) -> list[str]:
+def accuracy_per_step_section(s: ScenarioSummary) -> list[str]:
     rows = [[f"`{name}`", str(a.observation), str(a.estimates), fmt.f(a.rmse),
              str(a.with_covariance), fmt.pct(a.calibration)]
             for name, steps in s.accuracy.items() for a in steps]

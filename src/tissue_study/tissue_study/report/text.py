@@ -11,7 +11,7 @@ from .checks import SUCCESS_BOUND
 from .findings import observations, paper_comparison, paper_inconsistencies
 from .paper import PAPER
 from .schema import OMITTED, BagStats, Check, RunSummary, ScenarioSummary, RecordedSettings
-from .sections import (accuracy_section, comparisons_section, missed_section, recovery_section,
+from .sections import (accuracy_per_step_section, comparisons_section, missed_section, recovery_section,
                        targets_section)
 from .frames import frames_section
 from .leaderboard import leaderboard_section
@@ -126,7 +126,7 @@ def _distribution_section(scenario: str, s: ScenarioSummary) -> list[str]:
     return lines + fmt.table(header, [r if paper else r[:2] for r in rows])
 
 
-def _accuracy_section(s: ScenarioSummary) -> list[str]:
+def _accuracy_and_outcome_section(s: ScenarioSummary) -> list[str]:
     rows = []
     for method in reported_methods(c.method for c in s.conditions.values()):
         row = [method]
@@ -275,8 +275,8 @@ def _scenario_text(scenario: str, s: ScenarioSummary, plots: dict[str, str]) -> 
         return lines + ["No condition of this scenario has metrics.", ""]
     lines += _results_section(scenario, s) + leaderboard_section(s)
     lines += _tests_section(s) + _oracle_section(scenario, s)
-    lines += _distribution_section(scenario, s) + _accuracy_section(s)
-    lines += recovery_section(s) + accuracy_section(s) + missed_section(s) + comparisons_section(s)
+    lines += _distribution_section(scenario, s) + _accuracy_and_outcome_section(s)
+    lines += recovery_section(s) + accuracy_per_step_section(s) + missed_section(s) + comparisons_section(s)
     lines += frames_section(s)
     lines += _consistency_section(s)
     lines += ["### What the data show", ""]
