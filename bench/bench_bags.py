@@ -42,7 +42,7 @@ from tissue_runner.precision import (DEFAULT_COVARIANCE_BITS, DEFAULT_POSITION_B
                                      reduce_precision_cdr)
 from tissue_record.bag.typestore import TYPESTORE
 from tissue_record.bag.writer import BagRecorder
-from tissue_study.read_off import split_plan
+from tissue_study.twin_prefix import split_plan
 from tissue_study.study import PAPER_METHOD, SCENARIO_ORDER, conditions
 
 MARKERS, OBSERVATION = resolve(MARKERS_TOPIC), resolve(OBSERVATION_TOPIC)
@@ -188,7 +188,7 @@ def main() -> None:
             print(f"{method}: " + ", ".join(f"{n.split(':')[0]} {b} B/step"
                                            for n, b in measured[method]["bytes_per_step"].items()))
     # The full main job: every condition of tissue_study.study in every scenario, 200 episodes,
-    # less those read off a longer twin's run (tissue_study.read_off), which record no bag.
+    # less those read off a longer twin's run (tissue_study.twin_prefix), which record no bag.
     plan = [c for _, c in split_plan([(s, c) for s in SCENARIO_ORDER for c in conditions()])[0]]
     job_steps = sum(MAIN_JOB_EPISODES * (c.steps + 1) for c in plan)
     projected = {name: round(sum(MAIN_JOB_EPISODES * (c.steps + 1)

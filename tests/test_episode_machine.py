@@ -17,7 +17,7 @@ from tissue_record.bag.steplog import StepLog
 from tissue_record.metrics import EpisodeRecord, RunInfo
 from tissue_runner.episode import EpisodeMachine, Expected, GraphConflict, Phase
 from tissue_runner.loop import FailurePolicy, exit_status, run_episodes
-from tissue_runner.silence import Silence
+from tissue_runner.last_heard import LastHeard
 
 
 TARGET = get_scenario("paper").target
@@ -35,8 +35,8 @@ def reply(stamp: int, **changes) -> str:
 
 
 def machine(log: StepLog, steps: int = 2, now: float = 0.0) -> EpisodeMachine:
-    silence = Silence(0.0, {MESH_ESTIMATE_TOPIC: "/a/tissue/mesh_estimate"})
-    return EpisodeMachine(0, steps, log, silence, EXPECTED, step_timeout=5.0, final_grace=1.0,
+    last_heard = LastHeard(0.0, {MESH_ESTIMATE_TOPIC: "/a/tissue/mesh_estimate"})
+    return EpisodeMachine(0, steps, log, last_heard, EXPECTED, step_timeout=5.0, final_grace=1.0,
                           now=now)
 
 
@@ -165,9 +165,9 @@ def test_with_frames_a_step_is_measured_on_its_last_frame():
     """K frames per observation: the step waits for all K, measures the last (the one the plan
     is asked on, whose pull it waits for) and checks the simulator's frames_per_step."""
     log = StepLog(target=TARGET)
-    silence = Silence(0.0, {MESH_ESTIMATE_TOPIC: "/a/tissue/mesh_estimate"})
+    last_heard = LastHeard(0.0, {MESH_ESTIMATE_TOPIC: "/a/tissue/mesh_estimate"})
     expected = Expected(seed=4, scenario="paper", pulls_per_episode=1, frames_per_step=3)
-    m = EpisodeMachine(0, 1, log, silence, expected, step_timeout=5.0, final_grace=1.0, now=0.0)
+    m = EpisodeMachine(0, 1, log, last_heard, expected, step_timeout=5.0, final_grace=1.0, now=0.0)
     m.reset_answered(True, reply(100, pulls_per_episode=1, frames_per_step=3), 0.1)
     for stamp, shift in ((100, 0.0), (101, 0.0)):
         log.true[stamp] = mesh(shift)
@@ -183,6 +183,6 @@ def test_with_frames_a_step_is_measured_on_its_last_frame():
     assert m.poll(0.4) == [102] and m.phase is Phase.GRACE
     log.estimates[202] = mesh(0.1)
     assert m.poll(0.5) == [202] and m.record.stamps == [102, 202] and m.record.failed is None
-    other = EpisodeMachine(0, 1, StepLog(target=TARGET), silence, expected, 5.0, 1.0, 0.0)
+    other = EpisodeMachine(0, 1, StepLog(target=TARGET), last_heard, expected, 5.0, 1.0, 0.0)
     with pytest.raises(GraphConflict, match="frames_per_step=1 \\(runner expects 3\\)"):
         other.reset_answered(True, reply(100, pulls_per_episode=1), 0.1)

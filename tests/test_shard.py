@@ -15,7 +15,7 @@ from tissue_study.report import summarise_run, to_dict
 from tissue_study.merge import (MergeError, ShardFolder, check_shards, merge_shards, merged_record,
                                 read_shard)
 from tissue_record.layout import PREFIX_KEY
-from tissue_study.read_off import split_plan
+from tissue_study.twin_prefix import split_plan
 from tissue_study.report.text import report_text
 from tissue_study.shard import (Shard, assign, expected_cost, parse_shard, run_key, shard_plan,
                                 shard_record)

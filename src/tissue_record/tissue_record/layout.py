@@ -46,7 +46,7 @@ METADATA = "metadata.yaml"
 # metrics.json's ``extra`` keys.
 BAG_KEY = "bag"
 """metrics.json's ``extra`` key of the folder's bag, relative to the run folder (the runner
-writes ``BAG_FOLDER``; a condition read off another's run, ``read_off``, that one's)."""
+writes ``BAG_FOLDER``; a condition read off another's run, ``twin_prefix``, that one's)."""
 FRAMES_KEY = "frames_per_step"
 """metrics.json's ``extra`` key of the frames the simulator published per observation (the plan
 asked on the last); a run without it had one."""

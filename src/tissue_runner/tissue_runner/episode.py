@@ -22,7 +22,7 @@ from tissue_model.exposure import exposure
 from tissue_record.bag.steplog import StepLog
 from tissue_record.metrics import EpisodeRecord
 
-from .silence import Silence
+from .last_heard import LastHeard
 
 
 class GraphConflict(Exception):
@@ -75,7 +75,7 @@ class Phase(enum.Enum):
 class EpisodeMachine:
     """One episode, from the reset request to its last measured step."""
 
-    def __init__(self, index: int, steps: int, log: StepLog, silence: Silence,
+    def __init__(self, index: int, steps: int, log: StepLog, last_heard: LastHeard,
                  expected: Expected, step_timeout: float, final_grace: float,
                  now: float) -> None:
         if steps < 1:
@@ -83,7 +83,7 @@ class EpisodeMachine:
         self.record = EpisodeRecord(index=index)
         self.steps = steps
         self.log = log
-        self.silence = silence
+        self.last_heard = last_heard
         self.expected = expected
         self.frames = expected.frames_per_step
         self.step_timeout = step_timeout
@@ -102,7 +102,7 @@ class EpisodeMachine:
         if self.phase is not Phase.RESET:
             return  # a late answer to a reset that already timed out
         if not success:
-            self._fail(f"{self.silence.name(RESET_SERVICE)} refused: {message}")
+            self._fail(f"{self.last_heard.name(RESET_SERVICE)} refused: {message}")
             return
         try:
             reply = decode_reset_reply(message)
@@ -155,14 +155,14 @@ class EpisodeMachine:
             markers.append(self._current)
             self.phase = Phase.DONE
         elif self.phase is Phase.RESET:
-            self._fail(f"{self.silence.name(RESET_SERVICE)} did not answer within "
+            self._fail(f"{self.last_heard.name(RESET_SERVICE)} did not answer within "
                        f"{self.step_timeout:.1f} s")
         elif self.phase is Phase.PULL:
             silent = (MESH_ESTIMATE_TOPIC if self._current not in self.log.estimates
                       else PULL_COMMAND_TOPIC)
-            self._fail(self.silence.describe(silent, now))
+            self._fail(self.last_heard.describe(silent, now))
         else:
-            self._fail(self.silence.describe(MESH_TRUE_TOPIC, now))
+            self._fail(self.last_heard.describe(MESH_TRUE_TOPIC, now))
 
     def _following(self, after: int) -> int | None:
         """The last frame's true mesh of the observation after the stamp ``after`` (the result

@@ -1,7 +1,7 @@
 """What the runner does with each message it receives, apart from the node that receives it:
 the topics it takes (``SUBSCRIBED``: every topic of the loop, all recorded) and each message.
 
-``Intake.take`` notes when the message's topic was heard (``episode.Silence``), decodes it into
+``Intake.take`` notes when the message's topic was heard (``episode.LastHeard``), decodes it into
 the ``StepLog`` and writes its CDR bytes to the bag (``recorder.BagRecorder``): an estimate
 without its posterior modes unless ``record_modes``, rounded to the stated precision
 (``precision``); every other message as it arrived. A message the codecs refuse is recorded all
@@ -27,7 +27,7 @@ from tissue_record.bag.steplog import StepLog
 from tissue_record.bag.writer import BagRecorder
 
 from .precision import reduce_precision, reduce_precision_cdr
-from .silence import Silence
+from .last_heard import LastHeard
 
 
 SUBSCRIBED = {
@@ -58,14 +58,14 @@ class EstimateRecording:
 class Intake:
     """The runner's handling of every message it receives (see the module doc)."""
 
-    def __init__(self, steplog: StepLog, recorder: BagRecorder, silence: Silence,
+    def __init__(self, steplog: StepLog, recorder: BagRecorder, last_heard: LastHeard,
                  resolved: Mapping[str, str], estimates: EstimateRecording,
                  now_ns: Callable[[], int], warn: Callable[[str], None]) -> None:
         """``resolved``: contract name -> the name it resolves to (the bag's topic names);
         ``now_ns``: the receive clock (the bag's log times); ``warn``: the throttled warning."""
         self.steplog = steplog
         self.recorder = recorder
-        self.silence = silence
+        self.last_heard = last_heard
         self.resolved = dict(resolved)
         self.estimates = estimates
         self._now_ns = now_ns
@@ -77,7 +77,7 @@ class Intake:
     def take(self, topic: str, cls: type, data: bytes) -> None:
         """One message of contract topic ``topic`` (type ``cls``), as the CDR bytes that came."""
         self.received += 1
-        self.silence.heard(topic, time.monotonic())
+        self.last_heard.heard(topic, time.monotonic())
         received_ns = self._now_ns()
         if topic == topics.MARKERS_TOPIC:  # our own
             self._record(topic, received_ns, data)

@@ -47,7 +47,7 @@ from .intake import SUBSCRIBED, EstimateRecording, Intake
 from .loop import exit_status, run_episodes
 from .markers import MarkerEncoder
 from .remote_params import RemoteParameters
-from .silence import Silence
+from .last_heard import LastHeard
 from .warm_up import warm_up
 
 
@@ -125,9 +125,9 @@ class RunnerNode(Node):
         self.metrics_path = self.config.output / METRICS_FILE
         self._reset = self.create_client(Trigger, topics.RESET_SERVICE)
         # When each topic was last heard, and the names they resolve to here.
-        self._silence = Silence(self._started, {**self._resolved,
+        self._last_heard = LastHeard(self._started, {**self._resolved,
                                                 topics.RESET_SERVICE: self._reset.srv_name})
-        self._intake = Intake(self.steplog, self.recorder, self._silence, self._resolved,
+        self._intake = Intake(self.steplog, self.recorder, self._last_heard, self._resolved,
                               EstimateRecording(self.config.record_modes, self.config.record_position_bits,
                                                 self.config.record_covariance_bits),
                               lambda: self.get_clock().now().nanoseconds, self._warnings.warn)
@@ -258,7 +258,7 @@ class RunnerNode(Node):
         self.steplog.clear()
         expected = Expected(self.config.seed, self.config.scenario, self.config.steps,
                             self.config.frames_per_step)
-        machine = EpisodeMachine(index, self.config.steps, self.steplog, self._silence, expected,
+        machine = EpisodeMachine(index, self.config.steps, self.steplog, self._last_heard, expected,
                                  step_timeout or self.config.step_timeout, self.config.final_grace,
                                  time.monotonic())
         machine.record.reset_ns = self.get_clock().now().nanoseconds
@@ -321,7 +321,7 @@ class RunnerNode(Node):
                                 max(deadline - time.monotonic(), SIMULATOR_DISCOVERY)):
             now = time.monotonic()
             log.fatal(f"cannot start: no simulator within {self.config.startup_timeout:g} s: "
-                      f"{self._silence.describe(topics.TARGET_TOPIC, now)}, "
+                      f"{self._last_heard.describe(topics.TARGET_TOPIC, now)}, "
                       f"{self._reset.srv_name} ready: {self._reset.service_is_ready()}")
             return 1
         phase("simulator")

@@ -138,7 +138,7 @@ class StepLog:
 
     def restricted(self, measured: Collection[int], pulled: Collection[int]) -> StepLog:
         """The log of some steps only (a shorter condition read off a longer run's first
-        steps, ``tissue_study.read_off``): the true meshes, estimates, covariances and
+        steps, ``tissue_study.twin_prefix``): the true meshes, estimates, covariances and
         observations of the ``measured`` stamps, the pulls commanded and executed in answer to
         the ``pulled`` ones, their receive times; the target and the bag's counts of refused
         messages as they are."""

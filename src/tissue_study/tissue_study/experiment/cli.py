@@ -26,7 +26,7 @@ from ..report.preload import BackgroundLoader
 from ..shard import Shard, parse_shard
 from ..outside import OutsideNodes
 from ..study import SCENARIO_ORDER, condition_names, conditions
-from .io_lines import io_line
+from .write_errors import io_line
 from .run import __doc__ as STUDY_DOC
 from .run import extra_conditions, plan_runs, resume_experiment, run_experiment
 

@@ -43,13 +43,13 @@ from tissue_record.params_file import Params, params_digest
 from ..configure import load_params
 from ..outside import OutsideNodes
 from ..preflight import preflight
-from ..read_off import split_plan
+from ..twin_prefix import split_plan
 from ..record import StudySettings, read_record, recorded_status, why_not_done
 from ..shard import (Run, Shard, expected_cost, parse_shard, run_folder, run_key, shard_plan,
                      shard_record)
 from ..study import STEP_COUNTS, Condition, conditions, main_condition, condition_episodes
 from .host import cpu_probe, kernel_record, machine
-from .io_lines import io_line
+from .write_errors import io_line
 from .workers import StudyState, Worker, domains_line
 
 

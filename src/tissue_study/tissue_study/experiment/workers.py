@@ -22,10 +22,10 @@ from ..configure import condition_params
 from ..launch.graph import run_graph
 from ..launch.session import Session
 from ..outside import OutsideNodeError, OutsideNodes, describe, outside_params
-from ..read_off import write_prefix_condition
+from ..twin_prefix import write_prefix_condition
 from ..record import completed_episodes, first_failure, write_record
 from ..shard import Run, run_folder, run_key
-from .io_lines import io_line, runner_io_line
+from .write_errors import io_line, runner_io_line
 
 
 class StudyState:

@@ -40,7 +40,7 @@ from tissue_record.layout import METRICS_FILE, REPORT_FILE, SUMMARY_FILE
 from tissue_record.metrics import metrics_from_json
 
 from ..merge import MergeError, merge_shards
-from ..read_off import bag_folder
+from ..twin_prefix import bag_folder
 from .findings import paper_inconsistencies
 from .load import exposures_from_log, load_workers, parallel_mapper
 from .plots import draw_plots
@@ -60,7 +60,7 @@ def recompute_metrics_from_bag(condition_dir: Path) -> list[list[float]]:
     """Each episode's exposures (metrics.json order) recomputed from the bag's true meshes.
 
     The true mesh of each recorded stamp is decoded from ``bag/`` (float32, as the runner
-    decodes it; a condition read off a longer one's first steps, ``tissue_study.read_off``:
+    decodes it; a condition read off a longer one's first steps, ``tissue_study.twin_prefix``:
     from that one's bag) and scored with ``tissue_model.exposure.exposure`` against the target decoded
     from the bag's ``/tissue/target``: the result must equal metrics.json exactly. ValueError
     if the bag lacks the target or a recorded stamp.

@@ -24,7 +24,7 @@ from tissue_record.layout import BAG_FOLDER, METRICS_FILE
 from tissue_record.metrics import EpisodeRecord, RunInfo, metrics_from_json
 from tissue_record.params_file import SIM_NODE, Params, node_value, run_params
 
-from ..read_off import bag_folder, prefix_of
+from ..twin_prefix import bag_folder, prefix_of
 from ..study import SCENARIO_ORDER, Condition, condition_names, condition_of_run
 
 
@@ -47,7 +47,7 @@ class LoadedCondition:
     params: Params = field(default_factory=dict)
     """The merged parameters it ran with (its params.yaml; {} without one)."""
     prefix_of: str | None = None
-    """The condition whose run's first steps these episodes are (``tissue_study.read_off``);
+    """The condition whose run's first steps these episodes are (``tissue_study.twin_prefix``);
     ``log`` is that run's bag restricted to them. None: a run of its own."""
 
     @cached_property

@@ -59,7 +59,7 @@ class RecordedSettings:
     answered); not in summary.json where experiment.json has none."""
     first_steps_of: Any = OMITTED
     """``{run: source run}`` of the runs read off a longer twin's first steps
-    (``tissue_study.read_off``); not in summary.json where experiment.json has none."""
+    (``tissue_study.twin_prefix``); not in summary.json where experiment.json has none."""
 
 
 @dataclass(frozen=True)

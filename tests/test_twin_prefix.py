@@ -1,4 +1,4 @@
-"""A one-step condition read off its two-step twin's run (``tissue_study.read_off``) is the
+"""A one-step condition read off its two-step twin's run (``tissue_study.twin_prefix``) is the
 condition run in a graph of its own: the same episodes, estimates, pulls and report numbers."""
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 from tissue_study.experiment.run import run_experiment
 from tissue_record.metrics import EpisodeRecord
 from tissue_record.layout import PREFIX_KEY
-from tissue_study.read_off import bag_folder, prefix_record, split_plan
+from tissue_study.twin_prefix import bag_folder, prefix_record, split_plan
 from tissue_study.report import recompute_metrics_from_bag, summarise_run, to_dict
 from tissue_study.report.text import report_text
 from tissue_study.study import (BUDGETS, Condition, STEP_COUNTS, condition_named, conditions,

@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 
-class Silence:
+class LastHeard:
     """When each topic was last heard, to name the node that went silent."""
 
     def __init__(self, started: float, names: Mapping[str, str] | None = None) -> None:
