@@ -194,7 +194,7 @@ def test_an_outside_planner_plans_its_conditions(tmp_path):
     search is on its command line, as the study's condition has it) plans exactly what the
     built-in planner does on the same episodes."""
     from tissue_study.experiment.run import run_experiment
-    from tissue_study.outside import OutsideNodes
+    from tissue_study.outside_nodes import OutsideNodes
     from tissue_study.study import Condition
 
     planner = (f"{Path(sys.executable).parent / 'tissue-planner'} --ros-args -p num_candidates:=200 "

@@ -24,7 +24,7 @@ from ..report import build_report
 from ..report.load import LOAD_WORKERS
 from ..report.preload import BackgroundLoader
 from ..shard import Shard, parse_shard
-from ..outside import OutsideNodes
+from ..outside_nodes import OutsideNodes
 from ..study import SCENARIO_ORDER, condition_names, conditions
 from .write_errors import io_line
 from .run import __doc__ as STUDY_DOC

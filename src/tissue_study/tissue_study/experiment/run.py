@@ -41,7 +41,7 @@ from tissue_record.layout import (ELAPSED_KEY, EXIT_CODES_KEY, EXPERIMENT_FILE, 
 from tissue_record.params_file import Params, params_digest
 
 from ..configure import load_params
-from ..outside import OutsideNodes
+from ..outside_nodes import OutsideNodes
 from ..preflight import preflight
 from ..twin_prefix import split_plan
 from ..record import StudySettings, read_record, recorded_status, why_not_done
@@ -105,7 +105,7 @@ def run_experiment(run_dir: Path, episodes: int, seed: int, scenarios: list[str]
     study in ``run_dir`` (``resume``): only the runs it did not finish are run.
     ``estimators``: the study's conditions for only these estimators (``study.conditions``;
     None: every registered one). ``outside``: estimators and planners of the user's own,
-    started by their commands, with their conditions (``outside``). A plugin estimator that
+    started by their commands, with their conditions (``outside_nodes``). A plugin estimator that
     fails its pre-flight (``preflight``) fails its conditions with one line; the rest run.
     ``group_of``: runs of one group share a session, and each worker keeps to one group
     (``workers.StudyState``; the sensing sweep's sensor settings).

@@ -21,7 +21,7 @@ from tissue_record.params_file import Params
 from ..configure import condition_params
 from ..launch.graph import run_graph
 from ..launch.session import Session
-from ..outside import OutsideNodeError, OutsideNodes, describe, outside_params
+from ..outside_nodes import OutsideNodeError, OutsideNodes, describe, outside_params
 from ..twin_prefix import write_prefix_condition
 from ..record import completed_episodes, first_failure, write_record
 from ..shard import Run, run_folder, run_key

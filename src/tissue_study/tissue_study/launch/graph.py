@@ -21,7 +21,7 @@ from tissue_record.metrics import load_metrics
 from tissue_record.params_file import NODE_NAMES, write_params
 
 from ..configure import DEFAULT_PARAMS, consistent, load_params, with_overrides
-from ..outside import outside_command
+from ..outside_nodes import outside_command
 from .processes import (interrupt_on_signal, node_command, pump_output, stop_process,
                         stop_processes, wait_for_exit)
 
@@ -40,7 +40,7 @@ def run_graph(params: dict[str, Any], output: Path, quiet: bool = False,
     share one DDS domain. ``roles`` starts only some of the nodes (the others run elsewhere, e.g.
     on another host); without the runner it serves until stopped or until one of its nodes
     exits, and returns that node's exit code. ``commands``: role -> an outside node's command
-    that plays it instead of the built-in node (``tissue_study.outside``).
+    that plays it instead of the built-in node (``tissue_study.outside_nodes``).
     """
     unknown = set(roles) - set(NODE_NAMES)
     if unknown or not roles:

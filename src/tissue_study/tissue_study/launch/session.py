@@ -39,7 +39,7 @@ from tissue_runner.serve_protocol import parse_reply
 from tissue_sim.faults import FAULT_PARAMETERS
 
 from ..configure import consistent
-from ..outside import NODE_PARAMETER, OutsideNodeError, describe, outside_command
+from ..outside_nodes import NODE_PARAMETER, OutsideNodeError, describe, outside_command
 from ..study import DEFAULT_OBJECTIVE
 from .processes import node_command, served_runner_command, stop_process, stop_processes
 
@@ -108,7 +108,7 @@ class Session:
                  commands: dict[str, str] | None = None) -> None:
         """Start the three nodes with ``params`` (their blocks; the params file and the nodes'
         logs go to ``folder``); ``commands``: role -> an outside node's command that plays it
-        instead of the built-in node (``outside``; OutsideNodeError if it does not start)."""
+        instead of the built-in node (``outside_nodes``; OutsideNodeError if it does not start)."""
         self.commands = dict(commands or {})
         self.key = session_key(params, self.commands)
         self.folder = folder
