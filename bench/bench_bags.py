@@ -36,7 +36,7 @@ from tissue_contract import qos
 from tissue_contract.topics import MARKERS_TOPIC, MESH_ESTIMATE_TOPIC, OBSERVATION_TOPIC, resolve
 from tissue_study.experiment.host import machine
 from tissue_study.configure import load_params
-from tissue_study.launch.graph import run_graph
+from tissue_study.graphs.graph import run_graph
 from tissue_record.metrics import load_metrics
 from tissue_runner.precision import (DEFAULT_COVARIANCE_BITS, DEFAULT_POSITION_BITS,
                                      reduce_precision_cdr)

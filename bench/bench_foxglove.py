@@ -3,7 +3,7 @@ idle ``tissue-foxglove`` (no client), with a client subscribed to every channel,
 subscribed to every channel but ``/tissue/markers`` (which the runner draws only for a
 subscriber: that cost is the runner's, not the bridge's).
 
-Each condition is one ``tissue_study.launch.graph.run_graph`` (four node processes over DDS, the bag
+Each condition is one ``tissue_study.graphs.graph.run_graph`` (four node processes over DDS, the bag
 recorded as in the study); the conditions run back to back, interleaved, ``--repeats`` times.
 Steady throughput counts from the first recorded episode's reset to its last episode's last
 message (start-up, discovery and warm-up excluded), as bench_throughput.py does. The CPU cost:
@@ -36,7 +36,7 @@ from tissue_record.bag.steplog import StepLog
 from tissue_record.metrics import load_metrics
 from tissue_study.configure import load_params
 from tissue_study.experiment.host import kernel_record, machine
-from tissue_study.launch.graph import run_graph
+from tissue_study.graphs.graph import run_graph
 
 
 CONDITIONS = ("no_bridge", "idle_bridge", "all_channels", "all_but_markers")

@@ -14,7 +14,7 @@ Two passes, BLAS limited to one thread as the nodes do:
   after one warm-up call each (the first fast call compiles or loads the kernels); every pair
   of plans is compared field by field (``identical``: the fast path must choose the same pull,
   bit for bit).
-- **recovery**: the in-process closed loop (``tissue_study.launch.inprocess.run_inprocess``, seed 0,
+- **recovery**: the in-process closed loop (``tissue_study.graphs.inprocess.run_inprocess``, seed 0,
   the same episodes for every budget, fusion on, ``gaussian`` with its covariance and 8 modes)
   at 1 and 2 steps, planned with ``fast_scoring`` (the same plans as the reference, checked in
   the timing pass and by tests/test_planner_fast.py), against the oracle (default planner on
@@ -51,7 +51,7 @@ from tissue_estimator.registry import make_estimator
 from tissue_model.scenarios import get_scenario
 from tissue_planner.planner import Planner, PlannerConfig, paper_budget
 from tissue_study.experiment.host import machine
-from tissue_study.launch.inprocess import run_inprocess
+from tissue_study.graphs.inprocess import run_inprocess
 
 
 RESULTS = Path(__file__).resolve().parent / "results"

@@ -24,7 +24,7 @@ from rosbags.highlevel import AnyReader
 from tissue_record.bag.typestore import TYPESTORE
 from tissue_study.configure import load_params
 from tissue_study.experiment.host import machine
-from tissue_study.launch.graph import run_graph
+from tissue_study.graphs.graph import run_graph
 
 
 RATES = (1, 2, 5, 10, 20, 50, 100, 200, 500, 1000)

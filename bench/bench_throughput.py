@@ -4,9 +4,9 @@ measured in the same run.
 Writes bench/results/throughput.json. Usage:
     .venv/bin/python bench/bench_throughput.py [--episodes 200] [--method learned] [--candidates 200]
 
-For each step count (1, 2): one graph run (``tissue_study.launch.graph.run_graph``: simulator,
+For each step count (1, 2): one graph run (``tissue_study.graphs.graph.run_graph``: simulator,
 estimator, planner and runner as four processes over DDS, the bag recorded as in the study),
-then the in-process loop (``tissue_study.launch.inprocess.run_inprocess``) on the same seeded
+then the in-process loop (``tissue_study.graphs.inprocess.run_inprocess``) on the same seeded
 episodes with the same estimator and planner settings, BLAS limited to one thread as the nodes
 do. Steady throughput counts from the first recorded episode's reset request to the last
 episode's last message (the graph's start-up, discovery and warm-up excluded; the wall time
@@ -33,8 +33,8 @@ from tissue_record.bag.steplog import StepLog
 from tissue_record.metrics import load_metrics
 from tissue_study.configure import load_params
 from tissue_study.experiment.host import machine
-from tissue_study.launch.graph import run_graph
-from tissue_study.launch.inprocess import run_inprocess
+from tissue_study.graphs.graph import run_graph
+from tissue_study.graphs.inprocess import run_inprocess
 from tissue_study.report.latency import stage_samples, summarise_stages
 
 

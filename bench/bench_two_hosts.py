@@ -1,6 +1,6 @@
 """Bytes per step across the wire when the graph is split over two hosts.
 
-Two network namespaces joined by a veth pair (``tissue_study.launch.netns``, needs root) stand for
+Two network namespaces joined by a veth pair (``tissue_study.graphs.netns``, needs root) stand for
 the robot's host (simulator, runner) and the compute host (estimator, planner). Per estimator
 method, one seeded run; the veth's byte counters are sampled after every finished episode, so
 the steady figure leaves out start-up (discovery). What each topic contributes is the CDR
@@ -25,7 +25,7 @@ from mcap.reader import make_reader
 from tissue_record.params_file import RUNNER_NODE, node_params, write_params
 from tissue_study.configure import load_params, with_overrides
 from tissue_study.experiment.host import machine
-from tissue_study.launch.netns import HostPair, graph_on_two_hosts
+from tissue_study.graphs.netns import HostPair, graph_on_two_hosts
 
 
 FUSING = ("gaussian", "residual_mlp")

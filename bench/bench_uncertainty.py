@@ -17,7 +17,7 @@ five ``expected`` conditions of ``SEED_CONDITIONS``; ``uncertainty_timing.json``
 ``uncertainty.json``).
 
 For each scenario and number of steps (1, 2): the in-process closed loop
-(``tissue_study.launch.inprocess.run_inprocess``, seed 0, the same seeded episodes for every
+(``tissue_study.graphs.inprocess.run_inprocess``, seed 0, the same seeded episodes for every
 condition) with the ``gaussian`` estimator (posterior covariance and ``posterior_modes`` = 8
 modes handed to the planner, unless the condition says otherwise) under each planner condition
 below, and with the ``oracle``. The
@@ -44,7 +44,7 @@ from threadpoolctl import threadpool_limits
 from tissue_estimator.registry import make_estimator
 from tissue_model.scenarios import get_scenario
 from tissue_planner.planner import Planner, PlannerConfig, paper_budget
-from tissue_study.launch.inprocess import run_inprocess
+from tissue_study.graphs.inprocess import run_inprocess
 
 
 RESULTS = Path(__file__).resolve().parent / "results"

@@ -141,7 +141,7 @@ def test_a_sigkilled_runner_loses_at_most_the_episode_in_flight(start_node, tmp_
     true_stamps = [stamp_to_ns(log_msg.header.stamp) for log_msg in _true_meshes(bag)]
     assert len(true_stamps) >= 3 * len(finished)
     # The same recovery happens by itself when tissue-graph finds a runner's bag unclosed.
-    from tissue_study.launch.graph import recover_bag
+    from tissue_study.graphs.graph import recover_bag
     recover_bag(killed)
     assert _rosbags(killed) == _rosbags(bag)
 

@@ -114,8 +114,8 @@ def test_package_imports_run_downward():
     study = REPO / "src" / "tissue_study" / "tissue_study"
     users = {str(p.relative_to(study)): _sim_modules(p) for p in study.rglob("*.py")
              if "tissue_sim" in _project_imports(p)}
-    assert users.pop("launch/session.py") == {"tissue_sim.faults"}
-    assert list(users) == ["launch/inprocess.py"]
+    assert users.pop("graphs/session.py") == {"tissue_sim.faults"}
+    assert list(users) == ["graphs/inprocess.py"]
     runner = REPO / "src" / "tissue_runner" / "tissue_runner"
     users = sorted(str(p.relative_to(runner)) for p in runner.rglob("*.py")
                    if "tissue_estimator" in _project_imports(p))

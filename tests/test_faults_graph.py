@@ -14,7 +14,7 @@ import yaml
 from tissue_estimator.registry import make_estimator
 from tissue_estimator.fusion import BeliefFilter
 from tissue_planner.planner import Planner, paper_budget
-from tissue_study.launch.inprocess import run_inprocess, run_from_params
+from tissue_study.graphs.inprocess import run_inprocess, run_from_params
 from tissue_record.metrics import load_metrics
 from tissue_record.params_file import SIM_NODE, node_params, read_params, write_params
 from tissue_study.configure import load_params

@@ -1,7 +1,7 @@
 """The environment gives the study's numbers: with the sampling planner as the policy
 (``tissue_gym.policies.PlannerPolicy``) on the ``belief`` observation, the exposures of 50
 episodes of each scenario, at 1 and 2 pulls, are the in-process loop's
-(``tissue_study.launch.inprocess.run_inprocess``) bit for bit, and the returns its improvements.
+(``tissue_study.graphs.inprocess.run_inprocess``) bit for bit, and the returns its improvements.
 Also the heuristic baseline's rule on hand-made points."""
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from tissue_gym.policies import HeuristicPolicy, PlannerPolicy, heuristic_pull
 from tissue_model.scenarios import get_scenario
 from tissue_planner.config import paper_budget
 from tissue_planner.planner import Planner
-from tissue_study.launch.inprocess import run_inprocess
+from tissue_study.graphs.inprocess import run_inprocess
 
 EPISODES, SEED = 50, 0
 

@@ -1,4 +1,4 @@
-"""The in-process loop set up from a condition's parameters (``launch.inprocess.run_from_params``):
+"""The in-process loop set up from a condition's parameters (``graphs.inprocess.run_from_params``):
 the same world, frames, episodes and fusion as the graph's nodes would read from that file, and
 so the same records as the loop given the same values by hand."""
 from __future__ import annotations
@@ -14,7 +14,7 @@ from tissue_record.params_file import SIM_NODE, node_params
 from tissue_sim.faults import SensorFaults
 from tissue_sim.world_params import block_reader, declare_frames_per_step, declare_world
 from tissue_study.configure import condition_params, consistent, load_params
-from tissue_study.launch.inprocess import run_inprocess, run_from_params
+from tissue_study.graphs.inprocess import run_inprocess, run_from_params
 from tissue_study.study import FAULTY, SENSOR_FAULTS, Condition
 
 EPISODES = 2

@@ -49,7 +49,7 @@ def test_two_namespaced_graphs_share_a_domain_and_each_runs_unchanged(start_node
     from tissue_estimator.registry import make_estimator
     from tissue_model.scenarios import get_scenario
     from tissue_planner.planner import Planner, PlannerConfig
-    from tissue_study.launch.inprocess import run_inprocess
+    from tissue_study.graphs.inprocess import run_inprocess
 
     graphs = {"/a": (3, "oracle"), "/b": (4, "naive")}
     runners = {ns: _start_graph(start_node, ns, seed, method, tmp_path / ns.strip("/"))

@@ -110,7 +110,7 @@ def test_bag_opens_and_matches_metrics(graph_run):
 def test_graph_equals_in_process_loop(graph_run):
     from tissue_estimator.registry import make_estimator
     from tissue_planner.planner import Planner, paper_budget
-    from tissue_study.launch.inprocess import run_inprocess
+    from tissue_study.graphs.inprocess import run_inprocess
 
     _, records = load_metrics(graph_run / "metrics.json")
     scenario = get_scenario("paper")

@@ -1,5 +1,5 @@
 """Sessions: one simulator, estimator and planner serving a scenario's conditions one runner at a
-time (tissue_study.launch.session), against a whole graph per condition."""
+time (tissue_study.graphs.session), against a whole graph per condition."""
 from __future__ import annotations
 
 import pytest
@@ -16,7 +16,7 @@ from tissue_record.params_file import ESTIMATOR_NODE, PLANNER_NODE, node_params
 from tissue_sim.faults import SensorFaults
 from tissue_study.configure import condition_params, load_params
 from tissue_study.experiment.run import run_experiment
-from tissue_study.launch.session import FAULT_PARAMETERS, runner_settings, session_key
+from tissue_study.graphs.session import FAULT_PARAMETERS, runner_settings, session_key
 from tissue_study.study import Condition
 
 

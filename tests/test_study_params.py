@@ -190,7 +190,7 @@ def test_project_imports_have_no_cycles():
             visit(m, [])
     # Inside tissue_study: its top-level modules import no subpackage, the report neither the
     # launchers nor the experiment; the experiment may import everything.
-    subpackages = ("tissue_study.launch", "tissue_study.report", "tissue_study.experiment")
+    subpackages = ("tissue_study.graphs", "tissue_study.report", "tissue_study.experiment")
     top = [m for m in graph if m.count(".") == 1 and m.startswith("tissue_study.")
            and m not in subpackages]
     assert "tissue_study.study" in top and "tissue_study.configure" in top
@@ -199,7 +199,7 @@ def test_project_imports_have_no_cycles():
     report_modules = [m for m in graph if m.startswith("tissue_study.report")]
     assert len(report_modules) > 5
     for m in report_modules:
-        assert not any(d.startswith(("tissue_study.launch", "tissue_study.experiment"))
+        assert not any(d.startswith(("tissue_study.graphs", "tissue_study.experiment"))
                        for d in graph[m]), (m, graph[m])
     assert not any(d.startswith("tissue_study") for d in graph["tissue_study.study"]
                    if d != "tissue_study")
@@ -207,7 +207,7 @@ def test_project_imports_have_no_cycles():
 
 def test_a_bad_params_file_is_one_error_line(tmp_path: Path, capsys: pytest.CaptureFixture):
     from tissue_study.experiment import cli as experiment
-    from tissue_study.launch import graph
+    from tissue_study.graphs import graph
 
     (tmp_path / "bad.yaml").write_text("- not\n- node blocks\n")
     for main in (experiment.main, graph.main):

@@ -18,7 +18,7 @@ from tissue_record.params_file import ESTIMATOR_NODE, SIM_NODE, node_params
 from tissue_study.configure import condition_params, consistent, load_params
 from tissue_study.experiment.sweep_cli import session_group
 from tissue_study.experiment.workers import StudyState
-from tissue_study.launch.session import session_key
+from tissue_study.graphs.session import session_key
 from tissue_study.report.sweep import Reduced, summarise_sweep_scenario
 from tissue_study.study import METHOD_ORDER, REFERENCE_METHOD, main_condition
 from tissue_study.sweep import (CAMERA, PAPER_SETTING, UNIFORM, Setting, axis_settings,

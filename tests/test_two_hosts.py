@@ -1,5 +1,5 @@
 """The graph split over two hosts: simulator and runner on one, estimator and planner on the
-other, as two network namespaces joined by a veth pair (tissue_study.launch.netns). Discovery goes
+other, as two network namespaces joined by a veth pair (tissue_study.graphs.netns). Discovery goes
 by ROS_STATIC_PEERS over the subnet, never localhost; the run must equal the single-host
 graph's, and the veth must have carried the messages (not shared memory beside it).
 
@@ -13,9 +13,9 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from tissue_study.launch.graph import run_graph
+from tissue_study.graphs.graph import run_graph
 from tissue_record.metrics import load_metrics
-from tissue_study.launch.netns import HostPair, NetnsUnavailable, graph_on_two_hosts
+from tissue_study.graphs.netns import HostPair, NetnsUnavailable, graph_on_two_hosts
 from tissue_record.params_file import RUNNER_NODE, node_params, write_params
 from tissue_study.configure import load_params, with_overrides
 

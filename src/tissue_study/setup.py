@@ -6,7 +6,7 @@ PACKAGE = "tissue_study"
 setup(
     name=PACKAGE,
     version="0.1.0",
-    packages=[PACKAGE, f"{PACKAGE}.launch", f"{PACKAGE}.report", f"{PACKAGE}.experiment"],
+    packages=[PACKAGE, f"{PACKAGE}.graphs", f"{PACKAGE}.report", f"{PACKAGE}.experiment"],
     package_dir={"": "."},
     package_data={PACKAGE: ['config/*.yaml']},
     data_files=[
@@ -19,7 +19,7 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            'tissue-graph = tissue_study.launch.graph:main',
+            'tissue-graph = tissue_study.graphs.graph:main',
             'tissue-experiment = tissue_study.experiment.cli:main',
             'tissue-report = tissue_study.report:main',
             'tissue-sweep = tissue_study.experiment.sweep_cli:main',

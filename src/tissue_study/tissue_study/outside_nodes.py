@@ -4,7 +4,7 @@ another language), started by a command instead of the built-in node (``tissue-e
 
 An outside node declares no parameter the study needs, and the study sets none on it: its
 conditions' runner records NAME as the method (or the planner) instead of asking the node, and
-sets no run-time parameter of that role (``launch.session``). The command runs with the
+sets no run-time parameter of that role (``graphs.session``). The command runs with the
 session's environment (its ``ROS_DOMAIN_ID``, localhost discovery) and, where the graph has a
 namespace, ``--ros-args -r __ns:=NS`` appended. An outside estimator's conditions are NAME's
 main conditions (1 and 2 steps); an outside planner's are ``study.BEST_METHOD``'s main

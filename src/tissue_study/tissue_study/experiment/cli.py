@@ -19,7 +19,7 @@ from tissue_estimator.registry import METHODS, broken_methods
 from tissue_record.layout import STOPPED_KEY
 
 from ..configure import load_params
-from ..launch.processes import interrupt_on_signal
+from ..graphs.processes import interrupt_on_signal
 from ..report import build_report
 from ..report.load import LOAD_WORKERS
 from ..report.preload import BackgroundLoader

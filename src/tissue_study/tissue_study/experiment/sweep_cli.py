@@ -25,7 +25,7 @@ from tissue_estimator.registry import METHODS
 
 from tissue_record.layout import STOPPED_KEY
 
-from ..launch.processes import interrupt_on_signal
+from ..graphs.processes import interrupt_on_signal
 from ..record import read_record
 from ..report.sweep import SETTINGS_FILE, build_sweep_report
 from ..shard import Run

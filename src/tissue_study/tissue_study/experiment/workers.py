@@ -1,5 +1,5 @@
 """The experiment's workers: ``jobs`` threads that take the study's graph runs off one queue,
-each keeping its session of nodes (``launch.session.Session``) across the conditions of a
+each keeping its session of nodes (``graphs.session.Session``) across the conditions of a
 scenario, and the shared state they report into (``StudyState``: the record, written after
 every run, the progress, the first failed write, which stops the study). No rclpy here: the
 nodes are processes.
@@ -19,8 +19,8 @@ from tissue_record.layout import (ELAPSED_KEY, EXIT_CODES_KEY, EXPERIMENT_FILE, 
 from tissue_record.params_file import Params
 
 from ..configure import condition_params
-from ..launch.graph import run_graph
-from ..launch.session import Session
+from ..graphs.graph import run_graph
+from ..graphs.session import Session
 from ..outside_nodes import OutsideNodeError, OutsideNodes, describe, outside_params
 from ..twin_prefix import write_prefix_condition
 from ..record import completed_episodes, first_failure, write_record
