@@ -20,7 +20,7 @@ from fixtures.adversarial_states import adversarial_states
 from tissue_contract import qos, topics
 from tissue_contract.codecs import decode_observation, encode_pull
 from tissue_contract.grid import NUM_VERTICES, REFERENCE, ROWS, SPACING, TRIANGLES, vertex_index
-from tissue_model.exposure import _inside_triangles
+from tissue_model.raster import inside_triangles
 from tissue_model.observation import (CameraView, covered_vertices, observe, observe_camera,
                                       under_instrument, visible_vertices)
 from tissue_model.scenarios import get_scenario, observation_rng
@@ -40,7 +40,7 @@ def covered_reference(state: np.ndarray) -> np.ndarray:
         others = ~(TRIANGLES == v).any(axis=1)
         n = int(others.sum())
         box = ((tris[others].min(axis=1) <= flat[v]) & (flat[v] <= tris[others].max(axis=1))).all(1)
-        out[v] = (box & _inside_triangles(tris[others], np.full(n, flat[v, 0]),
+        out[v] = (box & inside_triangles(tris[others], np.full(n, flat[v, 0]),
                                           np.full(n, flat[v, 1]))).any()
     return out
 

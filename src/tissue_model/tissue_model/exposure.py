@@ -6,8 +6,9 @@ over it (``Raster``): a pixel is covered when its centre lies in any of the shee
 
 Two implementations give the same numbers, bit for bit:
 
-- ``exposure_batch_pixelwise`` (the reference): every triangle whose bounding box meets the
-  target is tested against every pixel centre of its bounding box with three edge functions.
+- ``exposure_batch_pixelwise`` (the reference, in ``tissue_model.raster`` with ``Raster``): every
+  triangle whose bounding box meets the target is tested against every pixel centre of its
+  bounding box with three edge functions.
 - ``exposure_batch`` / ``exposure_batch_planar`` (the fast path, for rasters up to 64 rows):
   each triangle covers, in each pixel column it spans, one interval of pixel rows. A pixel
   column of the raster is one 64-bit word, so a triangle's coverage of a column is a bit mask
@@ -22,80 +23,15 @@ Two implementations give the same numbers, bit for bit:
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass
 from functools import lru_cache
 from typing import TypeVar
 
 import numpy as np
 
-from tissue_contract.grid import COLS, DTYPE, NUM_VERTICES, ROWS, TRIANGLES
+from tissue_contract.grid import COLS, DTYPE, ROWS, TRIANGLES
 from tissue_contract.target import Target
 
-
-@dataclass(frozen=True)
-class Raster:
-    """Pixel-centre sampling of a target: ``columns`` x ``rows`` pixels."""
-
-    columns: int = 64
-    rows: int = 64
-
-
-DEFAULT_RASTER = Raster()
-
-
-def _pixel_frame(target: Target, raster: Raster) -> tuple[np.ndarray, np.ndarray]:
-    """(origin, scale), float32: pixel coordinates are ``(p - origin) * scale - 0.5``, so pixel
-    (ix, iy) has its centre at integer coordinates (ix, iy)."""
-    scale = np.array([raster.columns / (target.x_max - target.x_min),
-                      raster.rows / (target.y_max - target.y_min)], dtype=DTYPE)
-    origin = np.array([target.x_min, target.y_min], dtype=DTYPE)
-    return origin, scale
-
-
-def exposure_batch_pixelwise(states: np.ndarray, target: Target,
-                             raster: Raster = DEFAULT_RASTER) -> np.ndarray:
-    """Reference implementation of ``exposure_batch``: one edge-function test per pixel of each
-    triangle's bounding box. Same contract and results; slower, any raster size."""
-    states = np.asarray(states, dtype=DTYPE)
-    batch = states.shape[0]
-    nx, ny = raster.columns, raster.rows
-    origin, scale = _pixel_frame(target, raster)
-    pix = (states.reshape(batch, NUM_VERTICES, 2) - origin) * scale - 0.5
-    corners = pix[:, TRIANGLES]  # (B, T, 3, 2)
-    lo = np.ceil(corners.min(axis=2)).astype(np.int32)
-    hi = np.floor(corners.max(axis=2)).astype(np.int32)
-    np.maximum(lo, 0, out=lo)
-    np.minimum(hi, [nx - 1, ny - 1], out=hi)
-    hit_b, hit_t = np.nonzero((lo <= hi).all(axis=2))
-    covered = np.zeros(batch * nx * ny, dtype=bool)
-    if hit_b.size:
-        lo = lo[hit_b, hit_t]
-        extent = hi[hit_b, hit_t] - lo + 1
-        width = extent[:, 0]
-        count = width * extent[:, 1]
-        tri = corners[hit_b, hit_t].astype(np.float64)  # (K, 3, 2)
-        pair = np.repeat(np.arange(count.size), count)
-        offset = np.arange(pair.size) - np.repeat(np.cumsum(count) - count, count)
-        w = width[pair]
-        px = lo[pair, 0] + offset % w
-        py = lo[pair, 1] + offset // w
-        inside = _inside_triangles(tri[pair], px, py)
-        flat = (hit_b[pair] * (nx * ny) + py * nx + px)[inside]
-        covered[flat] = True
-    return 1.0 - covered.reshape(batch, nx * ny).mean(axis=1)
-
-
-def _inside_triangles(tri: np.ndarray, px: np.ndarray, py: np.ndarray) -> np.ndarray:
-    """Whether point (px[k], py[k]) lies in triangle tri[k] (boundary included, any winding)."""
-    ax, ay = tri[:, 0, 0], tri[:, 0, 1]
-    bx, by = tri[:, 1, 0], tri[:, 1, 1]
-    cx, cy = tri[:, 2, 0], tri[:, 2, 1]
-    e0 = (bx - ax) * (py - ay) - (by - ay) * (px - ax)
-    e1 = (cx - bx) * (py - by) - (cy - by) * (px - bx)
-    e2 = (ax - cx) * (py - cy) - (ay - cy) * (px - cx)
-    nonneg = (e0 >= 0) & (e1 >= 0) & (e2 >= 0)
-    nonpos = (e0 <= 0) & (e1 <= 0) & (e2 <= 0)
-    return nonneg | nonpos
+from .raster import DEFAULT_RASTER, Raster, exposure_batch_pixelwise, inside_triangles, pixel_frame
 
 
 # --- fast path -------------------------------------------------------------------------------
@@ -129,7 +65,7 @@ def exposure_batch(states: np.ndarray, target: Target, raster: Raster = DEFAULT_
     states = np.asarray(states, dtype=DTYPE)
     if raster.rows > _WORD:
         return exposure_batch_pixelwise(states, target, raster)
-    origin, scale = _pixel_frame(target, raster)
+    origin, scale = pixel_frame(target, raster)
     # Thresholds per coordinate so that one compare on the contiguous (x, y) array marks the
     # vertices with pixel y >= 0 (x never marks).
     reach = np.empty((ROWS, COLS, 2), dtype=DTYPE)
@@ -154,7 +90,7 @@ def exposure_batch_planar(fields: np.ndarray, target: Target,
     fields = np.asarray(fields, dtype=DTYPE)
     if raster.rows > _WORD:
         return exposure_batch_pixelwise(np.moveaxis(fields, 1, -1), target, raster)
-    origin, scale = _pixel_frame(target, raster)
+    origin, scale = pixel_frame(target, raster)
     reach = _reach_threshold(origin[1], scale[1])
     out = np.empty(fields.shape[0], dtype=np.float64)
     for start in range(0, fields.shape[0], _CHUNK):
@@ -406,6 +342,6 @@ def _exact_end(tx: np.ndarray, ty: np.ndarray, hit: np.ndarray, row_lo: np.ndarr
     the reference's predicate (and bounding box) has it inside, else the next one inward
     (``step``)."""
     t = hit[tri]
-    inside = _inside_triangles(np.stack([tx[t], ty[t]], axis=-1), col, centre)
+    inside = inside_triangles(np.stack([tx[t], ty[t]], axis=-1), col, centre)
     inside &= (centre >= row_lo[t]) & (centre <= row_hi[t])
     return np.where(inside, centre, centre + step)

@@ -18,7 +18,7 @@ import numpy as np
 from tissue_contract.grid import DTYPE, NUM_VERTICES, SPACING, TRIANGLES
 from tissue_contract.observation import Observation
 
-from .exposure import _inside_triangles  # the exposure raster's point-in-triangle predicate
+from .raster import inside_triangles  # the exposure raster's point-in-triangle predicate
 
 NUM_OBSERVED = 40
 NOISE_STD = 0.02
@@ -165,7 +165,7 @@ def covered_vertices(states: np.ndarray) -> np.ndarray:
     px, py = x[vertex], y[vertex]
     keep &= (x_lo[tri] <= px) & (px <= x_hi[tri]) & (y_lo[tri] <= py) & (py <= y_hi[tri])
     tri, vertex, px, py = tri[keep], vertex[keep], px[keep], py[keep]
-    inside = _inside_triangles(np.stack([cx[tri], cy[tri]], axis=-1), px, py)
+    inside = inside_triangles(np.stack([cx[tri], cy[tri]], axis=-1), px, py)
     covered = np.zeros(batch * NUM_VERTICES, dtype=bool)
     covered[vertex[inside]] = True
     return covered.reshape(batch, NUM_VERTICES)

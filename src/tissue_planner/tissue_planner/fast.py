@@ -41,7 +41,7 @@ import numpy as np
 from tissue_contract.grid import COLS, DTYPE, ROWS
 from tissue_contract.target import Target
 from tissue_model import exposure as _exposure
-from tissue_model.exposure import Raster
+from tissue_model.raster import Raster, pixel_frame
 
 try:
     import numba
@@ -98,7 +98,7 @@ def _max(a, b):
 
 @jit
 def _inside(ax, ay, bx, by, cx, cy, px, py):
-    """exposure._inside_triangles for one triangle (corners in reference order) and point."""
+    """raster.inside_triangles for one triangle (corners in reference order) and point."""
     e0 = (bx - ax) * (py - ay) - (by - ay) * (px - ax)
     e1 = (cx - bx) * (py - by) - (cy - by) * (px - bx)
     e2 = (ax - cx) * (py - cy) - (ay - cy) * (px - cx)
@@ -273,7 +273,7 @@ def _exposures_kernel(bases, responses, base_index, response_index, disp, origin
 def _frame(target: Target, raster: Raster) -> tuple[np.float32, np.float32, np.float32,
                                                      np.float32, np.float32]:
     """The pixel frame (origin, scale) and reach threshold, float32, as exposure.py has them."""
-    origin, scale = _exposure._pixel_frame(target, raster)
+    origin, scale = pixel_frame(target, raster)
     reach = _exposure._reach_threshold(origin[1], scale[1])
     return origin[0], origin[1], scale[0], scale[1], np.float32(reach)
 
