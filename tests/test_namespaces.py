@@ -96,9 +96,14 @@ def test_a_runner_stops_on_a_simulator_with_other_settings(start_node, tmp_path)
     _no_episode_recorded(tmp_path / "run")
 
 
-def test_a_runner_stops_when_a_second_simulator_shares_its_namespace(start_node, tmp_path):
+def test_a_runner_stops_when_a_second_simulator_shares_its_namespace(start_node, client,
+                                                                    tmp_path):
     start_node("tissue-sim", "--ros-args", "-p", "seed:=0")
     start_node("tissue-sim", "--ros-args", "-p", "seed:=0")  # same settings: indistinguishable
+    # The case under test is two simulators in the graph when the runner looks: both started
+    # (on a busy machine the second may still be importing when a runner's 3 s are up).
+    client.spin_until(lambda: client.node.count_publishers("/tissue/mesh_true") >= 2, 60,
+                      "both simulators in the graph")
     runner = start_node("tissue-runner", "--ros-args", "-p", "episodes:=3",
                         "-p", f"output:={tmp_path / 'run'}", "-p", "startup_timeout:=3.0",
                         "-p", "progress:=false")

@@ -152,7 +152,12 @@ def test_killed_estimator_is_reported_and_the_bag_survives(start_node, tmp_path)
     done = [r for r in records if r.failed is None]
     failed = [r for r in records if r.failed is not None]
     assert len(done) >= 3 and len(failed) == 2
-    assert "/tissue/mesh_estimate silent" in failed[0].failed
+    # The episode after the kill has no estimate. The one in flight at the kill may have had
+    # its estimate reach the runner but not the planner (a writer killed between its readers):
+    # then its pull is what never comes.
+    assert "/tissue/mesh_estimate silent" in failed[1].failed
+    assert any(f"/tissue/{topic} silent" in failed[0].failed
+               for topic in ("mesh_estimate", "pull_command")), failed[0].failed
     assert "/tissue/mesh_estimate silent" in runner.log()
     msgs = read_bag(out / "bag")
     stamps = {stamp_to_ns(m.header.stamp) for m in msgs["/tissue/mesh_true"]}
