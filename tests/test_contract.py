@@ -109,7 +109,7 @@ def test_package_imports_run_downward():
             wrong = _project_imports(path) - ALLOWED[package] - {package}
             assert not wrong, f"{path.relative_to(REPO)} imports {sorted(wrong)}"
     # Only the in-process loop runs the simulator inside the study (the graph starts it as a
-    # process; a session reads only the names of its faults); only the offline replay runs an
+    # process; a session reads only its faults' names and defaults); only the offline replay runs an
     # estimator inside the runner.
     study = REPO / "src" / "tissue_study" / "tissue_study"
     users = {str(p.relative_to(study)): _sim_modules(p) for p in study.rglob("*.py")

@@ -12,11 +12,11 @@ import numpy as np
 
 from tissue_record.bag.steplog import StepLog
 from tissue_record.metrics import load_metrics
-from tissue_record.params_file import ESTIMATOR_NODE, PLANNER_NODE, node_params
-from tissue_sim.faults import SensorFaults
+from tissue_record.params_file import ESTIMATOR_NODE, PLANNER_NODE, SIM_NODE, node_params
+from tissue_sim.faults import FAULT_PARAMETERS, SensorFaults
 from tissue_study.configure import condition_params, load_params
 from tissue_study.experiment.run import run_experiment
-from tissue_study.graphs.session import FAULT_PARAMETERS, runner_settings, session_key
+from tissue_study.graphs.session import NODE_RUNTIME_DEFAULTS, runner_settings, session_key
 from tissue_study.study import Condition
 
 
@@ -47,6 +47,7 @@ def test_a_scenarios_conditions_share_a_session_and_other_settings_do_not():
 def test_clean_and_faulty_conditions_share_a_session():
     # The faults are the simulator's run-time parameters, under the names it declares.
     assert FAULT_PARAMETERS == tuple(f.name for f in dataclasses.fields(SensorFaults))
+    assert tuple(NODE_RUNTIME_DEFAULTS[SIM_NODE]) == FAULT_PARAMETERS  # the session sets them
     faulty = _params(Condition("residual_mlp", 2, sensor="faulty"))
     assert session_key(faulty) == session_key(_params(CONDITIONS[0]))
     assert "tissue_sim.outlier_share=0.1" in runner_settings(faulty)

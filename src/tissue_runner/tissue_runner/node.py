@@ -126,7 +126,7 @@ class RunnerNode(Node):
         self._reset = self.create_client(Trigger, topics.RESET_SERVICE)
         # When each topic was last heard, and the names they resolve to here.
         self._last_heard = LastHeard(self._started, {**self._resolved,
-                                                topics.RESET_SERVICE: self._reset.srv_name})
+                                                     topics.RESET_SERVICE: self._reset.srv_name})
         self._intake = Intake(self.steplog, self.recorder, self._last_heard, self._resolved,
                               EstimateRecording(self.config.record_modes, self.config.record_position_bits,
                                                 self.config.record_covariance_bits),

@@ -51,8 +51,8 @@ def run_inprocess(scenario: str, seed: int, episodes: int, steps: int, estimator
                 progress, pull_log)
 
 
-def run_from_params(params: Params, estimator: Estimator, planner: Planner, progress: bool = False,
-               pull_log: list | None = None) -> list[EpisodeRecord]:
+def run_from_params(params: Params, estimator: Estimator, planner: Planner,
+                    progress: bool = False, pull_log: list | None = None) -> list[EpisodeRecord]:
     """``run_inprocess`` set up from a graph's parameters, the file its nodes start with
     (``configure.consistent``'s, which a run records as its ``params.yaml``): the world and its
     frames as the simulator node declares them (``tissue_sim.world_params``, camera and faults

@@ -19,6 +19,7 @@ replaced for the next condition.
 """
 from __future__ import annotations
 
+import dataclasses
 import queue
 import subprocess
 import threading
@@ -36,7 +37,7 @@ from tissue_record.params_file import (ESTIMATOR_NODE, PLANNER_NODE, RUNNER_NODE
                                        node_params, node_value, write_params)
 from tissue_runner.config import format_node_parameter
 from tissue_runner.serve_protocol import parse_reply
-from tissue_sim.faults import FAULT_PARAMETERS
+from tissue_sim.faults import NO_FAULTS
 
 from ..configure import consistent
 from ..outside_nodes import NODE_PARAMETER, OutsideNodeError, describe, outside_command
@@ -47,8 +48,8 @@ from .processes import node_command, served_runner_command, stop_process, stop_p
 NODE_RUNTIME_DEFAULTS: dict[str, dict[str, Any]] = {
     ESTIMATOR_NODE: {"method": None, "fuse_pulls": DEFAULT_FUSE_PULLS, "robust": DEFAULT_ROBUST},
     PLANNER_NODE: {"num_candidates": None, "objective": DEFAULT_OBJECTIVE, "num_samples": None,
-              "top_k": None},
-    SIM_NODE: dict.fromkeys(FAULT_PARAMETERS, 0.0),
+                   "top_k": None},
+    SIM_NODE: dataclasses.asdict(NO_FAULTS),  # the faults, none by default
 }
 """Node -> the parameters a running node takes -> its default where a condition's params do
 not set it (None: ``params.condition_params`` always sets it)."""
