@@ -10,7 +10,7 @@ then the in-process loop (``tissue_study.graphs.inprocess.run_inprocess``) on th
 episodes with the same estimator and planner settings, BLAS limited to one thread as the nodes
 do. Steady throughput counts from the first recorded episode's reset request to the last
 episode's last message (the graph's start-up, discovery and warm-up excluded; the wall time
-with them is recorded too). The per-stage latency is ``tissue_study.report.latency`` over the bag's
+with them is recorded too). The per-stage latency is ``tissue_study.report.stats`` over the bag's
 receive times: observation -> estimate is the estimator node (the issue's "<= 2 ms p99" figure
 includes the DDS hops to and from it), estimate -> pull the planner node.
 """
@@ -35,7 +35,7 @@ from tissue_study.configure import load_params
 from tissue_study.experiment.host import machine
 from tissue_study.graphs.graph import run_graph
 from tissue_study.graphs.inprocess import run_inprocess
-from tissue_study.report.latency import stage_samples, summarise_stages
+from tissue_study.report.stats import stage_samples, summarise_stages
 
 
 def graph_run(episodes: int, steps: int, method: str, candidates: int, scenario: str) -> dict:

@@ -15,7 +15,7 @@ from tissue_record.bag.steplog import StepLog
 from tissue_study import configure
 from tissue_study.experiment.run import run_experiment
 from tissue_study.report import build_report
-from tissue_study.report.checks import NODE_SETTINGS
+from tissue_study.report.summary import NODE_SETTINGS
 from tissue_study.study import Condition
 
 

@@ -1,11 +1,11 @@
-"""The loop's per-stage latency from receive times (tissue_study.report.latency), on constructed runs."""
+"""The loop's per-stage latency from receive times (tissue_study.report.stats), on constructed runs."""
 from __future__ import annotations
 
 import pytest
 
 from tissue_contract.topics import MESH_ESTIMATE_TOPIC, OBSERVATION_TOPIC, PULL_COMMAND_TOPIC
 from tissue_record.metrics import EpisodeRecord
-from tissue_study.report.latency import STAGES, merge_samples, stage_samples, summarise_stages
+from tissue_study.report.stats import STAGES, merge_samples, stage_samples, summarise_stages
 
 
 MS = 1_000_000

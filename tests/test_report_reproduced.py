@@ -59,7 +59,7 @@ def test_folders_read_in_the_background_give_the_same_report(run: dict, tmp_path
     import threading
     import time
 
-    from tissue_study.report.preload import BackgroundLoader
+    from tissue_study.report.load import BackgroundLoader
 
     def hand_over(loader: BackgroundLoader, chosen: list[Path]) -> None:
         for folder in chosen:

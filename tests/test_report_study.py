@@ -19,7 +19,7 @@ from tissue_record.bag.steplog import StepLog
 from tissue_record.metrics import EpisodeRecord
 from tissue_study import report
 from tissue_study.report import stats as report_stats
-from tissue_study.report.checks import NODE_SETTINGS
+from tissue_study.report.summary import NODE_SETTINGS
 from tissue_study.report.effects import POWER, POWER_EPISODES, detectable_standardised
 
 

@@ -21,8 +21,7 @@ from tissue_record.layout import STOPPED_KEY
 from ..configure import load_params
 from ..graphs.processes import interrupt_on_signal
 from ..report import build_report
-from ..report.load import LOAD_WORKERS
-from ..report.preload import BackgroundLoader
+from ..report.load import LOAD_WORKERS, BackgroundLoader
 from ..shard import Shard, parse_shard
 from ..outside_nodes import OutsideNodes
 from ..study import SCENARIO_ORDER, condition_names, conditions

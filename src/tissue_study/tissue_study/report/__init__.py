@@ -12,17 +12,19 @@ Where the numbers come from, so anyone can recompute them:
   bag: true meshes, estimates and pulls are matched by header stamp, the target is the bag's
   ``/tissue/target``, decoded with the same codecs and exposure function the runner uses;
 - per observation of the episodes, RMSE and calibration (true vertices inside the 95% ellipse
-  of the estimate's published covariance) from the bag (``accuracy``);
+  of the estimate's published covariance) from the bag (``stats.step_accuracy``);
 - the study's comparisons (best estimator against the paper's MLP, ``gaussian`` and the
   oracle; fusion on/off; planner objective on/off) as paired t-tests with the difference each
   could detect at 200 and 1,000 episodes (``effects``), and its targets, met or missed
-  (``targets``; "not judged" below ``stats.JUDGED_FROM_EPISODES`` episodes);
-- the verdict on report.md's first screen (``verdict``): per scenario and step count the
+  (``paper``; "not judged" below ``stats.JUDGED_FROM_EPISODES`` episodes);
+- the verdict on report.md's first screen (``effects.verdict``): per scenario and step count the
   built-in estimator to use, its recovery and interval, the runner-up's paired p and the
   difference detectable at that n, and what the planner's default search adds.
 
-The package runs downward: load (files) -> stats -> accuracy, effects -> summary (typed,
-schema), targets, verdict -> text (sections), plots.
+The package runs by layer: load (files) -> compute (``stats``: every figure's one definition;
+``effects``, ``leaderboard``, ``summary``: summary.json's numbers, typed in ``schema``) -> render
+(``sections``, ``text``: report.md; ``plots``). The study's own judgement of its data (the
+paper's figures, the targets, the findings) is ``paper``; the sensing sweep's report ``sweep``.
 
 ``python -m tissue_study.report RUN_DIR``; ``tissue-report --merge SHARD_DIR... --output RUN_DIR``
 merges the folders of ``tissue-experiment --shard i/n`` into one run folder first (``merge``).
@@ -41,10 +43,9 @@ from tissue_record.metrics import metrics_from_json
 
 from ..merge import MergeError, merge_shards
 from ..twin_prefix import bag_folder
-from .findings import paper_inconsistencies
-from .load import exposures_from_log, load_workers, parallel_mapper
+from .paper import paper_inconsistencies
+from .load import BackgroundLoader, exposures_from_log, load_workers, parallel_mapper
 from .plots import draw_plots
-from .preload import BackgroundLoader
 from .schema import RunSummary, to_dict
 from .summary import summarise_folder
 from .sweep import SETTINGS_FILE as SWEEP_SETTINGS, build_sweep_report

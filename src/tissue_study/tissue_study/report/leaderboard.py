@@ -16,18 +16,14 @@ import numpy as np
 
 from tissue_estimator.registry import METHODS, is_builtin
 
-from ..study import (STUDY_CANDIDATES, REFERENCE_METHOD, STUDY_SAMPLES, Condition,
-                     main_condition)
-from . import fmt, stats
-from .accuracy import pooled_calibration
+from ..study import REFERENCE_METHOD, Condition, main_condition
+from . import stats
 from .effects import t_test_of
-from .latency import stage_samples
 from .load import LoadedCondition
-from .schema import OMITTED, BagStats, ConditionSummary, LeaderRow, ScenarioSummary, StepAccuracy
+from .schema import OMITTED, BagStats, ConditionSummary, LeaderRow, StepAccuracy
 
-PAPER_SEARCH = fmt.search(STUDY_CANDIDATES, STUDY_SAMPLES)
-"""The search of every row (the paper's), in words."""
-ESTIMATE_STAGE = "observation -> estimate"
+
+ESTIMATE_STAGE = stats.STAGES[1]
 TIMING_FIELDS = ("estimate_ms",)
 """A row's fields measured by the clock (receive times): the same folder gives the same, a
 rerun of the same seeds does not."""
@@ -65,7 +61,7 @@ def _is_row(condition: Condition | None) -> bool:
 def _estimate_ms(cond: LoadedCondition) -> float | None:
     if cond.log is None:
         return None
-    samples = stage_samples(cond.completed, cond.log.received)[ESTIMATE_STAGE]
+    samples = stats.stage_samples(cond.completed, cond.log.received)[ESTIMATE_STAGE]
     return float(np.median(samples)) if samples else None
 
 
@@ -96,44 +92,7 @@ def leaderboard(conds: dict[str, LoadedCondition], per: dict[str, ConditionSumma
             rows.append(LeaderRow(
                 name, condition.method, condition.planner, kind_of(condition), steps, summary.n,
                 summary.recovery, ci.interval,
-                summary.rmse, pooled_calibration(accuracy.get(name, [])), _estimate_ms(cond),
+                summary.rmse, stats.pooled_calibration(accuracy.get(name, [])), _estimate_ms(cond),
                 bag.missed_grasps if bag else None, bag.pulls if bag else None, best, tests,
                 ci.undefined or OMITTED))
     return rows
-
-
-def leaderboard_section(s: ScenarioSummary) -> list[str]:
-    lines = ["### Leaderboard", "",
-             "Every estimator of this run (built-in, plugin, outside node) and every outside "
-             f"planner, in the paper's setting (its search, {PAPER_SEARCH}: candidates x "
-             "posterior samples), best oracle recovery first. "
-             "Recovery: mean improvement / the oracle's on the episodes completed in both, "
-             f"with a paired percentile bootstrap {fmt.pct(stats.CONFIDENCE)} CI "
-             f"({stats.BOOTSTRAP_RESAMPLES} resamples; 'degenerate': some resamples had no oracle "
-             "improvement, so no interval). RMSE over every estimate of the bag; "
-             "calibration: share of true vertices inside the published 95% ellipse ('n/a': "
-             "no covariance); estimate: the observation -> estimate stage's median, from the "
-             "bag's receive times (includes a DDS hop). Paired t-tests (a − b, p) against the "
-             "oracle and the best built-in estimator at that step count. The study's targets "
-             "judge the built-in estimators only.", ""]
-    if not s.leaderboard:
-        return lines + ["No condition in the paper's setting in this run.", ""]
-    rows = []
-    for r in s.leaderboard:
-        def test(against: str | None, r: LeaderRow = r) -> str:
-            t = next((t for t in r.tests if t.b == against), None)
-            return "" if t is None else f"{fmt.f(t.mean_difference)} (p {fmt.p(t.pvalue)})"
-
-        oracle = main_condition(REFERENCE_METHOD, r.steps).name
-        rows.append([f"`{r.method}`" + (f" + planner `{r.planner}`" if r.planner else ""),
-                     r.kind, str(r.steps), str(r.n),
-                     fmt.pct(r.recovery) + fmt.pct_ci(r.recovery_ci, r.recovery_ci_undefined),
-                     fmt.f(r.rmse), fmt.pct(r.calibration),
-                     "n/a" if r.estimate_ms is None else f"{r.estimate_ms:.1f} ms",
-                     "n/a" if r.pulls is None else f"{r.missed_grasps} / {r.pulls}",
-                     test(oracle), test(r.best_builtin) and f"{test(r.best_builtin)} vs "
-                                                          f"`{r.best_builtin}`"])
-    return lines + fmt.table(["estimator", "kind", "steps", "n",
-                              f"recovery at {PAPER_SEARCH} [95% CI]", "RMSE",
-                              "calibration", "estimate", "missed grasps", "vs oracle",
-                              "vs best built-in"], rows)

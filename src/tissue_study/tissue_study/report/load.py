@@ -1,14 +1,20 @@
 """Reading a run folder: experiment.json, and per condition its metrics.json, bag and params,
-each read once."""
+each read once; in parallel where a core is idle, or in the background while a study runs.
+
+``BackgroundLoader`` reads each condition's folder as soon as its runner has ended, with the
+same ``load_condition`` the report uses otherwise (so the numbers are the same), in one process
+at nice 19 in a session of its own: with Linux's autogroup scheduling a process's nice counts
+only within its session's group, and every node of the study runs in a session of its own.
+"""
 from __future__ import annotations
 
 import json
 import multiprocessing
 import os
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -16,11 +22,12 @@ from typing import Any
 import numpy as np
 from rosbags.highlevel import AnyReaderError
 
+from tissue_contract.launch import end_with
 from tissue_contract.topics import MESH_TRUE_TOPIC, TARGET_TOPIC
 from tissue_model.exposure import exposure_batch
 from tissue_model.grasp import GRASP_TOLERANCE
 from tissue_record.bag.steplog import StepLog
-from tissue_record.layout import BAG_FOLDER, METRICS_FILE
+from tissue_record.layout import BAG_FOLDER, FRAMES_KEY, METRICS_FILE
 from tissue_record.metrics import EpisodeRecord, RunInfo, metrics_from_json
 from tissue_record.params_file import SIM_NODE, Params, node_value, run_params
 
@@ -187,3 +194,80 @@ def exposures_from_log(records: list[EpisodeRecord], log: StepLog) -> list[list[
         out.append(values[start:start + len(r.stamps)])
         start += len(r.stamps)
     return out
+
+
+def frames_of(cond: LoadedCondition) -> int:
+    """Frames per observation the condition ran with (metrics.json; 1 for a run without)."""
+    try:
+        return int(cond.info.extra.get(FRAMES_KEY, 1))
+    except (TypeError, ValueError):
+        return 1
+
+
+def planned_on_only(cond: LoadedCondition) -> LoadedCondition:
+    """With more than one frame per observation, the condition with its log restricted to the
+    frames its plans were made on (and its final observations' last frames): the estimates a
+    step's metrics use. One frame: the condition as it is."""
+    if frames_of(cond) == 1 or cond.log is None:
+        return cond
+    stamps = {s for r in cond.records for s in r.stamps}
+    pulled = {s for r in cond.records for s in r.stamps[:-1]}
+    return replace(cond, log=cond.log.restricted(stamps, pulled))
+
+
+NICENESS = 19
+"""How much lower than the study the loading process runs."""
+
+
+def lower_priority(niceness: int = NICENESS, parent: int | None = None) -> None:
+    """Run this process (and its autogroup, where the kernel has one) at ``niceness``; with
+    ``parent``, end when that process dies (a killed experiment would leave it waiting)."""
+    if parent is not None:
+        end_with(parent)
+    try:
+        os.setsid()  # a session of its own: an autogroup of its own
+    except OSError:
+        pass  # already a session leader
+    try:
+        Path("/proc/self/autogroup").write_text(f"{niceness}\n")
+    except OSError:
+        pass  # no autogroup scheduling here: the process's nice is what counts
+    os.nice(niceness)
+
+
+class BackgroundLoader:
+    """One low-priority process reading finished conditions' folders; ``close`` when done."""
+
+    def __init__(self, niceness: int = NICENESS) -> None:
+        # spawn, not fork: the experiment runs threads (workers, progress bar) when it forks.
+        self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
+                                         initializer=lower_priority,
+                                         initargs=(niceness, os.getpid()))
+        # Start the process now, from this thread: the pool starts it in the thread of the first
+        # submit, and Linux's parent-death signal (``end_with``) follows the *thread* that
+        # started it, so an experiment worker thread that submitted first and then ended would
+        # end the loader with it.
+        self._pool.submit(os.getpid)
+        self._futures: dict[Path, Future] = {}
+
+    def submit(self, folder: Path) -> None:
+        """Read ``folder`` (a condition's, its runner ended) in the background."""
+        self._futures[Path(folder).resolve()] = self._pool.submit(load_or_reason, Path(folder))
+
+    @contextmanager
+    def mapper(self, workers: int | None = None) -> Iterator[Mapper]:
+        """A ``Mapper`` that serves the folders read in the background and reads the rest
+        with ``workers`` processes (``parallel_mapper``)."""
+        with parallel_mapper(workers) as fallback:
+            def mapped(fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]:
+                items = list(items)
+                futures = self._futures if fn is load_or_reason else {}
+                ready = {i: futures[key] for i in items if (key := Path(i).resolve()) in futures}
+                missing = [i for i in items if i not in ready]
+                rest = dict(zip(missing, fallback(fn, missing)))
+                for item in items:
+                    yield ready[item].result() if item in ready else rest[item]
+            yield mapped
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)

@@ -29,14 +29,14 @@ EPISODES_OF = main_condition(PAPER_METHOD, 2)
 """The condition whose episodes are drawn, where it has a bag."""
 
 
-def _figure(width: float, height: float) -> Figure:
+def new_figure(width: float, height: float) -> Figure:
     """A figure on its own Agg canvas: no pyplot state, no display, nothing left to close."""
     fig = Figure(figsize=(width, height), layout="constrained")
     FigureCanvasAgg(fig)
     return fig
 
 
-def _save(fig: Figure, path: Path) -> None:
+def save_figure(fig: Figure, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=DPI)
 
@@ -49,7 +49,7 @@ def _plot_scatter(scenario: str, conds: dict[str, LoadedCondition], path: Path) 
               and main_condition(m, 1).name in conds]
     if oracle is None or not others:
         return False
-    fig = _figure(3.8 * len(others), 3.9)
+    fig = new_figure(3.8 * len(others), 3.9)
     axes = fig.subplots(1, len(others), squeeze=False)
     for ax, method in zip(axes[0], others):
         y, x = paired_arrays(conds[main_condition(method, 1).name].improvement, oracle.improvement)
@@ -63,7 +63,7 @@ def _plot_scatter(scenario: str, conds: dict[str, LoadedCondition], path: Path) 
                ylabel=f"{method} improvement", title=f"{method} vs oracle (n = {x.size})")
         ax.set_aspect("equal")
     fig.suptitle(f"{scenario}: per-episode improvement, 1 step")
-    _save(fig, path)
+    save_figure(fig, path)
     return True
 
 
@@ -71,7 +71,7 @@ def _plot_histogram(scenario: str, dist: Distribution | None, path: Path) -> boo
     if dist is None:
         return False
     h = dist.histogram
-    fig = _figure(5.5, 3.5)
+    fig = new_figure(5.5, 3.5)
     ax = fig.subplots()
     edges = np.array(h.edges)
     width = float(np.diff(edges)[0])
@@ -83,7 +83,7 @@ def _plot_histogram(scenario: str, dist: Distribution | None, path: Path) -> boo
     ax.set(xlabel="initial exposure", ylabel="episodes",
            title=f"{scenario}: initial exposure ({dist.source}, n = {dist.n})")
     ax.legend(loc="upper left")
-    _save(fig, path)
+    save_figure(fig, path)
     return True
 
 
@@ -95,7 +95,7 @@ def _plot_budget(scenario: str, analysis: OracleAnalysis, path: Path) -> bool:
     y = np.array([p.mean_improvement for p in points])
     err = np.array([[m - p.ci95[0], p.ci95[1] - m] if p.ci95 else [0.0, 0.0]
                     for p, m in zip(points, y)]).T
-    fig = _figure(5.0, 3.5)
+    fig = new_figure(5.0, 3.5)
     ax = fig.subplots()
     ax.errorbar(x, y, yerr=err, marker="o", capsize=4)
     ax.set_xscale("log")
@@ -103,7 +103,7 @@ def _plot_budget(scenario: str, analysis: OracleAnalysis, path: Path) -> bool:
     ax.minorticks_off()
     ax.set(xlabel="candidate pulls (log scale)", ylabel="mean improvement (95% CI)",
            title=f"{scenario}: oracle, 1 step, by planning budget")
-    _save(fig, path)
+    save_figure(fig, path)
     return True
 
 
@@ -153,7 +153,7 @@ def _plot_episodes(scenario: str, conds: dict[str, LoadedCondition], path: Path)
     if content.target is None or not episodes:
         return None
     cols = max(len(r.stamps) for r in episodes)
-    fig = _figure(3.2 * cols, 3.4 * len(episodes))
+    fig = new_figure(3.2 * cols, 3.4 * len(episodes))
     axes = fig.subplots(len(episodes), cols, squeeze=False)
     for row, r in zip(axes, episodes):
         # The pull answering an episode's last observation is never applied.
@@ -185,7 +185,7 @@ def _plot_episodes(scenario: str, conds: dict[str, LoadedCondition], path: Path)
     fig.legend(handles=handles, loc="outside lower center", ncol=4, fontsize=8)
     fig.suptitle(f"{scenario}: {name}; improvable episodes with the best, median and worst "
                  f"improvement first")
-    _save(fig, path)
+    save_figure(fig, path)
     return name
 
 
@@ -193,7 +193,7 @@ def _plot_frames(scenario: str, s: ScenarioSummary, path: Path) -> bool:
     """Recovery and RMSE against K, one line per step count."""
     if len({r.frames for r in s.frames}) < 2:
         return False
-    fig = _figure(8.0, 3.4)
+    fig = new_figure(8.0, 3.4)
     recovery_ax, rmse_ax = fig.subplots(1, 2)
     for steps in sorted({r.steps for r in s.frames}):
         rows = sorted((r for r in s.frames if r.steps == steps), key=lambda r: r.frames)
@@ -212,7 +212,7 @@ def _plot_frames(scenario: str, s: ScenarioSummary, path: Path) -> bool:
     method = s.frames[0].condition.rsplit("_", 1)[0]
     fig.suptitle(f"{scenario}: {method} with K frames per observation (recovery on the same "
                  "episodes)", fontsize=10)
-    _save(fig, path)
+    save_figure(fig, path)
     return True
 
 

@@ -6,8 +6,6 @@ from dataclasses import asdict, dataclass, field
 from enum import Enum
 from typing import Any
 
-from .latency import BudgetLatency, StageLatency
-
 
 class _Omitted(Enum):
     OMITTED = "omitted"
@@ -46,20 +44,16 @@ class RecordedSettings:
     elapsed_s: Any = None
     exit_codes: Any = None
     shard: Any = None
-    """This run is one shard of a study: ``{"index", "count", "runs"}`` (``tissue_study.shard``)."""
+    """One shard of a study: ``{"index", "count", "runs"}`` (``tissue_study.shard``)."""
     merged_from: Any = None
-    """This run was merged from shards (``tissue_study.merge``): per shard its index, count, folder
-    name, machine, start, elapsed time, jobs and runs."""
+    """Merged from shards (``tissue_study.merge``): per shard where and how it ran."""
+    # Not in summary.json where experiment.json has none:
     kernels: Any = OMITTED
-    """The numerical kernels the study computed with (``tissue_contract.kernels.KernelState``
-    as a dict); not in summary.json where experiment.json has none."""
+    """The numerical kernels the study computed with (``KernelState`` as a dict)."""
     errors: Any = OMITTED
-    """``{run: one line}``: why each failed run failed, where the study knows (a plugin that
-    failed its pre-flight, an outside node's command that did not start, died or never
-    answered); not in summary.json where experiment.json has none."""
+    """``{run: one line}``: why each failed run failed, where the study knows."""
     first_steps_of: Any = OMITTED
-    """``{run: source run}`` of the runs read off a longer twin's first steps
-    (``tissue_study.twin_prefix``); not in summary.json where experiment.json has none."""
+    """``{run: source run}`` of the runs read off a longer twin (``tissue_study.twin_prefix``)."""
 
 
 @dataclass(frozen=True)
@@ -138,11 +132,9 @@ class ConditionSummary:
     success_rate: float | None
     successes: int
     recovery: float | None
-    """Mean improvement / the oracle's at the same step count and candidate count (None for
-    the oracle's larger budgets, each its own reference)."""
+    """Of the oracle with the same steps and candidates (None: an oracle budget point)."""
     recovery_paper_oracle: float | None
-    """Mean improvement / the paper's 200-candidate oracle's at the same step count (equal to
-    ``recovery`` for a condition of 200 candidates)."""
+    """Of the paper's-search oracle with the same steps (``recovery`` at its candidates)."""
     initial: InitialExposures
     rmse: float | None
     bag: BagStats | UnreadableBag | None
@@ -197,8 +189,7 @@ class Check:
 
 @dataclass(frozen=True)
 class StepAccuracy:
-    """Estimation error and calibration at one observation of the episodes, recomputed from the
-    bag (estimate and true mesh of the same stamp; completed episodes)."""
+    """Estimation error and calibration at one observation of the completed episodes (bag)."""
 
     observation: int
     """0: before the first pull; k: after the k-th pull (the last one plans a pull never applied)."""
@@ -207,8 +198,7 @@ class StepAccuracy:
     with_covariance: int
     """Estimates of this observation that carry covariance fields."""
     calibration: float | None
-    """Share of the true vertices inside the 95% ellipse of the published covariance (over the
-    estimates with covariance); 0.95 is calibrated."""
+    """Share of true vertices inside the published 95% ellipse; 0.95 is calibrated."""
 
 
 @dataclass(frozen=True)
@@ -251,7 +241,7 @@ class TargetResult:
 
 @dataclass(frozen=True)
 class LeaderRow:
-    """One row of the leaderboard (``leaderboard``)."""
+    """One row of the leaderboard (``leaderboard.leaderboard``)."""
 
     condition: str
     method: str
@@ -279,7 +269,7 @@ class LeaderRow:
 
 @dataclass(frozen=True)
 class FramesRow:
-    """One row of the frames table (``frames``)."""
+    """One row of the frames table (``effects.frame_rows``)."""
 
     condition: str
     steps: int
@@ -298,8 +288,7 @@ class FramesRow:
 
 @dataclass(frozen=True)
 class SearchGain:
-    """What the planner's default search adds to the estimator the study runs it with
-    (``verdict``): its condition against the same estimator's main one (the paper's search)."""
+    """What the planner's default search adds to an estimator (``effects.verdict``)."""
 
     condition: str
     method: str
@@ -319,9 +308,7 @@ class SearchGain:
 
 @dataclass(frozen=True)
 class VerdictRow:
-    """Which estimator to use at one step count, and how sure that is (``verdict``): the best
-    of the built-in estimators' main conditions (the defaults a user runs) by oracle recovery,
-    against the runner-up."""
+    """Which estimator to use at one step count, and how sure that is (``effects.verdict``)."""
 
     steps: int
     candidates: int
@@ -329,7 +316,7 @@ class VerdictRow:
     """The search the main conditions plan with (the paper's)."""
     n: int
     judged: bool
-    """False: fewer than ``stats.JUDGED_FROM_EPISODES`` episodes, a provisional verdict."""
+    """False: fewer than ``stats.JUDGED_FROM_EPISODES`` episodes (provisional)."""
     condition: str | None
     method: str | None
     recovery: float | None
@@ -342,8 +329,7 @@ class VerdictRow:
     """Paired t-test of the improvement, the choice minus the runner-up (the leaderboard's)."""
     sd_difference: float | None
     detectable: float | None
-    """Smallest true mean difference in improvement that test detects (two-sided alpha, power
-    ``effects.POWER``) with its n pairs, from the observed SD of the differences."""
+    """Smallest true mean difference that test detects (``effects.detectable_standardised``)."""
     detectable_recovery: float | None
     """The same as a share of the oracle's mean improvement (points of recovery)."""
     distinguishable: bool | None
@@ -368,10 +354,33 @@ class ScenarioSummary:
     plots: dict[str, str] | _Omitted = OMITTED
     """Title -> path relative to the run folder of each plot drawn (build_report only)."""
     verdict: list[VerdictRow] = field(default_factory=list)
-    """Per step count: which estimator to use, and how sure (``verdict``)."""
+    """Per step count: which estimator to use, and how sure (``effects.verdict``)."""
 
     def find_test(self, a: str, b: str, kind: str = "paired") -> TestResult | None:
         return next((t for t in self.tests if t.a == a and t.b == b and t.kind == kind), None)
+
+
+@dataclass(frozen=True)
+class StageLatency:
+    """One stage's latency over a run (milliseconds); None where it has no samples."""
+
+    stage: str
+    n: int
+    p50_ms: float | None
+    p90_ms: float | None
+    p99_ms: float | None
+
+
+@dataclass(frozen=True)
+class BudgetLatency:
+    """The planner node's estimate -> pull at one planning budget (candidates x samples, top_k
+    = samples) on one estimator's estimates, pooled over its conditions with that budget."""
+
+    method: str
+    candidates: int
+    samples: int
+    conditions: list[str]
+    latency: StageLatency
 
 
 @dataclass(frozen=True)
@@ -380,12 +389,12 @@ class RunSummary:
     settings: RecordedSettings
     definitions: Definitions
     paper: dict[str, Any]
-    """The paper's figures as printed (report.paper.PAPER)."""
+    """The paper's figures as printed (``paper.PAPER``)."""
     scenarios: dict[str, ScenarioSummary]
     targets: list[TargetResult]
     paper_inconsistencies: list[str] | _Omitted = OMITTED
     """build_report only."""
     latency: list[StageLatency] = field(default_factory=list)
-    """The loop's latency per stage, pooled over every condition's bag (``latency.STAGES``)."""
+    """The loop's latency per stage, pooled over every condition's bag (``stats.STAGES``)."""
     planning_latency: list[BudgetLatency] = field(default_factory=list)
     """The planner node's estimate -> pull per planning budget, smallest first."""

@@ -1,12 +1,18 @@
-"""report.md's sections for the study's later questions: the targets, oracle recovery of every
-condition, accuracy and calibration per observation, missed grasps, and the paired comparisons
-(best estimator, fusion, planner objective) with the difference each could detect."""
+"""report.md's sections beyond the scenario's results: the verdict, the targets, the
+leaderboard, oracle recovery of every condition, accuracy and calibration per observation,
+missed grasps, the paired comparisons with the difference each could detect, and the frames per
+observation. Each words figures computed already (summary.json); none computes one."""
 from __future__ import annotations
 
-from ..study import STUDY_CANDIDATES, condition_named
+from ..study import (FRAME_COUNTS, REFERENCE_METHOD, STUDY_CANDIDATES, STUDY_SAMPLES,
+                     condition_named, main_condition)
 from . import fmt, stats
 from .effects import FAULTS, FUSION, POWER, POWER_EPISODES, SEARCH
-from .schema import BagStats, RunSummary, ScenarioSummary, TargetResult
+from .schema import BagStats, LeaderRow, RunSummary, ScenarioSummary, TargetResult, VerdictRow
+
+
+PAPER_SEARCH = fmt.search(STUDY_CANDIDATES, STUDY_SAMPLES)
+"""The search of the main conditions (the paper's), in words."""
 
 
 _MARK = {True: "met", False: "**missed**", None: "n/a"}
@@ -132,3 +138,141 @@ def comparisons_section(s: ScenarioSummary) -> list[str]:
                          f"{fmt.pct(b.recovery_paper_oracle)}; of the oracle's with "
                          f"{a.num_candidates} candidates {fmt.pct(a.recovery)}.")
     return lines + [""]
+
+
+def _points(x: float | None) -> str:
+    return "n/a" if x is None else f"{100 * x:.1f} points"
+
+
+def _tied(v: VerdictRow) -> bool:
+    """No evidence that the choice beats the runner-up: either will do."""
+    return v.runner_up_method is not None and (v.sd_difference == 0
+                                               or v.distinguishable is False)
+
+
+def _use(v: VerdictRow) -> str:
+    return f"`{v.method}`" + (f" or `{v.runner_up_method}`" if _tied(v) else "")
+
+
+def _words(scenario: str, v: VerdictRow) -> str:
+    at = f"`{scenario}`, {v.steps} step{'s' if v.steps > 1 else ''}"
+    if v.method is None:
+        return f"{at}: no verdict, this run lacks the oracle or every built-in estimator."
+    paper = fmt.search(v.candidates, v.samples)
+    recovery = fmt.pct(v.recovery) + fmt.pct_ci(v.recovery_ci, v.recovery_ci_undefined)
+    lead = (f"use {_use(v)}" if v.judged else
+            f"provisional (n = {v.n} < {stats.JUDGED_FROM_EPISODES} episodes), {_use(v)}")
+    text = (f"{at}: {lead}. `{v.method}` keeps {recovery} of the oracle's improvement at the "
+            f"paper's search ({paper}), n = {v.n}")
+    if v.runner_up_method is not None and v.sd_difference == 0:
+        text += f"; `{v.runner_up_method}` the same on every episode"
+    elif v.runner_up_method is not None and v.test is not None:
+        seen = "above" if v.distinguishable else "not distinguishable from"
+        text += (f"; {seen} `{v.runner_up_method}` ({fmt.pct(v.runner_up_recovery)}; paired "
+                 f"p {fmt.p(v.test.pvalue)}; at this n the test detects a difference of "
+                 f"{_points(v.detectable_recovery)} of recovery with power {POWER:.0%})")
+    g = v.search
+    if g is not None:
+        text += (f". The planner's default search ({fmt.search(g.candidates, g.samples)}) takes "
+                 f"`{g.method}` from {fmt.pct(g.paper_search_recovery)} to "
+                 f"{fmt.pct(g.recovery)}{fmt.pct_ci(g.recovery_ci, g.recovery_ci_undefined)} "
+                 f"of the same oracle ({v.candidates} candidates; paired p "
+                 f"{fmt.p(g.test.pvalue if g.test else None)}); {fmt.pct(g.same_budget_recovery)} "
+                 f"of an oracle with its {g.candidates:,} candidates")
+    return text + "."
+
+
+def verdict_section(summary: RunSummary) -> list[str]:
+    """The verdict in words and a small table, for report.md's first screen."""
+    lines = ["## Verdict", "",
+             "Per scenario and step count: the built-in estimator with the highest oracle "
+             "recovery among the main conditions (the defaults a user runs), its paired "
+             f"percentile bootstrap {fmt.pct(stats.CONFIDENCE, 0)} interval, the runner-up "
+             "with the paired t-test of the two, and what the planner's default search adds. "
+             "Details: Targets, and each scenario's Leaderboard and Comparisons below.", ""]
+    rows = []
+    for scenario, s in summary.scenarios.items():
+        for v in s.verdict:
+            lines.append(f"- {_words(scenario, v)}")
+            if v.method is None:
+                continue
+            g = v.search
+            rows.append([f"`{scenario}`", str(v.steps), str(v.n),
+                         _use(v) + ("" if v.judged else " (provisional)"),
+                         fmt.pct(v.recovery) + fmt.pct_ci(v.recovery_ci, v.recovery_ci_undefined),
+                         f"`{v.runner_up_method}` {fmt.pct(v.runner_up_recovery)}"
+                         if v.runner_up_method else "n/a",
+                         fmt.p(v.test.pvalue) if v.test else "n/a",
+                         "n/a (identical)" if v.sd_difference == 0
+                         else _points(v.detectable_recovery),
+                         f"`{g.method}` {fmt.pct(g.recovery)}" if g else "n/a"])
+    if not rows:
+        return lines + ["", "No scenario with the oracle and a built-in estimator.", ""]
+    paper = PAPER_SEARCH
+    search = next((v.search for s in summary.scenarios.values() for v in s.verdict if v.search),
+                  None)
+    default = fmt.search(search.candidates, search.samples) if search else "default search"
+    return lines + [""] + fmt.table(
+        ["scenario", "steps", "n", "use", f"recovery at {paper} [95% CI]", "runner-up", "p",
+         "detectable", f"at {default}"], rows)
+
+
+def leaderboard_section(s: ScenarioSummary) -> list[str]:
+    lines = ["### Leaderboard", "",
+             "Every estimator of this run (built-in, plugin, outside node) and every outside "
+             f"planner, in the paper's setting (its search, {PAPER_SEARCH}: candidates x "
+             "posterior samples), best oracle recovery first. "
+             "Recovery: mean improvement / the oracle's on the episodes completed in both, "
+             f"with a paired percentile bootstrap {fmt.pct(stats.CONFIDENCE)} CI "
+             f"({stats.BOOTSTRAP_RESAMPLES} resamples; 'degenerate': some resamples had no oracle "
+             "improvement, so no interval). RMSE over every estimate of the bag; "
+             "calibration: share of true vertices inside the published 95% ellipse ('n/a': "
+             "no covariance); estimate: the observation -> estimate stage's median, from the "
+             "bag's receive times (includes a DDS hop). Paired t-tests (a − b, p) against the "
+             "oracle and the best built-in estimator at that step count. The study's targets "
+             "judge the built-in estimators only.", ""]
+    if not s.leaderboard:
+        return lines + ["No condition in the paper's setting in this run.", ""]
+    rows = []
+    for r in s.leaderboard:
+        def test(against: str | None, r: LeaderRow = r) -> str:
+            t = next((t for t in r.tests if t.b == against), None)
+            return "" if t is None else f"{fmt.f(t.mean_difference)} (p {fmt.p(t.pvalue)})"
+
+        oracle = main_condition(REFERENCE_METHOD, r.steps).name
+        rows.append([f"`{r.method}`" + (f" + planner `{r.planner}`" if r.planner else ""),
+                     r.kind, str(r.steps), str(r.n),
+                     fmt.pct(r.recovery) + fmt.pct_ci(r.recovery_ci, r.recovery_ci_undefined),
+                     fmt.f(r.rmse), fmt.pct(r.calibration),
+                     "n/a" if r.estimate_ms is None else f"{r.estimate_ms:.1f} ms",
+                     "n/a" if r.pulls is None else f"{r.missed_grasps} / {r.pulls}",
+                     test(oracle), test(r.best_builtin) and f"{test(r.best_builtin)} vs "
+                                                          f"`{r.best_builtin}`"])
+    return lines + fmt.table(["estimator", "kind", "steps", "n",
+                              f"recovery at {PAPER_SEARCH} [95% CI]", "RMSE",
+                              "calibration", "estimate", "missed grasps", "vs oracle",
+                              "vs best built-in"], rows)
+
+
+def frames_section(s: ScenarioSummary) -> list[str]:
+    if not s.frames:
+        return []
+    lines = ["### Frames per observation", "",
+             "The best estimator with K frames of each state (the simulator's "
+             "`frames_per_step`; the estimator filters them recursively, the planner plans once "
+             "per observation, on the last frame). Recovery against the one-frame oracle; RMSE "
+             "and calibration of the estimates the plans were made on (the last frame), and "
+             "the RMSE of the first frames; paired t-test of the improvement against one frame "
+             "(a − b), and one frame's recovery on the same episodes (the K conditions run the "
+             f"study's first `study.FRAME_EPISODES`). K = {', '.join(map(str, FRAME_COUNTS))} "
+             "are outside the paper's setting and its targets.", ""]
+    rows = [[f"`{r.condition}`", str(r.steps), str(r.frames), str(r.n), fmt.pct(r.recovery),
+             fmt.f(r.rmse), fmt.f(r.first_frame_rmse), fmt.pct(r.calibration),
+             "" if r.test is None else f"{fmt.f(r.test.mean_difference)} "
+                                       f"(p {fmt.p(r.test.pvalue)})",
+             fmt.pct(r.one_frame_recovery) if r.one_frame_recovery is not None else ""]
+            for r in s.frames]
+    return lines + fmt.table(["condition", "steps", "K", "n", f"recovery at {PAPER_SEARCH}",
+                              "RMSE (planned on)",
+                              "RMSE (first frame)", "calibration", "vs one frame",
+                              "one frame, same episodes"], rows)

@@ -1,15 +1,36 @@
-"""The report's statistics (scipy): means with confidence intervals, t-tests, ratios, RMSE."""
+"""Every figure's one definition (scipy): means with confidence intervals, t-tests, the oracle
+recovery and its interval, the loop's latency per stage, estimation error and calibration.
+
+Latency comes from when each message reached the runner (``StepLog.received``: live, or a bag's
+log times) and when it asked for each reset (``EpisodeRecord.reset_ns``). Per completed episode
+with stamps ``s0 .. sK``: reset -> first observation ``obs[s0] - reset_ns``; observation ->
+estimate ``estimate[s] - obs[s]`` (the estimator node); estimate -> pull ``pull[s] -
+estimate[s]`` (the planner node); pull -> next observation ``obs[s(i+1)] - pull[s(i)]`` (the
+simulator); episode end -> next reset (the runner's own work between episodes). Every stage
+holds a DDS hop to the runner, and a message handled while the runner is busy is stamped late,
+so these are upper bounds on each node's share.
+
+Calibration: the share of true vertices inside the 95% ellipse of the covariance published with
+the estimate, by the estimator package's own rule (``tissue_estimator.calibration``).
+"""
 from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from scipy import stats
 
+from tissue_contract.topics import MESH_ESTIMATE_TOPIC, OBSERVATION_TOPIC, PULL_COMMAND_TOPIC
+from tissue_estimator.calibration import inside_ellipse
 from tissue_record.bag.steplog import StepLog
+from tissue_record.metrics import EpisodeRecord
+
+from .load import LoadedCondition
+from .schema import StageLatency, StepAccuracy
 
 
 CONFIDENCE = 0.95
@@ -161,3 +182,109 @@ def rmse(log: StepLog) -> tuple[float | None, int, int]:
                                        [log.true[s] for s in paired])
     mean = float(np.mean(per_observation)) if per_observation else None
     return mean, len(per_observation), unpaired
+
+
+STAGES = ("reset -> first observation", "observation -> estimate", "estimate -> pull",
+          "pull -> next observation", "episode end -> next reset")
+"""Stage names, in loop order."""
+
+Received = Mapping[str, Mapping[int, int]]
+"""Contract topic -> header stamp -> receive time (ns), as ``StepLog.received``."""
+
+
+def stage_samples(records: Iterable[EpisodeRecord], received: Received) -> dict[str, list[float]]:
+    """Each stage's latencies (ms) over the completed episodes, in episode order. A message
+    that never arrived (or arrived without a receive time) leaves its stage out."""
+    obs = received.get(OBSERVATION_TOPIC, {})
+    est = received.get(MESH_ESTIMATE_TOPIC, {})
+    pull = received.get(PULL_COMMAND_TOPIC, {})
+    samples: dict[str, list[float]] = {stage: [] for stage in STAGES}
+
+    def add(stage: str, later: int | None, earlier: int | None) -> None:
+        if later is not None and earlier is not None:
+            samples[stage].append((later - earlier) / 1e6)
+
+    previous_end: int | None = None
+    for record in records:
+        if record.failed is not None or not record.stamps:
+            previous_end = None
+            continue
+        stamps = record.stamps
+        add(STAGES[4], record.reset_ns, previous_end)
+        add(STAGES[0], obs.get(stamps[0]), record.reset_ns)
+        for stamp in stamps:
+            add(STAGES[1], est.get(stamp), obs.get(stamp))
+            add(STAGES[2], pull.get(stamp), est.get(stamp))
+        for stamp, following in zip(stamps, stamps[1:]):
+            add(STAGES[3], obs.get(following), pull.get(stamp))
+        arrivals = [t.get(s) for t in (obs, est, pull) for s in stamps]
+        previous_end = max((a for a in arrivals if a is not None), default=None)
+    return samples
+
+
+PLANNING_STAGE = STAGES[2]
+"""The planner node's stage, which ``BudgetLatency`` splits by the planning budget."""
+
+
+def summarise_stage(stage: str, samples: Iterable[float]) -> StageLatency:
+    """p50 / p90 / p99 of one stage's samples (ms)."""
+    values = np.asarray(list(samples), dtype=np.float64)
+    if values.size == 0:
+        return StageLatency(stage, 0, None, None, None)
+    p50, p90, p99 = (float(v) for v in np.percentile(values, [50, 90, 99]))
+    return StageLatency(stage, int(values.size), p50, p90, p99)
+
+
+def summarise_stages(samples: Mapping[str, list[float]]) -> list[StageLatency]:
+    """p50 / p90 / p99 of every stage in ``STAGES`` order."""
+    return [summarise_stage(stage, samples.get(stage, [])) for stage in STAGES]
+
+
+def merge_samples(parts: Iterable[Mapping[str, list[float]]]) -> dict[str, list[float]]:
+    """Several runs' samples pooled stage by stage."""
+    pooled: dict[str, list[float]] = {stage: [] for stage in STAGES}
+    for part in parts:
+        for stage in STAGES:
+            pooled[stage].extend(part.get(stage, []))
+    return pooled
+
+
+def step_accuracy(cond: LoadedCondition) -> list[StepAccuracy]:
+    """One entry per observation index of the completed episodes (0 before the first pull);
+    [] without a readable bag. Observation k of an episode is ``record.stamps[k]``."""
+    log = cond.log
+    if log is None:
+        return []
+    pairs = [(k, stamp) for record in cond.completed for k, stamp in enumerate(record.stamps)
+             if stamp in log.estimates and stamp in log.true]
+    per_pair = observation_rmse([log.estimates[s] for _, s in pairs], [log.true[s] for _, s in pairs])
+    errors: dict[int, list[float]] = {}
+    for (k, _), value in zip(pairs, per_pair):
+        errors.setdefault(k, []).append(value)
+    with_cov = [(k, s) for k, s in pairs if s in log.covariances]
+    inside: dict[int, list[int]] = {}
+    vertices: dict[int, int] = {}
+    if with_cov:
+        error = (np.stack([log.estimates[s] for _, s in with_cov]).astype(np.float64)
+                 - np.stack([log.true[s] for _, s in with_cov]).astype(np.float64))
+        hits = inside_ellipse(error, np.stack([log.covariances[s] for _, s in with_cov]))
+        per_observation = hits.reshape(len(with_cov), -1).sum(axis=1)
+        for (k, _), count in zip(with_cov, per_observation):
+            inside.setdefault(k, []).append(int(count))
+            vertices[k] = vertices.get(k, 0) + int(error.shape[1] * error.shape[2])
+    out = []
+    for k in sorted(errors):
+        counts = inside.get(k, [])
+        calibration = sum(counts) / vertices[k] if counts else None
+        out.append(StepAccuracy(k, len(errors[k]), float(np.mean(errors[k])), len(counts),
+                                calibration))
+    return out
+
+
+def pooled_calibration(steps: list[StepAccuracy]) -> float | None:
+    """Share inside the 95% ellipse over every observation of ``steps`` with a covariance
+    (weighted by the estimates that carry one); None without any."""
+    weighted = [(a.calibration, a.with_covariance) for a in steps
+                if a.calibration is not None and a.with_covariance]
+    total = sum(n for _, n in weighted)
+    return sum(c * n for c, n in weighted) / total if total else None

@@ -1,4 +1,6 @@
-"""Every number of the report, from loaded conditions (see load), as summary dataclasses.
+"""Every number of the report, from loaded conditions (see load), as summary dataclasses, and
+the consistency checks: relations that must hold on any correct data, each pass/fail with its
+numbers.
 
 Per-condition outcomes come from the episode records of metrics.json, never from the summary
 fields stored beside them (those are only cross-checked); estimation error, pull outcomes and
@@ -6,6 +8,7 @@ the exposure re-check from the bag's step log.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from pathlib import Path
 
@@ -16,51 +19,25 @@ from tissue_record.bag.steplog import ABSENT
 from tissue_record.layout import EXPERIMENT_FILE, read_json
 from tissue_record.metrics import (FULLY_EXPOSED, IMPROVABLE_BELOW, SUCCESS_THRESHOLD,
                                    EpisodeRecord, summarise)
+from tissue_record.params_file import ESTIMATOR_NODE, PLANNER_NODE, SIM_NODE, node_value
 
-from ..study import (BEST_METHOD, BUDGETS, STUDY_CANDIDATES, METHOD_ORDER, ORACLE_BASELINE,
-                     PAPER_METHOD, PAPER_TESTED_AGAINST, REFERENCE_METHOD, STEP_COUNTS, Condition,
-                     budget_conditions, condition_names, conditions, main_condition,
-                     same_budget_oracle)
-from . import stats
-from .accuracy import step_accuracy
-from .checks import consistency
-from .effects import comparisons, t_test_of
-from .frames import frame_rows, planned_on_only
+from ..configure import FUSE_PARAMETER, OBJECTIVE_PARAMETER, ROBUST_PARAMETER, condition_params
+from ..study import (BEST_METHOD, REFERENCE_METHOD, SENSOR_FAULTS, STEP_COUNTS, STUDY_CANDIDATES,
+                     ORACLE_BASELINE, budget_conditions, condition_names, conditions,
+                     main_condition, same_budget_oracle)
+from . import fmt, stats
+from .effects import comparisons, frame_rows, study_tests, verdict
 from .leaderboard import leaderboard
-from .latency import (PLANNING_STAGE, BudgetLatency, merge_samples, stage_samples,
-                      summarise_stage, summarise_stages)
-from .load import (Loaded, LoadedCondition, Mapper, exposures_from_log, load_scenario, parallel_mapper,
-                   scenarios_of)
-from .paper import PAPER
-from .schema import (OMITTED, BagStats, ConditionSummary, Definitions, Distribution, Histogram,
-                     InitialExposures, OracleAnalysis, OraclePoint, RunSummary, ScenarioSummary,
-                     RecordedSettings, TestResult, UnreadableBag)
-from .targets import evaluate_targets
-from .verdict import verdict
+from .load import (Loaded, LoadedCondition, Mapper, exposures_from_log, load_scenario,
+                   parallel_mapper, planned_on_only, scenarios_of)
+from .paper import PAPER, evaluate_targets
+from .schema import (OMITTED, BagStats, BudgetLatency, Check, ConditionSummary, Definitions,
+                     Distribution, Histogram, InitialExposures, OracleAnalysis, OraclePoint,
+                     RecordedSettings, RunSummary, ScenarioSummary, TestResult, UnreadableBag)
 
 
 NEAR_FULLY_EXPOSED = 0.99
 """A second, looser reading of the paper's 'exposure_0 ~ 1.0'."""
-
-
-def _tests(conds: Loaded) -> list[TestResult]:
-    """The study's tests, for the conditions present."""
-    plan: list[tuple[str, str, Condition, Condition, float | None]] = []
-    for steps in STEP_COUNTS:
-        for other in PAPER_TESTED_AGAINST:
-            plan.append((f"{PAPER_METHOD} vs {other}, {steps} step", stats.PAIRED,
-                         main_condition(PAPER_METHOD, steps), main_condition(other, steps), None))
-    for method in METHOD_ORDER:
-        plan.append((f"{method}: 2 steps vs 1 step", stats.PAIRED, main_condition(method, 2),
-                     main_condition(method, 1), None))
-    top = budget_conditions()[-1]
-    paper_p = PAPER["oracle_analysis"]["ttest_ind_pvalue_200_vs_2000"]
-    label = f"oracle {max(BUDGETS)} vs {STUDY_CANDIDATES} candidates"
-    plan.append((label, stats.INDEPENDENT, top, ORACLE_BASELINE, paper_p))
-    # The budget conditions run the same episodes, so the paired test is the sharper one.
-    plan.append((f"{label} (paired)", stats.PAIRED, top, ORACLE_BASELINE, None))
-    return [t_test_of(label, kind, conds[a.name], conds[b.name], p)
-            for label, kind, a, b, p in plan if a.name in conds and b.name in conds]
 
 
 def initial_exposures(records: list[EpisodeRecord]) -> InitialExposures:
@@ -194,8 +171,8 @@ def summarise_scenario(loaded: Loaded, unreadable: dict[str, str],
     # A step's estimate is the one its plan was made on (the last of its frames).
     conds = {name: planned_on_only(cond) for name, cond in loaded.items()}
     per = {name: _condition_summary(cond, conds) for name, cond in conds.items()}
-    tests = _tests(conds)
-    accuracy = {name: step_accuracy(cond) for name, cond in conds.items() if cond.log is not None}
+    tests = study_tests(conds)
+    accuracy = {name: stats.step_accuracy(cond) for name, cond in conds.items() if cond.log is not None}
     compared, board = comparisons(conds), leaderboard(conds, per, accuracy)
     return ScenarioSummary(per, [n for n in expected if n not in conds], unreadable, tests,
                            _oracle_analysis(conds, per), _distribution(conds, per),
@@ -237,10 +214,10 @@ def summarise_folder(run_dir: Path, workers: int | None = None,
                                              if is_builtin(c.method)]
         scenarios[scenario] = summarise_scenario(conds, unreadable, expected)
     # every bag's stage latencies, each bag's messages once
-    bagged = [(cond, stage_samples(cond.records, cond.log.received))
+    bagged = [(cond, stats.stage_samples(cond.records, cond.log.received))
               for conds in loaded.values() for cond in conds.values()
               if cond.log is not None and cond.prefix_of is None]
-    latency = summarise_stages(merge_samples(samples for _, samples in bagged))
+    latency = stats.summarise_stages(stats.merge_samples(samples for _, samples in bagged))
     return (RunSummary(run_dir.name, settings, definitions(), PAPER, scenarios,
                        evaluate_targets(scenarios, loaded), latency=latency,
                        planning_latency=_planning_latency(bagged)), loaded)
@@ -261,7 +238,122 @@ def _planning_latency(bagged: list[tuple[LoadedCondition, dict[str, list[float]]
         names, values = by_budget.setdefault((c.num_candidates, c.search_samples), ([], []))
         if cond.name not in names:
             names.append(cond.name)
-        values.extend(samples[PLANNING_STAGE])
+        values.extend(samples[stats.PLANNING_STAGE])
     return [BudgetLatency(BEST_METHOD, candidates, count, names,
-                          summarise_stage(PLANNING_STAGE, values))
+                          stats.summarise_stage(stats.PLANNING_STAGE, values))
             for (candidates, count), (names, values) in sorted(by_budget.items())]
+
+
+SUCCESS_BOUND = "success rate <= improvable share"
+NODE_SETTINGS = "params.yaml sets the condition's node settings"
+"""The check that a condition's fuse_pulls / objective / robust / sensor faults are in its
+params.yaml."""
+_STORED_KEYS = ("mean_improvement", "success_rate", "episodes_completed", "episodes_failed")
+
+
+def _check(kind: str, passed: bool | None, detail: str, condition: str | None = None) -> Check:
+    name = f"{condition}: {kind}" if condition else kind
+    return Check(name, kind, condition, passed, detail)
+
+
+def _per_condition_bounds(conds: dict[str, LoadedCondition],
+                          per: dict[str, ConditionSummary]) -> list[Check]:
+    checks = []
+    for name, s in per.items():
+        if s.n == 0:
+            continue
+        share = s.initial.improvable_share
+        assert s.success_rate is not None and share is not None  # n > 0
+        checks.append(_check(SUCCESS_BOUND, s.success_rate <= share,
+                             f"success {s.success_rate:.3f}, improvable {share:.3f} "
+                             f"({s.initial.improvable}/{s.n})", name))
+        exposures = [e for r in conds[name].records for e in r.exposures]
+        checks.append(_check("exposures within [0, 1]", all(0.0 <= e <= 1.0 for e in exposures),
+                             f"min {min(exposures):.4f}, max {max(exposures):.4f}", name))
+    return checks
+
+
+def _oracle_steps(per: dict[str, ConditionSummary], tests: list[TestResult]) -> list[Check]:
+    """With a no-op among its choices, the oracle's second step cannot lose in prediction."""
+    one_c, two_c = main_condition(REFERENCE_METHOD, 1), main_condition(REFERENCE_METHOD, 2)
+    one, two = per.get(one_c.name), per.get(two_c.name)
+    if not (one and two and one.n and two.n):
+        return []
+    assert one.mean_improvement is not None and two.mean_improvement is not None
+    paired = next((t for t in tests if t.a == two_c.name and t.b == one_c.name
+                   and t.kind == "paired"), None)
+    p = f", paired p = {fmt.p(paired.pvalue)}" if paired else ""
+    return [_check("oracle: 2-step mean improvement >= 1-step",
+                   two.mean_improvement >= one.mean_improvement,
+                   f"2 steps {two.mean_improvement:.4f}, 1 step {one.mean_improvement:.4f}{p}")]
+
+
+def _same_start(conds: dict[str, LoadedCondition]) -> list[Check]:
+    """Every condition replays the same seeded episodes: their first exposures must agree."""
+    first: dict[int, dict[str, float]] = {}
+    for name, cond in conds.items():
+        for r in cond.records:
+            if r.exposures:
+                first.setdefault(r.index, {})[name] = r.exposures[0]
+    differing = sorted(k for k, by in first.items() if len(set(by.values())) > 1)
+    if len(conds) <= 1:
+        return []
+    return [_check("all conditions start from the same initial exposures", not differing,
+                   f"{len(first)} episode indices compared"
+                   + (f"; differ at {differing[:10]}" if differing else ""))]
+
+
+def _same_number(a: float | None, b: float | None) -> bool:
+    return a == b or (a is not None and b is not None and math.isclose(a, b, abs_tol=1e-12))
+
+
+def _records_and_files(cond: LoadedCondition, summary: ConditionSummary) -> list[Check]:
+    """metrics.json against its own records, the settings against the name, the bag."""
+    name = cond.name
+    again = summarise(cond.records)
+    stored = {k: cond.stored.get(k) for k in _STORED_KEYS}
+    same = all(_same_number(stored[k], again[k]) for k in _STORED_KEYS)
+    checks = [_check("metrics.json summary matches its episode records", same,
+                     "" if same else f"stored {stored}, from records "
+                     f"{ {k: again[k] for k in _STORED_KEYS} }", name)]
+    if cond.condition is not None:
+        want = (cond.condition.method, cond.condition.steps, cond.condition.num_candidates)
+        got = (cond.info.method, cond.info.steps, cond.info.num_candidates)
+        ok = got == want
+        checks.append(_check("recorded method/steps/candidates match the name", ok,
+                             f"recorded {got}" + ("" if ok else f", expected {want}"), name))
+    checks += _node_settings(cond)
+    bag = summary.bag
+    if isinstance(bag, BagStats):
+        detail = bag.reproduction_error or f"max difference {bag.max_exposure_difference:.3g}"
+        checks.append(_check("bag reproduces metrics.json exposures", bag.exposures_reproduced,
+                             detail, name))
+    elif bag is not None:
+        checks.append(_check("bag reproduces metrics.json exposures", False, bag.error, name))
+    return checks
+
+
+def _node_settings(cond: LoadedCondition) -> list[Check]:
+    """A condition that sets fuse, objective, robust or a faulty sensor: its params.yaml
+    carries them in the nodes' blocks as the experiment puts them there."""
+    c = cond.condition
+    if c is None or (c.fuse is None and c.objective is None and c.sensor is None
+                     and c.robust is None):
+        return []
+    want = condition_params({}, cond.info.scenario, cond.info.seed, cond.info.episodes, c)
+    keys = [(ESTIMATOR_NODE, FUSE_PARAMETER), (PLANNER_NODE, OBJECTIVE_PARAMETER),
+            (ESTIMATOR_NODE, ROBUST_PARAMETER)]
+    keys += sorted({(SIM_NODE, name) for faults in SENSOR_FAULTS.values() for name in faults})
+    expected = {k: node_value(want, node, k) for node, k in keys}
+    got = {k: node_value(cond.params, node, k) for node, k in keys}
+    return [_check(NODE_SETTINGS, got == expected,
+                   f"params.yaml {got}" + ("" if got == expected else f", expected {expected}"),
+                   cond.name)]
+
+
+def consistency(conds: dict[str, LoadedCondition], per: dict[str, ConditionSummary],
+                tests: list[TestResult]) -> list[Check]:
+    checks = _per_condition_bounds(conds, per) + _oracle_steps(per, tests) + _same_start(conds)
+    for name, cond in conds.items():
+        checks += _records_and_files(cond, per[name])
+    return checks

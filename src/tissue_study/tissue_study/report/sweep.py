@@ -27,6 +27,7 @@ from ..study import REFERENCE_METHOD, study_order
 from ..sweep import BROKEN, CAMERA, NEAR_ORACLE, PAPER_SETTING, UNIFORM, Setting
 from . import fmt, stats
 from .load import LoadedCondition, load_condition, parallel_mapper
+from .plots import new_figure, save_figure
 
 SETTINGS_FILE = "sweep_settings.json"
 """What ``tissue-sweep`` was asked to run (settings, episodes, seed), written before it starts."""
@@ -301,12 +302,11 @@ def draw_sweep(run_dir: Path, summary: dict[str, Any], scenario: str) -> str | N
     """plots/sweep_<scenario>.png: recovery (with CIs) and RMSE against density (at the paper's
     noise) and against noise (at the paper's density), per estimator; solid uniform, dashed
     camera. Its path relative to run_dir, None without cells."""
-    from .plots import _figure, _save
 
     cells = _cells(summary, scenario)
     if not cells:
         return None
-    fig = _figure(12, 7.5)
+    fig = new_figure(12, 7.5)
     axes = fig.subplots(2, 2)
     methods = study_order(sorted({c.method for c in cells}))
     colours = {m: f"C{i % 10}" for i, m in enumerate(methods)}
@@ -349,7 +349,7 @@ def draw_sweep(run_dir: Path, summary: dict[str, Any], scenario: str) -> str | N
     fig.suptitle(f"Sensing sweep, {scenario}: solid uniform sensor, dashed camera; dotted 95% "
                  "and 80% of the oracle")
     relative = f"plots/sweep_{scenario}.png"
-    _save(fig, run_dir / relative)
+    save_figure(fig, run_dir / relative)
     return relative
 
 

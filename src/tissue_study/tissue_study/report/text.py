@@ -7,16 +7,12 @@ from tissue_record.metrics import IMPROVABLE_BELOW, SUCCESS_THRESHOLD
 from ..study import (BUDGETS, STUDY_CANDIDATES, reported_methods, REFERENCE_METHOD, STEP_COUNTS,
                      STUDY_SAMPLES, condition_named, main_condition)
 from . import fmt, stats
-from .checks import SUCCESS_BOUND
-from .findings import observations, paper_comparison, paper_inconsistencies
-from .paper import PAPER
-from .schema import OMITTED, BagStats, Check, RunSummary, ScenarioSummary, RecordedSettings
-from .sections import (accuracy_per_step_section, comparisons_section, missed_section, recovery_section,
-                       targets_section)
-from .frames import frames_section
-from .leaderboard import leaderboard_section
-from .summary import NEAR_FULLY_EXPOSED
-from .verdict import verdict_section
+from .paper import PAPER, observations, paper_comparison, paper_inconsistencies
+from .schema import OMITTED, BagStats, Check, RecordedSettings, RunSummary, ScenarioSummary
+from .sections import (accuracy_per_step_section, comparisons_section, frames_section,
+                       leaderboard_section, missed_section, recovery_section, targets_section,
+                       verdict_section)
+from .summary import NEAR_FULLY_EXPOSED, SUCCESS_BOUND
 
 
 def _paper_recovery(name: str) -> tuple[float | None, bool]:
@@ -240,7 +236,7 @@ def _kernels_text(state: dict) -> str:
 
 
 def _latency_table(summary: RunSummary) -> list[str]:
-    """The loop's latency per stage (tissue_study.report.latency), from the bags' receive times."""
+    """The loop's latency per stage (``stats.stage_samples``), from the bags' receive times."""
     if not any(row.n for row in summary.latency):
         return []
 
