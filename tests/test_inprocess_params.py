@@ -10,7 +10,7 @@ import pytest
 from tissue_estimator.registry import make_estimator
 from tissue_model.scenarios import get_scenario
 from tissue_planner.planner import Planner, paper_budget
-from tissue_record.params_file import SIM_NODE, node_params
+from tissue_record.params_file import RUNNER_NODE, SIM_NODE, node_params
 from tissue_sim.faults import SensorFaults
 from tissue_sim.world_params import block_reader, declare_frames_per_step, declare_world
 from tissue_study.configure import condition_params, consistent, load_params
@@ -57,9 +57,18 @@ def test_the_world_is_read_as_the_simulator_node_declares_it():
         declare_world(block_reader({"pulls_per_episode": -1}))
 
 
-def test_parameters_whose_nodes_disagree_are_refused(tmp_path: Path):
-    params = consistent(condition_params(load_params(), "paper", 0, 1,
-                                         Condition(method="gaussian", steps=2)), tmp_path)
-    node_params(params, SIM_NODE)["pulls_per_episode"] = 1
-    with pytest.raises(ValueError, match="configure.consistent"):
+def test_the_episode_shape_is_the_runners_alone(tmp_path: Path):
+    """The runner's steps and frames_per_step, never a simulator block's: consistent writes
+    them nowhere else, and the loop overrides a simulator block's as the runner does."""
+    condition = Condition(method="gaussian", steps=2, frames=2)
+    params = consistent(condition_params(load_params(), "paper", 0, EPISODES, condition), tmp_path)
+    sim = node_params(params, SIM_NODE)
+    assert "pulls_per_episode" not in sim and "frames_per_step" not in sim
+    expected = run_from_params(params, make_estimator("gaussian", "paper"), _planner())
+    assert [len(r.exposures) for r in expected] == [3] * EPISODES  # two pulls
+    sim.update(pulls_per_episode=1, frames_per_step=3)
+    again = run_from_params(params, make_estimator("gaussian", "paper"), _planner())
+    assert [r.exposures for r in again] == [r.exposures for r in expected]
+    node_params(params, RUNNER_NODE)["frames_per_step"] = 0
+    with pytest.raises(ValueError, match="frames_per_step"):
         run_from_params(params, make_estimator("gaussian", "paper"), _planner())

@@ -137,7 +137,8 @@ def test_run_params_read_what_the_graph_wrote(tmp_path: Path):
     params_file.write_params(configure.consistent(base, tmp_path), tmp_path / layout.PARAMS_FILE)
     read = params_file.run_params(tmp_path)
     assert node_value(read, SIM_NODE, "grasp_tolerance") == 0.08
-    assert node_value(read, SIM_NODE, "pulls_per_episode") == 2
+    assert node_value(read, SIM_NODE, "seed") == 3  # the runner's, shared
+    assert node_value(read, SIM_NODE, "pulls_per_episode") is None  # the runner sets it
     assert node_value(read, SIM_NODE, "missing", "default") == "default"
     assert params_file.run_params(tmp_path / "nowhere") == {}
     (tmp_path / "bad.yaml").write_text("- a list\n- of nodes\n")

@@ -109,7 +109,8 @@ def condition_params(base: Params, scenario: str, seed: int, episodes: int,
 
 
 def consistent(params: Params, output: Path) -> Params:
-    """Copy of ``params`` where the values several nodes must share are the runner's."""
+    """Copy of ``params`` where the values several nodes must share are the runner's (its
+    seed and scenario, the simulator's noise_std for the estimator)."""
     params = copy.deepcopy(params)
     node = {role: node_params(params, name) for role, name in NODE_NAMES.items()}
     run = node["runner"]
@@ -117,9 +118,9 @@ def consistent(params: Params, output: Path) -> Params:
     default = RunnerConfig(output=Path(output))
     scenario = run.setdefault("scenario", default.scenario)
     seed = run.setdefault("seed", default.seed)
-    node["sim"].update(seed=seed, scenario=scenario,
-                       pulls_per_episode=run.setdefault("steps", default.steps),
-                       frames_per_step=run.setdefault("frames_per_step", default.frames_per_step))
+    # The episode's shape (steps, frames per step) is the runner's alone: it sets the
+    # simulator's pulls_per_episode and frames_per_step itself before its first reset.
+    node["sim"].update(seed=seed, scenario=scenario)
     node["estimator"]["scenario"] = scenario
     # pca_map must assume the noise the simulator adds.
     node["estimator"]["noise_std"] = node["sim"].setdefault("noise_std", NOISE_STD)

@@ -7,6 +7,7 @@ is a pure function of the estimate.
 """
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 from tqdm import tqdm
@@ -23,7 +24,7 @@ from tissue_record.params_file import (ESTIMATOR_NODE, RUNNER_NODE, SIM_NODE, Pa
 from tissue_runner.config import RunnerConfig
 from tissue_sim.faults import NO_FAULTS, SensorFaults
 from tissue_sim.world import SheetWorld
-from tissue_sim.world_params import block_reader, declare_frames_per_step, declare_world
+from tissue_sim.world_params import block_reader, declare_world
 
 
 def run_inprocess(scenario: str, seed: int, episodes: int, steps: int, estimator: Estimator,
@@ -54,23 +55,21 @@ def run_inprocess(scenario: str, seed: int, episodes: int, steps: int, estimator
 def run_from_params(params: Params, estimator: Estimator, planner: Planner,
                     progress: bool = False, pull_log: list | None = None) -> list[EpisodeRecord]:
     """``run_inprocess`` set up from a graph's parameters, the file its nodes start with
-    (``configure.consistent``'s, which a run records as its ``params.yaml``): the world and its
-    frames as the simulator node declares them (``tissue_sim.world_params``, camera and faults
-    included), the runner's ``episodes`` and ``steps``, the estimator's ``fuse_pulls``.
-    ``estimator`` and ``planner`` are the ones that block describes."""
+    (``configure.consistent``'s, which a run records as its ``params.yaml``): the world as the
+    simulator node declares it (``tissue_sim.world_params``, camera and faults included), the
+    episode's shape and count as the runner's block has them (the runner sets the simulator's
+    ``pulls_per_episode`` and ``frames_per_step`` in the graph too), the estimator's
+    ``fuse_pulls``. ``estimator`` and ``planner`` are the ones that block describes."""
     sim = block_reader(node_block(params, SIM_NODE))
     run = node_block(params, RUNNER_NODE)
     default = RunnerConfig(output=Path())
-    steps = int(run.get("steps", default.steps))
+    shape = replace(default, **{name: int(run.get(name, getattr(default, name)))
+                                for name in ("episodes", "steps", "frames_per_step")})
     world = declare_world(sim)
-    if world.pulls_per_episode != steps:
-        raise ValueError(f"the simulator's pulls_per_episode ({world.pulls_per_episode}) is not "
-                         f"the runner's steps ({steps}): give the params to "
-                         "configure.consistent first")
+    world.pulls_per_episode = shape.steps
     fuse = bool(node_block(params, ESTIMATOR_NODE).get("fuse_pulls", DEFAULT_FUSE_PULLS))
-    return _run(world, int(run.get("episodes", default.episodes)), steps,
-                declare_frames_per_step(sim), BeliefFilter(estimator, fuse), planner, progress,
-                pull_log)
+    return _run(world, shape.episodes, shape.steps, shape.frames_per_step,
+                BeliefFilter(estimator, fuse), planner, progress, pull_log)
 
 
 def _run(world: SheetWorld, episodes: int, steps: int, frames_per_step: int,
