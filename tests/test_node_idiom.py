@@ -78,7 +78,8 @@ def test_a_running_planner_takes_its_budget_and_objective_and_refuses_the_rest(s
     assert not bad.successful and "num_candidates must be >= 1" in bad.reason
     # A refused value is not taken.
     assert client.get_parameter("tissue_planner", "num_candidates").integer_value == 123
-    assert not set_one("objective", "bogus").successful
+    bogus = set_one("objective", "bogus")
+    assert not bogus.successful and "unknown objective 'bogus'; known: mean, expected" in bogus.reason
     assert set_one("num_candidates", 500).successful and set_one("objective", "mean").successful
     value = client.get_parameter("tissue_planner", "num_candidates")
     assert value.type == ParameterType.PARAMETER_INTEGER and value.integer_value == 500

@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import dataclasses
+import json
+import subprocess
 import sys
 
 import numpy as np
@@ -12,9 +14,10 @@ from tissue_contract.target import Target
 from tissue_model.exposure import exposure, exposure_batch
 from tissue_model.physics import NOMINAL_RELAXATION, pull, pull_batch
 from tissue_model.scenarios import get_scenario, make_episode
-from tissue_planner.objectives import (NOOP, REGISTRY, Choice, Objective, Scoring, get_objective,
+from tissue_planner.objectives import (OBJECTIVES, REGISTRY, Objective, get_objective,
                                        objective_names, register_objective)
-from tissue_planner.planner import NOOP_VERTEX, OBJECTIVES, PROPOSALS, Planner, PlannerConfig
+from tissue_planner.planner import NOOP_VERTEX, PROPOSALS, Planner, PlannerConfig
+from tissue_planner.scoring import NOOP, Choice, Scoring
 
 
 PAPER = get_scenario("paper")
@@ -162,12 +165,31 @@ def test_the_registry_lists_mean_and_expected_in_order():
     assert all(REGISTRY[name].name == name and get_objective(name) is REGISTRY[name]
                for name in OBJECTIVES)
     for name in OBJECTIVES:
-        assert PlannerConfig(objective=name).objective == name
+        assert Planner(PAPER.target, PlannerConfig(objective=name)).config.objective == name
+
+
+@pytest.mark.graph  # starts interpreters (tests/conftest.py, tiers)
+def test_the_config_imports_no_objective_and_the_scoring_not_the_registry():
+    """The imports run one way: objectives -> scoring -> config (a fresh interpreter each; in
+    the fast tier test_study_params.py's cycle check fails if config imports the registry)."""
+    def loaded(module: str) -> set[str]:
+        code = (f"import json, sys, {module}; "
+                "print(json.dumps(sorted(m for m in sys.modules if m.startswith('tissue_planner'))))")
+        return set(json.loads(subprocess.run([sys.executable, "-c", code], capture_output=True,
+                                              text=True, check=True).stdout))
+
+    config = loaded("tissue_planner.config")
+    assert "tissue_planner.config" in config
+    assert not config & {"tissue_planner.objectives", "tissue_planner.scoring"}
+    scoring = loaded("tissue_planner.scoring")
+    assert "tissue_planner.config" in scoring and "tissue_planner.objectives" not in scoring
 
 
 def test_an_unknown_objective_is_a_clear_error():
+    # A config is data; the planner made of it refuses an objective the registry lacks.
+    config = PlannerConfig(objective="nope")
     with pytest.raises(ValueError, match=r"unknown objective 'nope'; known: mean, expected"):
-        PlannerConfig(objective="nope")
+        Planner(PAPER.target, config)
     with pytest.raises(ValueError, match=r"unknown objective 'nope'; known: mean, expected"):
         get_objective("nope")
     with pytest.raises(ValueError, match="already registered"):
@@ -178,10 +200,10 @@ def test_an_unknown_objective_is_a_clear_error():
         register_objective(Objective("", REGISTRY["mean"].score))
     # A registered objective that is gone by the time of the plan: the same error.
     register_objective(Objective("gone", REGISTRY["mean"].score))
-    config = PlannerConfig(objective="gone")
+    planner = Planner(PAPER.target, PlannerConfig(objective="gone"))
     del REGISTRY["gone"]
     with pytest.raises(ValueError, match="unknown objective 'gone'; known: mean, expected"):
-        Planner(PAPER.target, config).plan(improvable_states(PAPER, 1)[0])
+        planner.plan(improvable_states(PAPER, 1)[0])
 
 
 @pytest.fixture
@@ -211,11 +233,11 @@ def test_a_registered_objective_is_chosen_by_name_and_scores_the_candidates(leas
         np.testing.assert_array_equal(plan.release_point, plan.grasp_point + disp[worst])
         assert plan.predicted_exposure == predicted.min() < mean.plan(state).predicted_exposure
         assert plan.current_exposure == exposure(state, PAPER.target)
-    # Without it registered, the config is refused (the fixture removes it afterwards).
+    # Without it registered, a planner of it is refused (the fixture removes it afterwards).
     del REGISTRY["least_exposure"]
     try:
         with pytest.raises(ValueError, match="unknown objective 'least_exposure'"):
-            PlannerConfig(objective="least_exposure")
+            Planner(PAPER.target, PlannerConfig(objective="least_exposure"))
     finally:
         register_objective(least_exposure)
 
@@ -253,13 +275,17 @@ def test_an_objective_plugin_registers_through_its_entry_point(tmp_path, monkeyp
     """A package of its own names its objective in the entry-point group
     tissue_planner.objectives; the planner finds it by name, and one that does not load is left
     out with a warning."""
-    from tissue_planner import objectives
+    from tissue_planner import objectives, scoring
 
     (tmp_path / "my_objectives").mkdir()
     (tmp_path / "my_objectives" / "__init__.py").write_text(
         "import numpy as np\n"
-        "from tissue_planner.objectives import Choice, Objective\n"
+        "from tissue_planner.objectives import Objective\n"
+        "from tissue_planner.scoring import Choice\n"
         "FIRST = Objective('first_candidate', lambda scoring: Choice(0), 'candidate 0')\n")
+    # A plugin written against the earlier layout imports the scoring's names from objectives.
+    assert (objectives.Choice, objectives.NOOP, objectives.Scoring) == (
+        scoring.Choice, scoring.NOOP, scoring.Scoring)
     dist = tmp_path / "my_objectives-0.1.dist-info"
     dist.mkdir()
     (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: my_objectives\nVersion: 0.1\n")

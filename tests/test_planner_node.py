@@ -14,7 +14,7 @@ from std_srvs.srv import Trigger
 from tissue_contract import qos, topics
 from tissue_contract.codecs import decode_mesh, decode_pull, encode_mesh, ns_to_stamp, stamp_to_ns
 from tissue_model.scenarios import get_scenario
-from tissue_planner.objectives import EXPECTED_WITHOUT_MODES
+from tissue_planner.scoring import EXPECTED_WITHOUT_MODES
 from tissue_planner.planner import Planner, PlannerConfig
 
 

@@ -16,7 +16,7 @@ from tissue_model.exposure import DEFAULT_RASTER, exposure
 from tissue_model.observation import observe
 from tissue_model.physics import NOMINAL_RELAXATION, nearest_vertex, pull
 from tissue_model.scenarios import get_scenario, make_episode, observation_rng
-from tissue_planner.objectives import EXPECTED_WITHOUT_MODES
+from tissue_planner.scoring import EXPECTED_WITHOUT_MODES
 from tissue_planner.planner import NOOP_VERTEX, Planner, PlannerConfig
 from tissue_planner.uncertainty import draw_samples, miss_flags, sample_gains
 

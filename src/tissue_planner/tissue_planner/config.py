@@ -1,6 +1,7 @@
 """What the planner is asked (``PlannerConfig``) and what it answers (``Plan``); the proposals and
 objectives are described in ``tissue_planner.planner``'s docstring, the objectives' registry in
-``tissue_planner.objectives``. No rclpy here."""
+``tissue_planner.objectives``, which this module does not import (the scoring imports the
+config), so ``PlannerConfig.objective`` is checked where a planner is made. No rclpy here."""
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
@@ -12,13 +13,9 @@ from tissue_model.grasp import GRASP_TOLERANCE
 from tissue_model.physics import MAX_PULL_DISPLACEMENT, NOMINAL_RELAXATION, Relaxation
 
 from . import fast
-from .objectives import REGISTRY, objective_names
 
 PROPOSALS = ("uniform", "target_weighted")
 """The candidate distributions ``PlannerConfig.proposal`` can name (module docstring)."""
-OBJECTIVES = tuple(REGISTRY)
-"""The built-in objectives, by name (``mean``, ``expected``); what ``PlannerConfig.objective``
-can name is the live registry with the plugins (``objectives.objective_names``)."""
 
 
 PAPER_CANDIDATES = 200
@@ -52,9 +49,10 @@ class PlannerConfig:
     """target_weighted: probability mass spread uniformly over all free vertices."""
     raster: Raster = DEFAULT_RASTER
     objective: str = "expected"
-    """The registered objective (``objectives.REGISTRY``) that scores the candidates. ``mean``:
-    score on the estimate's mean; ``expected``: mean gain over coherent samples (measured better
-    in both scenarios at 1 and 2 steps: BENCHMARKS.md), the mean's on an estimate without modes
+    """The registered objective (``objectives.REGISTRY``) that scores the candidates; a name the
+    registry lacks is refused by ``Planner`` and the planner node. ``mean``: score on the
+    estimate's mean; ``expected``: mean gain over coherent samples (measured better in both
+    scenarios at 1 and 2 steps: BENCHMARKS.md), the mean's on an estimate without modes
     (``Plan.note`` says so)."""
     max_miss_probability: float = 1.0
     """Candidates whose grasp misses the sheet with a higher probability are not chosen (1: off)."""
@@ -99,9 +97,6 @@ class PlannerConfig:
             raise ValueError("grasp_spread must be > 0")
         if not 0.0 <= self.uniform_share <= 1.0:
             raise ValueError("uniform_share must be in [0, 1]")
-        if self.objective not in objective_names():
-            raise ValueError(f"unknown objective {self.objective!r}; "
-                             f"known: {', '.join(objective_names())}")
         if not 0.0 <= self.max_miss_probability <= 1.0:
             raise ValueError("max_miss_probability must be in [0, 1]")
         if self.top_k < 1 or self.num_samples < 1 or self.miss_samples < self.num_samples:
@@ -141,7 +136,7 @@ class Plan:
     that one could not score this estimate as asked (``note`` says why)."""
     note: str | None = None
     """Why the plan was not scored as asked, e.g. ``expected`` on an estimate without modes
-    (``objectives.EXPECTED_WITHOUT_MODES``); None otherwise."""
+    (``scoring.EXPECTED_WITHOUT_MODES``); None otherwise."""
 
     @property
     def is_noop(self) -> bool:

@@ -45,13 +45,15 @@ Uncertainty (``plan(mesh, covariance, modes)``; ``uncertainty`` has the risk ter
 Without covariance and modes (a third-party estimator publishing x, y, z), or with
 ``objective = mean`` and no miss limit, the plan is exactly the mean's.
 
-Objectives (``tissue_planner.objectives``). ``mean`` and ``expected`` are the two registered
-scoring functions (``objectives.REGISTRY``; ``register_objective`` adds another): ``plan`` draws
-and proposes the candidates, hands them to the one ``PlannerConfig.objective`` names in a
-``Scoring`` (the candidates, the estimate, the prediction on the mean, the samples drawn after
-the candidates) and makes the ``Plan`` of its ``Choice``. ``expected`` on an estimate without
-modes scores as ``mean`` does (above) and says so: ``Plan.objective_used`` is ``mean`` and
-``Plan.note`` ``objectives.EXPECTED_WITHOUT_MODES``, which the node logs.
+Objectives (``tissue_planner.objectives``, the registry; ``tissue_planner.scoring``, the
+scoring). ``mean`` and ``expected`` are the two registered scoring functions
+(``objectives.REGISTRY``; ``register_objective`` adds another); a ``Planner`` is refused for an
+objective the registry lacks. ``plan`` draws and proposes the candidates, hands them to the one
+``PlannerConfig.objective`` names in a ``Scoring`` (the candidates, the estimate, the prediction
+on the mean, the samples drawn after the candidates) and makes the ``Plan`` of its ``Choice``.
+``expected`` on an estimate without modes scores as ``mean`` does (above) and says so:
+``Plan.objective_used`` is ``mean`` and ``Plan.note`` ``scoring.EXPECTED_WITHOUT_MODES``, which
+the node logs.
 
 Determinism: ``plan(mesh, ...)`` is a pure function of (config, target, its inputs): the
 generator is seeded by ``config.seed`` and a digest of the float32 mesh; the candidates are its
@@ -81,8 +83,9 @@ from tissue_model.exposure import exposure_batch_planar
 from tissue_model.physics import LinearPulls
 
 from . import fast, fast_pulls
-from .config import OBJECTIVES, PROPOSALS, Plan, PlannerConfig, paper_budget
-from .objectives import Scoring, get_objective
+from .config import PROPOSALS, Plan, PlannerConfig, paper_budget
+from .objectives import OBJECTIVES, get_objective
+from .scoring import Scoring
 from .uncertainty import sample_meshes
 
 __all__ = ["NOOP_VERTEX", "OBJECTIVES", "PROPOSALS", "Plan", "Planner", "PlannerConfig",
@@ -103,6 +106,9 @@ class Planner:
     """Sampling planner for one target; ``plan`` is a pure function of the mesh."""
 
     def __init__(self, target: Target, config: PlannerConfig = PlannerConfig()) -> None:
+        """ValueError naming the known objectives if ``config.objective`` is not registered
+        (``objectives.get_objective``; ``plan`` looks it up again, the registry being live)."""
+        get_objective(config.objective)
         self.target = target
         self.config = config
 

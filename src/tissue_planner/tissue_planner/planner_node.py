@@ -42,7 +42,7 @@ from tissue_contract.codecs import (MessageError, decode_mesh, decode_mesh_covar
 from tissue_contract.target import Target
 from tissue_contract.throttle import RateLimiter, ThrottledWarnings
 
-from .objectives import objective_names
+from .objectives import get_objective, objective_names
 from .planner import PROPOSALS, Planner, PlannerConfig, warm_up_kernels
 from .requests import REQUEST_TIMEOUT, PlanRequests
 
@@ -109,6 +109,7 @@ class PlannerNode(Node):
             fast_scoring=p("fast_scoring", defaults.fast_scoring,
                            "score pulls with compiled kernels (numba): the same plans, 2-4x "
                            "faster"))
+        get_objective(self.config.objective)  # a name the registry lacks: refused, known ones named
         self.frame_id = p("frame_id", topics.FRAME_ID, "frame of the published pull commands")
         self.plan_on = p("plan_on", PLAN_ON[0], "when to plan: " + " | ".join(PLAN_ON)
                          + " (request: once per tissue/plan_request)")
@@ -159,6 +160,7 @@ class PlannerNode(Node):
             return SetParametersResult(successful=True)
         try:
             config = dataclasses.replace(self.config, **changes)
+            get_objective(config.objective)
         except (TypeError, ValueError) as err:
             return SetParametersResult(successful=False, reason=str(err))
         self.config = config
