@@ -31,17 +31,17 @@ EVERYWHERE = CameraView(field_of_view=(-10.0, 10.0, -10.0, 10.0))
 
 
 def covered_reference(state: np.ndarray) -> np.ndarray:
-    """The self-overlap rule, one vertex at a time against every triangle (the reference
-    ``covered_vertices`` must equal)."""
+    """The self-overlap rule by brute force, every vertex against every triangle it is not a
+    corner of (the reference ``covered_vertices`` must equal): inside its bounding box and
+    inside it by ``inside_triangles``, pair by pair."""
     flat = np.asarray(state, dtype=np.float64).reshape(NUM_VERTICES, 2)
     tris = flat[TRIANGLES]
+    corner = (TRIANGLES[None] == np.arange(NUM_VERTICES)[:, None, None]).any(axis=2)
+    box = ((tris.min(axis=1)[None] <= flat[:, None]) & (flat[:, None] <= tris.max(axis=1)[None])).all(2)
+    vertex, triangle = np.nonzero(box & ~corner)
+    inside = inside_triangles(tris[triangle], flat[vertex, 0], flat[vertex, 1])
     out = np.zeros(NUM_VERTICES, dtype=bool)
-    for v in range(NUM_VERTICES):
-        others = ~(TRIANGLES == v).any(axis=1)
-        n = int(others.sum())
-        box = ((tris[others].min(axis=1) <= flat[v]) & (flat[v] <= tris[others].max(axis=1))).all(1)
-        out[v] = (box & inside_triangles(tris[others], np.full(n, flat[v, 0]),
-                                          np.full(n, flat[v, 1]))).any()
+    out[vertex[inside]] = True
     return out
 
 

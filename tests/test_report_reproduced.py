@@ -33,28 +33,45 @@ def test_summary_is_deterministic(run: dict):
     assert json.loads(json.dumps(report.to_dict(report.summarise_run(run["dir"])))) == built
 
 
-def test_two_processes_give_the_report_of_one(run: dict, tmp_path: Path,
+def _outputs(run_dir: Path) -> dict[Path, bytes]:
+    """summary.json, report.md and the plots' bytes of a built report."""
+    return {p.relative_to(run_dir): p.read_bytes() for p in
+            [run_dir / "summary.json", run_dir / "report.md",
+             *sorted((run_dir / "plots").glob("*.png"))]}
+
+
+def _copy(run: dict, run_dir: Path) -> Path:
+    """The run's folders without the report, in a folder named like every copy (the name is
+    in report.md)."""
+    shutil.copytree(run["dir"], run_dir, ignore=shutil.ignore_patterns(
+        "summary.json", "report.md", "plots"))
+    return run_dir
+
+
+@pytest.fixture(scope="module")
+def one_worker(run: dict, tmp_path_factory: pytest.TempPathFactory) -> dict[Path, bytes]:
+    """The report of the synthetic run read and drawn by one process, every folder read by it."""
+    run_dir = _copy(run, tmp_path_factory.mktemp("one_worker") / "run")
+    report.build_report(run_dir, workers=1)
+    return _outputs(run_dir)
+
+
+def test_two_processes_give_the_report_of_one(run: dict, one_worker: dict, tmp_path: Path,
                                               monkeypatch: pytest.MonkeyPatch):
     """The report reads the bags and draws each scenario's plots in parallel where the machine
     has a core to spare: summary.json, report.md and the plots' bytes are the same."""
     from tissue_study.report import load
-    outputs = []
-    for workers in (1, 2):
-        monkeypatch.setattr(load, "load_workers", lambda w=workers: w)
-        monkeypatch.setattr(report, "load_workers", lambda w=workers: w)
-        run_dir = tmp_path / f"workers{workers}" / "run"
-        shutil.copytree(run["dir"], run_dir, ignore=shutil.ignore_patterns(
-            "summary.json", "report.md", "plots"))
-        report.build_report(run_dir)
-        outputs.append({p.relative_to(run_dir): p.read_bytes() for p in
-                        [run_dir / "summary.json", run_dir / "report.md",
-                         *sorted((run_dir / "plots").glob("*.png"))]})
-    assert len(outputs[0]) > 2 and outputs[0] == outputs[1]
+    monkeypatch.setattr(load, "load_workers", lambda: 2)
+    monkeypatch.setattr(report, "load_workers", lambda: 2)
+    run_dir = _copy(run, tmp_path / "run")
+    report.build_report(run_dir)
+    assert len(one_worker) > 2 and _outputs(run_dir) == one_worker
 
 
-def test_folders_read_in_the_background_give_the_same_report(run: dict, tmp_path: Path):
+def test_folders_read_in_the_background_give_the_same_report(run: dict, one_worker: dict,
+                                                             tmp_path: Path):
     """The experiment's BackgroundLoader reads some folders during the study, handed to it by
-    worker threads that end before the report; the report made with them (the rest read as
+    a worker thread that ends before the report; the report made with them (the rest read as
     usual) has the same bytes as one that reads every folder."""
     import threading
     import time
@@ -64,29 +81,20 @@ def test_folders_read_in_the_background_give_the_same_report(run: dict, tmp_path
     def hand_over(loader: BackgroundLoader, chosen: list[Path]) -> None:
         for folder in chosen:
             loader.submit(folder)
-        if chosen:  # the loader is up and reading before the thread ends
-            next(iter(loader._futures.values())).result()
+        next(iter(loader._futures.values())).result()  # up and reading before the thread ends
 
-    outputs = []
-    for preload in (False, True):
-        run_dir = tmp_path / f"preload{preload}" / "run"
-        shutil.copytree(run["dir"], run_dir, ignore=shutil.ignore_patterns(
-            "summary.json", "report.md", "plots"))
-        loader = BackgroundLoader()
-        try:
-            folders = sorted(p.parent for p in run_dir.glob("*/*/metrics.json"))
-            worker = threading.Thread(target=hand_over,
-                                      args=(loader, folders[::2] if preload else []))
-            worker.start()
-            worker.join()
-            time.sleep(0.5)  # a loader bound to the thread's life would be ended by now
-            report.build_report(run_dir, workers=1, preloaded=loader)
-        finally:
-            loader.close()
-        outputs.append({p.relative_to(run_dir): p.read_bytes() for p in
-                        [run_dir / "summary.json", run_dir / "report.md",
-                         *sorted((run_dir / "plots").glob("*.png"))]})
-    assert len(folders) > 2 and outputs[0] == outputs[1]
+    run_dir = _copy(run, tmp_path / "run")
+    loader = BackgroundLoader()
+    try:
+        folders = sorted(p.parent for p in run_dir.glob("*/*/metrics.json"))
+        worker = threading.Thread(target=hand_over, args=(loader, folders[::2]))
+        worker.start()
+        worker.join()
+        time.sleep(0.5)  # a loader bound to the thread's life would be ended by now
+        report.build_report(run_dir, workers=1, preloaded=loader)
+    finally:
+        loader.close()
+    assert len(folders) > 2 and _outputs(run_dir) == one_worker
 
 
 def test_report_reproduces_the_golden_outputs(run: dict, tmp_path: Path):

@@ -96,11 +96,12 @@ def test_graph_params_agree_across_nodes(tmp_path: Path):
     params["tissue_runner"]["ros__parameters"].update(steps=2, seed=9, scenario="beyond_edge")
     merged = consistent(params, tmp_path)
     sim = merged["tissue_sim"]["ros__parameters"]
-    assert (sim["seed"], sim["scenario"], sim["pulls_per_episode"]) == (9, "beyond_edge", 2)
+    assert (sim["seed"], sim["scenario"]) == (9, "beyond_edge")
+    assert "pulls_per_episode" not in sim  # the episode's shape: the runner sets it at run time
     assert merged["tissue_estimator"]["ros__parameters"]["scenario"] == "beyond_edge"
     assert merged["tissue_estimator"]["ros__parameters"]["noise_std"] == sim["noise_std"]
     assert merged["tissue_runner"]["ros__parameters"]["output"] == str(tmp_path)
-    assert params["tissue_sim"]["ros__parameters"].get("pulls_per_episode") is None  # input untouched
+    assert "output" not in params["tissue_runner"]["ros__parameters"]  # input untouched
 
 
 def test_remote_parameters_ask_again_when_a_reply_is_lost():
