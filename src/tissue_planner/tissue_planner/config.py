@@ -25,9 +25,8 @@ PAPER_SAMPLES = 16
 the faster scoring made a larger search affordable)."""
 DEFAULT_CANDIDATES, DEFAULT_SAMPLES = 1000, 32
 """The planner's default search: 1,000 candidates, the 32 best on the mean scored on 32
-posterior samples. The knee of recovery against plan time of the study's best estimator, in
-the 15 / 25 ms p50 / p99 latency budget (BENCHMARKS.md, "Planning budgets"); the paper's 200 x
-16 x 16 gives 4 points less recovery in ``beyond_edge`` at one step."""
+posterior samples: the knee of recovery against plan time of the study's best estimator within
+the planner's latency budget (BENCHMARKS.md, "Planning budgets")."""
 
 
 @dataclass(frozen=True)
@@ -77,11 +76,10 @@ class PlannerConfig:
     """The simulator's: a grasp point farther than this from every true vertex grasps nothing."""
     fast_scoring: bool = fast.AVAILABLE
     """Score the predicted states with ``tissue_planner.fast``'s compiled kernels (numba): the
-    same plans bit for bit (tests/test_planner_fast.py), 2x faster at the paper's 200 x 16 x 16,
-    3.7-4.3x at the default search and 3.6-4.4x at larger ones (BENCHMARKS.md, "Planning
-    budgets"). On wherever numba is installed (it is pinned); the first call in a process loads
-    the kernels (0.4 s), or compiles them the first time on a machine (10 s;
-    ``warm_up_kernels`` does it ahead)."""
+    same plans bit for bit (tests/test_planner_fast.py), several times faster (BENCHMARKS.md,
+    "Planning budgets"). On wherever numba is installed (it is pinned); the first call in a
+    process loads the kernels, or compiles them the first time on a machine
+    (``warm_up_kernels`` does it ahead)."""
 
     def __post_init__(self) -> None:
         if self.num_candidates < 1:

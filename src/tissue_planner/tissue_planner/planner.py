@@ -64,10 +64,9 @@ Fast scoring (``fast_scoring``, on where numba is installed; node parameter ``fa
 plans, bit for bit, from compiled kernels (``tissue_planner.fast``, numba): each predicted
 state's exposure is computed from its parts (a relaxed base plus a displacement times a patch
 response) without the state being made, relaxation and the nearest-vertex search are compiled
-too, and the samples' bases are made one grasp vertex at a time while in cache. About 4x less
-CPU at 1,000 candidates x 64 samples x top 64, 2x at the paper's 200 x 16 x 16 (BENCHMARKS.md,
-"Planning budgets"); tests/test_planner_fast.py checks the plans against the reference on 800 states at
-three budgets. Inputs that are not finite take the numpy path.
+too, and the samples' bases are made one grasp vertex at a time while in cache (the speed:
+BENCHMARKS.md, "Planning budgets"); tests/test_planner_fast.py checks the plans against the
+reference on 800 states at three budgets. Inputs that are not finite take the numpy path.
 """
 from __future__ import annotations
 

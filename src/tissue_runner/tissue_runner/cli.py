@@ -8,8 +8,8 @@ each with a fresh ``RunnerNode`` (that file its own ROS arguments, besides the p
 answering ``exit CODE`` on stdout when the run ends (``served``); log lines go to stderr. The
 runs share the process's rclpy context and so its one DDS participant, which discovers the
 simulator, estimator and planner once; a runner process per condition paid an interpreter and
-its imports (0.9 s) and that discovery every time. A new node's endpoints are still matched
-anew (usually 0.1-0.2 s, 2.5-3 s now and then). ``session.Session`` serves its conditions so.
+its imports and that discovery every time. A new node's endpoints are still matched anew.
+``session.Session`` serves its conditions so.
 End of input ends the process (exit 0); Ctrl-C or SIGTERM ends the run in progress (answered
 ``exit 130``) and the process (exit 130).
 """

@@ -144,7 +144,7 @@ machine has 2 cores). The result is the same with any number."""
 def load_workers() -> int:
     """``LOAD_WORKERS``, or fewer where the machine has no core to spare: the CPUs this
     process may use less the load average (on a busy machine a second process only adds the
-    cost of sending the logs back, measured about 1 s of the main job's 8 s of reading)."""
+    cost of sending the logs back)."""
     cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     try:
         idle = (cpus or 1) - os.getloadavg()[0]
