@@ -46,7 +46,7 @@ from bench_plan_speed import _percentiles as percentiles
 from bench_uncertainty import TimedPlanner
 
 import tissue_contract  # noqa: F401  (pins the kernels before numpy loads)
-from tissue_contract import kernels
+from tissue_contract.runtime import blas
 from tissue_estimator.registry import make_estimator
 from tissue_model.scenarios import get_scenario
 from tissue_planner.planner import Planner, PlannerConfig, paper_budget
@@ -208,7 +208,7 @@ def main(argv: list[str] | None = None) -> int:
     budgets = args.budget or BUDGETS
     result: dict = {"method": args.method,
                     "machine": {"description": machine(), "python": sys.version.split()[0],
-                                "numpy": np.__version__, "kernels": kernels.state().summary(),
+                                "numpy": np.__version__, "kernels": blas.state().summary(),
                                 "load_average_start": list(os.getloadavg())},
                     "budgets": budgets, "timing": {}, "recovery": {}}
     started = time.perf_counter()

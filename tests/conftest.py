@@ -21,7 +21,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 # Before any test module imports numpy: the project's packages pin the numerical kernels
-# (tissue_contract.kernels), so tests compute with the kernels the nodes use.
+# (tissue_contract.runtime.blas), so tests compute with the kernels the nodes use.
 import tissue_contract  # noqa: E402,F401
 
 # Isolate this run's DDS traffic before rclpy is imported anywhere: a domain of its own and

@@ -18,8 +18,8 @@ from conftest import REPO
 
 PACKAGES = ("tissue_contract", "tissue_model", "tissue_sim", "tissue_estimator", "tissue_planner",
             "tissue_record", "tissue_runner", "tissue_study", "tissue_foxglove", "tissue_gym")
-ROS_MODULES = ("tissue_contract.ros_node", "tissue_contract.discovery")
-"""The modules of the contract that import rclpy (the nodes' entry helper; discovery: the
+ROS_MODULES = ("tissue_contract.runtime.ros_node", "tissue_contract.runtime.discovery")
+"""The modules of the contract that import rclpy (the node runner; discovery: the
 matched publisher and the graph's roles)."""
 
 ALLOWED = {
@@ -71,7 +71,7 @@ def test_the_contract_imports_without_rclpy_or_other_project_packages():
     modules = [m for m in _modules("tissue_contract") if m not in ROS_MODULES]
     assert {"tissue_contract.codecs", "tissue_contract.qos", "tissue_contract.grid",
             "tissue_contract.topics", "tissue_contract.target",
-            "tissue_contract.throttle"} <= set(modules)
+            "tissue_contract.runtime.throttle"} <= set(modules)
     loaded = _loaded_after_importing(modules)
     assert not [m for m in loaded if m == "rclpy" or m.startswith("rclpy.")]
     assert not [m for m in loaded if m.startswith("tissue_") and m.split(".")[0] != "tissue_contract"]

@@ -1,5 +1,5 @@
 """The same bits on every machine: estimates, plans, true states and exposures do not depend on
-the BLAS kernels or thread count (tissue_contract.kernels), checked in fresh processes."""
+the BLAS kernels or thread count (tissue_contract.runtime.blas), checked in fresh processes."""
 from __future__ import annotations
 
 import json
@@ -13,15 +13,15 @@ from threadpoolctl import threadpool_info, threadpool_limits
 
 from conftest import REPO
 
-from tissue_contract import kernels
+from tissue_contract.runtime import blas
 
 PROBE = REPO / "tests" / "fixtures" / "kernel_probe.py"
 EPISODES = 3
-AVX2_MACHINE = {kernels.OPT_OUT: "1", "OPENBLAS_CORETYPE": "Haswell",
-                "NPY_DISABLE_CPU_FEATURES": " ".join(kernels.NUMPY_DISABLED)}
+AVX2_MACHINE = {blas.OPT_OUT: "1", "OPENBLAS_CORETYPE": "Haswell",
+                "NPY_DISABLE_CPU_FEATURES": " ".join(blas.NUMPY_DISABLED)}
 """What an AVX2-only machine computes with natively: its own kernels, forced on this one."""
 _SETTINGS = ("OPENBLAS_CORETYPE", "NPY_DISABLE_CPU_FEATURES", "OPENBLAS_NUM_THREADS",
-             "OMP_NUM_THREADS", kernels.OPT_OUT)
+             "OMP_NUM_THREADS", blas.OPT_OUT)
 
 
 def _probe(**env: str) -> dict:
@@ -59,14 +59,14 @@ def test_every_output_is_the_same_bits_under_other_kernels_and_thread_counts(pin
 
 
 def _has_avx512() -> bool:
-    return "avx512f" in kernels._cpu_flags()
+    return "avx512f" in blas._cpu_flags()
 
 
 @pytest.mark.graph
 @pytest.mark.skipif(not _has_avx512(), reason="needs an AVX-512 CPU to run OpenBLAS's SkylakeX kernels")
 def test_the_probe_sees_an_avx512_machines_own_kernels(pinned):
     """Without the pin, OpenBLAS's AVX-512 kernels change the bits: the probe can fail."""
-    native = _probe(**{kernels.OPT_OUT: "1", "OPENBLAS_CORETYPE": "SkylakeX"})
+    native = _probe(**{blas.OPT_OUT: "1", "OPENBLAS_CORETYPE": "SkylakeX"})
     assert native["kernels"] == {**native["kernels"], "pinned": False,
                                  "openblas": ["SkylakeX", "SkylakeX"]}
     changed = _differences(pinned, native)
@@ -106,8 +106,8 @@ def test_estimators_and_planner_compute_on_one_blas_thread(monkeypatch):
 
 @pytest.mark.graph
 def test_a_process_that_imported_numpy_first_says_it_is_not_pinned():
-    code = ("import numpy, json; from tissue_contract import kernels; "
-            "print(json.dumps(kernels.state().as_dict()))")
+    code = ("import numpy, json; from tissue_contract.runtime import blas; "
+            "print(json.dumps(blas.state().as_dict()))")
     # Kernels of the user's own choosing, which numpy loads before the pin could run: on an
     # AVX2-only machine OpenBLAS's own pick is already the pinned one (Haswell), and the process
     # would rightly read as pinned. Sandybridge runs on every x86-64 machine with AVX.
@@ -116,7 +116,7 @@ def test_a_process_that_imported_numpy_first_says_it_is_not_pinned():
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                          timeout=60, check=True).stdout
     state = json.loads(out)
-    if kernels._pin_failure is not None and not kernels._pin_failure.startswith("numpy"):
-        pytest.skip(f"kernels cannot be pinned here: {kernels._pin_failure}")
+    if blas._pin_failure is not None and not blas._pin_failure.startswith("numpy"):
+        pytest.skip(f"kernels cannot be pinned here: {blas._pin_failure}")
     assert not state["pinned"] and state["reason"] == "numpy was imported before the project's packages"
-    assert "may differ" in kernels.KernelState(**{**state, "openblas": ()}).summary()
+    assert "may differ" in blas.KernelState(**{**state, "openblas": ()}).summary()

@@ -39,7 +39,7 @@ def test_a_bad_start_up_parameter_is_one_fatal_line_and_exit_1(exe, params, reas
 
 @pytest.mark.parametrize("exe", ["tissue-planner", "tissue-runner"])
 def test_an_unknown_executor_is_one_fatal_line_and_exit_1(exe, tmp_path):
-    from tissue_contract import ros_node
+    from tissue_contract.runtime import ros_node
 
     args = [executable(exe)] + (["--ros-args", "-p", f"output:={tmp_path / 'run'}"]
                                 if exe == "tissue-runner" else [])
@@ -58,7 +58,7 @@ def test_the_executor_is_the_events_one_unless_the_environment_names_another(mon
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.experimental import EventsExecutor
 
-    from tissue_contract import ros_node
+    from tissue_contract.runtime import ros_node
 
     monkeypatch.delenv(ros_node.EXECUTOR_ENV, raising=False)
     assert ros_node.executor_class() is EventsExecutor

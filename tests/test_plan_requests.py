@@ -49,7 +49,7 @@ def test_a_request_for_an_estimate_never_had_or_no_longer_held_is_refused_saying
 def test_a_request_outwaits_an_estimators_wait_for_its_readers():
     """The simulator asks for the plan as it publishes the frame; the estimate may come after a
     cold start's wait for its readers (a first episode got no pull when requests gave up at 1 s)."""
-    from tissue_contract import discovery
+    from tissue_contract.runtime import discovery
 
     from tissue_planner.requests import REQUEST_TIMEOUT
 

@@ -13,13 +13,13 @@ import hashlib
 import sys
 from pathlib import Path
 
-# The kernels pinned before numpy loads (tissue_contract.kernels), in script mode too.
+# The kernels pinned before numpy loads (tissue_contract.runtime.blas), in script mode too.
 import tissue_contract  # noqa: F401
 
 import numpy as np
 import pytest
 
-from tissue_contract import kernels
+from tissue_contract.runtime import blas
 from tissue_contract.grid import COLS, NUM_VERTICES, ROWS
 from tissue_estimator.registry import make_estimator
 from tissue_model.exposure import Raster, exposure_batch_pixelwise, exposure_batch_planar
@@ -170,8 +170,8 @@ def reference():
     states, digest = benchmark_states(saved[PAPER_KEY])
     if digest != str(saved["digest"]):
         # The estimates differ from the fixture's: the kernels are not the pinned ones here
-        # (tissue_contract.kernels), so the saved plans are not this machine's.
-        pytest.skip(f"benchmark states differ from the fixture's ({kernels.state().summary()})")
+        # (tissue_contract.runtime.blas), so the saved plans are not this machine's.
+        pytest.skip(f"benchmark states differ from the fixture's ({blas.state().summary()})")
     return states, saved
 
 
@@ -247,8 +247,8 @@ def write_fixture() -> None:
               flush=True)
     FIXTURE.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(FIXTURE, **arrays)
-    print(f"wrote {FIXTURE} ({FIXTURE.stat().st_size} bytes; kernels {kernels.state().summary()})")
-    if not kernels.state().pinned:
+    print(f"wrote {FIXTURE} ({FIXTURE.stat().st_size} bytes; kernels {blas.state().summary()})")
+    if not blas.state().pinned:
         raise SystemExit("the kernels were not pinned: the fixture is not the tests' reference")
 
 

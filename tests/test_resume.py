@@ -15,7 +15,7 @@ import pytest
 
 from conftest import executable
 
-from tissue_contract.launch import wait_for_orphans
+from tissue_contract.runtime.lifetime import wait_for_orphans
 from tissue_record.layout import RESUMED_KEY, SETTINGS_KEY
 from tissue_study.record import why_not_done
 from tissue_study.report.leaderboard import untimed

@@ -67,7 +67,8 @@ def test_the_first_episode_after_a_cold_start_gets_its_estimate_and_pull(start_n
     from sensor_msgs.msg import PointCloud2
     from std_srvs.srv import Trigger
 
-    from tissue_contract import discovery, qos
+    from tissue_contract import qos
+    from tissue_contract.runtime import discovery
     from tissue_contract.codecs import decode_reset_reply, stamp_to_ns
 
     node = client.node

@@ -1,7 +1,7 @@
-"""The one warning throttle of every node (tissue_contract.throttle), without ROS."""
+"""The one warning throttle of every node (tissue_contract.runtime.throttle), without ROS."""
 from __future__ import annotations
 
-from tissue_contract.throttle import RateLimiter, ThrottledWarnings, fault_kind
+from tissue_contract.runtime.throttle import RateLimiter, ThrottledWarnings, fault_kind
 
 
 def test_rate_limiter_admits_one_message_per_period_per_kind():

@@ -4,7 +4,7 @@ the contract in one file, needing only ``tissue_contract`` and rclpy (docs/real-
 What it does, in the order a real system does it:
 1. publishes the target (``tissue/target``, latched: required, the planner plans on nothing
    without it);
-2. waits until the graph has an estimator and a planner (``tissue_contract.discovery``; it
+2. waits until the graph has an estimator and a planner (``tissue_contract.runtime.discovery``; it
    names the one missing and exits 1 after ``--startup-timeout``);
 3. resets the belief (``tissue/reset_belief``: a new tissue in view);
 4. streams observation frames (``tissue/observation``) at ``--rate`` Hz from ``read_tracker``,
@@ -38,7 +38,7 @@ from std_msgs.msg import Header
 from tissue_contract import grid, qos, topics
 from tissue_contract.codecs import (decode_mesh, decode_pull, encode_observation,
                                     encode_target, ns_to_stamp, stamp_to_ns)
-from tissue_contract.discovery import MatchedPublisher, Steady, endpoints_matched, missing
+from tissue_contract.runtime.discovery import MatchedPublisher, Steady, endpoints_matched, missing
 from tissue_contract.observation import Observation
 from tissue_contract.roles import ESTIMATOR, PLANNER, missing_line
 from tissue_contract.target import Target

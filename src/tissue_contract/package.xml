@@ -3,10 +3,10 @@
 <package format="3">
   <name>tissue_contract</name>
   <version>0.1.0</version>
-  <description>The wire contract: grid, topic names, QoS, message codecs, target, throttle</description>
+  <description>The wire contract (grid, topic names, QoS, message codecs, target) and the runtime its nodes share (BLAS pinning, process lifetime, node runner, doctor)</description>
   <maintainer email="maintainers@tissue-retraction.invalid">tissue retraction maintainers</maintainer>
   <license>Apache-2.0</license>
-  <!-- rclpy: only qos (on first use) and ros_node, the nodes' entry helper. -->
+  <!-- rclpy: only qos (on first use), runtime.ros_node (the node runner) and runtime.discovery. -->
   <exec_depend>rclpy</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>

@@ -33,7 +33,7 @@ import numpy as np
 from scipy.linalg import cho_solve, cholesky, solve_triangular
 
 from tissue_contract.grid import COLS, NUM_VERTICES, REFERENCE, ROWS, STATE_DIM
-from tissue_contract.kernels import single_blas_thread
+from tissue_contract.runtime.blas import single_blas_thread
 from tissue_model.physics import NOMINAL_RELAXATION, Relaxation, patch_responses, relax_held_by
 
 VARIANCE_FLOOR = 1e-10

@@ -47,13 +47,14 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Header
 
-from tissue_contract import qos, ros_node, topics
-from tissue_contract.discovery import MatchedPublisher, announce_missing_inputs
+from tissue_contract import qos, topics
+from tissue_contract.runtime import ros_node
+from tissue_contract.runtime.discovery import MatchedPublisher, announce_missing_inputs
 from tissue_contract.codecs import (EstimateReport, MessageError, decode_mesh,
                                     decode_observation, decode_pull, encode_estimate_report,
                                     encode_mesh, stamp_to_ns)
 from tissue_contract.observation import Observation
-from tissue_contract.throttle import WARN_PERIOD, RateLimiter, fault_kind
+from tissue_contract.runtime.throttle import WARN_PERIOD, RateLimiter, fault_kind
 from tissue_model.observation import NOISE_STD
 from tissue_model.scenarios import DEFAULT_SCENARIO, SCENARIOS
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tissue_contract.kernels import single_blas_thread
+from tissue_contract.runtime.blas import single_blas_thread
 from tissue_contract.observation import Observation
 from tissue_model.observation import NOISE_STD
 

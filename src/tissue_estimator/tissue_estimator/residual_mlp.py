@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 from tissue_contract.grid import COLS, NUM_VERTICES, ROWS
-from tissue_contract.kernels import single_blas_thread
+from tissue_contract.runtime.blas import single_blas_thread
 from tissue_contract.observation import Observation
 from tissue_model.observation import NOISE_STD, NUM_OBSERVED
 

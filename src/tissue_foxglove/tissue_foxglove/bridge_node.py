@@ -39,9 +39,10 @@ from rclpy.publisher import Publisher
 from rclpy.qos import QoSProfile
 from rclpy.subscription import Subscription
 
-from tissue_contract import qos, ros_node
+from tissue_contract import qos
+from tissue_contract.runtime import ros_node
 from tissue_contract.message_types import message_class
-from tissue_contract.throttle import ThrottledWarnings
+from tissue_contract.runtime.throttle import ThrottledWarnings
 
 from .channels import (CONTRACT_CHANNELS, LATCHED, MESSAGE_ENCODING, RELIABLE, SCHEMA_ENCODING,
                        SENSOR_DATA, ChannelSpec)

@@ -10,7 +10,7 @@ import logging
 import threading
 from collections.abc import Callable
 
-from tissue_contract.throttle import ThrottledWarnings
+from tissue_contract.runtime.throttle import ThrottledWarnings
 
 
 class Demand:

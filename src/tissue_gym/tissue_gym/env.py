@@ -41,7 +41,7 @@ from gymnasium import spaces
 from gymnasium.error import InvalidAction, ResetNeeded
 
 from tissue_contract.grid import COLS, DTYPE, NUM_VERTICES, ROWS
-from tissue_contract.kernels import single_blas_thread
+from tissue_contract.runtime.blas import single_blas_thread
 from tissue_contract.observation import Observation
 from tissue_estimator.fusion import BeliefFilter
 from tissue_estimator.interface import DEFAULT_POSTERIOR_MODES, Estimate

@@ -29,12 +29,13 @@ from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Header
 
-from tissue_contract import qos, ros_node, topics
+from tissue_contract import qos, topics
+from tissue_contract.runtime import ros_node
 from tissue_contract.codecs import (MessageError, decode_mesh, decode_observation, decode_target,
                                     encode_pull, stamp_to_ns)
 from tissue_contract.observation import Observation
 from tissue_contract.target import Target
-from tissue_contract.throttle import ThrottledWarnings
+from tissue_contract.runtime.throttle import ThrottledWarnings
 from tissue_model.physics import MAX_PULL_DISPLACEMENT
 from tissue_planner.requests import PlanRequests
 

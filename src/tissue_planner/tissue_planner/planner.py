@@ -76,7 +76,7 @@ import time
 import numpy as np
 
 from tissue_contract.grid import COLS, DTYPE, NUM_VERTICES, PINNED_ROW, REFERENCE, ROWS, vertex_index
-from tissue_contract.kernels import single_blas_thread
+from tissue_contract.runtime.blas import single_blas_thread
 from tissue_contract.target import Target
 from tissue_model.exposure import exposure_batch_planar
 from tissue_model.physics import LinearPulls

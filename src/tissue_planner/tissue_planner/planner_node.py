@@ -34,13 +34,14 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Header
 
-from tissue_contract import qos, ros_node, topics
-from tissue_contract.discovery import MatchedPublisher, announce_missing_inputs
+from tissue_contract import qos, topics
+from tissue_contract.runtime import ros_node
+from tissue_contract.runtime.discovery import MatchedPublisher, announce_missing_inputs
 from tissue_contract.roles import waiting_line
 from tissue_contract.codecs import (MessageError, decode_mesh, decode_mesh_covariance,
                                     decode_mesh_modes, decode_target, encode_pull, stamp_to_ns)
 from tissue_contract.target import Target
-from tissue_contract.throttle import RateLimiter, ThrottledWarnings
+from tissue_contract.runtime.throttle import RateLimiter, ThrottledWarnings
 
 from .objectives import get_objective, objective_names
 from .planner import PROPOSALS, Planner, PlannerConfig, warm_up_kernels

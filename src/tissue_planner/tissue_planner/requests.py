@@ -28,7 +28,7 @@ LATEST = 0
 REQUEST_TIMEOUT = 5.0
 """Seconds a request waits for the estimate it names (the ``request_timeout`` default). More
 than an estimator's publish may wait for its readers at a cold start
-(``tissue_contract.discovery.MATCH_TIMEOUT``, 4 s): the simulator asks for the plan as it
+(``tissue_contract.runtime.discovery.MATCH_TIMEOUT``, 4 s): the simulator asks for the plan as it
 publishes the frame, so at 1 s a first estimate that waited, or was slow on a loaded machine,
 came after its request had expired and the episode got no pull."""
 

@@ -59,7 +59,7 @@ SETTINGS_KEY = "settings"
 """experiment.json's copy of what a resumed study must run with (``StudySettings``)."""
 LAUNCHER_KEY = "pid"
 """experiment.json's process id of the tissue-experiment that ran it: a resumed study waits
-for that one's nodes to end (``launch.wait_for_orphans``)."""
+for that one's nodes to end (``lifetime.wait_for_orphans``)."""
 STOPPED_KEY = "stopped_by"
 """experiment.json's line on the failed write that stopped the study, if one did."""
 RESUMED_KEY = "resumed"

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from tissue_contract.launch import writing
+from tissue_contract.runtime.lifetime import writing
 
 
 SUCCESS_THRESHOLD = 0.05

@@ -25,8 +25,8 @@ from typing import TextIO
 
 import rclpy
 
-from tissue_contract import ros_node
-from tissue_contract.launch import INTERRUPTED, end_with_launcher
+from tissue_contract.runtime import ros_node
+from tissue_contract.runtime.lifetime import INTERRUPTED, end_with_launcher
 
 from .node import NODE_NAME, RunnerNode
 from .serve_protocol import SERVE_FLAG, reply_line

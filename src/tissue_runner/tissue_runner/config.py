@@ -22,7 +22,7 @@ NodeParameter = tuple[str, str, bool | int | float | str]
 """(node, parameter, value): one ``NODE.PARAM=VALUE`` entry."""
 Declare = Callable[[str, Any, str], Any]
 """Declares one parameter (name, default, description) and returns its value
-(``tissue_contract.ros_node.declare`` bound to a node)."""
+(``tissue_contract.runtime.ros_node.declare`` bound to a node)."""
 
 
 @dataclass(frozen=True)

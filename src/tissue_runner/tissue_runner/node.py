@@ -30,12 +30,13 @@ from rclpy.node import Node
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
-from tissue_contract import discovery, qos, ros_node, topics
+from tissue_contract import qos, topics
+from tissue_contract.runtime import discovery, ros_node
 from tissue_contract.codecs import MessageError, decode_reset_reply, ns_to_stamp
-from tissue_contract.launch import process_started
+from tissue_contract.runtime.lifetime import process_started
 from tissue_contract.message_types import type_name
 from tissue_contract.roles import ESTIMATOR, PLANNER, missing_line
-from tissue_contract.throttle import ThrottledWarnings
+from tissue_contract.runtime.throttle import ThrottledWarnings
 from tissue_record.bag.steplog import StepLog
 from tissue_record.bag.writer import BagRecorder
 from tissue_record.layout import BAG_FOLDER, BAG_KEY, FRAMES_KEY, METRICS_FILE

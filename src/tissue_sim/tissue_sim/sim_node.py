@@ -42,8 +42,9 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 
-from tissue_contract import qos, ros_node, topics
-from tissue_contract.discovery import MatchedPublisher
+from tissue_contract import qos, topics
+from tissue_contract.runtime import ros_node
+from tissue_contract.runtime.discovery import MatchedPublisher
 from tissue_contract.codecs import (MessageError, ResetReply, decode_pull, encode_mesh,
                                     encode_observation, encode_reset_reply, encode_target,
                                     ns_to_stamp, stamp_to_ns)

@@ -2,7 +2,7 @@
 built from, declared once (name, default, description) for the node, ``tissue-sim``, and read
 from a params file's block by the in-process loop, so the graph and the loop are configured by
 one path. No rclpy: each function takes ``p``, which declares one parameter, ``(name, default,
-description, read_only=True)``, and returns its value (``tissue_contract.ros_node.declare``
+description, read_only=True)``, and returns its value (``tissue_contract.runtime.ros_node.declare``
 bound to a node, or ``block_reader``).
 """
 from __future__ import annotations

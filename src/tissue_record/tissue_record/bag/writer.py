@@ -12,7 +12,7 @@ from pathlib import Path
 
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 
-from tissue_contract.launch import writing
+from tissue_contract.runtime.lifetime import writing
 
 from .typestore import TYPESTORE
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from rosbags.highlevel import AnyReader
 
-from tissue_contract.launch import INTERRUPTED
+from tissue_contract.runtime.lifetime import INTERRUPTED
 from tissue_contract.message_types import message_class
 from tissue_contract.qos import latched
 from tissue_contract.topics import (FRAME_ID, MARKERS_TOPIC, OBSERVATION_TOPIC,

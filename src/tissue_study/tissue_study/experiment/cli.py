@@ -14,7 +14,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import NoReturn
 
-from tissue_contract.launch import INTERRUPTED
+from tissue_contract.runtime.lifetime import INTERRUPTED
 from tissue_estimator.registry import METHODS, broken_methods
 from tissue_record.layout import STOPPED_KEY
 

@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from tissue_contract import kernels
+from tissue_contract.runtime import blas
 
 
 def cpu_probe() -> float:
@@ -41,5 +41,5 @@ def machine() -> str:
 
 
 def kernel_record() -> dict[str, Any]:
-    """The kernels this process (and so the graphs it starts) computes with (``kernels``)."""
-    return kernels.state().as_dict()
+    """The kernels this process (and so the graphs it starts) computes with (``runtime.blas``)."""
+    return blas.state().as_dict()

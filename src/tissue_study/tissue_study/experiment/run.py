@@ -34,7 +34,7 @@ from typing import Any
 
 from tqdm import tqdm
 
-from tissue_contract.launch import INTERRUPTED, wait_for_orphans
+from tissue_contract.runtime.lifetime import INTERRUPTED, wait_for_orphans
 from tissue_estimator.registry import broken_methods
 from tissue_record.layout import (ELAPSED_KEY, EXIT_CODES_KEY, EXPERIMENT_FILE, LAUNCHER_KEY,
                                   PREFIX_KEY, RESUMED_KEY, SETTINGS_KEY, SHARD_KEY)

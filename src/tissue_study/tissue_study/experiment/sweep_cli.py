@@ -20,7 +20,7 @@ import time
 from datetime import datetime
 from pathlib import Path
 
-from tissue_contract.launch import INTERRUPTED
+from tissue_contract.runtime.lifetime import INTERRUPTED
 from tissue_estimator.registry import METHODS
 
 from tissue_record.layout import STOPPED_KEY

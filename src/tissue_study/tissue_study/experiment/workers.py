@@ -13,7 +13,7 @@ from collections.abc import Callable, Hashable
 from pathlib import Path
 from typing import Any
 
-from tissue_contract.launch import IO_ERROR
+from tissue_contract.runtime.lifetime import IO_ERROR
 from tissue_record.layout import (ELAPSED_KEY, EXIT_CODES_KEY, EXPERIMENT_FILE, METRICS_FILE,
                                   RUNNER_LOG, SESSIONS, STOPPED_KEY)
 from tissue_record.params_file import Params

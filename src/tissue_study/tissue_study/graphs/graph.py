@@ -12,7 +12,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-from tissue_contract.launch import INTERRUPTED, launched_environment
+from tissue_contract.runtime.lifetime import INTERRUPTED, launched_environment
 from tissue_estimator.registry import METHODS
 from tissue_model.scenarios import SCENARIOS
 from tissue_record.bag.reindex import recover_bag

@@ -11,7 +11,7 @@ import threading
 import time
 from pathlib import Path
 
-from tissue_contract.launch import INTERRUPTED
+from tissue_contract.runtime.lifetime import INTERRUPTED
 from tissue_runner.serve_protocol import SERVE_FLAG
 
 

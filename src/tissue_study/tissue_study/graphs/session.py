@@ -28,7 +28,7 @@ from typing import Any
 
 import yaml
 
-from tissue_contract.launch import INTERRUPTED, launched_environment
+from tissue_contract.runtime.lifetime import INTERRUPTED, launched_environment
 from tissue_estimator.fusion import DEFAULT_FUSE_PULLS
 from tissue_estimator.registry import DEFAULT_ROBUST
 from tissue_record.bag.reindex import recover_bag

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 from rosbags.highlevel import AnyReaderError
 
-from tissue_contract.launch import end_with
+from tissue_contract.runtime.lifetime import end_with
 from tissue_contract.topics import MESH_TRUE_TOPIC, TARGET_TOPIC
 from tissue_model.exposure import exposure_batch
 from tissue_model.grasp import GRASP_TOLERANCE

@@ -1,7 +1,7 @@
 """report.md from the summary: tables per scenario, then what the data show (see findings)."""
 from __future__ import annotations
 
-from tissue_contract.kernels import KernelState
+from tissue_contract.runtime.blas import KernelState
 from tissue_record.metrics import IMPROVABLE_BELOW, SUCCESS_THRESHOLD
 
 from ..study import (BUDGETS, STUDY_CANDIDATES, reported_methods, REFERENCE_METHOD, STEP_COUNTS,
@@ -228,7 +228,7 @@ def _settings_section(summary: RunSummary) -> list[str]:
 
 
 def _kernels_text(state: dict) -> str:
-    """experiment.json's ``kernels`` in words (``tissue_contract.kernels.KernelState``)."""
+    """experiment.json's ``kernels`` in words (``tissue_contract.runtime.blas.KernelState``)."""
     try:
         return KernelState(**state).summary()
     except TypeError:

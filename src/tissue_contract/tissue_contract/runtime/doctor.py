@@ -13,8 +13,8 @@ import argparse
 import sys
 import time
 
-from . import topics
-from .roles import ROLES, missing_roles, report
+from .. import topics
+from ..roles import ROLES, missing_roles, report
 
 DEFAULT_WAIT = 3.0
 """Seconds to listen before reporting: a new participant is discovered within about 3 s."""

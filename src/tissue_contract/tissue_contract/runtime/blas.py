@@ -1,5 +1,6 @@
-"""The numerical kernels the project computes with: one fixed set on every supported machine, and
-one BLAS thread inside the estimators and the planner, so a seed gives the same bits anywhere.
+"""The numerical kernels the project computes with (OpenBLAS's, and numpy's SIMD loops): one
+fixed set on every supported machine, and one BLAS thread inside the estimators and the planner,
+so a seed gives the same bits anywhere.
 
 Why: a product's rounding depends on which kernel computes it. On an AVX-512 machine OpenBLAS
 picks its SkylakeX kernels, on an AVX2 one its Haswell kernels (an AMD Zen gets Haswell's), and

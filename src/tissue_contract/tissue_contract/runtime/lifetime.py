@@ -1,5 +1,7 @@
-"""What a launcher (``tissue-graph``, ``tissue-experiment``) and the nodes it starts agree on,
-without rclpy: a node ends with its launcher, and the exit status of a failed write.
+"""How the project's processes live and end, without rclpy: what a launcher (``tissue-graph``,
+``tissue-experiment``) and the nodes it starts agree on (a node ends with its launcher, an
+orphan's clean-up is bounded), when this process started, and the exit statuses of a run a
+signal stopped and of a failed write. (Process lifetime, not ROS launch.)
 
 Launchers start nodes in sessions of their own (so Ctrl-C reaches them through the launcher,
 in order); a launcher killed outright (SIGKILL, out of memory) would leave them serving on,

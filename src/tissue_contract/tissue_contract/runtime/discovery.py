@@ -34,8 +34,8 @@ from typing import Any
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 
-from . import topics
-from .roles import READERS, ROLES, Endpoint, Endpoints, Role, missing_roles, waiting_line
+from .. import topics
+from ..roles import READERS, ROLES, Endpoint, Endpoints, Role, missing_roles, waiting_line
 
 MATCH_TIMEOUT = 4.0
 """Seconds a publish waits at most for the writer to match the readers the graph shows (and,

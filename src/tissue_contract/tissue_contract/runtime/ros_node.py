@@ -1,10 +1,10 @@
-"""The node entry helper every node shares: parameter declaration, the executor
+"""The node runner every node shares: parameter declaration, the executor
 (``make_executor``), ``spin_node`` and ``run_node``.
 
-The one module of ``tissue_contract`` that imports ``rclpy`` (and the one its ``__init__`` does
-not import): it is ROS plumbing, not contract, but every node package needs it, and here they
-share it without importing the simulator. Names are in ``topics``, QoS in ``qos``, messages in
-``codecs``.
+It imports ``rclpy`` (``tissue_contract``'s ``__init__`` does not import it): it is ROS
+plumbing, not contract, but every node package needs it, and here they share it without
+importing the simulator. Names are in ``tissue_contract.topics``, QoS in ``tissue_contract.qos``,
+messages in ``tissue_contract.codecs``.
 """
 from __future__ import annotations
 
@@ -22,8 +22,8 @@ from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedE
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 
-from . import kernels
-from .launch import INTERRUPTED, IO_ERROR, bound_orphan_cleanup, end_with_launcher
+from . import blas
+from .lifetime import INTERRUPTED, IO_ERROR, bound_orphan_cleanup, end_with_launcher
 
 N = TypeVar("N", bound=Node)
 
@@ -86,8 +86,8 @@ def spin_node(make_node: Callable[[], N], args: list[str] | None = None, *,
 
 
 def _log_kernels(node: Node) -> None:
-    """One line at start-up: which numerical kernels this node computes with (``kernels``)."""
-    state = kernels.state()
+    """One line at start-up: which numerical kernels this node computes with (``blas``)."""
+    state = blas.state()
     log = node.get_logger()
     (log.info if state.pinned else log.warning)(f"numerical kernels: {state.summary()}")
 
