@@ -15,7 +15,7 @@ from conftest import REPO
 
 from tissue_contract.runtime import blas
 
-PROBE = REPO / "tests" / "fixtures" / "kernel_probe.py"
+PROBE = REPO / "tests" / "fixtures" / "blas_probe.py"
 EPISODES = 3
 AVX2_MACHINE = {blas.OPT_OUT: "1", "OPENBLAS_CORETYPE": "Haswell",
                 "NPY_DISABLE_CPU_FEATURES": " ".join(blas.NUMPY_DISABLED)}
