@@ -43,8 +43,10 @@ def test_colcon_build_installs_every_package(tmp_path: Path):
         for script in scripts:
             assert (prefix / "lib" / package / script).exists(), f"{package}: {script} missing"
     assert (tmp_path / "install" / "tissue_sim" / "share" / "tissue_sim" / "config" / "sim.yaml").exists()
-    # Subpackages are installed too (the report, the bags, the replay), and the study's config.
-    for package, sub in (("tissue_study", "report"), ("tissue_study", "graphs"),
+    # Subpackages are installed too (the contract's runtime, the report, the bags, the replay),
+    # and the study's config.
+    for package, sub in (("tissue_contract", "runtime"), ("tissue_study", "report"),
+                         ("tissue_study", "graphs"),
                          ("tissue_study", "experiment"), ("tissue_record", "bag"),
                          ("tissue_runner", "replay")):
         assert list((tmp_path / "install" / package).rglob(f"{package}/{sub}/__init__.py")), sub

@@ -1,9 +1,10 @@
 """The contract installs alone (issue 30): in a fresh virtual environment (no system site
 packages, nothing of the project's .venv), `pip install -e src/tissue_contract`, as
 docs/real-sensor.md says, gives a package that encodes and decodes every message a tracker
-exchanges: an observation, a target, a mesh estimate (with covariance) and a pull. pip
-resolves the declared dependencies (numpy, rclpy, common_interfaces) from the configured
-indexes; here they are local wheel mirrors."""
+exchanges: an observation, a target, a mesh estimate (with covariance) and a pull, with its
+runtime subpackage (the node runner, discovery, `tissue-doctor`). pip resolves the declared
+dependencies (numpy, rclpy, common_interfaces) from the configured indexes; here they are local
+wheel mirrors."""
 from __future__ import annotations
 
 import subprocess
@@ -40,6 +41,10 @@ grasp, release = np.array([0.5, 0.9]), np.array([0.5, 1.05])
 g, r = decode_pull(encode_pull(grasp, release, stamp, topics.FRAME_ID))
 assert np.allclose(g, grasp) and np.allclose(r, release)
 assert qos.latched().depth == 1
+# The runtime subpackage installs with it: the node runner, discovery, the doctor.
+from tissue_contract.runtime import discovery, doctor, lifetime, ros_node, throttle
+assert lifetime.INTERRUPTED == 130 and callable(ros_node.run_node) and callable(doctor.main)
+assert discovery.MatchedPublisher and throttle.ThrottledWarnings
 print("round trip ok")
 """
 
@@ -61,4 +66,6 @@ def test_the_contract_installs_alone_in_a_fresh_venv(tmp_path):
     run = subprocess.run([str(python), "-c", ROUND_TRIP], capture_output=True, text=True,
                          timeout=120, cwd=tmp_path, env={"PATH": "/usr/bin:/bin"})
     assert run.returncode == 0 and "round trip ok" in run.stdout, run.stdout + run.stderr
-    assert (venv / "bin" / "tissue-doctor").exists()
+    doctor = subprocess.run([str(venv / "bin" / "tissue-doctor"), "--help"], capture_output=True,
+                            text=True, timeout=120, cwd=tmp_path, env={"PATH": "/usr/bin:/bin"})
+    assert doctor.returncode == 0 and "--namespace" in doctor.stdout, doctor.stdout + doctor.stderr
