@@ -1,6 +1,7 @@
 """Who plays which part of the graph, read off its endpoints, and what is missing, in plain
-words. No rclpy: ``discovery`` takes the endpoints off a live graph, ``tissue-doctor`` and the
-runner print what this module says, and tests build endpoints by hand.
+words. No rclpy: ``runtime.discovery`` takes the endpoints off a live graph, ``tissue-doctor``
+(``runtime.doctor``) and the runner print what this module says, and tests build endpoints by
+hand.
 
 Every role is known by a topic only it publishes (the runner and the simulator also read the
 pull commands, the runner every topic, so reading proves nothing):
@@ -15,7 +16,7 @@ pull commands, the runner every topic, so reading proves nothing):
 """
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
 from . import topics
@@ -124,26 +125,3 @@ def qos_mismatches(topic: str, endpoints: Endpoints) -> list[str]:
             if why:
                 lines.append(f"{topic}: {sub.node} never hears {pub.node}: {' and '.join(why)}")
     return lines
-
-
-def report(graph: Mapping[str, Endpoints], namespace: str = "/") -> list[str]:
-    """``tissue-doctor``'s lines: each contract topic with its publishers and subscribers,
-    the QoS mismatches, then the missing roles (or that none is missing)."""
-    lines = [f"namespace {namespace}:"]
-    problems: list[str] = []
-    for name in topics.CONTRACT_NAMES:
-        if name == topics.RESET_SERVICE:
-            continue
-        topic = topics.resolve(name, namespace)
-        found = graph.get(topic, Endpoints())
-        lines.append(f"  {topic}: publishers {_nodes(found.publishers)}; "
-                     f"subscribers {_nodes(found.subscribers)}")
-        problems += qos_mismatches(topic, found)
-    missing = missing_roles(graph, namespace)
-    problems += [missing_line(role, namespace) for role in missing if not role.optional]
-    if not problems:
-        lines.append("nothing is missing")
-    return lines + problems + [missing_line(role, namespace) for role in missing if role.optional]
-
-def _nodes(endpoints: Sequence[Endpoint]) -> str:
-    return ", ".join(f"{e.node} [{e.qos}]" for e in endpoints) or "none"

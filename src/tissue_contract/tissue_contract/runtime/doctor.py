@@ -12,19 +12,44 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from collections.abc import Mapping, Sequence
 
 from .. import topics
-from ..roles import ROLES, missing_roles, report
+from ..roles import ROLES, Endpoint, Endpoints, missing_line, missing_roles, qos_mismatches
 
 DEFAULT_WAIT = 3.0
 """Seconds to listen before reporting: a new participant is discovered within about 3 s."""
+
+
+def report(graph: Mapping[str, Endpoints], namespace: str = "/") -> list[str]:
+    """``tissue-doctor``'s lines: each contract topic with its publishers and subscribers,
+    the QoS mismatches, then the missing roles (or that none is missing)."""
+    lines = [f"namespace {namespace}:"]
+    problems: list[str] = []
+    for name in topics.CONTRACT_NAMES:
+        if name == topics.RESET_SERVICE:
+            continue
+        topic = topics.resolve(name, namespace)
+        found = graph.get(topic, Endpoints())
+        lines.append(f"  {topic}: publishers {_nodes(found.publishers)}; "
+                     f"subscribers {_nodes(found.subscribers)}")
+        problems += qos_mismatches(topic, found)
+    missing = missing_roles(graph, namespace)
+    problems += [missing_line(role, namespace) for role in missing if not role.optional]
+    if not problems:
+        lines.append("nothing is missing")
+    return lines + problems + [missing_line(role, namespace) for role in missing if role.optional]
+
+
+def _nodes(endpoints: Sequence[Endpoint]) -> str:
+    return ", ".join(f"{e.node} [{e.qos}]" for e in endpoints) or "none"
 
 
 def main(argv: list[str] | None = None) -> None:
     import rclpy
     from rclpy.utilities import remove_ros_args
 
-    from . import discovery  # rclpy: not at module level, like the rest of the contract
+    from . import discovery  # rclpy: imported when the command runs, not with the module
 
     argv = list(sys.argv if argv is None else argv)
     parser = argparse.ArgumentParser(prog="tissue-doctor", description=__doc__.split("\n")[0])
