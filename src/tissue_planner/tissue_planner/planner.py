@@ -231,7 +231,7 @@ class Planner:
         if covariance is not None:
             covariance = np.asarray(covariance, dtype=DTYPE).reshape(ROWS, COLS, 3)
         grasp, disp = self._from_draws(draws, mesh)
-        # sample_meshes as this module holds it (tests/test_kernels.py watches it here)
+        # sample_meshes as this module holds it (tests/test_blas.py watches it here)
         scoring = Scoring(cfg, self.target, mesh, covariance, modes, grasp, disp, rng,
                           self._predict, sample_meshes)
         choice = objective.score(scoring)
