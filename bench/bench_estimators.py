@@ -37,7 +37,7 @@ from tissue_contract.observation import Observation
 from tissue_estimator.belief import observed_coordinates
 from tissue_estimator.calibration import inside_ellipse
 from tissue_estimator.gaussian_prior import load_gaussian
-from tissue_estimator.latent import LatentEstimator
+from tissue_estimator.pca_latent import LatentEstimator
 from tissue_estimator.learned_mlp import load_model
 from tissue_estimator.pca import MapSolver
 from tissue_estimator.registry import METHODS, default_model_path, make_estimator

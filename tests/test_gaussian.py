@@ -13,7 +13,7 @@ from tissue_estimator.belief import (ZERO_PROCESS_NOISE, Belief, condition, obse
                                      propagate)
 from tissue_estimator.calibration import inside_ellipse
 from tissue_estimator.fusion import BeliefFilter
-from tissue_estimator.gaussian_posterior import GaussianEstimator
+from tissue_estimator.gaussian import GaussianEstimator
 from tissue_estimator.gaussian_prior import fit_prior, load_gaussian
 from tissue_estimator.registry import make_estimator
 from tissue_estimator.training.gaussian_prior import GaussianConfig, fit_gaussian

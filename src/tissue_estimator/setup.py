@@ -26,9 +26,9 @@ setup(
         # registers its own methods the same way), in METHODS order: Registration.order.
         "tissue_estimator.methods": [
             'residual_mlp = tissue_estimator.residual_mlp:REGISTRATION',
-            'gaussian = tissue_estimator.gaussian_posterior:REGISTRATION',
-            'learned = tissue_estimator.latent:LEARNED',
-            'pca_map = tissue_estimator.latent:PCA_MAP',
+            'gaussian = tissue_estimator.gaussian:REGISTRATION',
+            'learned = tissue_estimator.pca_latent:LEARNED',
+            'pca_map = tissue_estimator.pca_latent:PCA_MAP',
             'naive = tissue_estimator.baselines:NAIVE',
             'oracle = tissue_estimator.baselines:ORACLE',
         ],

@@ -4,8 +4,8 @@
   ``fusing_methods``), read from the entry-point group ``tissue_estimator.methods``.
 - ``interface``: what every estimator shares and what a new one provides (``Estimate``,
   ``Estimator``, ``Registration``, ``Settings``, ``Trainer``).
-- The estimators, each with its registration: ``residual_mlp``, ``gaussian_posterior``
-  (``gaussian``), ``latent`` (``learned``, ``pca_map``), ``baselines`` (``naive``, ``oracle``).
+- The estimators, each with its registration: ``residual_mlp``, ``gaussian``,
+  ``pca_latent`` (``learned``, ``pca_map``), ``baselines`` (``naive``, ``oracle``).
 - Their parts: ``belief`` (Gaussian beliefs: conditioning, propagation), ``robust`` (screens
   before conditioning), ``gaussian_prior`` (the scenario prior and the gaussian model file),
   ``learned_mlp`` (the paper's MLP and its model file), ``pca``, ``safetensors_file`` (model

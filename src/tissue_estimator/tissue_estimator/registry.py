@@ -18,10 +18,10 @@ The built-ins (one interface, ``interface.Estimator``, for all):
 
 - ``residual_mlp`` (``residual_mlp``): the ``gaussian`` posterior corrected in the full state
   space by a network over the observed set, with its own uncertainty.
-- ``gaussian`` (``gaussian_posterior``): the exact posterior under the scenario's empirical
+- ``gaussian``: the exact posterior under the scenario's empirical
   Gaussian prior of the full state, with fusion across pulls.
-- ``learned`` (``latent``): the paper's method, an MLP to the PCA-12 latent (``learned_mlp``).
-- ``pca_map`` (``latent``): the MAP latent under the PCA-12 prior (``pca.MapSolver``), then
+- ``learned`` (``pca_latent``): the paper's method, an MLP to the PCA-12 latent (``learned_mlp``).
+- ``pca_map`` (``pca_latent``): the MAP latent under the PCA-12 prior (``pca.MapSolver``), then
   inverse PCA.
 - ``naive`` (``baselines``): the paper's baseline, observed vertices at their noisy positions,
   all others at the undeformed reference.

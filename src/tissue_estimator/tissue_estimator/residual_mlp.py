@@ -269,7 +269,7 @@ class ResidualEstimator:
     @single_blas_thread
     def propagate(self, belief: Belief, grasp_point: np.ndarray,
                   release_point: np.ndarray) -> Belief:
-        """The belief after an executed pull (see ``gaussian_posterior.GaussianEstimator.propagate``)."""
+        """The belief after an executed pull (see ``gaussian.GaussianEstimator.propagate``)."""
         return propagate_pull(belief, self.model.gaussian.process_noise, grasp_point,
                               release_point)
 
