@@ -63,8 +63,9 @@ def run_from_params(params: Params, estimator: Estimator, planner: Planner,
     sim = block_reader(node_block(params, SIM_NODE))
     run = node_block(params, RUNNER_NODE)
     default = RunnerConfig(output=Path())
-    shape = replace(default, **{name: int(run.get(name, getattr(default, name)))
-                                for name in ("episodes", "steps", "frames_per_step")})
+    shape = replace(default, episodes=int(run.get("episodes", default.episodes)),
+                    steps=int(run.get("steps", default.steps)),
+                    frames_per_step=int(run.get("frames_per_step", default.frames_per_step)))
     world = declare_world(sim)
     world.pulls_per_episode = shape.steps
     fuse = bool(node_block(params, ESTIMATOR_NODE).get("fuse_pulls", DEFAULT_FUSE_PULLS))
