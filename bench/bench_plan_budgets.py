@@ -17,7 +17,7 @@ Two passes, BLAS limited to one thread as the nodes do:
 - **recovery**: the in-process closed loop (``tissue_study.graphs.inprocess.run_inprocess``, seed 0,
   the same episodes for every budget, fusion on, ``gaussian`` with its covariance and 8 modes)
   at 1 and 2 steps, planned with ``fast_scoring`` (the same plans as the reference, checked in
-  the timing pass and by tests/test_planner_fast.py), against the oracle (default planner on
+  the timing pass and by tests/planner/test_planner_fast.py), against the oracle (default planner on
   the true mesh): oracle recovery = mean improvement / the oracle's, missed grasps, no-ops, and
   the in-loop plan time; and against the oracle at the budget's own candidate count
   (``same_candidates_oracle_recovery``: the oracle also gains from more candidates).

@@ -11,7 +11,7 @@ Measured: frames answered, frame -> estimate latency (this process's clock: publ
 receive, through DDS), RMSE against the frame index of the static sheet, of the new state after
 the pull and of the new tissue's first frame (against a fresh estimator's on the same frame),
 pull commands without a request, the request's answer time and stamp. ``run`` is what
-tests/test_streaming.py runs, shorter. Writes bench/results/streaming.json. Usage:
+tests/project/test_streaming.py runs, shorter. Writes bench/results/streaming.json. Usage:
     .venv/bin/python bench/bench_streaming.py [--static 300] [--after 90] [--rate 30]
 """
 from __future__ import annotations

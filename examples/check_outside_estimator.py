@@ -4,7 +4,7 @@ wait until a probe observation is answered (discovery), publish observation clou
 observations, a blind step, a malformed cloud, one more observation), check the estimates that
 come back (one per valid cloud, stamps copied, 30 x 30, no covariance, the mesh of
 tissue_baselines' idw where that is importable), then SIGINT it and check it exits 0 within
-5 s. Exit status 0 when everything holds (tests/test_bring_your_own.py runs it).
+5 s. Exit status 0 when everything holds (tests/study/test_bring_your_own.py runs it).
 
     .venv/bin/python examples/check_outside_estimator.py
 """

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# What tests/test_foxglove_browser.py needs: Debian's chromium (headless, WebGL2 through
+# What tests/foxglove/test_foxglove_browser.py needs: Debian's chromium (headless, WebGL2 through
 # SwiftShader), node and npm, and the npm packages pinned in tests/browser/package-lock.json
 # (Foxglove Studio's web bundle @foxglove/studio-base 1.48.0, React 17, puppeteer-core without its
 # own browser download, @foxglove/ws-protocol 0.8.0). Idempotent: a second run checks and exits.

@@ -3,7 +3,7 @@ in one call, on the project's batched kernels. ``vector.SheetVectorEnv`` steps o
 
 Each function is ``SheetWorld``'s rule written for a batch, with the same float operations in
 the same order, so N episodes here are N ``SheetWorld`` episodes bit for bit
-(tests/test_gym_vector.py proves it against N ``SheetEnv``):
+(tests/gym/test_gym_vector.py proves it against N ``SheetEnv``):
 
 - ``initial_states``: ``make_episode`` of many episodes, each episode's draws from its own
   ``episode_rng`` (as there), the meshes from one ``states_from_draws`` call (the scenario's

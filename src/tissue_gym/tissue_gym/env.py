@@ -6,7 +6,7 @@ An episode is the study's: ``SheetWorld`` draws the initial state and every obse
 after each reset and pull, every executed pull handed over with the stamp of the frame it
 answered) and exposure is ``tissue_model.exposure``, so a policy that plans as the study's
 planner does gets the study's in-process exposures, episode for episode
-(``tissue_study.graphs.inprocess.run_inprocess``; tests/test_gym_study.py).
+(``tissue_study.graphs.inprocess.run_inprocess``; tests/gym/test_gym_study.py).
 
 - **observation** (``observation=``): ``points`` (the sensor's last frame: vertex ``indices``,
   noisy ``points`` and a ``mask`` of the ``num_observed`` slots filled, so blind steps fit one

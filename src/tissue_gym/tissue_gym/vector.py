@@ -8,7 +8,7 @@ relaxation and exposure kernels the planner uses), so pulls per second grow with
 
 It is ``SyncVectorEnv`` of N ``SheetEnv`` with ``autoreset_mode=SAME_STEP``, bit for bit: the same
 seeds give the same episodes, observations, rewards, terminations and infos (``final_obs`` and
-``final_info`` of the episodes that ended, in Gymnasium's layout); tests/test_gym_vector.py.
+``final_info`` of the episodes that ended, in Gymnasium's layout); tests/gym/test_gym_vector.py.
 
 - observations ``state``, ``points`` and ``image`` (``belief`` runs an estimator per episode: use
   ``vectorization_mode="sync"`` or ``"async"`` for it); the options ``SheetEnv`` has for those.

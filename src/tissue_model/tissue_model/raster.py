@@ -1,7 +1,7 @@
 """The exposure raster and its reference: pixel-centre sampling of the target (``Raster``), the
 pixel frame both exposure paths share, the point-in-triangle predicate (also the camera
 sensor's overlap rule), and ``exposure_batch_pixelwise``, the reference ``tissue_model.exposure``'s
-fast path is proven equal to, bit for bit (tests/test_sheet_model.py).
+fast path is proven equal to, bit for bit (tests/model/test_sheet_model.py).
 """
 from __future__ import annotations
 

@@ -76,7 +76,7 @@ class PlannerConfig:
     """The simulator's: a grasp point farther than this from every true vertex grasps nothing."""
     fast_scoring: bool = fast.AVAILABLE
     """Score the predicted states with ``tissue_planner.fast``'s compiled kernels (numba): the
-    same plans bit for bit (tests/test_planner_fast.py), several times faster (BENCHMARKS.md,
+    same plans bit for bit (tests/planner/test_planner_fast.py), several times faster (BENCHMARKS.md,
     "Planning budgets"). On wherever numba is installed (it is pinned); the first call in a
     process loads the kernels, or compiles them the first time on a machine
     (``warm_up_kernels`` does it ahead)."""

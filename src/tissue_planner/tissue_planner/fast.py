@@ -24,7 +24,7 @@ multiply-add without ``fastmath``), and rasterises it at once.
 The samples' mode sums (``eps @ R_g(modes)``, a BLAS product) and the miss flags stay
 the numpy path's own calls, so their bits are the same by construction. The tests check the
 kernels against the numpy path and the reference on adversarial states, and whole plans against
-the reference planner on 800 benchmark states at three budgets (tests/test_planner_fast.py).
+the reference planner on 800 benchmark states at three budgets (tests/planner/test_planner_fast.py).
 Non-finite states are not the kernels' business: ``finite`` lets the caller keep those on the
 numpy path.
 

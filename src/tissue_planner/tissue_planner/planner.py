@@ -65,7 +65,7 @@ plans, bit for bit, from compiled kernels (``tissue_planner.fast``, numba): each
 state's exposure is computed from its parts (a relaxed base plus a displacement times a patch
 response) without the state being made, relaxation and the nearest-vertex search are compiled
 too, and the samples' bases are made one grasp vertex at a time while in cache (the speed:
-BENCHMARKS.md, "Planning budgets"); tests/test_planner_fast.py checks the plans against the
+BENCHMARKS.md, "Planning budgets"); tests/planner/test_planner_fast.py checks the plans against the
 reference on 800 states at three budgets. Inputs that are not finite take the numpy path.
 """
 from __future__ import annotations
@@ -231,7 +231,7 @@ class Planner:
         if covariance is not None:
             covariance = np.asarray(covariance, dtype=DTYPE).reshape(ROWS, COLS, 3)
         grasp, disp = self._from_draws(draws, mesh)
-        # sample_meshes as this module holds it (tests/test_blas.py watches it here)
+        # sample_meshes as this module holds it (tests/contract/test_blas.py watches it here)
         scoring = Scoring(cfg, self.target, mesh, covariance, modes, grasp, disp, rng,
                           self._predict, sample_meshes)
         choice = objective.score(scoring)

@@ -8,7 +8,7 @@ Layout (namespace, id 0 each, frame ``tissue``): ``target`` LINE_STRIP (green),
 bytes for a raw publish without building its 7,000 ``Point`` messages and serializing them on
 every step a viewer watches: per layout (which parts are present) it keeps one serialized
 template and overwrites its stamps and point coordinates in place.
-tests/test_runner_units.py decodes them and compares them, field for field, with what
+tests/runner/test_runner_units.py decodes them and compares them, field for field, with what
 ``serialize_message(step_markers(...))`` decodes to (the bytes themselves may differ in the CDR
 padding, which rclpy's serializer leaves as it finds it).
 """

@@ -9,7 +9,7 @@ decodes an rclpy message or a rosbags one: one decoder, the same arrays.
 
 Only little-endian CDR (encapsulation ``00 01``, what ROS 2 writes) is read here; ``parse``
 returns None for anything else (another message type, big-endian CDR, a truncated message) and
-the caller falls back to rosbags. tests/test_cdr.py checks every field against rosbags.
+the caller falls back to rosbags. tests/record/test_cdr.py checks every field against rosbags.
 """
 from __future__ import annotations
 

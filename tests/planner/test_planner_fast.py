@@ -4,14 +4,14 @@ planner's on 800 benchmark states at three budgets.
 
 The reference plans of the 800 states are a saved fixture (planning them takes ~2 min at the
 largest budget); a sample of them is re-planned by the reference here, so the fixture cannot go
-stale unnoticed. Regenerate it with ``.venv/bin/python tests/test_planner_fast.py --write``.
+stale unnoticed. Regenerate it with
+``PYTHONPATH=tests .venv/bin/python tests/planner/test_planner_fast.py --write``.
 """
 from __future__ import annotations
 
 import dataclasses
 import hashlib
 import sys
-from pathlib import Path
 
 # The kernels pinned before numpy loads (tissue_contract.runtime.blas), in script mode too.
 import tissue_contract  # noqa: F401
@@ -30,11 +30,12 @@ from tissue_planner import fast, fast_pulls
 from tissue_planner.planner import Plan, Planner, PlannerConfig, paper_budget, warm_up_kernels
 from tissue_planner.uncertainty import NEAREST_WINDOW, window_indices
 
+from conftest import REPO
 from fixtures.adversarial_states import adversarial_states
 
 pytestmark = pytest.mark.skipif(not fast.AVAILABLE, reason="numba is not installed")
 
-FIXTURE = Path(__file__).resolve().parent / "fixtures" / "planner_fast_reference.npz"
+FIXTURE = REPO / "tests" / "fixtures" / "planner_fast_reference.npz"
 EPISODES = 200
 """Per scenario; two states each (first- and second-step estimates): 800 states."""
 REFERENCE_SCORING = paper_budget(PlannerConfig(fast_scoring=False))
@@ -165,7 +166,8 @@ def _fast(config: PlannerConfig) -> PlannerConfig:
 @pytest.fixture(scope="module")
 def reference():
     if not FIXTURE.exists():
-        pytest.fail(f"{FIXTURE} is missing: .venv/bin/python tests/test_planner_fast.py --write")
+        pytest.fail(f"{FIXTURE} is missing: PYTHONPATH=tests .venv/bin/python "
+                    "tests/planner/test_planner_fast.py --write")
     saved = np.load(FIXTURE)
     states, digest = benchmark_states(saved[PAPER_KEY])
     if digest != str(saved["digest"]):
@@ -229,7 +231,7 @@ def test_fast_scoring_is_the_default_the_node_declares_it_and_warms_it_up():
     assert dataclasses.replace(BUDGETS["1000x32x32"], fast_scoring=True) == PlannerConfig()
     assert warm_up_kernels(REFERENCE_SCORING) == 0.0
     assert warm_up_kernels(PlannerConfig()) > 0.0
-    source = (Path(__file__).resolve().parents[1] / "src" / "tissue_planner" / "tissue_planner"
+    source = (REPO / "src" / "tissue_planner" / "tissue_planner"
               / "planner_node.py").read_text()
     assert '"fast_scoring", defaults.fast_scoring' in source
 
@@ -254,7 +256,7 @@ def write_fixture() -> None:
 
 if __name__ == "__main__":
     if sys.argv[1:] != ["--write"]:
-        raise SystemExit("usage: tests/test_planner_fast.py --write")
+        raise SystemExit("usage: tests/planner/test_planner_fast.py --write")
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(1):

@@ -17,7 +17,7 @@ from tissue_study.experiment.run import run_experiment
 from tissue_study.study import Condition
 
 from conftest import REPO
-from test_runner_graph import read_bag
+from fixtures.bags import read_bag
 
 pytestmark = pytest.mark.graph
 """Starts node processes or studies: the graph tier (tests/conftest.py)."""

@@ -7,17 +7,15 @@ import pytest
 
 import ast
 import json
-import os
 import pkgutil
 import subprocess
 import sys
 from pathlib import Path
 
 from conftest import REPO
+from fixtures.fresh_interpreter import PACKAGES, loaded_after_importing
 
 
-PACKAGES = ("tissue_contract", "tissue_model", "tissue_sim", "tissue_estimator", "tissue_planner",
-            "tissue_record", "tissue_runner", "tissue_study", "tissue_foxglove", "tissue_gym")
 ROS_MODULES = ("tissue_contract.runtime.ros_node", "tissue_contract.runtime.discovery")
 """The modules of the contract that import rclpy (the node runner; discovery: the
 matched publisher and the graph's roles)."""
@@ -52,27 +50,13 @@ def _modules(package: str) -> list[str]:
     return sorted(names)
 
 
-def _loaded_after_importing(modules: list[str]) -> list[str]:
-    """The names in sys.modules of a fresh interpreter after importing ``modules``."""
-    code = ("import importlib, json, sys\n"
-            f"for name in {modules!r}:\n"
-            "    importlib.import_module(name)\n"
-            "print(json.dumps(sorted(sys.modules)))\n")
-    path = os.pathsep.join(str(REPO / "src" / p) for p in PACKAGES)
-    env = {**os.environ, "PYTHONPATH": path + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
-                          timeout=120)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    return json.loads(proc.stdout.splitlines()[-1])
-
-
 @pytest.mark.graph
 def test_the_contract_imports_without_rclpy_or_other_project_packages():
     modules = [m for m in _modules("tissue_contract") if m not in ROS_MODULES]
     assert {"tissue_contract.codecs", "tissue_contract.qos", "tissue_contract.grid",
             "tissue_contract.topics", "tissue_contract.target",
             "tissue_contract.runtime.throttle"} <= set(modules)
-    loaded = _loaded_after_importing(modules)
+    loaded = loaded_after_importing(modules)
     assert not [m for m in loaded if m == "rclpy" or m.startswith("rclpy.")]
     assert not [m for m in loaded if m.startswith("tissue_") and m.split(".")[0] != "tissue_contract"]
     assert set(modules) <= set(loaded)
@@ -82,7 +66,7 @@ def test_the_contract_imports_without_rclpy_or_other_project_packages():
 def test_the_estimator_and_planner_never_load_the_simulator():
     modules = _modules("tissue_estimator") + _modules("tissue_planner")
     assert "tissue_estimator.estimator_node" in modules and "tissue_planner.planner_node" in modules
-    loaded = _loaded_after_importing(modules)
+    loaded = loaded_after_importing(modules)
     assert set(modules) <= set(loaded)
     assert [m for m in loaded if m.split(".")[0] == "tissue_sim"] == []
 

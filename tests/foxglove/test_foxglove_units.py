@@ -184,9 +184,9 @@ def test_the_saved_layout_shows_the_contract_topics_in_frame_tissue():
 
 @pytest.mark.graph
 def test_the_pure_modules_import_without_rclpy():
-    from test_contract import _loaded_after_importing
+    from fixtures.fresh_interpreter import loaded_after_importing
 
-    loaded = _loaded_after_importing(["tissue_foxglove.channels", "tissue_foxglove.demand",
+    loaded = loaded_after_importing(["tissue_foxglove.channels", "tissue_foxglove.demand",
                                       "tissue_foxglove.relay", "tissue_foxglove.wsclient"])
     assert not [m for m in loaded if m == "rclpy" or m.startswith("rclpy.")]
     assert not [m for m in loaded if m.split(".")[0] in ("tissue_runner", "tissue_sim")]

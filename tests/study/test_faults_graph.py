@@ -26,7 +26,7 @@ from tissue_contract.observation import Observation
 from tissue_model.scenarios import get_scenario
 
 from conftest import executable
-from test_runner_graph import read_bag
+from fixtures.bags import read_bag
 
 EPISODES, STEPS, SEED = 3, 2, 5
 pytestmark = pytest.mark.graph

@@ -10,31 +10,21 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mcap.reader import make_reader
-from rosbags.highlevel import AnyReader
 
 from tissue_contract.codecs import stamp_to_ns
 from tissue_contract.grid import COLS, ROWS
 from tissue_model.exposure import exposure
 from tissue_model.scenarios import get_scenario
 from tissue_record.metrics import load_metrics
-from tissue_record.bag.typestore import TYPESTORE
 
 from conftest import executable
+from fixtures.bags import read_bag
 
 EPISODES, STEPS = 3, 2
 
 
 pytestmark = pytest.mark.graph
 """Starts node processes or studies: the graph tier (tests/conftest.py)."""
-
-
-def read_bag(bag: Path) -> dict[str, list]:
-    """Deserialised messages per topic, in recorded order."""
-    out: dict[str, list] = {}
-    with AnyReader([bag], default_typestore=TYPESTORE) as reader:
-        for conn, _, data in reader.messages():
-            out.setdefault(conn.topic, []).append(reader.deserialize(data, conn.msgtype))
-    return out
 
 
 def mesh_of(msg) -> np.ndarray:

@@ -10,7 +10,7 @@ from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import MarkerArray
 
 from conftest import executable
-from test_runner_graph import read_bag
+from fixtures.bags import read_bag
 
 from tissue_contract import qos
 from tissue_contract.codecs import stamp_to_ns
