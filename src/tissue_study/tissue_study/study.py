@@ -287,7 +287,7 @@ def longer_twin(condition: Condition, among: Sequence[Condition]) -> Condition |
     episode's observations and pulls so far, and the simulator's draws (initial state, noise,
     sensor faults) on the seed, the episode and the step. So the experiment reads such a
     condition off its twin's run instead of running it (``tissue_study.twin_prefix``);
-    ``tests/test_prefix.py`` runs both ways through the graph and compares.
+    ``tests/study/test_twin_prefix.py`` runs both ways through the graph and compares.
     """
     twins = [c for c in among if c.steps > condition.steps and replace(c, steps=condition.steps)
              == condition]
