@@ -8,11 +8,10 @@ import json
 import time
 from pathlib import Path
 
-from rosbags.highlevel import AnyReader
-
 from tissue_contract.codecs import stamp_to_ns
 from tissue_record.metrics import load_metrics
-from tissue_record.bag.typestore import TYPESTORE
+
+from fixtures.bags import read_bag
 
 STEPS, EPISODES, CANDIDATES = 2, 2, 50
 
@@ -25,14 +24,6 @@ def _wait(procs, timeout: float) -> None:
     deadline = time.monotonic() + timeout
     for proc in procs:
         proc.proc.wait(timeout=max(1.0, deadline - time.monotonic()))
-
-
-def _bag_topics(bag: Path) -> dict[str, list]:
-    out: dict[str, list] = {}
-    with AnyReader([bag], default_typestore=TYPESTORE) as reader:
-        for conn, _, data in reader.messages():
-            out.setdefault(conn.topic, []).append(reader.deserialize(data, conn.msgtype))
-    return out
 
 
 def _start_graph(start_node, namespace: str, seed: int, method: str, out: Path):
@@ -67,7 +58,7 @@ def test_two_namespaced_graphs_share_a_domain_and_each_runs_unchanged(start_node
                               planner=Planner(target, PlannerConfig(num_candidates=CANDIDATES)))
         assert [r.exposures for r in records] == [r.exposures for r in alone]
         # The bag holds this graph's messages only, under the names they resolve to here.
-        msgs = _bag_topics(out / "bag")
+        msgs = read_bag(out / "bag")
         assert {t.rsplit("/tissue/", 1)[0] for t in msgs} == {ns}
         true = [stamp_to_ns(m.header.stamp) for m in msgs[f"{ns}/tissue/mesh_true"]]
         assert true == [s for r in records for s in r.stamps]
