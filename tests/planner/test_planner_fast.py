@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import multiprocessing
 import sys
+from concurrent.futures import ProcessPoolExecutor
 
 # The kernels pinned before numpy loads (tissue_contract.runtime.blas), in script mode too.
 import tissue_contract  # noqa: F401
@@ -159,6 +161,34 @@ def _plans(states: list, config: PlannerConfig, pick=slice(None)) -> np.ndarray:
     return np.array([_choice(planners[s].plan(m, c, md)) for s, m, c, md in states[pick]])
 
 
+_FORKED: tuple[list, PlannerConfig] | None = None
+"""The states and config ``_plans_forked`` plans, for its forked processes (not pickled)."""
+
+
+def _plans_of_share(share: int) -> np.ndarray:
+    assert _FORKED is not None
+    states, config = _FORKED
+    return _plans(states, config, slice(share, None, 2))
+
+
+def _plans_forked(states: list, config: PlannerConfig) -> np.ndarray:
+    """``_plans`` of every state, half in each of two forked processes where fork is available
+    (a plan is a function of its state alone, so the split changes no plan; a second core
+    halves the wait)."""
+    global _FORKED
+    if "fork" not in multiprocessing.get_all_start_methods():
+        return _plans(states, config)
+    _FORKED = (states, config)
+    try:
+        with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("fork")) as pool:
+            even, odd = pool.map(_plans_of_share, (0, 1))
+    finally:
+        _FORKED = None
+    out = np.empty((len(states), *even.shape[1:]), dtype=even.dtype)
+    out[0::2], out[1::2] = even, odd
+    return out
+
+
 def _fast(config: PlannerConfig) -> PlannerConfig:
     return dataclasses.replace(config, fast_scoring=True)
 
@@ -185,7 +215,8 @@ def test_fast_plans_equal_the_reference_on_800_states(reference, budget):
     live = slice(0, None, LIVE_EVERY)
     # the fixture is the reference's (a sample re-planned now), and the fast plans are it
     np.testing.assert_array_equal(_plans(states, config, live), saved[budget][live])
-    np.testing.assert_array_equal(_plans(states, _fast(config)), saved[budget], err_msg=budget)
+    np.testing.assert_array_equal(_plans_forked(states, _fast(config)), saved[budget],
+                                  err_msg=budget)
 
 
 @pytest.mark.parametrize("changes", [
