@@ -68,3 +68,21 @@ def test_one_frame_per_step_gives_the_stored_runs_exposures(runs):
         assert record["exit_codes"][key] == 0
         _, records = load_metrics(run_dir / key / "metrics.json")
         assert [r.exposures for r in records] == exposures, key
+
+
+def test_the_first_frames_rmse_is_the_planned_ones_where_there_is_one_frame(runs):
+    """One RMSE definition in the frames table: with one frame per observation the first frame
+    is the one planned on, so its two RMSE columns agree; with K frames the first frames' error
+    is larger than the last's (the filter has seen one frame of the state)."""
+    from tissue_study.report import stats
+    from tissue_study.report.effects import first_frame_rmse
+    from tissue_study.report.load import load_condition, planned_on_only
+
+    run_dir, _ = runs
+    one = planned_on_only(load_condition(run_dir / "paper" / "gaussian_2step_fuse-off"))
+    assert one.log is not None
+    assert first_frame_rmse(one) == pytest.approx(stats.rmse(one.log)[0], rel=1e-12)
+    many = load_condition(run_dir / "paper" / f"gaussian_2step_frames-{FRAMES}")
+    planned = planned_on_only(many)
+    assert planned.log is not None
+    assert first_frame_rmse(many) > stats.rmse(planned.log)[0]

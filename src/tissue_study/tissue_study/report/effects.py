@@ -137,18 +137,17 @@ def study_tests(conds: Loaded) -> list[TestResult]:
 
 
 def first_frame_rmse(cond: LoadedCondition) -> float | None:
-    """RMSE of each observation's first frame's estimate (completed episodes), from the bag."""
+    """RMSE of each observation's first frame's estimate (completed episodes), from the bag:
+    ``stats.observation_rmse`` averaged over the observations, as every RMSE of the report."""
     log = cond.log
     if log is None:
         return None
-    errors = []
-    for r in cond.completed:
-        for stamp in r.stamps:
-            frames = log.step_frames(stamp)
-            first = frames[0] if frames else None
-            if first is not None and first in log.estimates and stamp in log.true:
-                errors.append(((log.estimates[first] - log.true[stamp]) ** 2).sum(-1))
-    return float(np.sqrt(np.mean(errors))) if errors else None
+    pairs = [(frames[0], stamp) for r in cond.completed for stamp in r.stamps
+             if (frames := log.step_frames(stamp)) and frames[0] in log.estimates
+             and stamp in log.true]
+    per_observation = stats.observation_rmse([log.estimates[f] for f, _ in pairs],
+                                             [log.true[s] for _, s in pairs])
+    return float(np.mean(per_observation)) if per_observation else None
 
 
 def frame_rows(conds: dict[str, LoadedCondition], per: dict[str, ConditionSummary],
