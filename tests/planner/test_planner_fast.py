@@ -287,7 +287,8 @@ def write_fixture() -> None:
 
 if __name__ == "__main__":
     if sys.argv[1:] != ["--write"]:
-        raise SystemExit("usage: tests/planner/test_planner_fast.py --write")
+        raise SystemExit("usage: PYTHONPATH=tests .venv/bin/python "
+                         "tests/planner/test_planner_fast.py --write")
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(1):

@@ -1,6 +1,7 @@
 """Pure runner pieces: metrics, the bag recorder, markers and the graph's parameter merge."""
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 
 import numpy as np
@@ -94,6 +95,7 @@ def test_marker_encoder_writes_step_markers_bytes(scenario):
 def test_graph_params_agree_across_nodes(tmp_path: Path):
     params = load_params()
     params["tissue_runner"]["ros__parameters"].update(steps=2, seed=9, scenario="beyond_edge")
+    before = copy.deepcopy(params)
     merged = consistent(params, tmp_path)
     sim = merged["tissue_sim"]["ros__parameters"]
     assert (sim["seed"], sim["scenario"]) == (9, "beyond_edge")
@@ -101,7 +103,7 @@ def test_graph_params_agree_across_nodes(tmp_path: Path):
     assert merged["tissue_estimator"]["ros__parameters"]["scenario"] == "beyond_edge"
     assert merged["tissue_estimator"]["ros__parameters"]["noise_std"] == sim["noise_std"]
     assert merged["tissue_runner"]["ros__parameters"]["output"] == str(tmp_path)
-    assert "output" not in params["tissue_runner"]["ros__parameters"]  # input untouched
+    assert params == before  # the input untouched
 
 
 def test_remote_parameters_ask_again_when_a_reply_is_lost():

@@ -204,6 +204,27 @@ def test_project_imports_have_no_cycles():
                        for d in graph[m]), (m, graph[m])
     assert not any(d.startswith("tissue_study") for d in graph["tissue_study.study"]
                    if d != "tissue_study")
+    # The report by layer (its __init__'s docstring, docs/architecture.md): load -> compute ->
+    # render; each module imports only the report modules listed for it.
+    report_layers = {
+        "fmt": set(), "schema": set(), "load": set(),
+        "stats": {"load", "schema"},
+        "paper": {"fmt", "stats", "load", "schema"},
+        "effects": {"stats", "load", "paper", "schema"},
+        "leaderboard": {"stats", "effects", "load", "schema"},
+        "summary": {"fmt", "stats", "effects", "leaderboard", "load", "paper", "schema"},
+        "sections": {"fmt", "stats", "effects", "schema"},
+        "text": {"fmt", "stats", "paper", "schema", "sections", "summary"},
+        "plots": {"load", "schema", "stats"},
+        "sweep": {"fmt", "stats", "load", "plots"},
+    }
+    inside = {m.removeprefix("tissue_study.report.") for m in report_modules
+              if m.count(".") == 2 and not m.endswith("__main__")}
+    assert inside == set(report_layers) and len(inside) <= 12, sorted(inside)
+    for name, allowed in report_layers.items():
+        used = {d.split(".")[2] for d in graph[f"tissue_study.report.{name}"]
+                if d.startswith("tissue_study.report.")}
+        assert used <= allowed, (name, sorted(used - allowed))
 
 
 def test_a_bad_params_file_is_one_error_line(tmp_path: Path, capsys: pytest.CaptureFixture):

@@ -23,9 +23,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 
-from .scoring import NOOP, Choice, Scoring, score_expected, score_mean
+from .scoring import (EXPECTED_WITHOUT_MODES, NOOP, Choice, MeanPrediction, Scoring, score_expected,
+                      score_mean)
 
-__all__ = ["NOOP", "OBJECTIVES", "PLUGIN_GROUP", "REGISTRY", "Choice", "Objective", "Scoring",
+__all__ = ["EXPECTED_WITHOUT_MODES", "NOOP", "OBJECTIVES", "PLUGIN_GROUP", "REGISTRY", "Choice",
+           "MeanPrediction", "Objective", "Scoring",
            "broken_objectives", "get_objective", "objective_names", "register_objective"]
 
 

@@ -108,8 +108,8 @@ class PlannerNode(Node):
             grasp_tolerance=p("grasp_tolerance", defaults.grasp_tolerance,
                               "the simulator's grasp tolerance (sheet units)"),
             fast_scoring=p("fast_scoring", defaults.fast_scoring,
-                           "score pulls with compiled kernels (numba): the same plans, 2-4x "
-                           "faster"))
+                           "score pulls with compiled kernels (numba): the same plans, faster "
+                           "(BENCHMARKS.md)"))
         get_objective(self.config.objective)  # a name the registry lacks: refused, known ones named
         self.frame_id = p("frame_id", topics.FRAME_ID, "frame of the published pull commands")
         self.plan_on = p("plan_on", PLAN_ON[0], "when to plan: " + " | ".join(PLAN_ON)

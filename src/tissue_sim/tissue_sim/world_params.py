@@ -1,7 +1,8 @@
 """The simulator's world from its parameters: every parameter ``SheetWorld`` and its frames are
 built from, declared once (name, default, description) for the node, ``tissue-sim``, and read
-from a params file's block by the in-process loop, so the graph and the loop are configured by
-one path. No rclpy: each function takes ``p``, which declares one parameter, ``(name, default,
+from a params file's block by the in-process loop (which, like the runner in the graph, sets
+the episode's shape from the runner's block), so the graph and the loop are configured by one
+path. No rclpy: each function takes ``p``, which declares one parameter, ``(name, default,
 description, read_only=True)``, and returns its value (``tissue_contract.runtime.ros_node.declare``
 bound to a node, or ``block_reader``).
 """

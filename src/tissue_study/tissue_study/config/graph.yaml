@@ -1,7 +1,8 @@
 # The graph's parameters, one block per node (ROS 2 params-file format): only what differs from
 # the nodes' own defaults, and the run's shape. tissue-graph gives the other nodes the values
-# they must share with the runner (seed, scenario, steps; the estimator the simulator's
-# noise_std), so the nodes always agree; its flags override these.
+# they must share with the runner (seed, scenario; the estimator the simulator's noise_std), so
+# the nodes always agree; the episode's shape is the runner's, which sets the simulator's
+# pulls_per_episode and frames_per_step itself. Its flags override these.
 tissue_sim:
   ros__parameters: {}
 tissue_estimator:

@@ -1,4 +1,4 @@
-"""report.md from the summary: tables per scenario, then what the data show (see findings)."""
+"""report.md from the summary: tables per scenario, then what the data show (see ``paper``)."""
 from __future__ import annotations
 
 from tissue_contract.runtime.blas import KernelState
