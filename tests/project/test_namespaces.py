@@ -92,11 +92,13 @@ def test_a_runner_stops_when_a_second_simulator_shares_its_namespace(start_node,
     start_node("tissue-sim", "--ros-args", "-p", "seed:=0")
     start_node("tissue-sim", "--ros-args", "-p", "seed:=0")  # same settings: indistinguishable
     # The case under test is two simulators in the graph when the runner looks: both started
-    # (on a busy machine the second may still be importing when a runner's 3 s are up).
+    # (on a busy machine the second may still be importing when a runner's 3 s are up), and
+    # a start-up long enough for the runner's own participant to discover both (at 3 s it named
+    # the missing estimator and planner first in about half the runs, idle machine included).
     client.spin_until(lambda: client.node.count_publishers("/tissue/mesh_true") >= 2, 60,
                       "both simulators in the graph")
     runner = start_node("tissue-runner", "--ros-args", "-p", "episodes:=3",
-                        "-p", f"output:={tmp_path / 'run'}", "-p", "startup_timeout:=3.0",
+                        "-p", f"output:={tmp_path / 'run'}", "-p", "startup_timeout:=8.0",
                         "-p", "progress:=false")
     runner.proc.wait(timeout=60)
     assert runner.proc.returncode == 1
