@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tissue_estimator.fusion import BeliefFilter
+from tissue_estimator.fusion import LATE_RESET_FRAMES, BeliefFilter
 from tissue_estimator.registry import make_estimator
 from tissue_model.observation import observe
 from tissue_model.scenarios import get_scenario, make_episode, observation_rng
@@ -159,3 +159,65 @@ def test_frame_zero_draws_what_a_single_frame_always_drew():
     np.testing.assert_array_equal(
         observation_rng(3, step.episode, 0, 0).random(4),
         observation_rng(3, step.episode, 0).random(4))
+
+
+def _belief_arrays(estimate) -> tuple[np.ndarray, ...]:
+    belief = estimate.belief
+    return estimate.mesh, belief.posterior_mean(), belief.z_cov, belief.noise
+
+
+def test_a_reset_that_comes_after_the_new_tissues_frames_gives_the_in_order_beliefs(estimator):
+    """The reset and the first frame come on two topics (the CI's warm-up saw the frame first):
+    the frames are re-derived from the prior, so the pull planned on one is placed, and the
+    beliefs are those of the reset taken first."""
+    world = SheetWorld(get_scenario("beyond_edge"), seed=6, pulls_per_episode=1)
+    old, new = world.reset(), world.reset()
+    new_frames = [new, world.frame(1)]
+
+    def run(reset_first: bool) -> tuple[BeliefFilter, list[int], list]:
+        belief = BeliefFilter(estimator)
+        belief.reset(1)
+        belief.on_observation(2, old.observation)
+        late = [] if not reset_first else belief.reset(10)
+        for stamp, step in zip((11, 12), new_frames):
+            belief.on_observation(stamp, step.observation, now=float(stamp))
+        if not reset_first:
+            late = belief.reset(10)
+        return belief, late, [belief.on_observation(13, new.observation, now=13.0)]
+
+    in_order, no_late, [after_in_order] = run(True)
+    late_reset, late, [after_late] = run(False)
+    assert no_late == [] and late == [11, 12]
+    for got, want in zip(_belief_arrays(after_late), _belief_arrays(after_in_order)):
+        np.testing.assert_array_equal(got, want)
+    assert late_reset.frames == in_order.frames == 3
+    grasp, release = np.array([0.5, 0.9]), np.array([0.5, 1.0])
+    assert late_reset.on_pull(12, grasp, release) is None
+    assert late_reset.stale(10) is not None  # still the floor: the old tissue's frames drop
+
+
+def test_a_replay_into_a_running_filter_still_starts_over(estimator):
+    """A replayed bag's reset is older than the frames held: with more of them than a late
+    reset can be overtaken by, or with a replayed frame older than them next, the stamps
+    start over and the replay's first frame is estimated from the prior."""
+    state = make_episode(get_scenario("paper"), 0, 0).state
+    fresh = observe(state, observation_rng(0, 0, 0, 5))
+    want = BeliefFilter(estimator).on_observation(1, fresh)
+    for live_frames in (2, LATE_RESET_FRAMES + 3):
+        belief = BeliefFilter(estimator)
+        for stamp in range(100, 100 + live_frames):
+            belief.on_observation(stamp, observe(state, observation_rng(0, 0, 0, stamp)))
+        late = belief.reset(3)
+        assert late == (list(range(100, 102)) if live_frames == 2 else [])
+        assert belief.stale(4) is None
+        first = belief.on_observation(4, fresh)
+        assert not belief.fused_last and belief.frames == 1
+        np.testing.assert_array_equal(first.mesh, want.mesh)
+    # A reset not newer than the last one starts over too (the Gymnasium env's stamps do).
+    belief = BeliefFilter(estimator)
+    belief.reset(1)
+    belief.on_observation(2, observe(state, observation_rng(0, 0, 0, 2)))
+    assert belief.reset(1) == []
+    first = belief.on_observation(2, fresh)
+    assert not belief.fused_last and belief.frames == 1
+    np.testing.assert_array_equal(first.mesh, want.mesh)

@@ -308,7 +308,34 @@ def test_fusion_over_dds_equals_the_tracker_and_survives_bad_pulls(start_node, c
     answered(3)
     np.testing.assert_array_equal(decode_mesh(estimates["true"][-1]),
                                   decode_mesh(estimates["false"][-1]))
+
+    # A reset that comes after the new tissue's first frame (two topics are not ordered; a
+    # CI run's warm-up saw it): the pull planned on that frame is still placed, and the next
+    # estimate is the one of the reset taken first.
+    resets = node.create_publisher(Header, topics.RESET_BELIEF_TOPIC, qos.reliable())
+    client.spin_until(lambda: resets.get_subscription_count() >= 2, 30, "the resets' readers")
+    late_reset = time.time_ns() + 10**10  # newer than every frame the simulator stamped
+    clouds = [decode_observation(msg).observation for msg in (first, second)]
+    for offset, cloud in zip((1, 2), clouds):
+        probe.publish(encode_observation(cloud, ns_to_stamp(late_reset + offset), "tissue"))
+        answered(3 + offset)
+    resets.publish(Header(stamp=ns_to_stamp(late_reset)))
+    client.spin_for(0.5)
+    fake_executed.publish(encode_pull(grasp, release, ns_to_stamp(late_reset + 2), "tissue"))
+    client.spin_for(0.5)
+    probe.publish(encode_observation(clouds[0], ns_to_stamp(late_reset + 3), "tissue"))
+    answered(6)
+    in_order = BeliefFilter(make_estimator("gaussian", "beyond_edge"))
+    in_order.reset(1)
+    for stamp, cloud in zip((2, 3), clouds):
+        in_order.on_observation(stamp, cloud)
+    assert in_order.on_pull(3, grasp, release) is None
+    np.testing.assert_array_equal(decode_mesh(estimates["true"][-1]),
+                                  in_order.on_observation(4, clouds[0]).mesh)
+
     assert sim.alive() and all(n.alive() for n in nodes.values())
     assert nodes["true"].stop() == 0
     log = _ros_log(tmp_path / "true")
     assert "answers no estimate" in log and "dropped executed pull: a pull needs" in log
+    assert f"belief reset at {late_reset} came after 2 frame(s) of the new tissue" in log
+    assert f"stamp {late_reset + 2} answers no estimate" not in log

@@ -208,8 +208,10 @@ def test_markers_are_published_while_a_viewer_subscribes(client, tmp_path):
     _, records = load_metrics(tmp_path / "run" / "metrics.json")
     drawn = {stamp_to_ns(m.markers[0].header.stamp) for m in markers}
     assert len(markers) == len(drawn) >= 10
-    # Every step since the first drawn one, but for the last episode's: Ctrl-C may stop the
-    # runner while its markers are still on the way (published, not yet delivered).
-    since = [s for r in records[:-1] if r.failed is None for s in r.stamps if s >= min(drawn)]
+    # Every step from the first drawn one to the last, none skipped. Not those after it:
+    # Ctrl-C may stop the runner while markers are still on the way (published, not yet
+    # delivered), the last two episodes' once in a CI run on a slow host.
+    since = [s for r in records if r.failed is None for s in r.stamps
+             if min(drawn) <= s <= max(drawn)]
     assert len(since) >= 4 and set(since) <= drawn
     assert {m.ns for m in markers[0].markers} == {"target", "mesh_true", "mesh_estimate", "pull"}

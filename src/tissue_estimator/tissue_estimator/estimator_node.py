@@ -106,11 +106,13 @@ class EstimatorNode(Node):
         self._scenario = scenario
         self._warnings = RateLimiter(WARN_PERIOD)
         # Created before the observation subscription, so when a pull and the observation it
-        # led to are both waiting, the executor takes the pull first. Always there: fusion can
-        # be switched on at run time (an unfused tracker ignores the pulls).
+        # led to are both waiting, a single-threaded executor takes the pull first (the default
+        # EventsExecutor takes them as they arrive: the simulator sends the pull first). Always
+        # there: fusion can be switched on at run time (an unfused tracker ignores the pulls).
         self._pull_sub = self.create_subscription(Path, topics.PULL_EXECUTED_TOPIC, self._on_pull,
                                                   qos.reliable())
-        # Likewise a reset and the episode's first frame: the reset first.
+        # Likewise a reset and the episode's first frame; a reset that comes after the frame
+        # anyway is placed by its stamp (fusion.BeliefFilter.reset).
         self.create_subscription(Header, topics.RESET_BELIEF_TOPIC, self._on_reset_belief,
                                  qos.reliable())
         self._obs_sub = self.create_subscription(PointCloud2, topics.OBSERVATION_TOPIC,
@@ -188,9 +190,17 @@ class EstimatorNode(Node):
         stamp = stamp_to_ns(msg.stamp)
         if self.tracker.frames and self.tracker.fuse:
             self.get_logger().debug(f"belief reset at {stamp} after {self.tracker.frames} frame(s)")
-        self.tracker.reset(stamp)
-        self._waiting_obs.clear()
-        self._waiting_mesh.clear()
+        late = self.tracker.reset(stamp)
+        if late:
+            # Two topics are not ordered: the frames were the new tissue's, estimated on the
+            # old one's belief; a pull planned on one of them is placed on the re-derived one.
+            self.get_logger().info(
+                f"belief reset at {stamp} came after {len(late)} frame(s) of the new tissue "
+                f"({', '.join(map(str, late))}): their beliefs re-derived from the prior; their "
+                "estimates were published already")
+        for waiting in (self._waiting_obs, self._waiting_mesh):
+            for old in [held for held in waiting if not stamp or held <= stamp]:
+                del waiting[old]
 
     def _on_observation(self, msg: PointCloud2) -> None:
         stale = self.tracker.stale(stamp_to_ns(msg.header.stamp))

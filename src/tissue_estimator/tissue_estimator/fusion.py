@@ -26,7 +26,14 @@ give the same estimates:
   moved (``on_pull`` says why); the beliefs held stay, so a later pull that answers one of them
   is still placed. A second pull for the same stamp is ignored.
 - ``reset(stamp)``: a new tissue (``tissue/reset_belief``): back to the scenario prior; frames
-  stamped at or before ``stamp`` (still in flight from the old one) are dropped.
+  stamped at or before ``stamp`` (still in flight from the old one) are dropped. The reset and
+  the new tissue's first frame come on two topics, and nothing orders two topics: a reset that
+  reaches the filter after frames newer than it (at most ``LATE_RESET_FRAMES``) re-derives their
+  beliefs from the scenario prior, so a pull planned on one of them is still placed and the
+  beliefs are those of the reset taken first (``reset`` returns their stamps; their estimates
+  were published already, fused across the change of tissue). A reset not newer than the last
+  one, or older than more frames than that, or followed by a frame not newer than the ones it
+  re-derived, is a replay's: the stamps start over from it.
 
 ``frames`` says how many frames the current belief holds since the last reset or pull. In the
 simulator's lockstep with one frame per step this is the fusion of issue 6 exactly: the same
@@ -52,6 +59,10 @@ DEFAULT_HISTORY = 300
 """Frames whose beliefs the filter keeps for pulls to be matched to (10 s at 30 Hz)."""
 DEFAULT_PROCESS_NOISE = 0.0
 """Variance per coordinate and second the belief widens by between frames: 0, a static sheet."""
+LATE_RESET_FRAMES = 5
+"""Frames of a new tissue a late reset may find taken before it: the depth of the observation
+subscription's queue (``qos.sensor_data``), all a reset can be overtaken by while the estimator
+is busy. Their inputs are kept so their beliefs can be re-derived."""
 
 
 class BeliefFilter:
@@ -76,6 +87,9 @@ class BeliefFilter:
         self._newest: int | None = None
         self._floor: int | None = None
         self._pulled: set[int] = set()
+        self._inputs: OrderedDict[int, tuple[Observation, np.ndarray | None, float | None]] = \
+            OrderedDict()
+        """Stamp -> what the last ``LATE_RESET_FRAMES`` frames were estimated from."""
         self.frames = 0
         """Frames the current belief holds since the last reset or pull."""
         self.fused_last = False
@@ -98,6 +112,12 @@ class BeliefFilter:
                        true_mesh: np.ndarray | None = None,
                        now: float | None = None) -> Estimate:
         """The estimate of one frame (call ``stale`` first: a stale frame must not come here)."""
+        if self._beliefs and stamp <= next(reversed(self._beliefs)):
+            self._to_prior()  # older than what a late reset re-derived: a replay starts over
+        return self._take(stamp, observation, true_mesh, now)
+
+    def _take(self, stamp: int, observation: Observation, true_mesh: np.ndarray | None,
+              now: float | None) -> Estimate:
         prior = self._widened(now) if self.fuse else None
         result = self.estimator.estimate_full(observation, true_mesh, prior)
         self.fused_last = prior is not None
@@ -107,6 +127,9 @@ class BeliefFilter:
             self._beliefs[stamp] = result.belief
             while len(self._beliefs) > self.history:
                 self._beliefs.popitem(last=False)
+            self._inputs[stamp] = (observation, true_mesh, now)
+            while len(self._inputs) > LATE_RESET_FRAMES:
+                self._inputs.popitem(last=False)
             self.frames += 1
         return result
 
@@ -138,21 +161,36 @@ class BeliefFilter:
         self._current = self.estimator.propagate(  # type: ignore[attr-defined]
             belief, np.asarray(grasp, dtype=np.float64), np.asarray(release, dtype=np.float64))
         self._beliefs.clear()
+        self._inputs.clear()
         self._pulled.add(stamp)
         self.frames = 0
         return None
 
-    def reset(self, stamp: int | None = None) -> None:
+    def reset(self, stamp: int | None = None) -> list[int]:
         """A new tissue: the scenario prior; frames stamped at or before ``stamp`` are dropped,
-        later ones taken. A reset older than what came before (a replayed bag's, into a
-        running estimator) starts the stamps over from it, so the replay's frames are taken."""
+        later ones taken. Frames newer than ``stamp`` taken already (the reset came late, at
+        most ``LATE_RESET_FRAMES`` of them) are re-derived from the prior: their stamps are
+        returned. A reset not newer than the last one, or older than more frames than that (a
+        replayed bag's, into a running estimator), starts the stamps over from it, so the
+        replay's frames are taken."""
+        late: list[int] = []
+        if stamp and (self._floor is None or stamp > self._floor):
+            late = [held for held in self._beliefs if held > stamp]
+            if len(late) > LATE_RESET_FRAMES or not all(held in self._inputs for held in late):
+                late = []
+        inputs = [self._inputs[held] for held in late]
         self._to_prior()
         self._pulled.clear()
-        if stamp:
-            self._floor = stamp
-            self._newest = None
+        if not stamp:
+            return late
+        self._floor = stamp
+        for held, (observation, true_mesh, now) in zip(late, inputs):
+            self._take(held, observation, true_mesh, now)
+        self._newest = None  # a replay's frames, older than any re-derived, are taken
+        return late
 
     def _to_prior(self) -> None:
         self._current = self._current_time = None
         self._beliefs.clear()
+        self._inputs.clear()
         self.frames = 0
