@@ -176,13 +176,14 @@ class BeliefFilter:
         late: list[int] = []
         if stamp and (self._floor is None or stamp > self._floor):
             late = [held for held in self._beliefs if held > stamp]
-            if len(late) > LATE_RESET_FRAMES or not all(held in self._inputs for held in late):
+            if len(late) > LATE_RESET_FRAMES:
                 late = []
+        # The newest beliefs, so their inputs are held: ``_inputs`` keeps the last few taken.
         inputs = [self._inputs[held] for held in late]
         self._to_prior()
         self._pulled.clear()
         if not stamp:
-            return late
+            return []
         self._floor = stamp
         for held, (observation, true_mesh, now) in zip(late, inputs):
             self._take(held, observation, true_mesh, now)
