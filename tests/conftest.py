@@ -3,8 +3,9 @@ in-test rclpy client node, and the suite's two tiers.
 
 Tiers: a test that starts a process of the project (a node, a study, an interpreter, a build)
 or talks DDS is a *graph* test, marked ``graph`` (by its module's ``pytestmark``, or by using the
-``start_node`` or ``client`` fixture); ``pytest -m "not graph"`` is the fast, in-process loop.
-An unmarked test that starts such a process fails and says so, so the tier cannot drift.
+``start_node``, ``client`` or ``recorded`` fixture); ``pytest -m "not graph"`` is the fast,
+in-process loop. An unmarked test that starts such a process fails and says so, so the tier
+cannot drift. A bag recorded once (``recorded``) serves every test that replays one.
 """
 from __future__ import annotations
 
@@ -32,7 +33,7 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
 GRAPH = "graph"
 """The marker of the tests that start processes or talk DDS (see the module's docstring)."""
-GRAPH_FIXTURES = frozenset({"start_node", "client"})
+GRAPH_FIXTURES = frozenset({"start_node", "client", "recorded"})
 """Fixtures that make a test a graph test by using them."""
 
 
@@ -232,3 +233,15 @@ def client() -> Iterator[Client]:
     c = Client()
     yield c
     c.close()
+
+
+@pytest.fixture(scope="session")
+def recorded(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The bag of a 2-episode, 2-step ``naive`` run of ``tissue-graph``, recorded once for the
+    tests that replay one (they only read it). Uses it: a graph test."""
+    out = tmp_path_factory.mktemp("recorded") / "run"
+    cmd = [executable("tissue-graph"), "--episodes", "2", "--steps", "2", "--method", "naive",
+           "--output", str(out), "--quiet"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    return out / "bag"

@@ -61,6 +61,20 @@ def connect(url: str, **kwargs) -> FoxgloveClient:
     return client
 
 
+def receive(url: str, topic: str, count: int, timeout: float, what: str) -> list[MessageData]:
+    """``count`` messages of ``topic`` received by a viewer of its own, which then leaves."""
+    viewer = connect(url)
+    try:
+        channel = viewer.channel_by_topic(topic)
+        assert channel is not None
+        viewer.subscribe([channel["id"]])
+        received: list[MessageData] = []
+        viewer.wait_for(lambda: len(received) >= count, timeout, what, received.append)
+        return received
+    finally:
+        viewer.close()
+
+
 def rss_mb(pid: int) -> float:
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
         if line.startswith("VmRSS:"):
@@ -150,15 +164,7 @@ def test_a_client_sees_the_contract_and_decodes_live_messages(live, client):
         viewer.wait_for(lambda: all(len(got.get(t, [])) >= n for t, n in wanted.items()), 60,
                         "live messages of each", keep)
         # A second viewer of the latched target, while the first still watches it, gets it too.
-        second = connect(live.url)
-        try:
-            target = second.channel_by_topic("/tissue/target")
-            assert target is not None
-            second.subscribe([target["id"]])
-            targets: list[MessageData] = []
-            second.wait_for(lambda: len(targets) >= 1, 20, "the target", targets.append)
-        finally:
-            second.close()
+        receive(live.url, "/tissue/target", 1, 20, "the target")
     finally:
         viewer.close()
     now = time.time_ns()
@@ -209,15 +215,7 @@ def test_junk_clients_leave_the_bridge_and_the_graph_running(live, client):
     client.spin_for(0.5)
     assert live.bridge.alive() and live.graph.poll() is None
     assert "Invalid message from" in live.bridge.log()
-    viewer = connect(live.url)
-    try:
-        obs = viewer.channel_by_topic("/tissue/observation")
-        assert obs is not None
-        viewer.subscribe([obs["id"]])
-        seen: list[MessageData] = []
-        viewer.wait_for(lambda: len(seen) >= 10, 30, "ten new observations", seen.append)
-    finally:
-        viewer.close()
+    receive(live.url, "/tissue/observation", 10, 30, "ten new observations")
     assert bridge_endpoints(client, "pub") <= {"/rosout", "/parameter_events"}
     assert live.bridge.alive() and live.graph.poll() is None
 

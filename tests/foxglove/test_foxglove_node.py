@@ -92,16 +92,6 @@ def test_client_publishing_is_an_option_limited_to_the_contract_topics(start_nod
         viewer.close()
 
 
-@pytest.fixture(scope="module")
-def recorded(tmp_path_factory):
-    out = tmp_path_factory.mktemp("foxglove_replay") / "run"
-    cmd = [executable("tissue-graph"), "--episodes", "2", "--steps", "2", "--method", "naive",
-           "--output", str(out), "--quiet"]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
-    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
-    return out / "bag"
-
-
 def test_a_replay_with_markers_is_seen_live_at_its_rate(recorded, tmp_path):
     rate = 0.05
     with AnyReader([recorded], default_typestore=TYPESTORE) as reader:

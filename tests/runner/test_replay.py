@@ -22,16 +22,6 @@ pytestmark = pytest.mark.graph
 """Starts node processes or studies: the graph tier (tests/conftest.py)."""
 
 
-@pytest.fixture(scope="module")
-def recorded(tmp_path_factory):
-    out = tmp_path_factory.mktemp("replay") / "run"
-    cmd = [executable("tissue-graph"), "--episodes", "2", "--steps", "2", "--method", "naive",
-           "--output", str(out), "--quiet"]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
-    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
-    return out / "bag"
-
-
 def test_offline_re_estimation_writes_an_estimate_per_observation(recorded, tmp_path):
     counts = estimate_offline(recorded, tmp_path / "pca", "pca_map", "paper")
     original = read_bag(recorded)

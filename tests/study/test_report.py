@@ -141,12 +141,17 @@ def write_synthetic_run(run_dir: Path) -> dict:
     return bags
 
 
+def reported_synthetic_run(run_dir: Path) -> dict:
+    """The synthetic run written to ``run_dir`` and reported: its folder, summary.json's
+    content and the bags written (this module's and test_report_reproduced's ``run``)."""
+    bags = write_synthetic_run(run_dir)
+    summary = report.to_dict(report.build_report(run_dir))
+    return {"dir": run_dir, "summary": summary, "bags": bags}
+
+
 @pytest.fixture(scope="module")
 def run(tmp_path_factory: pytest.TempPathFactory) -> dict:
-    run_dir = tmp_path_factory.mktemp("run")
-    bags = write_synthetic_run(run_dir)
-    summary = report.to_dict(report.build_report(run_dir))  # summary.json's content
-    return {"dir": run_dir, "summary": summary, "bags": bags}
+    return reported_synthetic_run(tmp_path_factory.mktemp("run"))
 
 
 def _improvements(folder: Path) -> dict[int, float]:

@@ -11,7 +11,7 @@ import pytest
 
 from fixtures import make_report_golden
 
-from test_report import write_synthetic_condition, write_synthetic_run
+from test_report import reported_synthetic_run, write_synthetic_condition
 
 from tissue_record import layout, params_file
 from tissue_study import configure, report
@@ -19,10 +19,7 @@ from tissue_study import configure, report
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory: pytest.TempPathFactory) -> dict:
-    run_dir = tmp_path_factory.mktemp("run")
-    bags = write_synthetic_run(run_dir)
-    summary = report.to_dict(report.build_report(run_dir))  # summary.json's content
-    return {"dir": run_dir, "summary": summary, "bags": bags}
+    return reported_synthetic_run(tmp_path_factory.mktemp("run"))
 
 
 def test_summary_is_deterministic(run: dict):
